@@ -1,0 +1,142 @@
+r"""Opacity corrections for oversampled ray casting, as small pure Dr.Jit functions.
+
+Each function takes the opacities of the ``N`` samples of one unit step (one voxel) as a Python
+list of Dr.Jit arrays (``alphas[0]`` is the *unit sample*) and returns the corrected list. The
+list length ``N`` is known at trace time, so every loop below unrolls into straight-line code.
+The functions also run on plain Python floats (the ``scalar_*`` variants). Their float64 numpy
+twins live in :mod:`mi_opacorr.reference`; tests compare the two directly.
+
+Opacities must already lie in ``[0, 1]`` (the transfer function clamps them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import drjit as dr
+
+#: Correction modes, in the order the documentation lists them.
+CORRECTIONS = ("none", "lacroute", "newman")
+
+# p at which the paper samples F(p) to fit its quadratic: 0, HALF and 1.
+HALF = 0.5
+
+
+def log1p(x: Any) -> Any:
+    """``log(1 + x)`` accurate for small ``|x|`` (Dr.Jit has no ``log1p``).
+
+    Divisions are guarded rather than left to produce inf/NaN in the lanes ``select`` discards:
+    Python floats (scalar variants) raise on division by zero, and NaN in a discarded branch
+    still poisons reverse-mode derivatives.
+
+    Kahan's trick: with ``u = fl(1 + x)``, ``log(u) * x / (u - 1)`` cancels the rounding error
+    of ``u``. Exact ``x`` when ``u == 1``; ``-inf`` at ``x = -1``.
+    """
+    u = 1.0 + x
+    exact = u == 1.0
+    return dr.select(exact, x, dr.log(u) * (x / dr.select(exact, 1.0, u - 1.0)))
+
+
+def expm1(x: Any) -> Any:
+    """``exp(x) - 1`` accurate for small ``|x|`` (Dr.Jit has no ``expm1``).
+
+    Kahan's trick: with ``u = fl(exp(x))``, ``(u - 1) * x / log(u)``. Returns ``x`` when
+    ``u == 1`` and ``-1`` when ``exp(x)`` underflows to 0 (``x = -inf`` included).
+    """
+    u = dr.exp(x)
+    exact = u == 1.0
+    ratio = (u - 1.0) * (x / dr.select(exact, 1.0, dr.log(u)))
+    return dr.select(exact, x, dr.select(u == 0.0, -1.0, ratio))
+
+
+def correct_none(alphas: Sequence[Any]) -> list[Any]:
+    """No correction: every sample keeps its per-unit-step opacity."""
+    return list(alphas)
+
+
+def correct_lacroute(alphas: Sequence[Any]) -> list[Any]:
+    r"""Lacroute/Lichtenbelt: :math:`a' = 1 - (1 - a)^{1/N}` per sample.
+
+    Evaluated as ``-expm1(log1p(-a) / N)``, which keeps full relative precision for small ``a``
+    (the naive form returns 0 for ``a < 2^-24 N`` in float32) and gives exactly 1 at ``a = 1``.
+    """
+    inv_n = 1.0 / len(alphas)
+    return [-expm1(log1p(-a) * inv_n) for a in alphas]
+
+
+def transparency_minus_one(alphas: Sequence[Any], p: Any) -> Any:
+    r""":math:`\prod_i (1 - p a_i) - 1`, without the cancellation of the naive form.
+
+    Recurrence :math:`D_k = D_{k-1} (1 - p a_k) - p a_k`, :math:`D_0 = 0`: every term has the
+    same sign, so small opacities (where the product rounds to 1 in float32) keep their
+    contribution.
+    """
+    D = -p * alphas[0]
+    for a in alphas[1:]:
+        pa = p * a
+        D = D * (1.0 - pa) - pa
+    return D
+
+
+def newman_residual(alphas: Sequence[Any], p: Any) -> Any:
+    r"""The paper's :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`, cancellation-free."""
+    return alphas[0] + transparency_minus_one(alphas, p)
+
+
+def quadratic_fit(F0: Any, Fh: Any, F1: Any) -> tuple[Any, Any, Any]:
+    r"""Coefficients ``(c0, c1, c2)`` of the quadratic through ``(0, F0), (1/2, Fh), (1, F1)``.
+
+    The paper's fixed inverse of the Vandermonde matrix of ``p = 0, 1/2, 1``.
+    """
+    return F0, -3.0 * F0 + 4.0 * Fh - F1, 2.0 * F0 - 4.0 * Fh + 2.0 * F1
+
+
+def quadratic_root_unit(c0: Any, c1: Any, c2: Any) -> Any:
+    r"""The root in ``[0, 1]`` of ``c0 + c1 p + c2 p^2`` when ``c0 > 0 > c0 + c1 + c2``.
+
+    The sign change on ``[0, 1]`` means exactly one root lies there. Stable (citardauq) form:
+    ``q = -(c1 + sign(c1) sqrt(disc)) / 2``; for ``c1 < 0`` the root is ``c0 / q`` (the smaller
+    one, never ``0/0`` since ``q >= |c1| / 2 > 0``), otherwise the parabola is concave
+    (``c2 < -(c0 + c1) < 0``) and the root is ``q / c2``. No cancellation in either. The
+    result is clamped to ``[0, 1]`` against rounding.
+    """
+    disc = dr.maximum(c1 * c1 - 4.0 * c2 * c0, 0.0)
+    q = -0.5 * (c1 + dr.copysign(dr.sqrt(disc), c1))
+    # The guards only matter outside the precondition (the caller selects another answer
+    # there); they keep scalar variants from raising ZeroDivisionError and AD from NaN.
+    root = dr.select(c1 < 0.0, c0 / dr.select(q == 0.0, 1.0, q), q / dr.select(c2 == 0.0, -1.0, c2))
+    return dr.clip(root, 0.0, 1.0)
+
+
+def newman_scale(alphas: Sequence[Any]) -> Any:
+    r"""The paper's per-voxel scale ``p``: the quadratic fit of :math:`F` solved on ``[0, 1]``.
+
+    Degenerate voxels, by design:
+
+    * ``a_1 = 0`` (``F(0) = 0``): ``p = 0``, so the whole voxel is transparent. This is the
+      method's own answer (the root of ``F`` is 0), not a numerical accident.
+    * all-zero voxel (the fit is 0/0): ``p = 0``; any ``p`` gives the same (empty) result.
+    * ``F(1) >= 0`` (no sign change, e.g. ``a_1 = 1``, or later samples ~0): ``p = 1``, where
+      ``F`` (decreasing in ``p``) comes closest to zero.
+    * ``N = 1``: ``F(1) = 0`` exactly, so ``p = 1``: the unit render.
+    """
+    F0 = alphas[0]
+    Fh = newman_residual(alphas, HALF)
+    F1 = newman_residual(alphas, 1.0)
+    root = quadratic_root_unit(*quadratic_fit(F0, Fh, F1))
+    return dr.select(F0 <= 0.0, 0.0, dr.select(F1 >= 0.0, 1.0, root))
+
+
+def correct_newman(alphas: Sequence[Any]) -> list[Any]:
+    """Lee & Newman: every sample of the voxel scaled by the same ``p`` (:func:`newman_scale`)."""
+    p = newman_scale(alphas)
+    return [p * a for a in alphas]
+
+
+#: Correction functions by mode name.
+CORRECTION_FUNCTIONS: dict[str, Callable[[Sequence[Any]], list[Any]]] = {
+    "none": correct_none,
+    "lacroute": correct_lacroute,
+    "newman": correct_newman,
+}

@@ -1,0 +1,410 @@
+"""The ``opacorr`` integrator: oversampled volume ray casting with opacity correction.
+
+This module defines its class against the Mitsuba variant active when it is imported; use
+:func:`mi_opacorr.register` (which reloads it after a variant switch) rather than importing it
+directly.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .corrections import CORRECTION_FUNCTIONS, CORRECTIONS, correct_none
+
+#: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
+VARIANT = mi.variant()
+
+#: ``sample()`` runs per pixel on plain Python floats in ``scalar_*`` variants.
+IS_SCALAR = VARIANT.startswith("scalar")
+
+TRANSFERS = ("gray",)
+
+#: Default accumulated opacity at which a ray stops (early ray termination).
+DEFAULT_TERMINATION_THRESHOLD = 0.99
+
+#: Default correction mode: the paper's method (irrelevant at the default oversampling of 1).
+DEFAULT_CORRECTION = "newman"
+
+#: Name of the accumulated-opacity AOV (an extra film channel after R, G, B).
+OPACITY_AOV = "opacity"
+
+#: Relative tolerance when checking the transform parsed from the volume against its bbox
+#: (Mitsuba prints matrices with 6 significant digits).
+TRANSFORM_CHECK_RTOL = 1e-4
+
+INF = float("inf")
+
+
+class OpacorrIntegrator(mi.SamplingIntegrator):
+    r"""
+    .. _integrator-opacorr:
+
+    Opacity-corrected oversampled volume ray casting (:monosp:`opacorr`)
+    ---------------------------------------------------------------------
+
+    .. pluginparameters::
+
+     * - volume
+       - |volume|
+       - The grid volume to render: a nested ``gridvolume`` named ``volume`` holding one
+         channel of data values as stored (e.g. 0..255 for 8-bit CT), placed in the world by
+         its ``to_world``. Required.
+
+     * - correction
+       - |string|
+       - Opacity correction of the oversampled samples: ``none`` (raw per-voxel opacity
+         ``a``), ``lacroute`` (``a' = 1 - (1 - a)^(1/N)`` per sample) or ``newman`` (Lee &
+         Newman: all N samples of a voxel scaled by one ``p`` from the quadratic fit of
+         ``F(p) = prod_i (1 - p a_i) - (1 - a_1)``). (Default: ``newman``)
+
+     * - oversampling
+       - |int|
+       - Samples per unit step, ``N >= 1``. The first of the N samples is the unit sample.
+         With ``N = 1`` every correction gives the plain unit-sampled render. (Default: 1)
+
+     * - unit_step
+       - |float|
+       - Length of one unit step (one voxel) in world units; opacities are defined per unit
+         step. (Default: the smallest voxel spacing of the volume)
+
+     * - max_value
+       - |float|
+       - Data value ``M`` that maps to full opacity and intensity. (Default: the maximum of
+         the grid, or 1 for an all-zero grid)
+
+     * - transfer
+       - |string|
+       - Transfer function: ``gray`` (paper Eq. 7: ``C = a = clip(D / M, 0, 1)``).
+         (Default: ``gray``)
+
+     * - termination_threshold
+       - |float|
+       - Early ray termination: a ray stops after the voxel at which its accumulated opacity
+         reaches this value; 1 disables it. Must lie in (0, 1]. (Default: 0.99)
+
+    Emission–absorption ray casting of one grid volume, composited front to back,
+    ``I = sum_i C_i a_i prod_{j<i} (1 - a_j)``, on a black background. Each camera ray is
+    clipped to the volume's box; unit sample ``k`` lies at ``t_enter + (k + 1/2) unit_step``
+    (so axis-aligned rays hit voxel centres) for every ``k`` whose unit sample is inside the
+    box, and its ``N`` samples at ``+ j unit_step / N``, ``j = 0..N-1``. Data are trilinearly
+    interpolated with Mitsuba's cell-centred convention (clamped at the outer voxel centres).
+
+    Output: RGB = composited intensity (gray), plus an AOV channel ``opacity`` holding the
+    accumulated opacity ``1 - T`` (``mi.render`` returns channels R, G, B, opacity).
+
+    Degenerate voxels of ``newman``: a zero unit sample gives ``p = 0`` (the voxel is
+    skipped: a property of the method), an all-zero voxel gives ``p = 0``, and a voxel whose
+    ``F(1) >= 0`` (e.g. ``a_1 = 1``) gives ``p = 1``. Opacities are clamped to [0, 1].
+
+    Works with any sensor (orthographic, perspective, ...) and any variant; ``scalar_*``
+    variants trace per pixel and are meant for debugging. The volume's data may be updated
+    through ``mi.traverse`` (key ``...integrator.volume.data``); the NaN/Inf check runs at
+    load time only. Not supported: multi-channel grids, other volume plugins, media or
+    surfaces in the scene (they are ignored).
+
+    Every choice above is fixed at trace time: the ray loop is one symbolic loop, the N
+    samples of a voxel are unrolled in its body, and no correction code is traced for
+    ``none`` or ``N = 1``.
+
+    .. tabs::
+
+        .. code-tab:: python
+
+            'type': 'opacorr',
+            'correction': 'lacroute',
+            'oversampling': 5,
+            'volume': {'type': 'gridvolume', 'filename': 'ml64.vol'}
+    """
+
+    def __init__(self, props: mi.Properties) -> None:
+        super().__init__(props)
+
+        # --------------------------- Volume --------------------------------
+        self.volume = props.get("volume", None)
+        if self.volume is None:
+            raise ValueError(
+                "opacorr: parameter 'volume' is required: nest a <volume type=\"gridvolume\" "
+                "name=\"volume\"> (dict key 'volume') in the integrator"
+            )
+        if not isinstance(self.volume, mi.Volume) or "data" not in mi.traverse(self.volume):
+            raise ValueError(
+                f"opacorr: parameter 'volume' must be a gridvolume, got {self.volume!r}"
+            )
+        grid = np.asarray(mi.traverse(self.volume)["data"], np.float32)
+        if grid.ndim != 4 or grid.shape[-1] != 1:
+            raise ValueError(
+                "opacorr: parameter 'volume' must hold a single-channel grid, got data of "
+                f"shape {grid.shape} (z, y, x, channels)"
+            )
+        bad = ~np.isfinite(grid)
+        if bad.any():
+            z, y, x, _ = np.argwhere(bad)[0]
+            raise ValueError(
+                f"opacorr: parameter 'volume' holds {int(bad.sum())} NaN/Inf values "
+                f"(first at z={z}, y={y}, x={x}); the data must be finite"
+            )
+        self.resolution = tuple(int(n) for n in grid.shape[2::-1])  # (nx, ny, nz)
+        self.to_local = volume_to_local(self.volume)
+        if IS_SCALAR:
+            self._scalar_data = mi.traverse(self.volume)["data"].array
+
+        # --------------------------- Parameters ----------------------------
+        self.correction = props.get("correction", DEFAULT_CORRECTION)
+        if self.correction not in CORRECTIONS:
+            raise ValueError(
+                f"opacorr: unknown correction {self.correction!r}; allowed values: "
+                + ", ".join(CORRECTIONS)
+            )
+        self.transfer = props.get("transfer", "gray")
+        if self.transfer not in TRANSFERS:
+            raise ValueError(
+                f"opacorr: unknown transfer {self.transfer!r}; allowed values: "
+                + ", ".join(TRANSFERS)
+            )
+        self.oversampling = props.get("oversampling", 1)
+        if isinstance(self.oversampling, bool) or not isinstance(self.oversampling, int) or (
+            self.oversampling < 1
+        ):
+            raise ValueError(
+                "opacorr: parameter 'oversampling' must be an integer >= 1 (samples per "
+                f"unit step), got {self.oversampling!r}"
+            )
+        self.unit_step = float(props.get("unit_step", min(voxel_spacing(self.to_local,
+                                                                        self.resolution))))
+        if not (self.unit_step > 0.0 and np.isfinite(self.unit_step)):
+            raise ValueError(
+                f"opacorr: parameter 'unit_step' must be a finite length > 0 in world units, "
+                f"got {self.unit_step!r}"
+            )
+        data_max = float(grid.max())
+        self.max_value = float(props.get("max_value", data_max if data_max > 0.0 else 1.0))
+        if not (self.max_value > 0.0 and np.isfinite(self.max_value)):
+            raise ValueError(
+                f"opacorr: parameter 'max_value' must be a finite value > 0, got "
+                f"{self.max_value!r}"
+            )
+        self.termination_threshold = float(
+            props.get("termination_threshold", DEFAULT_TERMINATION_THRESHOLD)
+        )
+        if not 0.0 < self.termination_threshold <= 1.0:
+            raise ValueError(
+                "opacorr: parameter 'termination_threshold' must lie in (0, 1] (1 disables "
+                f"early ray termination), got {self.termination_threshold!r}"
+            )
+
+        # ---------------------- Trace-time specialization ------------------
+        # Correction code is only traced where it changes something.
+        uses_correction = self.oversampling > 1 and self.correction != "none"
+        self._correct = CORRECTION_FUNCTIONS[self.correction] if uses_correction else correct_none
+        self._terminates = self.termination_threshold < 1.0
+        nx, ny, nz = self.resolution
+        # Flat-index offsets of the +x, +y, +z corners (0 along an axis of one voxel).
+        self._strides = (int(nx > 1), nx * int(ny > 1), nx * ny * int(nz > 1))
+
+    # ------------------------------------------------------------------ Mitsuba API
+
+    def aov_names(self) -> list[str]:
+        return [OPACITY_AOV]
+
+    def traverse(self, callback: mi.TraversalCallback) -> None:
+        callback.put("volume", self.volume, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys: list[str] | None = None) -> None:
+        if IS_SCALAR:
+            self._scalar_data = mi.traverse(self.volume)["data"].array
+
+    def to_string(self) -> str:
+        return (
+            "OpacorrIntegrator[\n"
+            f"  correction = {self.correction!r},\n"
+            f"  oversampling = {self.oversampling},\n"
+            f"  unit_step = {self.unit_step:g},\n"
+            f"  max_value = {self.max_value:g},\n"
+            f"  transfer = {self.transfer!r},\n"
+            f"  termination_threshold = {self.termination_threshold:g},\n"
+            f"  resolution = {list(self.resolution)}\n"
+            "]"
+        )
+
+    @dr.syntax
+    def sample(
+        self,
+        scene: mi.Scene,
+        sampler: mi.Sampler,
+        ray: mi.RayDifferential3f,
+        medium: mi.Medium = None,
+        active: mi.Bool = True,
+        **kwargs,  # absorbs unused arguments
+    ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float]]:
+        step = self.unit_step
+        sub_step = step / self.oversampling
+        inv_max = 1.0 / self.max_value
+        data = self._grid_data()
+
+        # --------------------- Ray in grid coordinates ---------------------
+        # g = local * resolution - 1/2: voxel centres at integers; t stays in world units.
+        o, d = self._ray_to_grid(ray)
+        t_enter, t_exit = _box_interval(o, d, self.resolution)
+        t_enter = dr.maximum(t_enter, 0.0)
+        t_exit = dr.minimum(t_exit, ray.maxt)
+        n_voxels = mi.UInt32(
+            dr.select(t_exit > t_enter, dr.floor((t_exit - t_enter) / step + 0.5), 0.0)
+        )
+
+        # ------------------------- Loop state ------------------------------
+        L = mi.Float(0.0)                           # composited intensity
+        T = mi.Float(1.0)                           # transmittance in front of the sample
+        k = mi.UInt32(0)                            # index of the current unit step (voxel)
+        active = mi.Bool(active) & (n_voxels > 0)   # rays still marching
+
+        while dr.hint(active, label="opacorr"):
+            # ---------------- The N samples of voxel k ----------------------
+            t_unit = t_enter + (mi.Float(k) + 0.5) * step
+            α = [
+                self._opacity(data, o + (t_unit + j * sub_step) * d, inv_max)
+                for j in range(self.oversampling)
+            ]
+            α_c = self._correct(α)
+
+            # ---------------- Front-to-back compositing ---------------------
+            for a, a_c in zip(α, α_c):
+                L += T * a * a_c  # gray transfer function: C = a
+                T *= 1.0 - a_c
+
+            k += 1
+            active &= k < n_voxels
+            if dr.hint(self._terminates, mode="scalar"):
+                active &= T > 1.0 - self.termination_threshold
+
+        return mi.Spectrum(L), mi.Bool(True), [1.0 - T]
+
+    # ------------------------------------------------------------------ helpers
+
+    def _grid_data(self):
+        """The grid values as a flat array, read at render time so updates apply."""
+        if IS_SCALAR:
+            return self._scalar_data
+        return mi.traverse(self.volume)["data"].array
+
+    def _ray_to_grid(self, ray: mi.Ray3f) -> tuple[mi.Point3f, mi.Vector3f]:
+        """World ray -> grid coordinates (affine, constants baked in at trace time)."""
+        G = np.diag(list(self.resolution) + [1.0]) @ self.to_local
+        G[:3, 3] -= 0.5
+        ow = (ray.o.x, ray.o.y, ray.o.z)
+        dw = (ray.d.x, ray.d.y, ray.d.z)
+        o = [_affine_row(G[i], ow, float(G[i, 3])) for i in range(3)]
+        d = [_affine_row(G[i], dw, 0.0) for i in range(3)]
+        return mi.Point3f(*o), mi.Vector3f(*d)
+
+    def _opacity(self, data, g: mi.Point3f, inv_max: float) -> mi.Float:
+        """Gray transfer function at grid point ``g``: ``clip(D(g) / M, 0, 1)``."""
+        return dr.clip(self._trilinear(data, g) * inv_max, 0.0, 1.0)
+
+    def _trilinear(self, data, g: mi.Point3f) -> mi.Float:
+        """Trilinear interpolation of the flat grid at grid coordinates ``g`` (own gathers:
+        as fast as ``volume.eval_1`` and the same convention, clamped at outer centres)."""
+        index = mi.UInt32(0)
+        frac = []
+        for axis, (n, stride) in enumerate(zip(self.resolution, (1, self.resolution[0],
+                                                                 self.resolution[0]
+                                                                 * self.resolution[1]))):
+            x = dr.clip(g[axis], 0.0, n - 1.0)
+            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
+            frac.append(x - x0)
+            index += mi.UInt32(x0) * stride
+        fx, fy, fz = frac
+        sx, sy, sz = self._strides
+
+        def lerp_x(i):
+            return dr.lerp(_gather(data, i), _gather(data, i + sx), fx)
+
+        c0 = dr.lerp(lerp_x(index), lerp_x(index + sy), fy)
+        c1 = dr.lerp(lerp_x(index + sz), lerp_x(index + sz + sy), fy)
+        return dr.lerp(c0, c1, fz)
+
+
+def _gather(data, index):
+    if IS_SCALAR:
+        return data[int(index)]
+    return dr.gather(mi.Float, data, index)
+
+
+def _affine_row(row: np.ndarray, v: tuple, offset: float):
+    """``row[:3] . v + offset``, skipping zero coefficients (axis-aligned volumes)."""
+    out = offset
+    for c, x in zip(row[:3], v):
+        if c != 0.0:
+            out = dr.fma(float(c), x, out)
+    return out
+
+
+def _box_interval(o: mi.Point3f, d: mi.Vector3f, resolution) -> tuple[mi.Float, mi.Float]:
+    """Slab test against the grid box ``[-1/2, n - 1/2]^3``; rays parallel to a slab are
+    handled explicitly (no ``0 * inf``). Returns ``(t_enter, t_exit)``, empty if enter >= exit."""
+    t_lo, t_hi = mi.Float(-INF), mi.Float(INF)
+    for axis, n in enumerate(resolution):
+        lo, hi = -0.5, n - 0.5
+        oa, da = o[axis], d[axis]
+        parallel = da == 0.0
+        inv = 1.0 / dr.select(parallel, 1.0, da)
+        ta, tb = (lo - oa) * inv, (hi - oa) * inv
+        inside = (oa >= lo) & (oa <= hi)
+        t_lo = dr.maximum(t_lo, dr.select(parallel, dr.select(inside, -INF, INF),
+                                          dr.minimum(ta, tb)))
+        t_hi = dr.minimum(t_hi, dr.select(parallel, dr.select(inside, INF, -INF),
+                                          dr.maximum(ta, tb)))
+    return t_lo, t_hi
+
+
+# ---------------------------------------------------------------------- volume geometry
+
+_MATRIX_RE = re.compile(r"to_local\s*=\s*Transform\[\s*matrix=(\[\[.*?\]\])", re.DOTALL)
+
+
+def volume_to_local(volume: mi.Volume) -> np.ndarray:
+    """The 4x4 world-to-local matrix of a gridvolume (local = its unit cube), float64.
+
+    Mitsuba 3.9 does not expose ``to_world`` through ``traverse``; its ``to_string`` prints
+    the matrix with 6 significant digits. Axis-aligned volumes (the common case: scale and
+    translate, possibly mirrored) are rebuilt exactly from the float32 bounding box; others
+    use the printed matrix. Either way the result is checked against ``bbox()``.
+    """
+    bbox = volume.bbox()
+    lo = np.array([float(bbox.min[i]) for i in range(3)])
+    hi = np.array([float(bbox.max[i]) for i in range(3)])
+    match = _MATRIX_RE.search(str(volume))
+    if match is None:
+        warnings.warn("opacorr: could not read the volume's to_world; assuming it is "
+                      "axis-aligned (scale + translate)", stacklevel=3)
+        printed = np.eye(4)
+    else:
+        rows = re.findall(r"\[([^\[\]]+)\]", match.group(1))
+        printed = np.array([[float(v) for v in r.split(",")] for r in rows])
+    linear = printed[:3, :3]
+    if np.count_nonzero(linear - np.diag(np.diag(linear))) == 0:
+        extent = hi - lo
+        sign = np.sign(np.diag(linear))
+        to_local = np.eye(4)
+        to_local[:3, :3] = np.diag(sign / extent)
+        to_local[:3, 3] = np.where(sign > 0, -lo, hi) / extent
+    else:
+        to_local = printed
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
+    world = corners @ np.linalg.inv(to_local).T
+    scale = max(np.abs(hi - lo).max(), 1e-30)
+    if not (np.allclose(world[:, :3].min(0), lo, atol=TRANSFORM_CHECK_RTOL * scale)
+            and np.allclose(world[:, :3].max(0), hi, atol=TRANSFORM_CHECK_RTOL * scale)):
+        raise RuntimeError("opacorr: the volume's transform does not match its bounding box; "
+                           "please report this with the scene file")
+    return to_local
+
+
+def voxel_spacing(to_local: np.ndarray, resolution) -> tuple[float, float, float]:
+    """World-space length of one voxel along each grid axis."""
+    to_world = np.linalg.inv(to_local)
+    return tuple(float(np.linalg.norm(to_world[:3, i]) / n) for i, n in enumerate(resolution))

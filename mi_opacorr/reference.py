@@ -1,0 +1,219 @@
+r"""Float64 numpy twin of the integrator: corrections, transfer function and ray caster.
+
+This module imports neither drjit nor mitsuba, so tests can compare the integrator against an
+independent implementation of the same algorithm. Array conventions: opacity stacks have the
+``N`` samples of a voxel on axis 0 (``alphas[0]`` is the unit sample), grids are ``[z, y, x]``.
+
+Formulas (Lee & Newman; Lacroute):
+
+* compositing, front to back: :math:`I = \sum_i C_i a_i \prod_{j<i} (1 - a_j)`;
+* ``lacroute``: :math:`a' = 1 - (1 - a)^{1/N}`;
+* ``newman``: :math:`a_i' = p a_i` with ``p`` the root in [0, 1] of the quadratic through
+  ``p = 0, 1/2, 1`` of :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+HALF = 0.5
+
+
+# --------------------------------------------------------------------------- corrections
+
+
+def correct_none(alphas: np.ndarray) -> np.ndarray:
+    """No correction."""
+    return np.asarray(alphas, np.float64)
+
+
+def correct_lacroute(alphas: np.ndarray) -> np.ndarray:
+    r""":math:`a' = 1 - (1 - a)^{1/N}`, evaluated as ``-expm1(log1p(-a) / N)``."""
+    alphas = np.asarray(alphas, np.float64)
+    with np.errstate(divide="ignore"):
+        return -np.expm1(np.log1p(-alphas) / alphas.shape[0])
+
+
+def newman_residual(alphas: np.ndarray, p: float | np.ndarray) -> np.ndarray:
+    r""":math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)` (direct form; float64 is enough here)."""
+    alphas = np.asarray(alphas, np.float64)
+    return np.prod(1.0 - p * alphas, axis=0) - (1.0 - alphas[0])
+
+
+def quadratic_fit(F0, Fh, F1):
+    """Coefficients of the quadratic through ``(0, F0), (1/2, Fh), (1, F1)``."""
+    vandermonde = np.array([[1.0, 0.0, 0.0], [1.0, HALF, HALF**2], [1.0, 1.0, 1.0]])
+    coeffs = np.linalg.solve(vandermonde, np.stack([F0, Fh, F1]).reshape(3, -1))
+    return coeffs.reshape((3,) + np.shape(F0))
+
+
+def quadratic_root_unit(c0, c1, c2) -> np.ndarray:
+    """Root in [0, 1] of ``c0 + c1 p + c2 p^2`` given ``c0 > 0 > c0 + c1 + c2``.
+
+    Independent of the Dr.Jit version's case analysis: take all real roots from the
+    quadratic formula and keep the one nearest to [0, 1] (clamped).
+    """
+    c0, c1, c2 = (np.atleast_1d(np.asarray(c, np.float64)) for c in (c0, c1, c2))
+    out = np.empty_like(c0)
+    for idx in np.ndindex(c0.shape):
+        roots = np.roots([c2[idx], c1[idx], c0[idx]])
+        roots = roots[np.abs(roots.imag) < 1e-9].real
+        if roots.size == 0:  # rounding pushed a double root complex: take the vertex
+            roots = np.array([-c1[idx] / (2 * c2[idx])])
+        dist = np.abs(np.clip(roots, 0.0, 1.0) - roots)
+        out[idx] = np.clip(roots[np.argmin(dist)], 0.0, 1.0)
+    return out
+
+
+def newman_scale(alphas: np.ndarray) -> np.ndarray:
+    """The paper's quadratic-fit ``p``, with the degenerate cases of the Dr.Jit version:
+    ``p = 0`` when ``a_1 = 0`` (all-zero voxel included), ``p = 1`` when ``F(1) >= 0``."""
+    alphas = np.asarray(alphas, np.float64)
+    F0 = alphas[0]
+    Fh = newman_residual(alphas, HALF)
+    F1 = newman_residual(alphas, 1.0)
+    p = np.ones(np.shape(F0))
+    solve = (F0 > 0.0) & (F1 < 0.0)
+    if np.any(solve):
+        c0, c1, c2 = quadratic_fit(F0[solve], Fh[solve], F1[solve])
+        p[solve] = quadratic_root_unit(c0, c1, c2)
+    p[F0 <= 0.0] = 0.0
+    return p
+
+
+def newman_scale_exact(alphas: np.ndarray) -> np.ndarray:
+    """The exact root of ``F`` on [0, 1] by bisection (F is decreasing in p), for tests."""
+    alphas = np.asarray(alphas, np.float64)
+    lo = np.zeros(alphas.shape[1:])
+    hi = np.ones(alphas.shape[1:])
+    for _ in range(60):  # 2^-60 < float64 resolution on [0, 1]
+        mid = 0.5 * (lo + hi)
+        positive = newman_residual(alphas, mid) > 0.0
+        lo = np.where(positive, mid, lo)
+        hi = np.where(positive, hi, mid)
+    p = 0.5 * (lo + hi)
+    p = np.where(alphas[0] <= 0.0, 0.0, p)
+    return np.where(newman_residual(alphas, 1.0) >= 0.0, 1.0, p)
+
+
+def correct_newman(alphas: np.ndarray) -> np.ndarray:
+    """All N samples of a voxel scaled by the same quadratic-fit ``p``."""
+    alphas = np.asarray(alphas, np.float64)
+    return newman_scale(alphas)[None] * alphas
+
+
+CORRECTION_FUNCTIONS = {
+    "none": correct_none,
+    "lacroute": correct_lacroute,
+    "newman": correct_newman,
+}
+
+
+def correct(mode: str, alphas: np.ndarray) -> np.ndarray:
+    """Apply correction ``mode`` to a stack of voxel samples (``N`` on axis 0)."""
+    if np.shape(alphas)[0] == 1:
+        return np.asarray(alphas, np.float64)  # N = 1: every mode is the unit render
+    return CORRECTION_FUNCTIONS[mode](alphas)
+
+
+def composite(colors: np.ndarray, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    r"""Front-to-back compositing along axis 0: returns ``(I, accumulated opacity)``."""
+    T = np.cumprod(np.concatenate([np.ones_like(alphas[:1]), 1.0 - alphas[:-1]]), axis=0)
+    return np.sum(colors * alphas * T, axis=0), 1.0 - T[-1] * (1.0 - alphas[-1])
+
+
+# --------------------------------------------------------------------------- ray caster
+
+
+@dataclass
+class Grid:
+    """A scalar grid ``data[z, y, x]``, cell-centred on the unit cube of its local frame
+    (Mitsuba's gridvolume convention), placed in the world by the 4x4 matrix ``to_local``."""
+
+    data: np.ndarray
+    to_local: np.ndarray
+
+    def trilinear(self, p_local: np.ndarray) -> np.ndarray:
+        """Trilinear lookup at local points ``p_local[..., 3]`` (x, y, z), clamped at the
+        outer voxel centres like Mitsuba's gridvolume."""
+        data = np.asarray(self.data, np.float64)
+        res = np.array(data.shape[::-1], np.float64)  # (nx, ny, nz)
+        g = np.clip(p_local * res - 0.5, 0.0, res - 1.0)
+        i0 = np.minimum(np.floor(g), np.maximum(res - 2.0, 0.0)).astype(np.int64)
+        f = g - i0
+        i1 = np.minimum(i0 + 1, (res - 1).astype(np.int64))
+        out = 0.0
+        for dz in (0, 1):
+            wz = f[..., 2] if dz else 1.0 - f[..., 2]
+            iz = i1[..., 2] if dz else i0[..., 2]
+            for dy in (0, 1):
+                wy = f[..., 1] if dy else 1.0 - f[..., 1]
+                iy = i1[..., 1] if dy else i0[..., 1]
+                for dx in (0, 1):
+                    wx = f[..., 0] if dx else 1.0 - f[..., 0]
+                    ix = i1[..., 0] if dx else i0[..., 0]
+                    out = out + wz * wy * wx * data[iz, iy, ix]
+        return out
+
+
+def unit_box_interval(o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Slab test against ``[0, 1]^3``: entry and exit parameters (``t0 > t1`` on a miss)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        ta = (0.0 - o) * inv
+        tb = (1.0 - o) * inv
+    lo = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
+    hi = np.where(np.isnan(tb), np.inf, np.maximum(ta, tb))
+    return lo.max(axis=-1), hi.min(axis=-1)
+
+
+def render_rays(
+    grid: Grid,
+    origins: np.ndarray,
+    directions: np.ndarray,
+    *,
+    correction: str = "none",
+    oversampling: int = 1,
+    unit_step: float,
+    max_value: float,
+    termination_threshold: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gray-transfer-function ray casting of ``grid`` along world-space rays.
+
+    Same sampling as the integrator: the ray (``directions`` normalised) is clipped to the
+    volume, unit sample ``k`` sits at ``t_enter + (k + 1/2) unit_step`` for every ``k`` with
+    ``(k + 1/2) unit_step <= t_exit - t_enter``, and its ``N`` samples at ``+ j unit_step / N``.
+    ``a = C = clip(D / max_value, 0, 1)``. Rays stop after a voxel once the accumulated
+    opacity reaches ``termination_threshold`` (1 = never).
+
+    Returns ``(intensity, accumulated opacity)`` per ray.
+    """
+    origins = np.asarray(origins, np.float64)
+    directions = np.asarray(directions, np.float64)
+    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    M = np.asarray(grid.to_local, np.float64)
+    o = origins @ M[:3, :3].T + M[:3, 3]
+    d = directions @ M[:3, :3].T
+    t0, t1 = unit_box_interval(o, d)
+    t0 = np.maximum(t0, 0.0)
+    n_voxels = np.where(t1 > t0, np.floor((t1 - t0) / unit_step + 0.5), 0).astype(np.int64)
+
+    n_rays = origins.shape[0]
+    intensity = np.zeros(n_rays)
+    transmittance = np.ones(n_rays)
+    alive = n_voxels > 0
+    k = 0
+    while np.any(alive):
+        t_unit = t0 + (k + 0.5) * unit_step
+        ts = t_unit[None] + np.arange(oversampling)[:, None] * (unit_step / oversampling)
+        p = o[None] + ts[..., None] * d[None]
+        alphas = np.clip(grid.trilinear(p) / max_value, 0.0, 1.0)
+        corrected = correct(correction, alphas)
+        for a, ac in zip(alphas, corrected):
+            intensity = np.where(alive, intensity + transmittance * a * ac, intensity)
+            transmittance = np.where(alive, transmittance * (1.0 - ac), transmittance)
+        k += 1
+        alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)
+    return intensity, 1.0 - transmittance
