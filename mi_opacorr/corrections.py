@@ -22,6 +22,9 @@ CORRECTIONS = ("none", "lacroute", "newman")
 # p at which the paper samples F(p) to fit its quadratic: 0, HALF and 1.
 HALF = 0.5
 
+# Voxel transparency below which F is evaluated from the direct product (see newman_residual).
+DIRECT_FORM_BELOW = 0.5
+
 
 def log1p(x: Any) -> Any:
     """``log(1 + x)`` accurate for small ``|x|`` (Dr.Jit has no ``log1p``).
@@ -80,8 +83,23 @@ def transparency_minus_one(alphas: Sequence[Any], p: Any) -> Any:
 
 
 def newman_residual(alphas: Sequence[Any], p: Any) -> Any:
-    r"""The paper's :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`, cancellation-free."""
-    return alphas[0] + transparency_minus_one(alphas, p)
+    r"""The paper's :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`, accurate in float32.
+
+    Two algebraically equal forms, each accurate where the other is not:
+
+    * ``a_1 + D`` with ``D = prod - 1`` from :func:`transparency_minus_one`: no cancellation
+      when the product is near 1 (small opacities), where the direct form rounds to 0;
+    * ``prod - (1 - a_1)`` from the direct product: relative accuracy ~N ulp when the product
+      is small (opacities near 1), where ``a_1 + D`` cancels two numbers near 1.
+
+    The form is chosen per voxel by the size of the product (threshold 1/2). At the fit's
+    points ``p = 1/2`` and ``1`` the products ``p a_i`` are exact, so both forms are too.
+    """
+    T = 1.0 - p * alphas[0]
+    for a in alphas[1:]:
+        T = T * (1.0 - p * a)
+    direct = T - (1.0 - alphas[0])
+    return dr.select(T < DIRECT_FORM_BELOW, direct, alphas[0] + transparency_minus_one(alphas, p))
 
 
 def quadratic_fit(F0: Any, Fh: Any, F1: Any) -> tuple[Any, Any, Any]:

@@ -1,0 +1,107 @@
+"""Shared fixtures: variants (skipped with a reason when unavailable), scene builders, rays."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mitsuba as mi
+
+import mi_opacorr
+from mi_opacorr.volumes import write_vol
+
+JIT_VARIANTS = ["llvm_ad_rgb", "cuda_ad_rgb"]
+
+
+def variant_available(variant: str) -> tuple[bool, str]:
+    if variant not in mi.variants():
+        return False, f"Mitsuba was built without {variant}"
+    try:
+        mi_opacorr.set_variant(variant)
+    except (mi_opacorr.BackendError, ImportError, AttributeError, RuntimeError) as e:
+        return False, f"{variant} unavailable here: {str(e).splitlines()[0]}"
+    return True, ""
+
+
+@pytest.fixture(params=JIT_VARIANTS)
+def jit_variant(request):
+    """Each JIT variant, active; CUDA is skipped (with the reason) on machines without a GPU."""
+    ok, why = variant_available(request.param)
+    if not ok:
+        pytest.skip(why)
+    return request.param
+
+
+@pytest.fixture
+def llvm():
+    ok, why = variant_available("llvm_ad_rgb")
+    if not ok:
+        pytest.skip(why)
+    return "llvm_ad_rgb"
+
+
+@pytest.fixture
+def scalar():
+    ok, why = variant_available("scalar_rgb")
+    if not ok:
+        pytest.skip(why)
+    yield "scalar_rgb"
+    mi_opacorr.set_variant("llvm_ad_rgb")  # leave the main variant active for later tests
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)
+
+
+def volume_dict(path, to_world=None) -> dict:
+    out = {"type": "gridvolume", "filename": str(path)}
+    if to_world is not None:
+        out["to_world"] = to_world
+    return out
+
+
+def scene_dict(volume: dict, *, sensor: str = "orthographic", width: int = 16, height: int = 16,
+               origin=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), **integrator) -> dict:
+    """Scene with one opacorr integrator and a camera shooting one ray per pixel centre."""
+    sensor_dict = {
+        "type": sensor,
+        "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=list(target),
+                                                   up=[0.0, 1.0, 0.0]),
+        "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+        "film": {"type": "hdrfilm", "width": width, "height": height,
+                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+    }
+    if sensor == "perspective":
+        sensor_dict["fov"] = 40.0
+    return {"type": "scene", "sensor": sensor_dict,
+            "integrator": {"type": "opacorr", "volume": volume, **integrator}}
+
+
+@pytest.fixture
+def write_grid(tmp_path):
+    """Write a [z, y, x] array as a .vol file in tmp_path and return its path."""
+    counter = [0]
+
+    def write(data: np.ndarray):
+        counter[0] += 1
+        return write_vol(tmp_path / f"grid{counter[0]}.vol", np.asarray(data, np.float32))
+
+    return write
+
+
+def camera_rays(scene) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """World-space rays through the pixel centres of the scene's sensor (row-major, H x W)."""
+    sensor = scene.sensors()[0]
+    width, height = sensor.film().crop_size()
+    j, i = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    pos = mi.Point2f(((i + 0.5) / width).ravel(), ((j + 0.5) / height).ravel())
+    ray, _ = sensor.sample_ray(0.0, 0.0, pos, mi.Point2f(0.5, 0.5))
+    origins = np.array(ray.o, np.float64).T
+    directions = np.array(ray.d, np.float64).T
+    return origins, directions, (int(height), int(width))
+
+
+def render(scene) -> np.ndarray:
+    """(H, W, 4) float64 array: R, G, B, opacity."""
+    return np.array(mi.render(scene), np.float64)
