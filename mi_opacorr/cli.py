@@ -75,7 +75,6 @@ def write_outputs(mi, image, exr: Path | None, png: Path | None) -> None:
     """EXR with R, G, B, opacity (float32); PNG of the intensity, linear (no sRGB curve:
     pixel values are the composited intensity the paper compares), clamped to [0, 1]."""
     import numpy as np
-
     import OpenEXR
 
     array = np.asarray(image, np.float32)

@@ -7,14 +7,12 @@ directly.
 
 from __future__ import annotations
 
-import re
-import warnings
-
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from .corrections import CORRECTION_FUNCTIONS, CORRECTIONS, correct_none
+from .geometry import volume_to_local, voxel_spacing
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
 VARIANT = mi.variant()
@@ -32,10 +30,6 @@ DEFAULT_CORRECTION = "newman"
 
 #: Name of the accumulated-opacity AOV (an extra film channel after R, G, B).
 OPACITY_AOV = "opacity"
-
-#: Relative tolerance when checking the transform parsed from the volume against its bbox
-#: (Mitsuba prints matrices with 6 significant digits).
-TRANSFORM_CHECK_RTOL = 1e-4
 
 INF = float("inf")
 
@@ -203,7 +197,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         self._correct = CORRECTION_FUNCTIONS[self.correction] if uses_correction else correct_none
         self._terminates = self.termination_threshold < 1.0
         nx, ny, nz = self.resolution
-        # Flat-index offsets of the +x, +y, +z corners (0 along an axis of one voxel).
+        # Flat-index strides of the x, y, z axes, and the offsets of the +x, +y, +z cell
+        # corners (0 along an axis of one voxel, where both corners coincide).
+        self._axis_strides = (1, nx, nx * ny)
         self._strides = (int(nx > 1), nx * int(ny > 1), nx * ny * int(nz > 1))
 
     # ------------------------------------------------------------------ Mitsuba API
@@ -272,7 +268,7 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
             α_c = self._correct(α)
 
             # ---------------- Front-to-back compositing ---------------------
-            for a, a_c in zip(α, α_c):
+            for a, a_c in zip(α, α_c, strict=True):
                 L += T * a * a_c  # gray transfer function: C = a
                 T *= 1.0 - a_c
 
@@ -310,9 +306,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         as fast as ``volume.eval_1`` and the same convention, clamped at outer centres)."""
         index = mi.UInt32(0)
         frac = []
-        for axis, (n, stride) in enumerate(zip(self.resolution, (1, self.resolution[0],
-                                                                 self.resolution[0]
-                                                                 * self.resolution[1]))):
+        for axis, (n, stride) in enumerate(zip(self.resolution, self._axis_strides,
+                                               strict=True)):
             x = dr.clip(g[axis], 0.0, n - 1.0)
             x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
             frac.append(x - x0)
@@ -337,7 +332,7 @@ def _gather(data, index):
 def _affine_row(row: np.ndarray, v: tuple, offset: float):
     """``row[:3] . v + offset``, skipping zero coefficients (axis-aligned volumes)."""
     out = offset
-    for c, x in zip(row[:3], v):
+    for c, x in zip(row[:3], v, strict=True):
         if c != 0.0:
             out = dr.fma(float(c), x, out)
     return out
@@ -359,52 +354,3 @@ def _box_interval(o: mi.Point3f, d: mi.Vector3f, resolution) -> tuple[mi.Float, 
         t_hi = dr.minimum(t_hi, dr.select(parallel, dr.select(inside, INF, -INF),
                                           dr.maximum(ta, tb)))
     return t_lo, t_hi
-
-
-# ---------------------------------------------------------------------- volume geometry
-
-_MATRIX_RE = re.compile(r"to_local\s*=\s*Transform\[\s*matrix=(\[\[.*?\]\])", re.DOTALL)
-
-
-def volume_to_local(volume: mi.Volume) -> np.ndarray:
-    """The 4x4 world-to-local matrix of a gridvolume (local = its unit cube), float64.
-
-    Mitsuba 3.9 does not expose ``to_world`` through ``traverse``; its ``to_string`` prints
-    the matrix with 6 significant digits. Axis-aligned volumes (the common case: scale and
-    translate, possibly mirrored) are rebuilt exactly from the float32 bounding box; others
-    use the printed matrix. Either way the result is checked against ``bbox()``.
-    """
-    bbox = volume.bbox()
-    lo = np.array([float(bbox.min[i]) for i in range(3)])
-    hi = np.array([float(bbox.max[i]) for i in range(3)])
-    match = _MATRIX_RE.search(str(volume))
-    if match is None:
-        warnings.warn("opacorr: could not read the volume's to_world; assuming it is "
-                      "axis-aligned (scale + translate)", stacklevel=3)
-        printed = np.eye(4)
-    else:
-        rows = re.findall(r"\[([^\[\]]+)\]", match.group(1))
-        printed = np.array([[float(v) for v in r.split(",")] for r in rows])
-    linear = printed[:3, :3]
-    if np.count_nonzero(linear - np.diag(np.diag(linear))) == 0:
-        extent = hi - lo
-        sign = np.sign(np.diag(linear))
-        to_local = np.eye(4)
-        to_local[:3, :3] = np.diag(sign / extent)
-        to_local[:3, 3] = np.where(sign > 0, -lo, hi) / extent
-    else:
-        to_local = printed
-    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
-    world = corners @ np.linalg.inv(to_local).T
-    scale = max(np.abs(hi - lo).max(), 1e-30)
-    if not (np.allclose(world[:, :3].min(0), lo, atol=TRANSFORM_CHECK_RTOL * scale)
-            and np.allclose(world[:, :3].max(0), hi, atol=TRANSFORM_CHECK_RTOL * scale)):
-        raise RuntimeError("opacorr: the volume's transform does not match its bounding box; "
-                           "please report this with the scene file")
-    return to_local
-
-
-def voxel_spacing(to_local: np.ndarray, resolution) -> tuple[float, float, float]:
-    """World-space length of one voxel along each grid axis."""
-    to_world = np.linalg.inv(to_local)
-    return tuple(float(np.linalg.norm(to_world[:3, i]) / n) for i, n in enumerate(resolution))

@@ -211,7 +211,7 @@ def render_rays(
         p = o[None] + ts[..., None] * d[None]
         alphas = np.clip(grid.trilinear(p) / max_value, 0.0, 1.0)
         corrected = correct(correction, alphas)
-        for a, ac in zip(alphas, corrected):
+        for a, ac in zip(alphas, corrected, strict=True):
             intensity = np.where(alive, intensity + transmittance * a * ac, intensity)
             transmittance = np.where(alive, transmittance * (1.0 - ac), transmittance)
         k += 1

@@ -28,7 +28,8 @@ def marschner_lobb(x, y, z, frequency: float = ML_FREQUENCY, alpha: float = ML_A
     """
     r = np.sqrt(np.asarray(x) ** 2 + np.asarray(y) ** 2)
     rho_r = np.cos(2.0 * np.pi * frequency * np.cos(np.pi * r / 2.0))
-    return (1.0 - np.sin(np.pi * np.asarray(z) / 2.0) + alpha * (1.0 + rho_r)) / (2.0 * (1.0 + alpha))
+    numerator = 1.0 - np.sin(np.pi * np.asarray(z) / 2.0) + alpha * (1.0 + rho_r)
+    return numerator / (2.0 * (1.0 + alpha))
 
 
 def cell_centres(n: int, lo: float = -1.0, hi: float = 1.0) -> np.ndarray:

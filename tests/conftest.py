@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import mitsuba as mi
 import numpy as np
 import pytest
-
-import mitsuba as mi
 
 import mi_opacorr
 from mi_opacorr.volumes import write_vol
@@ -95,10 +94,16 @@ def camera_rays(scene) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     sensor = scene.sensors()[0]
     width, height = sensor.film().crop_size()
     j, i = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
-    pos = mi.Point2f(((i + 0.5) / width).ravel(), ((j + 0.5) / height).ravel())
-    ray, _ = sensor.sample_ray(0.0, 0.0, pos, mi.Point2f(0.5, 0.5))
-    origins = np.array(ray.o, np.float64).T
-    directions = np.array(ray.d, np.float64).T
+    u, v = ((i + 0.5) / width).ravel(), ((j + 0.5) / height).ravel()
+    if mi.variant().startswith("scalar"):  # no vectorized sample_ray: one ray at a time
+        rays = [sensor.sample_ray(0.0, 0.0, mi.Point2f(float(a), float(b)),
+                                  mi.Point2f(0.5, 0.5))[0] for a, b in zip(u, v, strict=True)]
+        origins = np.array([list(r.o) for r in rays], np.float64)
+        directions = np.array([list(r.d) for r in rays], np.float64)
+    else:
+        ray, _ = sensor.sample_ray(0.0, 0.0, mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+        origins = np.array(ray.o, np.float64).T
+        directions = np.array(ray.d, np.float64).T
     return origins, directions, (int(height), int(width))
 
 

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import mitsuba as mi
 import numpy as np
 import pytest
-
-import mitsuba as mi
 
 from mi_opacorr import corrections as C
 from mi_opacorr import reference as R
@@ -67,7 +66,7 @@ def test_corrections_match_reference(llvm, rng, mode, n):
     worst = np.unravel_index(np.argmax(np.abs(got - want)), got.shape)
     assert np.abs(got - want).max() <= tol, f"voxel {worst[1]}: {alphas[:, worst[1]]}"
     # The composited voxel (gray transfer function: C = a) agrees to float32 precision.
-    for got_v, want_v in zip(R.composite(alphas, got), R.composite(alphas, want)):
+    for got_v, want_v in zip(R.composite(alphas, got), R.composite(alphas, want), strict=True):
         assert np.abs(got_v - want_v).max() <= FLOAT32_ATOL
 
 
