@@ -43,7 +43,8 @@ def check_variant_backend(variant: str | None) -> None:
     version = llvm_version()
     if version is None:
         raise BackendError(
-            f"variant {variant!r} needs Dr.Jit's LLVM backend, but no libLLVM was found. "
+            f"variant {variant!r} needs Dr.Jit's LLVM backend, which is unavailable: no libLLVM "
+            "was found, or only one older than 15 (which Dr.Jit refuses). "
             + LLVM_FIX
         )
     if version < MIN_LLVM_VERSION:

@@ -1,0 +1,62 @@
+"""The command line, driven as a user would (subprocess)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import OpenEXR
+import pytest
+
+from mi_opacorr.scenes import default_scene
+
+RESOLUTION = 24
+
+
+def cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mi_opacorr", *args], capture_output=True,
+                          text=True, timeout=300, cwd=cwd)
+
+
+def read_exr(path) -> dict[str, np.ndarray]:
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        return {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+
+
+def test_render_default_scene_writes_exr_and_png(llvm, tmp_path):
+    exr, png = tmp_path / "out.exr", tmp_path / "out.png"
+    result = cli("render", "-o", str(exr), "--png", str(png), "-D", f"resolution={RESOLUTION}",
+                 "-D", "correction=lacroute", "-D", "oversampling=3")
+    assert result.returncode == 0, result.stderr
+    assert "kernel compile" in result.stdout
+    channels = read_exr(exr)
+    assert sorted(channels) == ["B", "G", "R", "opacity"]
+    want = np.array(mi.render(mi.load_dict(default_scene(
+        resolution=RESOLUTION, correction="lacroute", oversampling=3))))
+    np.testing.assert_allclose(channels["R"], want[..., 0], atol=1e-6)
+    np.testing.assert_allclose(channels["opacity"], want[..., 3], atol=1e-6)
+    assert channels["opacity"].max() > 0.5
+    bitmap = np.array(mi.Bitmap(str(png)))
+    assert bitmap.shape == (RESOLUTION, RESOLUTION, 3)
+    assert bitmap.dtype == np.uint8
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["render", "missing.xml"], "scene file not found: missing.xml"),
+        (["render", "-D", "bogus=1"], "the default scene has no parameter 'bogus'"),
+        (["render", "-D", "correction=magic"], "unknown correction 'magic'"),
+        (["render", "-D", "oversampling=0"], "'oversampling' must be an integer >= 1"),
+        (["render", "-D", "novalue"], "-D expects name=value"),
+        (["render", "-o", "/nonexistent/dir/out.exr"], "cannot write /nonexistent/dir/out.exr"),
+    ],
+)
+def test_user_errors_are_one_line(llvm, tmp_path, args, message):
+    result = cli(*args, cwd=tmp_path)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

@@ -1,0 +1,42 @@
+"""Trace-time specialization, checked on Dr.Jit's kernel history (no timing involved)."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import pytest
+
+from mi_opacorr.scenes import default_scene
+
+RESOLUTION = 16
+
+
+def render_kernels(**kw) -> list[dict]:
+    """The JIT kernels one render launches over the image's pixels (the ray march)."""
+    scene = mi.load_dict(default_scene(resolution=RESOLUTION, **kw))
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history()  # clear
+        dr.eval(mi.render(scene))
+        history = dr.kernel_history()
+    return [k for k in history
+            if k["type"] == dr.KernelType.JIT and k["size"] == RESOLUTION * RESOLUTION]
+
+
+def test_one_kernel_per_render(llvm):
+    kernels = render_kernels(correction="newman", oversampling=5)
+    assert len(kernels) == 1
+
+
+@pytest.mark.parametrize("mode", ["none", "lacroute", "newman"])
+def test_unit_sampling_traces_no_correction(llvm, mode):
+    """With N = 1 every mode traces the very same kernel (same hash): no correction code."""
+    assert render_kernels(correction=mode, oversampling=1)[0]["hash"] == \
+        render_kernels(correction="none", oversampling=1)[0]["hash"]
+
+
+def test_correction_code_only_where_used(llvm):
+    ops = {mode: render_kernels(correction=mode, oversampling=5)[0]["operation_count"]
+           for mode in ("none", "lacroute", "newman")}
+    assert ops["none"] < ops["newman"] < ops["lacroute"]  # N pow calls cost more than one fit
+    off = render_kernels(correction="none", oversampling=5, termination_threshold=1.0)[0]
+    assert off["operation_count"] < ops["none"]  # no termination test when it is disabled
