@@ -1,0 +1,42 @@
+<!-- engine: volvis engine; column x = 255 approximate, the rest exact; dims 256x256x128, spacing
+     1:1:1, scaled so the largest side spans [-1, 1]. Gray transfer
+     function, max_value 255. Camera: oblique view from the front-right-top, z up.
+     Generate the volume first: python scripts/make_volumes.py engine -->
+<scene version="3.0.0">
+    <default name="correction" value="newman"/>
+    <default name="oversampling" value="5"/>
+    <default name="resolution" value="512"/>
+    <default name="termination_threshold" value="0.99"/>
+    <default name="volume" value="generated/engine.vol"/>
+
+    <integrator type="opacorr">
+        <string name="correction" value="$correction"/>
+        <integer name="oversampling" value="$oversampling"/>
+        <float name="max_value" value="255"/>
+        <float name="termination_threshold" value="$termination_threshold"/>
+        <volume type="gridvolume" name="volume">
+            <string name="filename" value="$volume"/>
+            <transform name="to_world">
+                <translate value="-0.5 -0.5 -0.5"/>
+                <scale value="2 2 1"/>
+            </transform>
+        </volume>
+    </integrator>
+
+    <sensor type="orthographic">
+        <transform name="to_world">
+            <scale value="1.1 1.1 1"/>
+            <lookat origin="2.0, -1.6, 1.8" target="0, 0, 0" up="0, 0, 1"/>
+        </transform>
+        <sampler type="stratified">
+            <integer name="sample_count" value="1"/>
+            <boolean name="jitter" value="false"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$resolution"/>
+            <integer name="height" value="$resolution"/>
+            <string name="pixel_format" value="rgb"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+</scene>

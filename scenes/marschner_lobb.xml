@@ -1,0 +1,41 @@
+<!-- Lee & Newman, Fig. 7: the Marschner-Lobb function (f_M = 6, alpha = 0.25) on a 64^3 grid
+     on [-1, 1]^3, 8-bit scaled (max_value 255, so a = rho), orthographic camera along -z
+     framing the cube, one ray per pixel centre. Generate the volume first:
+     python scripts/make_volumes.py marschner_lobb -->
+<scene version="3.0.0">
+    <default name="correction" value="newman"/>
+    <default name="oversampling" value="5"/>
+    <default name="resolution" value="256"/>
+    <default name="termination_threshold" value="0.99"/>
+    <default name="volume" value="generated/marschner_lobb_64.vol"/>
+
+    <integrator type="opacorr">
+        <string name="correction" value="$correction"/>
+        <integer name="oversampling" value="$oversampling"/>
+        <float name="max_value" value="255"/>
+        <float name="termination_threshold" value="$termination_threshold"/>
+        <volume type="gridvolume" name="volume">
+            <string name="filename" value="$volume"/>
+            <transform name="to_world">
+                <translate value="-0.5 -0.5 -0.5"/>
+                <scale value="2"/>
+            </transform>
+        </volume>
+    </integrator>
+
+    <sensor type="orthographic">
+        <transform name="to_world">
+            <lookat origin="0, 0, 3" target="0, 0, 0" up="0, 1, 0"/>
+        </transform>
+        <sampler type="stratified">
+            <integer name="sample_count" value="1"/>
+            <boolean name="jitter" value="false"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$resolution"/>
+            <integer name="height" value="$resolution"/>
+            <string name="pixel_format" value="rgb"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+</scene>
