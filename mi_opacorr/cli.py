@@ -75,21 +75,15 @@ def write_outputs(mi, image, exr: Path | None, png: Path | None) -> None:
     """EXR with R, G, B, opacity (float32); PNG of the intensity, linear (no sRGB curve:
     pixel values are the composited intensity the paper compares), clamped to [0, 1]."""
     import numpy as np
-    import OpenEXR
+
+    from .experiment import write_exr, write_png
 
     array = np.asarray(image, np.float32)
     if exr is not None:
         names = ["R", "G", "B", "opacity"][: array.shape[-1]]
-        channels = {n: np.ascontiguousarray(array[..., i]) for i, n in enumerate(names)}
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-        with OpenEXR.File(header, channels) as f:
-            f.write(str(exr))
+        write_exr(exr, {n: array[..., i] for i, n in enumerate(names)})
     if png is not None:
-        rgb = np.clip(array[..., :3], 0.0, 1.0)
-        bitmap = mi.Bitmap(rgb, mi.Bitmap.PixelFormat.RGB)
-        bitmap.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=False).write(
-            str(png)
-        )
+        write_png(png, array[..., :3])
 
 
 def cmd_render(args: argparse.Namespace) -> int:

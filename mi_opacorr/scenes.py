@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
 from .volumes import EIGHT_BIT_MAX, marschner_lobb_grid, write_vol
 
 #: Default scene settings (the paper's Fig. 7: 5x oversampling, 64^3 grid).
@@ -22,6 +24,32 @@ DEFAULT_CORRECTION = "newman"
 CAMERA_DISTANCE = 3.0
 
 
+#: The repository's scene files and their generated volumes (git-ignored).
+SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
+GENERATED_DIR = SCENES_DIR / "generated"
+
+
+def scene_path(name: str) -> Path:
+    """Path of ``scenes/<name>.xml``."""
+    return SCENES_DIR / f"{name}.xml"
+
+
+def ensure_marschner_lobb(n: int = DEFAULT_GRID, quantize: bool = True) -> Path:
+    """Write ``scenes/generated/marschner_lobb_<n>.vol`` (read by marschner_lobb.xml) if it
+    is missing, and return its path."""
+    suffix = "" if quantize else "_f32"
+    path = GENERATED_DIR / f"marschner_lobb_{n}{suffix}.vol"
+    _write_once(path, lambda: marschner_lobb_grid(n, quantize))
+    return path
+
+
+def _write_once(path: Path, make) -> None:
+    if not path.exists():
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        write_vol(tmp, make())
+        tmp.replace(path)  # atomic: concurrent writers cannot leave a half-written file
+
+
 def cache_dir() -> Path:
     """Where generated volumes go: ``$MI_OPACORR_CACHE`` or ``~/.cache/mi-opacorr``."""
     root = os.environ.get("MI_OPACORR_CACHE") or Path.home() / ".cache" / "mi-opacorr"
@@ -31,10 +59,7 @@ def cache_dir() -> Path:
 def marschner_lobb_volume(n: int = DEFAULT_GRID, quantize: bool = True) -> Path:
     """Path of the generated ``n^3`` ML ``.vol`` file (written once, then reused)."""
     path = cache_dir() / f"marschner_lobb_{n}{'_u8' if quantize else '_f32'}.vol"
-    if not path.exists():
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        write_vol(tmp, marschner_lobb_grid(n, quantize))
-        tmp.replace(path)  # atomic: concurrent writers cannot leave a half-written file
+    _write_once(path, lambda: marschner_lobb_grid(n, quantize))
     return path
 
 
@@ -84,3 +109,26 @@ def default_scene(
         },
         "sensor": orthographic_sensor(resolution),
     }
+
+
+def camera_rays(scene) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """World-space rays through the pixel centres of the scene's first sensor, as float64
+    ``(origins[n, 3], directions[n, 3], (height, width))`` in row-major pixel order: the rays
+    ``mi.render`` traces with a non-jittered 1-spp stratified sampler and a box filter."""
+    import mitsuba as mi
+
+    sensor = scene.sensors()[0]
+    width, height = sensor.film().crop_size()
+    j, i = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    u, v = ((i + 0.5) / width).ravel(), ((j + 0.5) / height).ravel()
+    if mi.variant().startswith("scalar"):  # no vectorized sample_ray: one ray at a time
+        rays = [sensor.sample_ray(0.0, 0.0, mi.Point2f(float(a), float(b)),
+                                  mi.Point2f(0.5, 0.5))[0] for a, b in zip(u, v, strict=True)]
+        origins = np.array([list(r.o) for r in rays], np.float64)
+        directions = np.array([list(r.d) for r in rays], np.float64)
+    else:
+        ray, _ = sensor.sample_ray(0.0, 0.0, mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+        # An orthographic camera's directions may come back as one broadcast value.
+        origins = np.broadcast_to(np.array(ray.o, np.float64).T, (u.size, 3)).copy()
+        directions = np.broadcast_to(np.array(ray.d, np.float64).T, (u.size, 3)).copy()
+    return origins, directions, (int(height), int(width))

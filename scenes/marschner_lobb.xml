@@ -8,6 +8,10 @@
     <default name="resolution" value="256"/>
     <default name="termination_threshold" value="0.99"/>
     <default name="volume" value="generated/marschner_lobb_64.vol"/>
+    <!-- camera: along -z by default (rings face the viewer); origin="0, -3, 0" up="0, 0, 1"
+         gives the side view -->
+    <default name="origin" value="0, 0, 3"/>
+    <default name="up" value="0, 1, 0"/>
 
     <integrator type="opacorr">
         <string name="correction" value="$correction"/>
@@ -25,7 +29,7 @@
 
     <sensor type="orthographic">
         <transform name="to_world">
-            <lookat origin="0, 0, 3" target="0, 0, 0" up="0, 1, 0"/>
+            <lookat origin="$origin" target="0, 0, 0" up="$up"/>
         </transform>
         <sampler type="stratified">
             <integer name="sample_count" value="1"/>

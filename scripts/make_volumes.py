@@ -19,20 +19,20 @@ import sys
 from pathlib import Path
 
 from mi_opacorr import datasets
-from mi_opacorr.volumes import marschner_lobb_grid, write_vol
+from mi_opacorr.scenes import GENERATED_DIR, ensure_marschner_lobb
+from mi_opacorr.volumes import write_vol
 
-GENERATED = Path(__file__).resolve().parents[1] / "scenes" / "generated"
 DEFAULT_NAMES = ["marschner_lobb", "lobster", "engine", "foot"]
-ML_GRID = 64
 
 
 def make(name: str, folder: str | None, force: bool, quantize: bool = True) -> Path:
     if name == "marschner_lobb":
-        path = GENERATED / f"marschner_lobb_{ML_GRID}.vol"
-        if force or not path.exists():
-            write_vol(path, marschner_lobb_grid(ML_GRID, quantize))
+        path = ensure_marschner_lobb(quantize=quantize)
+        if force:
+            path.unlink()
+            path = ensure_marschner_lobb(quantize=quantize)
         return path
-    path = GENERATED / f"{name}.vol"
+    path = GENERATED_DIR / f"{name}.vol"
     if force or not path.exists():
         data, _ = datasets.load_dataset(name, folder)
         write_vol(path, data.astype("float32"))

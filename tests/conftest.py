@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import mi_opacorr
+from mi_opacorr.scenes import camera_rays  # noqa: F401  (re-exported for the tests)
 from mi_opacorr.volumes import write_vol
 
 JIT_VARIANTS = ["llvm_ad_rgb", "cuda_ad_rgb"]
@@ -87,24 +88,6 @@ def write_grid(tmp_path):
         return write_vol(tmp_path / f"grid{counter[0]}.vol", np.asarray(data, np.float32))
 
     return write
-
-
-def camera_rays(scene) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """World-space rays through the pixel centres of the scene's sensor (row-major, H x W)."""
-    sensor = scene.sensors()[0]
-    width, height = sensor.film().crop_size()
-    j, i = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
-    u, v = ((i + 0.5) / width).ravel(), ((j + 0.5) / height).ravel()
-    if mi.variant().startswith("scalar"):  # no vectorized sample_ray: one ray at a time
-        rays = [sensor.sample_ray(0.0, 0.0, mi.Point2f(float(a), float(b)),
-                                  mi.Point2f(0.5, 0.5))[0] for a, b in zip(u, v, strict=True)]
-        origins = np.array([list(r.o) for r in rays], np.float64)
-        directions = np.array([list(r.d) for r in rays], np.float64)
-    else:
-        ray, _ = sensor.sample_ray(0.0, 0.0, mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
-        origins = np.array(ray.o, np.float64).T
-        directions = np.array(ray.d, np.float64).T
-    return origins, directions, (int(height), int(width))
 
 
 def render(scene) -> np.ndarray:

@@ -1,0 +1,106 @@
+r"""The gold standard: the continuous emission–absorption integral of an analytic density.
+
+Lee & Newman compare oversampled renders of the Marschner–Lobb volume with an "analytically
+computed" rendering. Here that is the continuous limit of the same optical model: with the
+density :math:`\rho` as opacity per unit step ``u`` and as colour,
+
+.. math::  \sigma = -\ln(1 - \rho) / u, \qquad
+           I = \int C \sigma \exp\Big(-\int_0^t \sigma\Big) dt, \quad C = \rho,
+
+along each camera ray clipped to the volume's box. This is the N -> infinity limit of
+Lacroute-corrected compositing (``1 - (1 - a)^{1/N}`` is ``1 - exp(-sigma u / N)``).
+
+Quadrature: the ray is cut into equal segments of length ``h`` (``substeps`` per unit step),
+the density is taken at each segment's midpoint and the segment integrated exactly for that
+constant density (``C (1 - (1 - rho)^{h/u})`` of emission, ``(1 - rho)^{h/u}`` of
+transmittance). This is second order in ``h``; :func:`gold_intensity` adds one Richardson
+step (``I_{h/2} + (I_{h/2} - I_h) / 3``) and returns its own error estimate.
+
+``rho`` reaches 1 on the Marschner–Lobb volume's back face, where ``sigma`` has a logarithmic
+singularity. The segment form needs no clamp there (``(1 - 1)^{h/u} = 0`` is exact); an
+optional clamp ``rho <= 1 - eps`` exists so that the independence of the result from it can be
+shown (``scripts/gold_convergence.py``).
+
+numpy float64 only; no drjit or mitsuba.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .reference import unit_box_interval
+from .volumes import marschner_lobb
+
+#: Richardson factor of a second-order method: the error falls by 2^2 when h halves.
+SECOND_ORDER_GAIN = 4.0
+
+#: Rays per chunk of the vectorized quadrature (bounds memory at ~100 MB).
+CHUNK_RAYS = 4096
+
+Density = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+def emission_absorption(
+    density: Density,
+    origins: np.ndarray,
+    directions: np.ndarray,
+    *,
+    unit_step: float,
+    substeps: int,
+    box: tuple[float, float] = (-1.0, 1.0),
+    eps: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Segment quadrature of the emission–absorption integral with ``substeps`` segments per
+    unit step, over the part of each ray inside the cube ``box^3``.
+
+    ``density(x, y, z)`` must lie in [0, 1]. Returns ``(intensity, opacity)`` per ray.
+    """
+    origins = np.asarray(origins, np.float64)
+    directions = np.asarray(directions, np.float64)
+    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    lo, hi = box
+    scale = hi - lo
+    t0, t1 = unit_box_interval((origins - lo) / scale, directions / scale)
+    t0 = np.maximum(t0, 0.0)
+    length = np.maximum(t1 - t0, 0.0)
+    n_segments = max(int(np.ceil(length.max() / (unit_step / substeps))), 1)
+    intensity = np.zeros(len(origins))
+    transmittance = np.ones(len(origins))
+    for start in range(0, len(origins), CHUNK_RAYS):
+        sl = slice(start, start + CHUNK_RAYS)
+        h = length[sl] / n_segments  # per ray: exactly n_segments cover the clipped ray
+        I = np.zeros_like(h)
+        T = np.ones_like(h)
+        for m in range(n_segments):
+            t = t0[sl] + (m + 0.5) * h
+            p = origins[sl] + t[:, None] * directions[sl]
+            rho = np.clip(density(p[:, 0], p[:, 1], p[:, 2]), 0.0, 1.0 - eps)
+            seg_T = (1.0 - rho) ** (h / unit_step)
+            I += T * rho * (1.0 - seg_T)
+            T *= seg_T
+        intensity[sl] = I
+        transmittance[sl] = T
+    return intensity, 1.0 - transmittance
+
+
+def gold_intensity(
+    origins: np.ndarray,
+    directions: np.ndarray,
+    *,
+    unit_step: float,
+    substeps: int = 32,
+    density: Density = marschner_lobb,
+    eps: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Richardson-extrapolated gold intensity and its per-ray error estimate.
+
+    Runs :func:`emission_absorption` at ``substeps // 2`` and ``substeps`` segments per unit
+    step; the estimate is ``|I_fine - I_coarse| / 3``, the size of the correction applied.
+    """
+    kw = dict(unit_step=unit_step, eps=eps)
+    coarse, _ = emission_absorption(density, origins, directions, substeps=substeps // 2, **kw)
+    fine, _ = emission_absorption(density, origins, directions, substeps=substeps, **kw)
+    correction = (fine - coarse) / (SECOND_ORDER_GAIN - 1.0)
+    return fine + correction, np.abs(correction)

@@ -1,0 +1,121 @@
+"""Lee & Newman, Fig. 7: Marschner–Lobb 64^3 renders against the analytic gold standard.
+
+Renders ``scenes/marschner_lobb.xml`` unit-sampled (N = 1) and oversampled with none /
+lacroute / newman at N in {2, 3, 5, 10}, and the continuous emission–absorption gold standard
+(``mi_opacorr.gold``) along the same rays; reports the mean absolute pixel difference of the
+intensity (on [0, 1]) against gold. Early ray termination is off here (threshold 1), so the
+errors measure sampling and correction only. Rows are given for the 8-bit quantized grid (the
+paper's setup) and for the unquantized float grid, and for two views: along -z (the scene's
+default, rings facing the camera; the figure) and the side view along +y.
+
+Outputs: figures/fig7_marschner_lobb.{png,csv,json,exr}
+(png: gold | unit | none | lacroute | newman at 5x, top; |error| x 10 below).
+
+Usage: python scripts/fig7_marschner_lobb.py [--variant llvm_ad_rgb] [--resolution 256]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+NAME = "fig7_marschner_lobb"
+MODES = ("none", "lacroute", "newman")
+OVERSAMPLINGS = (2, 3, 5, 10)
+FIGURE_N = 5
+
+#: Camera views (origin, up) of scenes/marschner_lobb.xml; the figure shows the first.
+VIEWS = {"z": ("0, 0, 3", "0, 1, 0"), "side": ("0, -3, 0", "0, 0, 1")}
+PAPER = {"none": 0.1200, "lacroute": 0.0895, "newman": 0.0894}  # mean error at 5x (Fig. 7)
+
+#: Gold quadrature: segments per unit step (Richardson from 16 and 32): mean error <= 5e-8,
+#: max 3e-5 at the side view's singular bottom rows
+#: (scripts/gold_convergence.py).
+GOLD_SUBSTEPS = 32
+
+#: Error maps are scaled by this factor in the figure.
+ERROR_GAIN = 10.0
+
+
+def compute(variant: str, resolution: int) -> tuple[list[dict], dict[str, np.ndarray], dict]:
+    import mitsuba as mi
+
+    import mi_opacorr
+    from mi_opacorr.gold import gold_intensity
+    from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+
+    mi_opacorr.set_variant(variant)
+    volumes = {"u8": ensure_marschner_lobb(quantize=True),
+               "f32": ensure_marschner_lobb(quantize=False)}
+
+    def load(view: str, volume: str, correction: str, n: int):
+        origin, up = VIEWS[view]
+        return mi.load_file(str(scene_path("marschner_lobb")), resolution=resolution,
+                            correction=correction, oversampling=n, termination_threshold=1,
+                            volume=str(volumes[volume]), origin=origin, up=up)
+
+    rows, images, info = [], {}, {"gold_substeps": GOLD_SUBSTEPS, "resolution": resolution,
+                                  "termination_threshold": 1.0, "paper_mean_error_5x": PAPER}
+    for view in VIEWS:
+        reference_scene = load(view, "u8", "none", 1)
+        origins, directions, shape = camera_rays(reference_scene)
+        start = time.perf_counter()
+        gold, gold_err = gold_intensity(origins, directions, substeps=GOLD_SUBSTEPS,
+                                        unit_step=reference_scene.integrator().unit_step)
+        gold = gold.reshape(shape)
+        info[f"gold_{view}_error_estimate_max"] = float(gold_err.max())
+        info[f"gold_{view}_time_s"] = time.perf_counter() - start
+        if view == "z":
+            images["gold"] = gold
+        for volume in volumes:
+            configs = [("unit", 1)] + [(m, n) for n in OVERSAMPLINGS for m in MODES]
+            for mode, n in configs:
+                scene = load(view, volume, "none" if mode == "unit" else mode, n)
+                intensity = np.array(mi.render(scene))[..., 0].astype(np.float64)
+                err = np.abs(intensity - gold)
+                rows.append({"view": view, "volume": volume, "mode": mode, "oversampling": n,
+                             "mean_abs_error": f"{err.mean():.6f}",
+                             "max_abs_error": f"{err.max():.6f}",
+                             "rmse": f"{np.sqrt((err ** 2).mean()):.6f}",
+                             "mean_intensity": f"{intensity.mean():.6f}",
+                             "gold_mean_intensity": f"{gold.mean():.6f}"})
+                if view == "z" and volume == "u8" and (mode == "unit" or n == FIGURE_N):
+                    images[mode] = intensity
+    return rows, images, info
+
+
+def plot(images: dict[str, np.ndarray], path) -> None:
+    from mi_opacorr.experiment import panel, write_png
+
+    order = ["gold", "unit", *MODES]
+    top = panel([images[k] for k in order])
+    bottom = panel([np.abs(images[k] - images["gold"]) * ERROR_GAIN for k in order])
+    write_png(path, np.concatenate([top, np.ones((4, top.shape[1]), np.float32), bottom]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--variant", default="llvm_ad_rgb")
+    parser.add_argument("--resolution", type=int, default=256)
+    args = parser.parse_args()
+
+    from mi_opacorr.experiment import FIGURES, write_csv, write_exr, write_sidecar
+
+    start = time.perf_counter()
+    rows, images, info = compute(args.variant, args.resolution)
+    FIGURES.mkdir(exist_ok=True)
+    write_csv(FIGURES / f"{NAME}.csv", rows)
+    write_exr(FIGURES / f"{NAME}.exr", images)
+    plot(images, FIGURES / f"{NAME}.png")
+    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start, **info)
+    for row in rows:
+        if row["volume"] == "u8" and row["oversampling"] in (1, FIGURE_N):
+            paper = PAPER.get(row["mode"], "")
+            print(f"{row['view']:>4} {row['mode']:>9} N={row['oversampling']:<2} mean |err| "
+                  f"{row['mean_abs_error']}  (paper: {paper})")
+
+
+if __name__ == "__main__":
+    main()
