@@ -50,6 +50,7 @@ def _load_scene(mi, scene: str | None, defines: dict[str, str]):
 
     if scene is None:
         keys = {"resolution", "correction", "oversampling", "grid", "unit_step", "max_value",
+                "sample_offset",
                 "transfer", "termination_threshold"}
         unknown = sorted(set(defines) - keys)
         if unknown:

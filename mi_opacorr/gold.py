@@ -104,3 +104,31 @@ def gold_intensity(
     fine, _ = emission_absorption(density, origins, directions, substeps=substeps, **kw)
     correction = (fine - coarse) / (SECOND_ORDER_GAIN - 1.0)
     return fine + correction, np.abs(correction)
+
+
+def point_sampled(
+    density: Density,
+    origins: np.ndarray,
+    directions: np.ndarray,
+    **march_options,
+) -> np.ndarray:
+    """The integrator's sampling and compositing (:func:`mi_opacorr.reference.march`)
+    applied to the *analytic* density on [-1, 1]^3: no grid, no reconstruction, so its
+    difference from :func:`gold_intensity` is the error of the sampling scheme alone.
+
+    With the default ``sample_offset`` of 1/2, the samples of a ray cover
+    ``[u/2, L + u/2]`` as N grows, so ``lacroute`` tends to the gold standard of the density
+    shifted by half a unit step; with ``sample_offset = 0`` it tends to the gold standard.
+    """
+    from .reference import march
+
+    origins = np.asarray(origins, np.float64)
+    directions = np.asarray(directions, np.float64)
+    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    t0, t1 = unit_box_interval((origins + 1.0) / 2.0, directions / 2.0)
+
+    def opacity_at(t):
+        p = origins[None] + t[..., None] * directions[None]
+        return np.clip(density(p[..., 0], p[..., 1], p[..., 2]), 0.0, 1.0)
+
+    return march(opacity_at, t0, t1, **march_options)[0]

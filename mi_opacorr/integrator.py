@@ -28,6 +28,9 @@ DEFAULT_TERMINATION_THRESHOLD = 0.99
 #: Default correction mode: the paper's method (irrelevant at the default oversampling of 1).
 DEFAULT_CORRECTION = "newman"
 
+#: Default position of the unit sample in its unit step: voxel centres for axis-aligned rays.
+DEFAULT_SAMPLE_OFFSET = 0.5
+
 #: Name of the accumulated-opacity AOV (an extra film channel after R, G, B).
 OPACITY_AOV = "opacity"
 
@@ -66,6 +69,14 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
        - Length of one unit step (one voxel) in world units; opacities are defined per unit
          step. (Default: the smallest voxel spacing of the volume)
 
+     * - sample_offset
+       - |float|
+       - Position of the unit sample inside its unit step, as a fraction in [0, 1): unit
+         sample ``k`` lies at ``t_enter + (k + sample_offset) unit_step``. 0.5 puts the unit
+         samples of axis-aligned rays on voxel centres; with 0 the N samples of each unit step
+         tile the box exactly, so ``lacroute`` converges to the continuous integral as N grows
+         (with 0.5 its limit is that integral shifted by half a step). (Default: 0.5)
+
      * - max_value
        - |float|
        - Data value ``M`` that maps to full opacity and intensity. (Default: the maximum of
@@ -83,9 +94,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
     Emission–absorption ray casting of one grid volume, composited front to back,
     ``I = sum_i C_i a_i prod_{j<i} (1 - a_j)``, on a black background. Each camera ray is
-    clipped to the volume's box; unit sample ``k`` lies at ``t_enter + (k + 1/2) unit_step``
-    (so axis-aligned rays hit voxel centres) for every ``k`` whose unit sample is inside the
-    box, and its ``N`` samples at ``+ j unit_step / N``, ``j = 0..N-1``. Data are trilinearly
+    clipped to the volume's box, which holds ``round(length / unit_step)`` unit steps; unit
+    sample ``k`` lies at ``t_enter + (k + sample_offset) unit_step`` and its ``N`` samples at
+    ``+ j unit_step / N``, ``j = 0..N-1``. Data are trilinearly
     interpolated with Mitsuba's cell-centred convention (clamped at the outer voxel centres).
 
     Output: RGB = composited intensity (gray), plus an AOV channel ``opacity`` holding the
@@ -175,6 +186,12 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                 f"opacorr: parameter 'unit_step' must be a finite length > 0 in world units, "
                 f"got {self.unit_step!r}"
             )
+        self.sample_offset = float(props.get("sample_offset", DEFAULT_SAMPLE_OFFSET))
+        if not 0.0 <= self.sample_offset < 1.0:
+            raise ValueError(
+                "opacorr: parameter 'sample_offset' must lie in [0, 1) (fraction of the unit "
+                f"step), got {self.sample_offset!r}"
+            )
         data_max = float(grid.max())
         self.max_value = float(props.get("max_value", data_max if data_max > 0.0 else 1.0))
         if not (self.max_value > 0.0 and np.isfinite(self.max_value)):
@@ -220,6 +237,7 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
             f"  correction = {self.correction!r},\n"
             f"  oversampling = {self.oversampling},\n"
             f"  unit_step = {self.unit_step:g},\n"
+            f"  sample_offset = {self.sample_offset:g},\n"
             f"  max_value = {self.max_value:g},\n"
             f"  transfer = {self.transfer!r},\n"
             f"  termination_threshold = {self.termination_threshold:g},\n"
@@ -260,7 +278,7 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
         while dr.hint(active, label="opacorr"):
             # ---------------- The N samples of voxel k ----------------------
-            t_unit = t_enter + (mi.Float(k) + 0.5) * step
+            t_unit = t_enter + (mi.Float(k) + self.sample_offset) * step
             α = [
                 self._opacity(data, o + (t_unit + j * sub_step) * d, inv_max)
                 for j in range(self.oversampling)

@@ -169,26 +169,60 @@ def unit_box_interval(o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndar
     return lo.max(axis=-1), hi.min(axis=-1)
 
 
+#: Default position of the unit sample inside its unit step (fraction of the step): 1/2 puts
+#: the unit samples of axis-aligned rays on voxel centres.
+DEFAULT_SAMPLE_OFFSET = 0.5
+
+
+def march(
+    opacity_at,
+    t_enter: np.ndarray,
+    t_exit: np.ndarray,
+    *,
+    unit_step: float,
+    correction: str = "none",
+    oversampling: int = 1,
+    sample_offset: float = DEFAULT_SAMPLE_OFFSET,
+    termination_threshold: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The integrator's sampling and compositing along rays, for any opacity field.
+
+    ``opacity_at(t)`` returns the opacities (= gray colours) in [0, 1] at ray parameters
+    ``t[N, rays]``. The clipped ray ``[t_enter, t_exit]`` holds ``round(length / unit_step)``
+    unit steps; unit sample ``k`` sits at ``t_enter + (k + sample_offset) unit_step`` and its
+    ``N`` samples at ``+ j unit_step / N``. Rays stop after a unit step once the accumulated
+    opacity reaches ``termination_threshold`` (1 = never). Returns ``(I, opacity)``.
+    """
+    t_enter = np.maximum(t_enter, 0.0)
+    n_voxels = np.where(t_exit > t_enter, np.floor((t_exit - t_enter) / unit_step + 0.5), 0)
+    n_voxels = n_voxels.astype(np.int64)
+    intensity = np.zeros(t_enter.shape)
+    transmittance = np.ones(t_enter.shape)
+    alive = n_voxels > 0
+    k = 0
+    offsets = (sample_offset + np.arange(oversampling)[:, None] / oversampling) * unit_step
+    while np.any(alive):
+        alphas = opacity_at(t_enter[None] + k * unit_step + offsets)
+        for a, a_c in zip(alphas, correct(correction, alphas), strict=True):
+            intensity = np.where(alive, intensity + transmittance * a * a_c, intensity)
+            transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)
+        k += 1
+        alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)
+    return intensity, 1.0 - transmittance
+
+
 def render_rays(
     grid: Grid,
     origins: np.ndarray,
     directions: np.ndarray,
     *,
-    correction: str = "none",
-    oversampling: int = 1,
-    unit_step: float,
     max_value: float,
-    termination_threshold: float = 1.0,
+    **march_options,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Gray-transfer-function ray casting of ``grid`` along world-space rays.
-
-    Same sampling as the integrator: the ray (``directions`` normalised) is clipped to the
-    volume, unit sample ``k`` sits at ``t_enter + (k + 1/2) unit_step`` for every ``k`` with
-    ``(k + 1/2) unit_step <= t_exit - t_enter``, and its ``N`` samples at ``+ j unit_step / N``.
-    ``a = C = clip(D / max_value, 0, 1)``. Rays stop after a voxel once the accumulated
-    opacity reaches ``termination_threshold`` (1 = never).
-
-    Returns ``(intensity, accumulated opacity)`` per ray.
+    """Gray-transfer-function ray casting of ``grid`` along world-space rays (the float64
+    twin of the integrator): ``a = C = clip(D / max_value, 0, 1)`` with trilinear ``D``,
+    sampled and composited by :func:`march` (``unit_step``, ``correction``, ``oversampling``,
+    ``sample_offset``, ``termination_threshold``). Returns ``(intensity, opacity)``.
     """
     origins = np.asarray(origins, np.float64)
     directions = np.asarray(directions, np.float64)
@@ -197,23 +231,9 @@ def render_rays(
     o = origins @ M[:3, :3].T + M[:3, 3]
     d = directions @ M[:3, :3].T
     t0, t1 = unit_box_interval(o, d)
-    t0 = np.maximum(t0, 0.0)
-    n_voxels = np.where(t1 > t0, np.floor((t1 - t0) / unit_step + 0.5), 0).astype(np.int64)
 
-    n_rays = origins.shape[0]
-    intensity = np.zeros(n_rays)
-    transmittance = np.ones(n_rays)
-    alive = n_voxels > 0
-    k = 0
-    while np.any(alive):
-        t_unit = t0 + (k + 0.5) * unit_step
-        ts = t_unit[None] + np.arange(oversampling)[:, None] * (unit_step / oversampling)
-        p = o[None] + ts[..., None] * d[None]
-        alphas = np.clip(grid.trilinear(p) / max_value, 0.0, 1.0)
-        corrected = correct(correction, alphas)
-        for a, ac in zip(alphas, corrected, strict=True):
-            intensity = np.where(alive, intensity + transmittance * a * ac, intensity)
-            transmittance = np.where(alive, transmittance * (1.0 - ac), transmittance)
-        k += 1
-        alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)
-    return intensity, 1.0 - transmittance
+    def opacity_at(t):
+        p = o[None] + t[..., None] * d[None]
+        return np.clip(grid.trilinear(p) / max_value, 0.0, 1.0)
+
+    return march(opacity_at, t0, t1, **march_options)

@@ -7,6 +7,7 @@
     <default name="oversampling" value="5"/>
     <default name="resolution" value="512"/>
     <default name="termination_threshold" value="0.99"/>
+    <default name="sample_offset" value="0.5"/>
     <default name="volume" value="generated/foot.vol"/>
 
     <integrator type="opacorr">
@@ -14,6 +15,7 @@
         <integer name="oversampling" value="$oversampling"/>
         <float name="max_value" value="255"/>
         <float name="termination_threshold" value="$termination_threshold"/>
+        <float name="sample_offset" value="$sample_offset"/>
         <volume type="gridvolume" name="volume">
             <string name="filename" value="$volume"/>
             <transform name="to_world">

@@ -5,8 +5,11 @@ lacroute / newman at N in {2, 3, 5, 10}, and the continuous emission–absorptio
 (``mi_opacorr.gold``) along the same rays; reports the mean absolute pixel difference of the
 intensity (on [0, 1]) against gold. Early ray termination is off here (threshold 1), so the
 errors measure sampling and correction only. Rows are given for the 8-bit quantized grid (the
-paper's setup) and for the unquantized float grid, and for two views: along -z (the scene's
-default, rings facing the camera; the figure) and the side view along +y.
+paper's setup), for the unquantized float grid, and for the sampling scheme applied to the
+analytic density itself (volume "analytic": no grid, no reconstruction), for unit samples at
+voxel centres (sample_offset 0.5, default) and at the start of each unit step (0); each for
+two views:
+along -z (the scene's default, rings facing the camera; the figure) and the side view (+y).
 
 Outputs: figures/fig7_marschner_lobb.{png,csv,json,exr}
 (png: gold | unit | none | lacroute | newman at 5x, top; |error| x 10 below).
@@ -26,6 +29,12 @@ MODES = ("none", "lacroute", "newman")
 OVERSAMPLINGS = (2, 3, 5, 10)
 FIGURE_N = 5
 
+#: N of the "analytic" rows: the integrator's sampling scheme on the exact density.
+SCHEME_OVERSAMPLINGS = (1, 2, 5, 10, 32)
+
+#: Unit-sample positions compared: voxel centres (the default) and the step's start.
+SAMPLE_OFFSETS = (0.5, 0.0)
+
 #: Camera views (origin, up) of scenes/marschner_lobb.xml; the figure shows the first.
 VIEWS = {"z": ("0, 0, 3", "0, 1, 0"), "side": ("0, -3, 0", "0, 0, 1")}
 PAPER = {"none": 0.1200, "lacroute": 0.0895, "newman": 0.0894}  # mean error at 5x (Fig. 7)
@@ -43,18 +52,28 @@ def compute(variant: str, resolution: int) -> tuple[list[dict], dict[str, np.nda
     import mitsuba as mi
 
     import mi_opacorr
-    from mi_opacorr.gold import gold_intensity
+    from mi_opacorr.gold import gold_intensity, point_sampled
     from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+    from mi_opacorr.volumes import marschner_lobb
 
     mi_opacorr.set_variant(variant)
     volumes = {"u8": ensure_marschner_lobb(quantize=True),
                "f32": ensure_marschner_lobb(quantize=False)}
 
-    def load(view: str, volume: str, correction: str, n: int):
+    def load(view: str, volume: str, correction: str, n: int, offset: float = 0.5):
         origin, up = VIEWS[view]
         return mi.load_file(str(scene_path("marschner_lobb")), resolution=resolution,
                             correction=correction, oversampling=n, termination_threshold=1,
-                            volume=str(volumes[volume]), origin=origin, up=up)
+                            volume=str(volumes[volume]), origin=origin, up=up,
+                            sample_offset=offset)
+
+    def row(view, volume, mode, n, offset, intensity, gold):
+        err = np.abs(intensity - gold)
+        return {"view": view, "volume": volume, "sample_offset": offset, "mode": mode,
+                "oversampling": n, "mean_abs_error": f"{err.mean():.6f}",
+                "max_abs_error": f"{err.max():.6f}", "rmse": f"{np.sqrt((err ** 2).mean()):.6f}",
+                "mean_intensity": f"{intensity.mean():.6f}",
+                "gold_mean_intensity": f"{gold.mean():.6f}"}
 
     rows, images, info = [], {}, {"gold_substeps": GOLD_SUBSTEPS, "resolution": resolution,
                                   "termination_threshold": 1.0, "paper_mean_error_5x": PAPER}
@@ -69,19 +88,22 @@ def compute(variant: str, resolution: int) -> tuple[list[dict], dict[str, np.nda
         info[f"gold_{view}_time_s"] = time.perf_counter() - start
         if view == "z":
             images["gold"] = gold
-        for volume in volumes:
-            configs = [("unit", 1)] + [(m, n) for n in OVERSAMPLINGS for m in MODES]
+        # The sampling scheme alone (analytic density, no grid): its error against gold.
+        for offset in SAMPLE_OFFSETS:
+            for n in SCHEME_OVERSAMPLINGS:
+                scheme = point_sampled(marschner_lobb, origins, directions, oversampling=n,
+                                       correction="lacroute", sample_offset=offset,
+                                       unit_step=reference_scene.integrator().unit_step)
+                rows.append(row(view, "analytic", "lacroute", n, offset,
+                                scheme.reshape(shape), gold))
+        configs = [("unit", 1)] + [(m, n) for n in OVERSAMPLINGS for m in MODES]
+        for volume, offset in [("u8", 0.5), ("f32", 0.5), ("u8", 0.0)]:
             for mode, n in configs:
-                scene = load(view, volume, "none" if mode == "unit" else mode, n)
+                scene = load(view, volume, "none" if mode == "unit" else mode, n, offset)
                 intensity = np.array(mi.render(scene))[..., 0].astype(np.float64)
-                err = np.abs(intensity - gold)
-                rows.append({"view": view, "volume": volume, "mode": mode, "oversampling": n,
-                             "mean_abs_error": f"{err.mean():.6f}",
-                             "max_abs_error": f"{err.max():.6f}",
-                             "rmse": f"{np.sqrt((err ** 2).mean()):.6f}",
-                             "mean_intensity": f"{intensity.mean():.6f}",
-                             "gold_mean_intensity": f"{gold.mean():.6f}"})
-                if view == "z" and volume == "u8" and (mode == "unit" or n == FIGURE_N):
+                rows.append(row(view, volume, mode, n, offset, intensity, gold))
+                if (view, volume, offset) == ("z", "u8", 0.5) and (mode == "unit"
+                                                                    or n == FIGURE_N):
                     images[mode] = intensity
     return rows, images, info
 
@@ -111,7 +133,8 @@ def main() -> None:
     plot(images, FIGURES / f"{NAME}.png")
     write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start, **info)
     for row in rows:
-        if row["volume"] == "u8" and row["oversampling"] in (1, FIGURE_N):
+        if (row["volume"], row["sample_offset"]) == ("u8", 0.5) and row["oversampling"] in (
+                1, FIGURE_N):
             paper = PAPER.get(row["mode"], "")
             print(f"{row['view']:>4} {row['mode']:>9} N={row['oversampling']:<2} mean |err| "
                   f"{row['mean_abs_error']}  (paper: {paper})")

@@ -34,7 +34,7 @@ def make(name: str, folder: str | None, force: bool, quantize: bool = True) -> P
         return path
     path = GENERATED_DIR / f"{name}.vol"
     if force or not path.exists():
-        data, _ = datasets.load_dataset(name, folder)
+        data, _ = datasets.load_dataset(name, folder)  # raises before touching the old file
         write_vol(path, data.astype("float32"))
     return path
 

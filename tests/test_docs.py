@@ -41,3 +41,4 @@ def test_documented_defaults_match_code(module):
     assert doc["transfer"] == "``gray``" and module.TRANSFERS[0] == "gray"
     assert doc["termination_threshold"] == f"{module.DEFAULT_TERMINATION_THRESHOLD:g}"
     assert doc["oversampling"] == "1" and 'props.get("oversampling", 1)' in source
+    assert doc["sample_offset"] == f"{module.DEFAULT_SAMPLE_OFFSET:g}"

@@ -28,6 +28,8 @@ def good_volume(write_grid):
         ({"oversampling": True}, r"'oversampling' must be an integer >= 1"),
         ({"unit_step": 0.0}, r"'unit_step' must be a finite length > 0"),
         ({"unit_step": -0.1}, r"'unit_step' must be a finite length > 0"),
+        ({"sample_offset": 1.0}, r"'sample_offset' must lie in \[0, 1\)"),
+        ({"sample_offset": -0.1}, r"'sample_offset' must lie in \[0, 1\)"),
         ({"max_value": 0.0}, r"'max_value' must be a finite value > 0"),
         ({"termination_threshold": 0.0}, r"'termination_threshold' must lie in \(0, 1\]"),
         ({"termination_threshold": 1.5}, r"'termination_threshold' must lie in \(0, 1\]"),

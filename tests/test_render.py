@@ -38,12 +38,14 @@ def homogeneous_scene(write_grid, alpha=HOMOGENEOUS_ALPHA, depth=HOMOGENEOUS_DEP
                                    max_value=255.0, **kw))
 
 
+@pytest.mark.parametrize("offset", [0.5, 0.0])
 @pytest.mark.parametrize("n", [1, 5])
-def test_homogeneous_closed_forms(jit_variant, write_grid, n):
+def test_homogeneous_closed_forms(jit_variant, write_grid, n, offset):
     a, L = HOMOGENEOUS_ALPHA, HOMOGENEOUS_DEPTH
     color = a  # gray transfer function: C = a
     unit = color * (1.0 - (1.0 - a) ** L)
-    results = {mode: render(homogeneous_scene(write_grid, correction=mode, oversampling=n))
+    results = {mode: render(homogeneous_scene(write_grid, correction=mode, oversampling=n,
+                                              sample_offset=offset))
                for mode in MODES}
     assert all(np.all(np.isfinite(img)) for img in results.values())
     if n == 1:
@@ -89,9 +91,13 @@ def reference_render(scene, data, **kw):
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("n", OVERSAMPLINGS)
 def test_matches_numpy_reference(jit_variant, write_grid, rng, sensor, mode, n, tmp_path):
-    scene, data = random_volume_scene(write_grid, rng, sensor, correction=mode, oversampling=n)
+    # A second sample offset on half of the cases (alternating by N) keeps the count down.
+    offset = 0.5 if n % 2 else 0.0
+    scene, data = random_volume_scene(write_grid, rng, sensor, correction=mode, oversampling=n,
+                                      sample_offset=offset)
     img = render(scene)
-    want_i, want_a = reference_render(scene, data, correction=mode, oversampling=n)
+    want_i, want_a = reference_render(scene, data, correction=mode, oversampling=n,
+                                      sample_offset=offset)
     assert (want_a > 0).mean() > 0.3  # the volume covers a good part of the image
     err = np.abs(img[..., 0] - want_i)
     if err.max() > RENDER_ATOL:
