@@ -17,7 +17,17 @@ from typing import Any
 import drjit as dr
 
 #: Correction modes, in the order the documentation lists them.
-CORRECTIONS = ("none", "lacroute", "newman")
+CORRECTIONS = ("none", "lacroute", "newman", "exact")
+
+#: Safeguarded Newton iterations of the exact root. Measured (tests/test_stability.py) on
+#: 40000 random and adversarial voxels per N (mixtures of 0, 1, 1e-8, 1 - 1e-7, near-1 and
+#: descending ramps): nine reach |p - p*| <= 2.4e-7 in float32 for every N <= 64, eight
+#: 9.6e-7 and seven 1.3e-4. The slow cases start at p ~ 1 with a unit sample near 1, where
+#: H behaves like x^(1/N) and each early step gains only a factor ~N.
+EXACT_ITERATIONS = 9
+
+#: Largest starting point of the exact root: the largest float32 below 1.
+EXACT_START_MAX = 1.0 - 2.0**-24
 
 # p at which the paper samples F(p) to fit its quadratic: 0, HALF and 1.
 HALF = 0.5
@@ -152,9 +162,74 @@ def correct_newman(alphas: Sequence[Any]) -> list[Any]:
     return [p * a for a in alphas]
 
 
+def exact_scale(alphas: Sequence[Any], iterations: int = EXACT_ITERATIONS) -> Any:
+    r"""The exact root ``p`` in [0, 1] of :math:`\prod_i (1 - p a_i) = 1 - a_1`.
+
+    Safeguarded Newton on the geometric-mean form
+    :math:`H(p) = P(p)^{1/N} - (1 - a_1)^{1/N}`, :math:`P = \prod_i (1 - p a_i)`:
+
+    * ``H`` is concave and decreasing (a geometric mean of affine functions), so from the
+      tangent start ``p_0 = N (1 - (1 - a_1)^{1/N}) / \sum a_i`` (the root of the tangent at
+      0, never left of the root) Newton descends monotonically; for a homogeneous voxel ``H``
+      is linear and ``p_0`` is already exact.
+    * Float32: both terms are evaluated "minus one" (``expm1(log P / N)`` with
+      ``log P = log1p(P - 1)`` from the cancellation-free recurrence when ``P >= 1/2``, and
+      ``expm1(log1p(-a_1) / N)``), so small opacities keep their precision.
+    * A bracket ``[lo, hi]`` is kept, initialised from ``(1 - p a_max)^N <= P <= 1 - p a_max``
+      and narrowed by every iterate; a Newton step that leaves it (e.g. ``P`` underflowing
+      where later samples are opaque) is replaced by bisection.
+
+    Each iteration costs ``3N`` multiply-adds (``P``, ``P - 1`` and ``P'`` by recurrences),
+    one ``log`` and one ``exp``. The degenerate cases are those of :func:`newman_scale`
+    (``a_1 = 0``: 0; ``F(1) >= 0``: 1).
+    """
+    n = len(alphas)
+    a1 = alphas[0]
+    S, a_max = alphas[0], alphas[0]
+    for a in alphas[1:]:
+        S = S + a
+        a_max = dr.maximum(a_max, a)
+    target = expm1(log1p(-a1) * (1.0 / n))  # (1 - a_1)^(1/N) - 1, in [-1, 0]
+    # Bracket from (1 - p a_max)^N <= P(p) <= 1 - p a_max at the root P = 1 - a_1:
+    # (1 - (1 - a_1)^(1/N)) / a_max <= p* <= a_1 / a_max.
+    inv_max = 1.0 / dr.select(a_max > 0.0, a_max, 1.0)
+    lo = dr.clip(-target * inv_max, 0.0, 1.0)
+    hi = dr.clip(a1 * inv_max, lo, 1.0)
+    # Start at the tangent root (never left of p*), inside the bracket and below 1: at p = 1
+    # an opaque later sample makes P = 0, where the slope of H is infinite.
+    p = dr.minimum(dr.minimum(-n * target / dr.select(S > 0.0, S, 1.0), hi), EXACT_START_MAX)
+    p = dr.maximum(p, lo)
+    for _ in range(iterations):
+        P, D, dP = 1.0 - p * a1, -p * a1, -a1
+        for a in alphas[1:]:
+            f = 1.0 - p * a
+            dP = dP * f - a * P
+            D = D * f - p * a
+            P = P * f
+        log_P = dr.select(P < DIRECT_FORM_BELOW, dr.log(P), log1p(D))
+        H_m1 = expm1(log_P * (1.0 / n))
+        G = H_m1 - target
+        right = G <= 0.0
+        hi = dr.select(right, p, hi)
+        lo = dr.select(right, lo, p)
+        slope = (H_m1 + 1.0) * (dP / dr.select(P > 0.0, P, 1.0)) * (1.0 / n)
+        newton = p - G / dr.select(slope < 0.0, slope, -1.0)
+        inside = (newton >= lo) & (newton <= hi) & (P > 0.0) & (slope < 0.0)
+        p = dr.select(inside, newton, 0.5 * (lo + hi))
+    F1 = newman_residual(alphas, 1.0)
+    return dr.select(a1 <= 0.0, 0.0, dr.select(F1 >= 0.0, 1.0, p))
+
+
+def correct_exact(alphas: Sequence[Any]) -> list[Any]:
+    """The paper's per-voxel scaling with the exact root of F (:func:`exact_scale`)."""
+    p = exact_scale(alphas)
+    return [p * a for a in alphas]
+
+
 #: Correction functions by mode name.
 CORRECTION_FUNCTIONS: dict[str, Callable[[Sequence[Any]], list[Any]]] = {
     "none": correct_none,
     "lacroute": correct_lacroute,
     "newman": correct_newman,
+    "exact": correct_exact,
 }

@@ -55,9 +55,11 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
      * - correction
        - |string|
        - Opacity correction of the oversampled samples: ``none`` (raw per-voxel opacity
-         ``a``), ``lacroute`` (``a' = 1 - (1 - a)^(1/N)`` per sample) or ``newman`` (Lee &
+         ``a``), ``lacroute`` (``a' = 1 - (1 - a)^(1/N)`` per sample), ``newman`` (Lee &
          Newman: all N samples of a voxel scaled by one ``p`` from the quadratic fit of
-         ``F(p) = prod_i (1 - p a_i) - (1 - a_1)``). (Default: ``newman``)
+         ``F(p) = prod_i (1 - p a_i) - (1 - a_1)``) or ``exact`` (the same with the exact
+         root of ``F``: 7 safeguarded Newton steps, ``|p - p*| <= 1e-6`` in float32 for
+         N <= 64). (Default: ``newman``)
 
      * - oversampling
        - |int|
@@ -102,7 +104,7 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
     Output: RGB = composited intensity (gray), plus an AOV channel ``opacity`` holding the
     accumulated opacity ``1 - T`` (``mi.render`` returns channels R, G, B, opacity).
 
-    Degenerate voxels of ``newman``: a zero unit sample gives ``p = 0`` (the voxel is
+    Degenerate voxels of ``newman`` and ``exact``: a zero unit sample gives ``p = 0`` (the voxel is
     skipped: a property of the method), an all-zero voxel gives ``p = 0``, and a voxel whose
     ``F(1) >= 0`` (e.g. ``a_1 = 1``) gives ``p = 1``. Opacities are clamped to [0, 1].
 

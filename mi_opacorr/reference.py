@@ -9,7 +9,8 @@ Formulas (Lee & Newman; Lacroute):
 * compositing, front to back: :math:`I = \sum_i C_i a_i \prod_{j<i} (1 - a_j)`;
 * ``lacroute``: :math:`a' = 1 - (1 - a)^{1/N}`;
 * ``newman``: :math:`a_i' = p a_i` with ``p`` the root in [0, 1] of the quadratic through
-  ``p = 0, 1/2, 1`` of :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`.
+  ``p = 0, 1/2, 1`` of :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`;
+* ``exact``: the same with the exact root of ``F`` (here by bisection).
 """
 
 from __future__ import annotations
@@ -84,7 +85,8 @@ def newman_scale(alphas: np.ndarray) -> np.ndarray:
 
 
 def newman_scale_exact(alphas: np.ndarray) -> np.ndarray:
-    """The exact root of ``F`` on [0, 1] by bisection (F is decreasing in p), for tests."""
+    """The exact root of ``F`` on [0, 1] by bisection (F is decreasing in p), with the
+    degenerate cases of :func:`newman_scale` (``a_1 = 0``: 0, else ``F(1) >= 0``: 1)."""
     alphas = np.asarray(alphas, np.float64)
     lo = np.zeros(alphas.shape[1:])
     hi = np.ones(alphas.shape[1:])
@@ -93,9 +95,8 @@ def newman_scale_exact(alphas: np.ndarray) -> np.ndarray:
         positive = newman_residual(alphas, mid) > 0.0
         lo = np.where(positive, mid, lo)
         hi = np.where(positive, hi, mid)
-    p = 0.5 * (lo + hi)
-    p = np.where(alphas[0] <= 0.0, 0.0, p)
-    return np.where(newman_residual(alphas, 1.0) >= 0.0, 1.0, p)
+    p = np.where(newman_residual(alphas, 1.0) >= 0.0, 1.0, 0.5 * (lo + hi))
+    return np.where(alphas[0] <= 0.0, 0.0, p)  # a_1 = 0 first, as in newman_scale
 
 
 def correct_newman(alphas: np.ndarray) -> np.ndarray:
@@ -104,10 +105,17 @@ def correct_newman(alphas: np.ndarray) -> np.ndarray:
     return newman_scale(alphas)[None] * alphas
 
 
+def correct_exact(alphas: np.ndarray) -> np.ndarray:
+    """All N samples of a voxel scaled by the exact root of F (bisection)."""
+    alphas = np.asarray(alphas, np.float64)
+    return newman_scale_exact(alphas)[None] * alphas
+
+
 CORRECTION_FUNCTIONS = {
     "none": correct_none,
     "lacroute": correct_lacroute,
     "newman": correct_newman,
+    "exact": correct_exact,
 }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ def as_floats(stack: np.ndarray) -> list:
 
 
 def to_numpy(values: list) -> np.ndarray:
+    dr.eval(values)  # one kernel for all outputs
     return np.stack([np.asarray(v, np.float64) for v in values])
 
 

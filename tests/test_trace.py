@@ -27,7 +27,7 @@ def test_one_kernel_per_render(llvm):
     assert len(kernels) == 1
 
 
-@pytest.mark.parametrize("mode", ["none", "lacroute", "newman"])
+@pytest.mark.parametrize("mode", ["none", "lacroute", "newman", "exact"])
 def test_unit_sampling_traces_no_correction(llvm, mode):
     """With N = 1 every mode traces the very same kernel (same hash): no correction code."""
     assert render_kernels(correction=mode, oversampling=1)[0]["hash"] == \
@@ -36,7 +36,8 @@ def test_unit_sampling_traces_no_correction(llvm, mode):
 
 def test_correction_code_only_where_used(llvm):
     ops = {mode: render_kernels(correction=mode, oversampling=5)[0]["operation_count"]
-           for mode in ("none", "lacroute", "newman")}
+           for mode in ("none", "lacroute", "newman", "exact")}
     assert ops["none"] < ops["newman"] < ops["lacroute"]  # N pow calls cost more than one fit
+    assert ops["exact"] > ops["newman"]  # the Newton iterations on top of the fit's pieces
     off = render_kernels(correction="none", oversampling=5, termination_threshold=1.0)[0]
     assert off["operation_count"] < ops["none"]  # no termination test when it is disabled
