@@ -53,19 +53,20 @@ def quadratic_fit(F0, Fh, F1):
 def quadratic_root_unit(c0, c1, c2) -> np.ndarray:
     """Root in [0, 1] of ``c0 + c1 p + c2 p^2`` given ``c0 > 0 > c0 + c1 + c2``.
 
-    Independent of the Dr.Jit version's case analysis: take all real roots from the
-    quadratic formula and keep the one nearest to [0, 1] (clamped).
+    Independent of the Dr.Jit version's case analysis: both real roots from the textbook
+    formula (the linear root where ``c2 = 0``), keeping the one nearest to [0, 1], clamped.
+    Float64 makes the textbook formula's cancellation harmless at the tested tolerances.
     """
     c0, c1, c2 = (np.atleast_1d(np.asarray(c, np.float64)) for c in (c0, c1, c2))
-    out = np.empty_like(c0)
-    for idx in np.ndindex(c0.shape):
-        roots = np.roots([c2[idx], c1[idx], c0[idx]])
-        roots = roots[np.abs(roots.imag) < 1e-9].real
-        if roots.size == 0:  # rounding pushed a double root complex: take the vertex
-            roots = np.array([-c1[idx] / (2 * c2[idx])])
-        dist = np.abs(np.clip(roots, 0.0, 1.0) - roots)
-        out[idx] = np.clip(roots[np.argmin(dist)], 0.0, 1.0)
-    return out
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sq = np.sqrt(np.maximum(c1 * c1 - 4.0 * c2 * c0, 0.0))  # a near-double root: vertex
+        quadratic = np.stack([(-c1 - sq) / (2.0 * c2), (-c1 + sq) / (2.0 * c2)])
+        linear = -c0 / c1
+    roots = np.where(np.abs(c2) > 1e-300, quadratic, linear[None])
+    roots = np.where(np.isfinite(roots), roots, np.inf)
+    distance = np.abs(np.clip(roots, 0.0, 1.0) - roots)
+    best = np.take_along_axis(roots, np.argmin(distance, axis=0)[None], axis=0)[0]
+    return np.clip(best, 0.0, 1.0)
 
 
 def newman_scale(alphas: np.ndarray) -> np.ndarray:
@@ -192,6 +193,7 @@ def march(
     oversampling: int = 1,
     sample_offset: float = DEFAULT_SAMPLE_OFFSET,
     termination_threshold: float = 1.0,
+    on_voxel=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The integrator's sampling and compositing along rays, for any opacity field.
 
@@ -199,11 +201,14 @@ def march(
     ``t[N, rays]``. The clipped ray ``[t_enter, t_exit]`` holds ``round(length / unit_step)``
     unit steps; unit sample ``k`` sits at ``t_enter + (k + sample_offset) unit_step`` and its
     ``N`` samples at ``+ j unit_step / N``. Rays stop after a unit step once the accumulated
-    opacity reaches ``termination_threshold`` (1 = never). Returns ``(I, opacity)``.
+    opacity reaches ``termination_threshold`` (1 = never). ``on_voxel(alphas, visited)``,
+    if given, sees every unit step's samples ``[N, rays]`` and the mask of rays that composite
+    it (for statistics over the visited voxels). Returns ``(I, opacity)``.
     """
     t_enter = np.maximum(t_enter, 0.0)
     n_voxels = np.where(t_exit > t_enter, np.floor((t_exit - t_enter) / unit_step + 0.5), 0)
     n_voxels = n_voxels.astype(np.int64)
+    t_enter = np.where(n_voxels > 0, t_enter, 0.0)  # missed rays: keep their samples finite
     intensity = np.zeros(t_enter.shape)
     transmittance = np.ones(t_enter.shape)
     alive = n_voxels > 0
@@ -211,6 +216,8 @@ def march(
     offsets = (sample_offset + np.arange(oversampling)[:, None] / oversampling) * unit_step
     while np.any(alive):
         alphas = opacity_at(t_enter[None] + k * unit_step + offsets)
+        if on_voxel is not None:
+            on_voxel(alphas, alive)
         for a, a_c in zip(alphas, correct(correction, alphas), strict=True):
             intensity = np.where(alive, intensity + transmittance * a * a_c, intensity)
             transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)

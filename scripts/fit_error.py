@@ -1,0 +1,132 @@
+"""Lee & Newman, Sec. 4.4: the error of the quadratic fit, |p_fit - p_exact|, over the voxels
+visited when ray casting, at 5x on lobster and as a function of N on lobster, engine and
+Marschner–Lobb.
+
+Visited voxels are the unit steps a ray composites before early termination (threshold 0.99,
+the default), sampled exactly as the integrator samples them (the float64 reference caster,
+``mi_opacorr.reference.march``), on the scene's camera rays at a reduced image size. p_fit and
+p_exact come from the plugin's float32 code (``newman_scale``, ``exact_scale``; the latter is
+within 1e-6 of the true root). Statistics are over all visited voxels and over the non-empty
+ones (some sample > 0; empty voxels have p_fit = p_exact = 0).
+
+Outputs: figures/fit_error.{png,csv,json}.
+
+Usage: python scripts/fit_error.py [--resolution 64] [--data-dir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+NAME = "fit_error"
+DATASETS = ("lobster", "engine", "marschner_lobb")
+OVERSAMPLINGS = (2, 3, 5, 8, 10, 16, 32, 64)
+PAPER_LOBSTER_5X = {"mean": 0.0031, "std": 0.012, "fraction_above_0.1": 0.0009}
+LARGE_ERROR = 0.1
+
+
+def fit_errors(name: str, n: int, resolution: int) -> np.ndarray:
+    import drjit as dr
+    import mitsuba as mi
+
+    from mi_opacorr import reference
+    from mi_opacorr.corrections import exact_scale, newman_scale
+    from mi_opacorr.geometry import volume_to_local
+    from mi_opacorr.scenes import camera_rays, scene_path
+    from mi_opacorr.volumes import read_vol
+
+    scene = mi.load_file(str(scene_path(name)), resolution=resolution, oversampling=n)
+    integrator = scene.integrator()
+    origins, directions, _ = camera_rays(scene)
+    filename = scene_path(name).parent / "generated" / (
+        "marschner_lobb_64.vol" if name == "marschner_lobb" else f"{name}.vol")
+    grid = reference.Grid(read_vol(filename), volume_to_local(integrator.volume))
+    errors, empty = [], []
+
+    def on_voxel(alphas, visited):
+        if not visited.any():
+            return
+        # All rays, not just the visited ones: a fixed width keeps one compiled kernel
+        # (narrow arrays can become kernel literals and force a compile per step).
+        lanes = [mi.Float(np.asarray(row, np.float32)) for row in alphas]
+        p_fit, p_exact = newman_scale(lanes), exact_scale(lanes)
+        dr.eval(p_fit, p_exact)
+        error = np.abs(np.asarray(p_fit, np.float64) - np.asarray(p_exact, np.float64))
+        errors.append(error[visited])
+        empty.append(alphas[:, visited].max(axis=0) <= 0.0)
+
+    reference.render_rays(grid, origins, directions, unit_step=integrator.unit_step,
+                  max_value=integrator.max_value, correction="newman", oversampling=n,
+                  sample_offset=integrator.sample_offset,
+                  termination_threshold=integrator.termination_threshold, on_voxel=on_voxel)
+    return np.concatenate(errors), np.concatenate(empty)
+
+
+def statistics(errors: np.ndarray) -> dict:
+    return {"voxels": int(errors.size), "mean": float(errors.mean()),
+            "std": float(errors.std()), "max": float(errors.max()),
+            "fraction_above_0.1": float((errors > LARGE_ERROR).mean())}
+
+
+def plot(rows: list[dict], path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)
+    for name in DATASETS:
+        sub = [r for r in rows if r["dataset"] == name and r["voxels_kind"] == "non-empty"]
+        n = [int(r["oversampling"]) for r in sub]
+        axes[0].loglog(n, [float(r["mean"]) for r in sub], "o-", label=name)
+        axes[1].semilogx(n, [100 * float(r["fraction_above_0.1"]) for r in sub], "o-",
+                         label=name)
+    axes[0].plot([5], [PAPER_LOBSTER_5X["mean"]], "k*", ms=10, label="paper (lobster, 5x)")
+    axes[0].set_ylabel("mean |p_fit - p_exact|")
+    axes[1].set_ylabel("% of voxels with error > 0.1")
+    for ax in axes:
+        ax.set_xlabel("oversampling N")
+        ax.legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--resolution", type=int, default=64)
+    parser.add_argument("--data-dir", default=None)
+    args = parser.parse_args()
+
+    import mi_opacorr
+    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
+
+    make = [sys.executable, str(Path(__file__).with_name("make_volumes.py")), *DATASETS]
+    if args.data_dir:
+        make += ["--data-dir", args.data_dir]
+    if subprocess.run(make, stdout=subprocess.DEVNULL).returncode:
+        sys.exit(2)
+    mi_opacorr.set_variant("llvm_ad_rgb")
+    start = time.perf_counter()
+    rows = []
+    for name in DATASETS:
+        for n in OVERSAMPLINGS:
+            errors, empty = fit_errors(name, n, args.resolution)
+            for kind, sel in (("all", slice(None)), ("non-empty", ~empty)):
+                rows.append({"dataset": name, "oversampling": n, "voxels_kind": kind,
+                             **{k: (f"{v:.6g}" if isinstance(v, float) else v)
+                                for k, v in statistics(errors[sel]).items()}})
+            print(rows[-2], rows[-1], sep="\n", flush=True)
+    write_csv(FIGURES / f"{NAME}.csv", rows)
+    plot(rows, FIGURES / f"{NAME}.png")
+    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
+                  resolution=args.resolution, paper_lobster_5x=PAPER_LOBSTER_5X,
+                  termination_threshold=0.99)
+
+
+if __name__ == "__main__":
+    main()
