@@ -17,7 +17,7 @@ from typing import Any
 import drjit as dr
 
 #: Correction modes, in the order the documentation lists them.
-CORRECTIONS = ("none", "lacroute", "newman", "exact")
+CORRECTIONS = ("none", "lacroute", "newman", "exact", "geometric")
 
 #: Safeguarded Newton iterations of the exact root. Measured (tests/test_stability.py) on
 #: 40000 random and adversarial voxels per N (mixtures of 0, 1, 1e-8, 1 - 1e-7, near-1 and
@@ -25,6 +25,12 @@ CORRECTIONS = ("none", "lacroute", "newman", "exact")
 #: 9.6e-7 and seven 1.3e-4. The slow cases start at p ~ 1 with a unit sample near 1, where
 #: H behaves like x^(1/N) and each early step gains only a factor ~N.
 EXACT_ITERATIONS = 9
+
+#: Factors per group when summing log P over a voxel (see _geometric_target).
+LOG_GROUP = 4
+
+#: Newton steps of the geometric mode (see geometric_scale; chosen in tests/test_stability.py).
+GEOMETRIC_ITERATIONS = 2
 
 #: Largest starting point of the exact root: the largest float32 below 1.
 EXACT_START_MAX = 1.0 - 2.0**-24
@@ -226,10 +232,102 @@ def correct_exact(alphas: Sequence[Any]) -> list[Any]:
     return [p * a for a in alphas]
 
 
+def _geometric_target(alphas: Sequence[Any]) -> tuple[Any, Any, Any, Any]:
+    """``(opaque, sum a_i, T_v - 1, T_v^{1/N} - 1)`` for the geometric mode.
+
+    ``log P(1)`` is summed over groups of :data:`LOG_GROUP` factors: a float32 product of
+    many near-opaque factors underflows (32 samples of 0.999 give 1e-96), a group of four
+    cannot (each factor is 0 or >= 2^-24). Each group uses the cancellation-free
+    ``log1p(P - 1)`` when its product is >= 1/2.
+    """
+    n = len(alphas)
+    S, a_max = alphas[0], alphas[0]
+    for a in alphas[1:]:
+        S = S + a
+        a_max = dr.maximum(a_max, a)
+    log_P1 = 0.0
+    for start in range(0, n, LOG_GROUP):
+        group = alphas[start:start + LOG_GROUP]
+        P = 1.0 - group[0]
+        for a in group[1:]:
+            P = P * (1.0 - a)  # exact factors at p = 1
+        log_P1 = log_P1 + dr.select(P < DIRECT_FORM_BELOW, dr.log(P),
+                                    log1p(transparency_minus_one(group, 1.0)))
+    return a_max >= 1.0, S, expm1(log_P1 * (1.0 / n)), expm1(log_P1 * (1.0 / (n * n)))
+
+
+def geometric_scale(alphas: Sequence[Any], iterations: int | None = None) -> Any:
+    r"""Per-voxel ``p`` for the geometric-mean voxel transparency
+    :math:`T_v = (\prod_i (1 - a_i))^{1/N}`: an approximation from below of the root of
+    :math:`\prod_i (1 - p a_i) = T_v` (:func:`correct_geometric` makes the transparency exact).
+
+    * Start: the root of the tangent at ``p = 0`` of ``H = P^{1/N} - T_v^{1/N}``
+      (``N (1 - T_v^{1/N}) / \sum a_i``): exact for homogeneous voxels, never left of the root
+      (``H`` is concave).
+    * ``iterations`` Newton steps on ``P(p) - T_v`` (``P`` is convex): the first lands at or
+      left of the root, later ones climb monotonically, so the result never exceeds the root.
+      ``3N`` multiply-adds each, no transcendental call; ``P - T_v`` is formed as
+      ``(P - 1) - (T_v - 1)`` when ``P >= 1/2`` so small opacities keep their precision.
+    """
+    iterations = GEOMETRIC_ITERATIONS if iterations is None else iterations
+    return _geometric_scale(alphas, _geometric_target(alphas), iterations)
+
+
+def _geometric_scale(alphas, target, iterations: int) -> Any:
+    n = len(alphas)
+    _, S, target_m1, root_m1 = target
+    p = dr.clip(-n * root_m1 / dr.select(S > 0.0, S, 1.0), 0.0, 1.0)
+    for _ in range(iterations):
+        P, D, dP = 1.0 - p * alphas[0], -p * alphas[0], -alphas[0]
+        for a in alphas[1:]:
+            f = 1.0 - p * a
+            dP = dP * f - a * P
+            D = D * f - p * a
+            P = P * f
+        G = dr.select(P < DIRECT_FORM_BELOW, P - (target_m1 + 1.0), D - target_m1)
+        p = dr.clip(p - G / dr.select(dP < 0.0, dP, -1.0), 0.0, 1.0)
+    return p
+
+
+def correct_geometric(alphas: Sequence[Any]) -> list[Any]:
+    r"""Per-voxel correction to Lacroute's voxel transparency, at the per-voxel cost.
+
+    The voxel transparency is set to :math:`T_v = (\prod_i (1 - a_i))^{1/N}`, exactly the
+    transparency Lacroute's per-sample correction gives the voxel (and, as N grows, the
+    continuous transmittance over it), so the mode converges like ``lacroute``. As in
+    ``newman`` the samples are scaled by one ``p`` (:func:`geometric_scale`, a few Newton
+    steps from below); the last sample then takes the opacity that makes the voxel's
+    transparency equal ``T_v`` (``1 - T_v / \prod_{i<N} (1 - p a_i)``, in [0, 1] because
+    ``p`` does not exceed the root), so any remaining error of ``p`` only moves colour weight
+    within the voxel, never light through it.
+
+    Degenerate voxels: all zero gives zero; an opaque sample (``T_v = 0``) gives ``p = 1``
+    (the raw samples). Unlike ``newman``, a zero unit sample is not special.
+    """
+    if len(alphas) == 1:
+        return list(alphas)  # T_v = 1 - a: the unit sample itself
+    target = _geometric_target(alphas)
+    opaque, S, target_m1, _ = target
+    p = _geometric_scale(alphas, target, GEOMETRIC_ITERATIONS)
+    p = dr.select(S <= 0.0, 0.0, dr.select(opaque, 1.0, p))
+    out = [p * a for a in alphas[:-1]]
+    # Transparency of the first N - 1 corrected samples, as Q and Q - 1.
+    Q, Q_m1 = 1.0 - out[0], -out[0]
+    for a in out[1:]:
+        Q_m1 = Q_m1 * (1.0 - a) - a
+        Q = Q * (1.0 - a)
+    last = dr.select(Q < DIRECT_FORM_BELOW, 1.0 - (target_m1 + 1.0) / dr.select(Q > 0.0, Q, 1.0),
+                     (Q_m1 - target_m1) / dr.select(Q > 0.0, Q, 1.0))
+    keep = opaque | (Q <= 0.0)  # `|`, not `~`: also right for Python bools (scalar variants)
+    last = dr.select(keep, p * alphas[-1], dr.clip(last, 0.0, 1.0))
+    return out + [last]
+
+
 #: Correction functions by mode name.
 CORRECTION_FUNCTIONS: dict[str, Callable[[Sequence[Any]], list[Any]]] = {
     "none": correct_none,
     "lacroute": correct_lacroute,
     "newman": correct_newman,
     "exact": correct_exact,
+    "geometric": correct_geometric,
 }

@@ -57,9 +57,12 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
        - Opacity correction of the oversampled samples: ``none`` (raw per-voxel opacity
          ``a``), ``lacroute`` (``a' = 1 - (1 - a)^(1/N)`` per sample), ``newman`` (Lee &
          Newman: all N samples of a voxel scaled by one ``p`` from the quadratic fit of
-         ``F(p) = prod_i (1 - p a_i) - (1 - a_1)``) or ``exact`` (the same with the exact
-         root of ``F``: 7 safeguarded Newton steps, ``|p - p*| <= 1e-6`` in float32 for
-         N <= 64). (Default: ``newman``)
+         ``F(p) = prod_i (1 - p a_i) - (1 - a_1)``), ``exact`` (the same with the exact
+         root of ``F``: 9 safeguarded Newton steps, ``|p - p*| <= 1e-6`` in float32 for
+         N <= 64) or ``geometric`` (one ``p`` per voxel as in ``newman``, but for Lacroute's
+         voxel transparency ``(prod_i (1 - a_i))^(1/N)``, so it converges as N grows; one
+         log, two exp and 2 Newton steps per voxel, the last sample fixes the transparency
+         exactly). (Default: ``newman``)
 
      * - oversampling
        - |int|

@@ -10,7 +10,9 @@ Formulas (Lee & Newman; Lacroute):
 * ``lacroute``: :math:`a' = 1 - (1 - a)^{1/N}`;
 * ``newman``: :math:`a_i' = p a_i` with ``p`` the root in [0, 1] of the quadratic through
   ``p = 0, 1/2, 1`` of :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`;
-* ``exact``: the same with the exact root of ``F`` (here by bisection).
+* ``exact``: the same with the exact root of ``F`` (here by bisection);
+* ``geometric``: one ``p`` per voxel, but for the voxel transparency
+  :math:`(\prod_i (1 - a_i))^{1/N}` (Lacroute's), see :func:`correct_geometric`.
 """
 
 from __future__ import annotations
@@ -112,11 +114,40 @@ def correct_exact(alphas: np.ndarray) -> np.ndarray:
     return newman_scale_exact(alphas)[None] * alphas
 
 
+def correct_geometric(alphas: np.ndarray, iterations: int = 2) -> np.ndarray:
+    """The geometric mode, same algorithm as the Dr.Jit version in float64: target
+    ``T_v = (prod (1 - a_i))^(1/N)``; ``p`` from the tangent start of ``P^(1/N) - T_v^(1/N)``
+    and ``iterations`` Newton steps on ``P - T_v``; samples scaled by ``p``; the last sample's
+    opacity set so the voxel transparency is exactly ``T_v``."""
+    a = np.asarray(alphas, np.float64)
+    n = a.shape[0]
+    if n == 1:
+        return a.copy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_P1 = np.sum(np.log1p(-a), axis=0)
+        target = np.exp(log_P1 / n)
+        S = a.sum(axis=0)
+        p = np.clip(n * (1.0 - np.exp(log_P1 / n**2)) / np.where(S > 0, S, 1.0), 0.0, 1.0)
+        for _ in range(iterations):
+            P = np.prod(1.0 - p * a, axis=0)
+            dP = -np.sum(a * np.prod(1.0 - p * a, axis=0) / (1.0 - p * a), axis=0)
+            dP = np.where(np.isfinite(dP) & (dP < 0), dP, -1.0)
+            p = np.clip(p - (P - target) / dP, 0.0, 1.0)
+        opaque = a.max(axis=0) >= 1.0
+        p = np.where(S <= 0, 0.0, np.where(opaque, 1.0, p))
+        out = p[None] * a
+        Q = np.prod(1.0 - out[:-1], axis=0)
+        last = np.clip(1.0 - target / np.where(Q > 0, Q, 1.0), 0.0, 1.0)
+        out[-1] = np.where(opaque | (Q <= 0), out[-1], last)
+    return out
+
+
 CORRECTION_FUNCTIONS = {
     "none": correct_none,
     "lacroute": correct_lacroute,
     "newman": correct_newman,
     "exact": correct_exact,
+    "geometric": correct_geometric,
 }
 
 

@@ -18,7 +18,7 @@ RENDER_ATOL = 1e-5
 #: Homogeneous closed forms involve no interpolation error, only float32 compositing.
 CLOSED_FORM_ATOL = 2e-6
 
-MODES = ["none", "lacroute", "newman", "exact"]
+MODES = ["none", "lacroute", "newman", "exact", "geometric"]
 OVERSAMPLINGS = [1, 2, 3, 5, 8]
 
 #: Homogeneous test volume: opacity per voxel and number of voxels crossed along z.
@@ -57,6 +57,7 @@ def test_homogeneous_closed_forms(jit_variant, write_grid, n, offset):
                                atol=CLOSED_FORM_ATOL)
     np.testing.assert_allclose(results["lacroute"][..., 0], unit, atol=CLOSED_FORM_ATOL)
     np.testing.assert_allclose(results["exact"][..., 0], unit, atol=CLOSED_FORM_ATOL)
+    np.testing.assert_allclose(results["geometric"][..., 0], unit, atol=CLOSED_FORM_ATOL)
     # newman: every voxel's transparency is (1 - p a)^N with the fitted p, so the render is
     # C (1 - (1 - p a)^(N L)) exactly; it differs from the unit render by at most
     # C * L * |F(p_fit)| (each voxel's transparency is off by |F(p_fit)|).

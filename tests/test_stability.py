@@ -24,6 +24,7 @@ EXACT_TRANSPARENCY_ATOL = 1e-6
 EXACT_ROOT_ATOL = 1e-6
 #: lacroute and exact on homogeneous voxels: both give 1 - (1 - a)^(1/N) (float32 rounding).
 HOMOGENEOUS_ATOL = 2e-6
+GEOMETRIC_HOMOGENEOUS_ATOL = 1e-5
 
 SPECIAL = {
     "tiny": 1e-8,
@@ -137,6 +138,23 @@ def test_exact_iteration_count_is_sufficient_and_needed(llvm):
     assert max(short.values()) > EXACT_ROOT_ATOL, short
 
 
+#: The geometric mode's voxel transparency equals its target (issue 8's bound; measured worst
+#: 3.2e-7 at N = 32, 64 on the adversarial batch).
+GEOMETRIC_TRANSPARENCY_ATOL = 1e-6
+
+
+@pytest.mark.parametrize("n", OVERSAMPLINGS[1:])
+def test_geometric_transparency_is_its_target(llvm, n):
+    stack = adversarial_voxels(np.random.default_rng(5), n, count=20000)
+    corrected = drjit_correct("geometric", stack)
+    target = np.exp(np.sum(np.log1p(-np.minimum(stack, 1.0)), axis=0) / n)
+    err = np.abs(np.prod(1.0 - corrected, axis=0) - target)
+    assert err.max() <= GEOMETRIC_TRANSPARENCY_ATOL, err.max()
+    # The same voxel transparency as Lacroute's per-sample correction.
+    lacroute = np.prod(1.0 - drjit_correct("lacroute", stack), axis=0)
+    assert np.abs(np.prod(1.0 - corrected, axis=0) - lacroute).max() <= 2e-6
+
+
 @pytest.mark.parametrize("n", OVERSAMPLINGS)
 def test_lacroute_and_exact_agree_on_homogeneous_voxels(llvm, n):
     a = np.linspace(0.0, 1.0, 201)
@@ -144,6 +162,11 @@ def test_lacroute_and_exact_agree_on_homogeneous_voxels(llvm, n):
     lacroute = drjit_correct("lacroute", stack)
     exact = drjit_correct("exact", stack)
     np.testing.assert_allclose(exact, lacroute, atol=HOMOGENEOUS_ATOL)
+    if n > 1:  # geometric: the closed form of the homogeneous voxel is Lacroute's as well
+        # (its last sample absorbs the float32 rounding of the other N - 1 factors: 4e-6 at
+        # N = 64, measured)
+        np.testing.assert_allclose(drjit_correct("geometric", stack), lacroute,
+                                   atol=GEOMETRIC_HOMOGENEOUS_ATOL)
     np.testing.assert_allclose(lacroute, R.correct_lacroute(stack), atol=HOMOGENEOUS_ATOL)
 
 

@@ -27,7 +27,7 @@ def test_one_kernel_per_render(llvm):
     assert len(kernels) == 1
 
 
-@pytest.mark.parametrize("mode", ["none", "lacroute", "newman", "exact"])
+@pytest.mark.parametrize("mode", ["none", "lacroute", "newman", "exact", "geometric"])
 def test_unit_sampling_traces_no_correction(llvm, mode):
     """With N = 1 every mode traces the very same kernel (same hash): no correction code."""
     assert render_kernels(correction=mode, oversampling=1)[0]["hash"] == \
@@ -36,8 +36,9 @@ def test_unit_sampling_traces_no_correction(llvm, mode):
 
 def test_correction_code_only_where_used(llvm):
     ops = {mode: render_kernels(correction=mode, oversampling=5)[0]["operation_count"]
-           for mode in ("none", "lacroute", "newman", "exact")}
+           for mode in ("none", "lacroute", "newman", "exact", "geometric")}
     assert ops["none"] < ops["newman"] < ops["lacroute"]  # N pow calls cost more than one fit
     assert ops["exact"] > ops["newman"]  # the Newton iterations on top of the fit's pieces
+    assert ops["geometric"] < ops["lacroute"]  # 3 transcendental calls per voxel, not 2N
     off = render_kernels(correction="none", oversampling=5, termination_threshold=1.0)[0]
     assert off["operation_count"] < ops["none"]  # no termination test when it is disabled
