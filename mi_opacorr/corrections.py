@@ -11,6 +11,7 @@ Opacities must already lie in ``[0, 1]`` (the transfer function clamps them).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -38,6 +39,10 @@ EXACT_START_MAX = 1.0 - 2.0**-24
 # p at which the paper samples F(p) to fit its quadratic: 0, HALF and 1.
 HALF = 0.5
 
+#: expm1's Taylor coefficients 1/k!, k = 1..8, and the radius where the series is used.
+EXPM1_TAYLOR = tuple(1.0 / math.factorial(k) for k in range(1, 9))
+EXPM1_SERIES_RADIUS = 0.5
+
 # Voxel transparency below which F is evaluated from the direct product (see newman_residual).
 DIRECT_FORM_BELOW = 0.5
 
@@ -60,13 +65,16 @@ def log1p(x: Any) -> Any:
 def expm1(x: Any) -> Any:
     """``exp(x) - 1`` accurate for small ``|x|`` (Dr.Jit has no ``expm1``).
 
-    Kahan's trick: with ``u = fl(exp(x))``, ``(u - 1) * x / log(u)``. Returns ``x`` when
-    ``u == 1`` and ``-1`` when ``exp(x)`` underflows to 0 (``x = -inf`` included).
+    For ``|x| <= 1/2`` the Taylor polynomial through ``x^8`` (truncation below 1e-8
+    relative, 8 multiply-adds); beyond it ``exp(x) - 1`` has no cancellation to speak of
+    (relative error < 1.5e-7). Cheaper than Kahan's ``(u - 1) x / log(u)``, which needs a
+    ``log`` and a division on top of the ``exp``. Returns -1 where ``exp`` underflows.
     """
-    u = dr.exp(x)
-    exact = u == 1.0
-    ratio = (u - 1.0) * (x / dr.select(exact, 1.0, dr.log(u)))
-    return dr.select(exact, x, dr.select(u == 0.0, -1.0, ratio))
+    series = x * EXPM1_TAYLOR[-1] + EXPM1_TAYLOR[-2]
+    for c in reversed(EXPM1_TAYLOR[:-2]):
+        series = dr.fma(series, x, c)
+    series = series * x
+    return dr.select(dr.abs(x) <= EXPM1_SERIES_RADIUS, series, dr.exp(x) - 1.0)
 
 
 def correct_none(alphas: Sequence[Any]) -> list[Any]:
@@ -212,7 +220,7 @@ def exact_scale(alphas: Sequence[Any], iterations: int = EXACT_ITERATIONS) -> An
             dP = dP * f - a * P
             D = D * f - p * a
             P = P * f
-        log_P = dr.select(P < DIRECT_FORM_BELOW, dr.log(P), log1p(D))
+        log_P = _log_transparency(P, D)
         H_m1 = expm1(log_P * (1.0 / n))
         G = H_m1 - target
         right = G <= 0.0
@@ -230,6 +238,17 @@ def correct_exact(alphas: Sequence[Any]) -> list[Any]:
     """The paper's per-voxel scaling with the exact root of F (:func:`exact_scale`)."""
     p = exact_scale(alphas)
     return [p * a for a in alphas]
+
+
+def _log_transparency(P: Any, D: Any) -> Any:
+    """``log P`` from ``P`` and ``D = P - 1`` with one ``log``: ``log(P)`` when ``P < 1/2``,
+    else Kahan's ``log1p(D)``. (Selecting the argument, not the result, of the ``log``
+    halves the cost against evaluating both forms.)"""
+    direct = P < DIRECT_FORM_BELOW
+    u = dr.select(direct, P, 1.0 + D)
+    exact = (P >= DIRECT_FORM_BELOW) & (u == 1.0)  # no `~`: Python bools in scalar variants
+    scale = dr.select(direct | exact, 1.0, D / dr.select(exact, 1.0, u - 1.0))
+    return dr.select(exact, D, dr.log(u) * scale)
 
 
 def _geometric_target(alphas: Sequence[Any]) -> tuple[Any, Any, Any, Any]:
@@ -251,8 +270,7 @@ def _geometric_target(alphas: Sequence[Any]) -> tuple[Any, Any, Any, Any]:
         P = 1.0 - group[0]
         for a in group[1:]:
             P = P * (1.0 - a)  # exact factors at p = 1
-        log_P1 = log_P1 + dr.select(P < DIRECT_FORM_BELOW, dr.log(P),
-                                    log1p(transparency_minus_one(group, 1.0)))
+        log_P1 = log_P1 + _log_transparency(P, transparency_minus_one(group, 1.0))
     return a_max >= 1.0, S, expm1(log_P1 * (1.0 / n)), expm1(log_P1 * (1.0 / (n * n)))
 
 

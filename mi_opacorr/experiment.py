@@ -102,3 +102,46 @@ def panel(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
             parts.append(np.ones((h, gap) + im.shape[2:], np.float32))
         parts.append(np.asarray(im, np.float32))
     return np.concatenate(parts, axis=1)
+
+
+def timed_render(scene, spp: int = 0) -> tuple[np.ndarray, float, float, float]:
+    """One ``mi.render`` evaluated to completion: ``(image, wall s, kernel execution s,
+    kernel compile s)``, the kernel times from Dr.Jit's kernel history (enable
+    ``dr.JitFlag.KernelHistory`` around the calls)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    dr.kernel_history()  # clear
+    start = time.perf_counter()
+    image = mi.render(scene, spp=spp)
+    dr.eval(image)
+    dr.sync_thread()
+    wall = time.perf_counter() - start
+    execute = compile_ = 0.0
+    for k in dr.kernel_history():
+        if k["type"] == dr.KernelType.JIT:
+            execute += k["execution_time"] / 1e3
+            compile_ += (k.get("codegen_time", 0.0) + k.get("backend_time", 0.0)) / 1e3
+    return np.asarray(image), wall, execute, compile_
+
+
+def time_interleaved(scenes: dict, repeats: int) -> dict:
+    """Warm timings of several scenes side by side: each is rendered once to compile (its
+    first-render and compile times kept apart), then all are rendered round-robin
+    ``repeats`` times so machine noise hits them alike. Returns per key the image and the
+    lists of wall and kernel times, plus ``first`` and ``compile`` seconds."""
+    import statistics
+
+    out = {}
+    for key, scene in scenes.items():
+        image, wall, _, compile_ = timed_render(scene)
+        out[key] = {"image": image, "first": wall, "compile": compile_, "wall": [],
+                    "kernel": []}
+    for _ in range(repeats):
+        for key, scene in scenes.items():
+            _, wall, execute, _ = timed_render(scene)
+            out[key]["wall"].append(wall)
+            out[key]["kernel"].append(execute)
+    for entry in out.values():
+        entry["median"] = statistics.median(entry["wall"])
+    return out

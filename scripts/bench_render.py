@@ -19,7 +19,7 @@ import statistics
 import time
 
 NAME = "bench_render"
-MODES = ("none", "lacroute", "newman", "exact")
+MODES = ("none", "lacroute", "newman", "exact", "geometric")
 WORKLOADS = {
     "ml256": ("marschner_lobb", 256),
     "ml512": ("marschner_lobb", 512),
@@ -29,26 +29,11 @@ WORKLOADS = {
 OVERSAMPLINGS = (1, 2, 3, 5, 8, 10, 16)
 
 
-def timed_render(mi, dr, scene) -> tuple[float, float, float]:
-    """(wall seconds, kernel execution seconds, kernel compile seconds) of one render."""
-    dr.kernel_history()  # clear
-    start = time.perf_counter()
-    image = mi.render(scene)
-    dr.eval(image)
-    dr.sync_thread()
-    wall = time.perf_counter() - start
-    execute = compile_ = 0.0
-    for k in dr.kernel_history():
-        if k["type"] == dr.KernelType.JIT:
-            execute += k["execution_time"] / 1e3
-            compile_ += (k.get("codegen_time", 0.0) + k.get("backend_time", 0.0)) / 1e3
-    return wall, execute, compile_
-
-
 def run(workloads, oversamplings, repeats, modes=MODES) -> list[dict]:
     import drjit as dr
     import mitsuba as mi
 
+    from mi_opacorr.experiment import time_interleaved
     from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
 
     ensure_marschner_lobb()
@@ -59,25 +44,18 @@ def run(workloads, oversamplings, repeats, modes=MODES) -> list[dict]:
             for n in oversamplings:
                 scenes = {m: mi.load_file(str(scene_path(scene_name)), resolution=resolution,
                                           correction=m, oversampling=n) for m in modes}
-                first = {m: timed_render(mi, dr, s) for m, s in scenes.items()}
-                walls = {m: [] for m in modes}
-                kernels = {m: [] for m in modes}
-                for _ in range(repeats):
-                    for m, s in scenes.items():  # interleaved: noise hits all modes alike
-                        wall, execute, _ = timed_render(mi, dr, s)
-                        walls[m].append(wall)
-                        kernels[m].append(execute)
-                base = statistics.median(walls["lacroute"]) if "lacroute" in walls else None
+                timings = time_interleaved(scenes, repeats)
+                base = timings["lacroute"]["median"] if "lacroute" in timings else None
                 for m in modes:
-                    median = statistics.median(walls[m])
+                    t = timings[m]
                     rows.append({
                         "workload": workload, "oversampling": n, "mode": m,
-                        "median_s": f"{median:.5f}", "min_s": f"{min(walls[m]):.5f}",
-                        "max_s": f"{max(walls[m]):.5f}",
-                        "kernel_median_s": f"{statistics.median(kernels[m]):.5f}",
-                        "first_render_s": f"{first[m][0]:.4f}",
-                        "compile_s": f"{first[m][2]:.4f}",
-                        "ratio_to_lacroute": f"{median / base:.3f}" if base else "",
+                        "median_s": f"{t['median']:.5f}", "min_s": f"{min(t['wall']):.5f}",
+                        "max_s": f"{max(t['wall']):.5f}",
+                        "kernel_median_s": f"{statistics.median(t['kernel']):.5f}",
+                        "first_render_s": f"{t['first']:.4f}",
+                        "compile_s": f"{t['compile']:.4f}",
+                        "ratio_to_lacroute": f"{t['median'] / base:.3f}" if base else "",
                         "repeats": repeats,
                     })
                     print(rows[-1], flush=True)

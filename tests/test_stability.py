@@ -147,7 +147,8 @@ GEOMETRIC_TRANSPARENCY_ATOL = 1e-6
 def test_geometric_transparency_is_its_target(llvm, n):
     stack = adversarial_voxels(np.random.default_rng(5), n, count=20000)
     corrected = drjit_correct("geometric", stack)
-    target = np.exp(np.sum(np.log1p(-np.minimum(stack, 1.0)), axis=0) / n)
+    with np.errstate(divide="ignore"):  # log1p(-1) = -inf: an opaque sample, target 0
+        target = np.exp(np.sum(np.log1p(-np.minimum(stack, 1.0)), axis=0) / n)
     err = np.abs(np.prod(1.0 - corrected, axis=0) - target)
     assert err.max() <= GEOMETRIC_TRANSPARENCY_ATOL, err.max()
     # The same voxel transparency as Lacroute's per-sample correction.

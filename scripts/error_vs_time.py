@@ -1,0 +1,147 @@
+"""Error against run time: which correction and N buy the most accuracy per second.
+
+Marschner–Lobb (scenes/marschner_lobb.xml, 256^2, view along -z, termination off): mean
+absolute pixel error against the analytic gold standard (mi_opacorr.gold) versus the median
+warm render time, for every correction mode and N, with the unit samples on voxel centres
+(sample_offset 0.5, the default) and at the start of each unit step (0). Engine
+(scenes/engine.xml, 256^2): the same against a lacroute N = 64 render (there is no analytic
+gold for CT data, so this measures convergence to the high-N limit of the same
+reconstruction, not accuracy). Timings: all configurations of a panel rendered round-robin
+(mi_opacorr.experiment.time_interleaved), compile excluded and reported apart.
+
+Outputs: figures/error_vs_time.{png,csv,json}; the Pareto front (no other point is both
+faster and more accurate) is marked in the CSV and the plot.
+
+Usage: python scripts/error_vs_time.py [--repeats 5] [--resolution 256]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+NAME = "error_vs_time"
+MODES = ("none", "lacroute", "newman", "exact", "geometric")
+OVERSAMPLINGS = (1, 2, 3, 5, 8, 10, 16)
+REFERENCE_N = 64
+GOLD_SUBSTEPS = 32
+
+
+def pareto(points: list[tuple[float, float]]) -> list[bool]:
+    """True where no other point has both smaller time and smaller error."""
+    return [not any((t2 <= t and e2 < e) or (t2 < t and e2 <= e) for t2, e2 in points)
+            for t, e in points]
+
+
+def panel_rows(panel: str, scene_name: str, resolution: int, offset: float, repeats: int,
+               reference) -> list[dict]:
+    import mitsuba as mi
+
+    from mi_opacorr.experiment import time_interleaved
+    from mi_opacorr.scenes import scene_path
+
+    configs = [("unit", 1)] + [(m, n) for n in OVERSAMPLINGS[1:] for m in MODES]
+    scenes = {(m, n): mi.load_file(str(scene_path(scene_name)), resolution=resolution,
+                                   correction="none" if m == "unit" else m, oversampling=n,
+                                   sample_offset=offset, termination_threshold=1)
+              for m, n in configs}
+    timings = time_interleaved(scenes, repeats)
+    rows = []
+    for (m, n), t in timings.items():
+        error = np.abs(t["image"][..., 0] - reference).mean()
+        rows.append({"panel": panel, "mode": m, "oversampling": n, "sample_offset": offset,
+                     "mean_abs_error": error, "median_s": t["median"],
+                     "min_s": min(t["wall"]), "max_s": max(t["wall"]),
+                     "compile_s": t["compile"]})
+    for row, front in zip(rows, pareto([(r["median_s"], r["mean_abs_error"]) for r in rows]),
+                          strict=True):
+        row["pareto"] = front
+    return rows
+
+
+def compute(resolution: int, repeats: int) -> list[dict]:
+    import drjit as dr
+    import mitsuba as mi
+
+    from mi_opacorr.gold import gold_intensity
+    from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+
+    ensure_marschner_lobb()
+    ml = mi.load_file(str(scene_path("marschner_lobb")), resolution=resolution)
+    origins, directions, shape = camera_rays(ml)
+    gold = gold_intensity(origins, directions, unit_step=ml.integrator().unit_step,
+                          substeps=GOLD_SUBSTEPS)[0].reshape(shape)
+    engine_ref = np.asarray(mi.render(mi.load_file(
+        str(scene_path("engine")), resolution=resolution, correction="lacroute",
+        oversampling=REFERENCE_N, termination_threshold=1, sample_offset=0.0)))[..., 0]
+    rows = []
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        for offset in (0.5, 0.0):
+            rows += panel_rows(f"ML vs gold, offset {offset}", "marschner_lobb", resolution,
+                               offset, repeats, gold)
+        rows += panel_rows(f"engine vs lacroute N={REFERENCE_N}", "engine", resolution, 0.0,
+                           repeats, engine_ref)
+    return rows
+
+
+def plot(rows: list[dict], path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = list(dict.fromkeys(r["panel"] for r in rows))
+    markers = {"unit": "k*", "none": "C3o", "lacroute": "C0s", "newman": "C2^",
+               "exact": "C1v", "geometric": "C4D"}
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4),
+                             constrained_layout=True)
+    for ax, panel in zip(axes, panels, strict=True):
+        sub = [r for r in rows if r["panel"] == panel]
+        for mode, marker in markers.items():
+            pts = [r for r in sub if r["mode"] == mode]
+            ax.loglog([1e3 * float(r["median_s"]) for r in pts],
+                      [float(r["mean_abs_error"]) for r in pts], marker, ms=5, label=mode,
+                      alpha=0.85)
+            for r in pts:
+                ax.annotate(str(r["oversampling"]), (1e3 * float(r["median_s"]),
+                                                     float(r["mean_abs_error"])),
+                            fontsize=6, xytext=(2, 2), textcoords="offset points")
+        front = sorted((r for r in sub if r["pareto"] in (True, "True")),
+                       key=lambda r: float(r["median_s"]))
+        ax.loglog([1e3 * float(r["median_s"]) for r in front],
+                  [float(r["mean_abs_error"]) for r in front], "k--", lw=0.8,
+                  label="Pareto front")
+        ax.set_title(panel, fontsize=9)
+        ax.set_xlabel("median render time [ms]")
+        ax.set_ylabel("mean |error|")
+        ax.legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--resolution", type=int, default=256)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    import mi_opacorr
+    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
+
+    mi_opacorr.set_variant("llvm_ad_rgb")
+    start = time.perf_counter()
+    rows = compute(args.resolution, args.repeats)
+    table = [{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()}
+             for r in rows]
+    write_csv(FIGURES / f"{NAME}.csv", table)
+    plot(table, FIGURES / f"{NAME}.png")
+    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
+                  resolution=args.resolution, repeats=args.repeats,
+                  engine_reference=f"lacroute N={REFERENCE_N}, sample_offset 0")
+    for r in table:
+        if r["pareto"]:
+            print(r)
+
+
+if __name__ == "__main__":
+    main()
