@@ -30,8 +30,11 @@ EXACT_ITERATIONS = 9
 #: Factors per group when summing log P over a voxel (see _geometric_target).
 LOG_GROUP = 4
 
-#: Newton steps of the geometric mode (see geometric_scale; chosen in tests/test_stability.py).
-GEOMETRIC_ITERATIONS = 2
+#: Newton steps of the geometric mode. One is needed: from the tangent start (never left of
+#: the root) one step on the convex product lands at or below the root, which the last-sample
+#: fix-up needs to be feasible. More do not change the image: Marschner-Lobb errors with 0, 1
+#: and 2 steps agree to 1e-4 relative (they only move colour weight inside a voxel).
+GEOMETRIC_ITERATIONS = 1
 
 #: Largest starting point of the exact root: the largest float32 below 1.
 EXACT_START_MAX = 1.0 - 2.0**-24
@@ -283,7 +286,8 @@ def geometric_scale(alphas: Sequence[Any], iterations: int | None = None) -> Any
       (``N (1 - T_v^{1/N}) / \sum a_i``): exact for homogeneous voxels, never left of the root
       (``H`` is concave).
     * ``iterations`` Newton steps on ``P(p) - T_v`` (``P`` is convex): the first lands at or
-      left of the root, later ones climb monotonically, so the result never exceeds the root.
+      left of the root, later ones climb monotonically, so the result never exceeds the root
+      (for ``iterations >= 1``).
       ``3N`` multiply-adds each, no transcendental call; ``P - T_v`` is formed as
       ``(P - 1) - (T_v - 1)`` when ``P >= 1/2`` so small opacities keep their precision.
     """
@@ -313,11 +317,12 @@ def correct_geometric(alphas: Sequence[Any]) -> list[Any]:
     The voxel transparency is set to :math:`T_v = (\prod_i (1 - a_i))^{1/N}`, exactly the
     transparency Lacroute's per-sample correction gives the voxel (and, as N grows, the
     continuous transmittance over it), so the mode converges like ``lacroute``. As in
-    ``newman`` the samples are scaled by one ``p`` (:func:`geometric_scale`, a few Newton
-    steps from below); the last sample then takes the opacity that makes the voxel's
-    transparency equal ``T_v`` (``1 - T_v / \prod_{i<N} (1 - p a_i)``, in [0, 1] because
-    ``p`` does not exceed the root), so any remaining error of ``p`` only moves colour weight
-    within the voxel, never light through it.
+    ``newman`` the samples are scaled by one ``p`` (:func:`geometric_scale`: the tangent
+    start and one Newton step, which lands at or below the root); the last sample then takes
+    the opacity that makes the voxel's transparency equal ``T_v``,
+    ``1 - T_v / \prod_{i<N} (1 - p a_i)``, which lies in [0, 1] because ``p`` does not
+    exceed the root. So an error of ``p`` only moves colour weight within the voxel, never
+    light through it.
 
     Degenerate voxels: all zero gives zero; an opaque sample (``T_v = 0``) gives ``p = 1``
     (the raw samples). Unlike ``newman``, a zero unit sample is not special.

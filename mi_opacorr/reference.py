@@ -114,7 +114,11 @@ def correct_exact(alphas: np.ndarray) -> np.ndarray:
     return newman_scale_exact(alphas)[None] * alphas
 
 
-def correct_geometric(alphas: np.ndarray, iterations: int = 2) -> np.ndarray:
+#: Newton steps of the geometric mode; equals corrections.GEOMETRIC_ITERATIONS (tested).
+GEOMETRIC_ITERATIONS = 1
+
+
+def correct_geometric(alphas: np.ndarray, iterations: int = GEOMETRIC_ITERATIONS) -> np.ndarray:
     """The geometric mode, same algorithm as the Dr.Jit version in float64: target
     ``T_v = (prod (1 - a_i))^(1/N)``; ``p`` from the tangent start of ``P^(1/N) - T_v^(1/N)``
     and ``iterations`` Newton steps on ``P - T_v``; samples scaled by ``p``; the last sample's

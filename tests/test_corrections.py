@@ -125,3 +125,7 @@ def test_lacroute_small_opacity_keeps_precision(llvm):
     a = np.float32(1e-9)
     got = np.asarray(C.correct_lacroute([mi.Float(a)] * 4)[0], np.float64)[0]
     assert got == pytest.approx(float(a) / 4, rel=1e-6)
+
+
+def test_twins_use_the_same_iteration_counts():
+    assert R.GEOMETRIC_ITERATIONS == C.GEOMETRIC_ITERATIONS >= 1
