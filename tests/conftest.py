@@ -23,29 +23,28 @@ def variant_available(variant: str) -> tuple[bool, str]:
     return True, ""
 
 
+def require_variant(variant: str) -> str:
+    """Activate ``variant`` or skip the test with the reason it is unavailable."""
+    ok, why = variant_available(variant)
+    if not ok:
+        pytest.skip(why)
+    return variant
+
+
 @pytest.fixture(params=JIT_VARIANTS)
 def jit_variant(request):
     """Each JIT variant, active; CUDA is skipped (with the reason) on machines without a GPU."""
-    ok, why = variant_available(request.param)
-    if not ok:
-        pytest.skip(why)
-    return request.param
+    return require_variant(request.param)
 
 
 @pytest.fixture
 def llvm():
-    ok, why = variant_available("llvm_ad_rgb")
-    if not ok:
-        pytest.skip(why)
-    return "llvm_ad_rgb"
+    return require_variant("llvm_ad_rgb")
 
 
 @pytest.fixture
 def scalar():
-    ok, why = variant_available("scalar_rgb")
-    if not ok:
-        pytest.skip(why)
-    yield "scalar_rgb"
+    yield require_variant("scalar_rgb")
     mi_opacorr.set_variant("llvm_ad_rgb")  # leave the main variant active for later tests
 
 
