@@ -1,4 +1,5 @@
-"""CT datasets: raw-volume loading and the classic datasets of ``../shared/data``.
+"""CT datasets: raw-volume loading, the formats of ``../shared/data`` (raw, NRRD, volvis
+``.dat``, SLC, KVS.js scalars, PNG slice stacks) and its classic datasets.
 
 The data are not part of this repository. Their folder is, in order: the ``data_dir``
 argument, the ``MI_OPACORR_DATA`` environment variable, or ``../shared/data`` next to the
@@ -98,6 +99,140 @@ def load_raw(path: str | Path, dims: tuple[int, int, int], dtype: str = "uint8",
         )
     x, y, z = (int(n) for n in dims)
     return np.fromfile(path, kind).reshape(z, y, x).astype(np.dtype(dtype).newbyteorder("="))
+
+
+# ------------------------------------------------------------------------- other formats
+
+#: numpy types of the NRRD and inviwo/volvis ``.dat`` type names.
+_HEADER_TYPES = {
+    "uchar": "uint8", "unsigned char": "uint8", "uint8": "uint8", "char": "int8",
+    "int8": "int8", "ushort": "uint16", "unsigned short": "uint16", "uint16": "uint16",
+    "short": "int16", "int16": "int16", "float": "float32", "float32": "float32",
+    "double": "float64",
+}
+
+
+def load_nrrd(path: str | Path) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """A raw-encoded NRRD volume (attached or detached ``datafile``): ``(data, spacing)``."""
+    path = Path(path)
+    raw = path.read_bytes()
+    if not raw.startswith(b"NRRD"):
+        raise DataError(f"{path}: not an NRRD file")
+    head, _, body = raw.partition(b"\n\n")
+    fields = {}
+    for line in head.decode("latin-1").splitlines()[1:]:
+        if ":" in line and not line.startswith("#"):
+            key, value = line.split(":", 1)
+            fields[key.strip().lower()] = value.strip().lstrip("=").strip()
+    if fields.get("encoding", "raw") != "raw" or fields.get("dimension") != "3":
+        raise DataError(f"{path}: only 3D raw-encoded NRRD is supported, got {fields}")
+    dtype = _HEADER_TYPES.get(fields.get("type", "").lower())
+    if dtype is None:
+        raise DataError(f"{path}: unsupported NRRD type {fields.get('type')!r}")
+    dims = tuple(int(v) for v in fields["sizes"].split())
+    spacing = tuple(float(v) for v in fields.get("spacings", "1 1 1").split())
+    order = "big" if fields.get("endian") == "big" else "little"
+    if "datafile" in fields or "data file" in fields:
+        data_path = path.parent / (fields.get("datafile") or fields["data file"])
+        return load_raw(data_path, dims, dtype, order), spacing
+    tmp = np.frombuffer(body, np.dtype(dtype).newbyteorder("<" if order == "little" else ">"))
+    if tmp.size != int(np.prod(dims)):
+        raise DataError(f"{path}: {tmp.size} values, dims {dims} need {int(np.prod(dims))}")
+    return tmp.reshape(dims[::-1]).astype(dtype), spacing
+
+
+def load_dat(path: str | Path) -> np.ndarray:
+    """A volvis/inviwo ``.dat`` header (``ObjectFileName``, ``Resolution``, ``Format``) and the
+    raw file it names."""
+    path = Path(path)
+    fields = {}
+    for line in path.read_text(errors="replace").splitlines():
+        if ":" in line:
+            key, value = line.split(":", 1)
+            fields[key.strip().lower()] = value.strip()
+    try:
+        dims = tuple(int(v) for v in fields["resolution"].split())
+        dtype = _HEADER_TYPES[fields.get("format", "uchar").lower()]
+        return load_raw(path.parent / fields["objectfilename"], dims, dtype)
+    except (KeyError, ValueError) as e:
+        raise DataError(f"{path}: not a readable .dat header ({e})") from None
+
+
+def load_slc(path: str | Path) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """A VolVis SLC volume (8-bit, raw or RLE-compressed slices, after its RGB icon)."""
+    path = Path(path)
+    raw = path.read_bytes()
+    tokens, pos = [], 0
+    while len(tokens) < 12:  # magic, x y z bits, 3 spacings, unit type data_origin compression
+        while raw[pos:pos + 1].isspace():
+            pos += 1
+        end = pos
+        while not raw[end:end + 1].isspace():
+            end += 1
+        tokens.append(raw[pos:end].decode("latin-1"))
+        pos = end
+    if tokens[0] != "11111" or tokens[4] != "8":
+        raise DataError(f"{path}: not an 8-bit SLC file")
+    nx, ny, nz = (int(t) for t in tokens[1:4])
+    spacing = tuple(float(t) for t in tokens[5:8])
+    compression = int(tokens[11])
+    # icon: "<w> <h> X" then 3 w h bytes
+    icon = raw[pos:raw.index(b"X", pos)].split()
+    pos = raw.index(b"X", pos) + 1 + 3 * int(icon[0]) * int(icon[1])
+    slices = []
+    for _ in range(nz):
+        size_end = raw.index(b"X", pos)
+        size = int(raw[pos:size_end].split()[0])
+        data = raw[size_end + 1:size_end + 1 + size]
+        pos = size_end + 1 + size
+        if compression == 0:
+            slices.append(np.frombuffer(data, np.uint8))
+            continue
+        out, i = bytearray(), 0
+        while i < len(data):
+            c = data[i]
+            n = c & 0x7F
+            if n == 0:
+                break
+            if c & 0x80:
+                out += data[i + 1:i + 1 + n]
+                i += 1 + n
+            else:
+                out += bytes([data[i + 1]]) * n
+                i += 2
+        slices.append(np.frombuffer(bytes(out), np.uint8))
+    volume = np.stack(slices)
+    if volume.size != nx * ny * nz:
+        raise DataError(f"{path}: decoded {volume.size} voxels, header says {nx * ny * nz}")
+    return volume.reshape(nz, ny, nx), spacing
+
+
+def load_js_scalars(path: str | Path) -> np.ndarray:
+    """KVS.js ``LobsterData.js``: ``dimx/dimy/dimz`` and a ``scalars = [...]`` array."""
+    import re
+
+    text = Path(path).read_text()
+    dims = [int(re.search(rf"dim{axis}\s*=\s*(\d+)", text).group(1)) for axis in "xyz"]
+    body = text[text.index("scalars = ["):text.index("];")]
+    values = np.array(re.findall(r"\d+", body[len("scalars = ["):]), np.uint8)
+    if values.size != int(np.prod(dims)):
+        raise DataError(f"{path}: {values.size} scalars, dims {dims} need {int(np.prod(dims))}")
+    return values.reshape(dims[2], dims[1], dims[0])
+
+
+def load_png_stack(folder: str | Path, pattern: str = "*.png") -> np.ndarray:
+    """A folder of 8-bit grayscale PNG slices, in name order, as ``[z, y, x]`` (read with
+    Mitsuba's bitmap loader, so no imaging library is needed; a variant must be set)."""
+    import mitsuba as mi
+
+    files = sorted(Path(folder).glob(pattern))
+    if not files:
+        raise DataError(f"no {pattern} slices in {folder}")
+    slices = []
+    for f in files:
+        bitmap = mi.Bitmap(str(f))
+        slices.append(np.asarray(bitmap).reshape(bitmap.height(), bitmap.width(), -1)[..., 0])
+    return np.stack(slices)
 
 
 def load_dataset(name: str, folder: str | Path | None = None) -> tuple[np.ndarray, Dataset]:

@@ -154,3 +154,31 @@ def test_missing_data_folder_is_a_clear_error(tmp_path):
 def test_unknown_dataset():
     with pytest.raises(ValueError, match=r"unknown dataset 'carp'; known: lobster"):
         datasets.load_dataset("carp")
+
+
+@pytest.fixture
+def shared_data():
+    try:
+        return datasets.data_dir()
+    except datasets.DataError as e:
+        pytest.skip(str(e))
+
+
+def test_other_formats_match_their_raw_twins(shared_data, llvm):
+    """Each format in ../shared/data decodes to the same voxels as the raw file derived from
+    it (SOURCES.md): NRRD, .dat, SLC (RLE), KVS.js and the engine's PNG stack."""
+    raw = {name: datasets.load_dataset(name)[0] for name in ("nucleon", "hydrogen", "neghip",
+                                                            "lobster_small", "engine")}
+    np.testing.assert_array_equal(datasets.load_nrrd(shared_data / "nucleon/nucleon.nrrd")[0],
+                                  raw["nucleon"])
+    np.testing.assert_array_equal(datasets.load_dat(shared_data / "hydrogen/hydrogenatom.dat"),
+                                  raw["hydrogen"])
+    slc, spacing = datasets.load_slc(shared_data / "neghip/neghip.slc")
+    np.testing.assert_array_equal(slc, raw["neghip"])
+    assert spacing == (1.0, 1.0, 1.0)
+    np.testing.assert_array_equal(
+        datasets.load_js_scalars(shared_data / "lobster/LobsterData.js"), raw["lobster_small"])
+    stack = datasets.load_png_stack(shared_data / "engine/slices")
+    # SOURCES.md's alignment of the inviwo stack to the volvis layout
+    aligned = np.roll(stack[:, ::-1, :][73:201], -1, axis=2)
+    np.testing.assert_array_equal(aligned, raw["engine"])
