@@ -8,12 +8,13 @@
     <default name="resolution" value="512"/>
     <default name="termination_threshold" value="0.99"/>
     <default name="sample_offset" value="0.5"/>
+    <default name="max_value" value="255"/>
     <default name="volume" value="generated/engine.vol"/>
 
     <integrator type="opacorr">
         <string name="correction" value="$correction"/>
         <integer name="oversampling" value="$oversampling"/>
-        <float name="max_value" value="255"/>
+        <float name="max_value" value="$max_value"/>
         <float name="termination_threshold" value="$termination_threshold"/>
         <float name="sample_offset" value="$sample_offset"/>
         <volume type="gridvolume" name="volume">

@@ -8,6 +8,7 @@
     <default name="resolution" value="256"/>
     <default name="termination_threshold" value="0.99"/>
     <default name="sample_offset" value="0.5"/>
+    <default name="max_value" value="255"/>
     <default name="volume" value="generated/marschner_lobb_64.vol"/>
     <!-- camera: along -z by default (rings face the viewer); origin="0, -3, 0" up="0, 0, 1"
          gives the side view -->
@@ -17,7 +18,7 @@
     <integrator type="opacorr">
         <string name="correction" value="$correction"/>
         <integer name="oversampling" value="$oversampling"/>
-        <float name="max_value" value="255"/>
+        <float name="max_value" value="$max_value"/>
         <float name="termination_threshold" value="$termination_threshold"/>
         <float name="sample_offset" value="$sample_offset"/>
         <volume type="gridvolume" name="volume">

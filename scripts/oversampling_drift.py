@@ -1,0 +1,101 @@
+"""Oversampling invariance: how much the image mean drifts from N = 1 to N = 20.
+
+A semi-transparent gray transfer function (opacity and colour scaled by 0.02: ``max_value``
+= data maximum / 0.02) on Marschner–Lobb (256^2) and the engine (256^2), early termination
+off, float32; for every correction mode and N in {1, 2, 3, 5, 10, 20}: the relative change of
+the image mean from the N = 1 render, in percent, for unit samples on voxel centres
+(sample_offset 0.5, default) and at the start of each unit step (0). Users check this first:
+a corrected oversampled render should not get darker or brighter as N changes.
+
+Outputs: figures/oversampling_drift.{png,csv,json}.
+
+Usage: python scripts/oversampling_drift.py [--resolution 256]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+NAME = "oversampling_drift"
+MODES = ("none", "lacroute", "newman", "exact", "geometric")
+OVERSAMPLINGS = (1, 2, 3, 5, 10, 20)
+OPACITY_SCALE = 0.02
+DATA_MAX = {"marschner_lobb": 255.0, "engine": 255.0}
+#: Unit samples on voxel centres (default) and at the start of each unit step.
+SAMPLE_OFFSETS = (0.5, 0.0)
+
+
+def compute(resolution: int) -> list[dict]:
+    import mitsuba as mi
+
+    from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
+
+    ensure_marschner_lobb()
+    rows = []
+    for name, data_max in DATA_MAX.items():
+        for offset in SAMPLE_OFFSETS:
+            means = {}
+            for mode in MODES:
+                for n in OVERSAMPLINGS:
+                    scene = mi.load_file(str(scene_path(name)), resolution=resolution,
+                                         correction=mode, oversampling=n,
+                                         termination_threshold=1, sample_offset=offset,
+                                         max_value=data_max / OPACITY_SCALE)
+                    means[mode, n] = float(np.asarray(mi.render(scene))[..., 0].mean())
+            for (mode, n), mean in means.items():
+                base = means[mode, 1]
+                rows.append({"dataset": name, "sample_offset": offset, "mode": mode,
+                             "oversampling": n, "image_mean": f"{mean:.7g}",
+                             "drift_percent": f"{100.0 * (mean - base) / base:+.4f}"})
+    return rows
+
+
+def plot(rows, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(DATA_MAX)
+    fig, axes = plt.subplots(len(SAMPLE_OFFSETS), len(names), figsize=(9, 6.4),
+                             constrained_layout=True)
+    for (i, offset), (j, name) in ((a, b) for a in enumerate(SAMPLE_OFFSETS)
+                                   for b in enumerate(names)):
+        ax = axes[i, j]
+        for mode in MODES:
+            sub = [r for r in rows if r["dataset"] == name and r["mode"] == mode
+                   and r["sample_offset"] == offset]
+            ax.plot([r["oversampling"] for r in sub],
+                    [float(r["drift_percent"]) for r in sub], "o-", label=mode)
+        ax.set_title(f"{name}, opacity x {OPACITY_SCALE}, sample_offset {offset}", fontsize=8)
+        ax.set_xlabel("oversampling N")
+        ax.set_ylabel("image mean drift from N = 1 [%]")
+        ax.set_yscale("symlog", linthresh=0.01)
+        ax.legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--resolution", type=int, default=256)
+    args = parser.parse_args()
+    import mi_opacorr
+    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
+
+    mi_opacorr.set_variant("llvm_ad_rgb")
+    start = time.perf_counter()
+    rows = compute(args.resolution)
+    write_csv(FIGURES / f"{NAME}.csv", rows)
+    plot(rows, FIGURES / f"{NAME}.png")
+    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
+                  resolution=args.resolution, opacity_scale=OPACITY_SCALE)
+    for r in rows:
+        if r["oversampling"] == OVERSAMPLINGS[-1]:
+            print(r)
+
+
+if __name__ == "__main__":
+    main()
