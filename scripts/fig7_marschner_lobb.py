@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 NAME = "fig7_marschner_lobb"
-MODES = ("none", "lacroute", "newman")
+MODES = ("none", "lacroute", "newman", "exact", "geometric")
 OVERSAMPLINGS = (2, 3, 5, 10)
 FIGURE_N = 5
 
