@@ -109,6 +109,19 @@ def transparency_minus_one(alphas: Sequence[Any], p: Any) -> Any:
     return D
 
 
+def transparency_terms(alphas: Sequence[Any], p: Any) -> tuple[Any, Any, Any]:
+    r"""``(P, P - 1, dP/dp)`` of :math:`P(p) = \prod_i (1 - p a_i)` in one pass of ``3N``
+    multiply-adds (``P - 1`` by the cancellation-free recurrence of
+    :func:`transparency_minus_one`)."""
+    P, D, dP = 1.0 - p * alphas[0], -p * alphas[0], -alphas[0]
+    for a in alphas[1:]:
+        f = 1.0 - p * a
+        dP = dP * f - a * P
+        D = D * f - p * a
+        P = P * f
+    return P, D, dP
+
+
 def newman_residual(alphas: Sequence[Any], p: Any) -> Any:
     r"""The paper's :math:`F(p) = \prod_i (1 - p a_i) - (1 - a_1)`, accurate in float32.
 
@@ -122,11 +135,8 @@ def newman_residual(alphas: Sequence[Any], p: Any) -> Any:
     The form is chosen per voxel by the size of the product (threshold 1/2). At the fit's
     points ``p = 1/2`` and ``1`` the products ``p a_i`` are exact, so both forms are too.
     """
-    T = 1.0 - p * alphas[0]
-    for a in alphas[1:]:
-        T = T * (1.0 - p * a)
-    direct = T - (1.0 - alphas[0])
-    return dr.select(T < DIRECT_FORM_BELOW, direct, alphas[0] + transparency_minus_one(alphas, p))
+    T, D, _ = transparency_terms(alphas, p)  # the unused derivative is dropped by the JIT
+    return dr.select(T < DIRECT_FORM_BELOW, T - (1.0 - alphas[0]), alphas[0] + D)
 
 
 def quadratic_fit(F0: Any, Fh: Any, F1: Any) -> tuple[Any, Any, Any]:
@@ -217,12 +227,7 @@ def exact_scale(alphas: Sequence[Any], iterations: int = EXACT_ITERATIONS) -> An
     p = dr.minimum(dr.minimum(-n * target / dr.select(S > 0.0, S, 1.0), hi), EXACT_START_MAX)
     p = dr.maximum(p, lo)
     for _ in range(iterations):
-        P, D, dP = 1.0 - p * a1, -p * a1, -a1
-        for a in alphas[1:]:
-            f = 1.0 - p * a
-            dP = dP * f - a * P
-            D = D * f - p * a
-            P = P * f
+        P, D, dP = transparency_terms(alphas, p)
         log_P = _log_transparency(P, D)
         H_m1 = expm1(log_P * (1.0 / n))
         G = H_m1 - target
@@ -269,11 +274,8 @@ def _geometric_target(alphas: Sequence[Any]) -> tuple[Any, Any, Any, Any]:
         a_max = dr.maximum(a_max, a)
     log_P1 = 0.0
     for start in range(0, n, LOG_GROUP):
-        group = alphas[start:start + LOG_GROUP]
-        P = 1.0 - group[0]
-        for a in group[1:]:
-            P = P * (1.0 - a)  # exact factors at p = 1
-        log_P1 = log_P1 + _log_transparency(P, transparency_minus_one(group, 1.0))
+        P, D, _ = transparency_terms(alphas[start:start + LOG_GROUP], 1.0)
+        log_P1 = log_P1 + _log_transparency(P, D)
     return a_max >= 1.0, S, expm1(log_P1 * (1.0 / n)), expm1(log_P1 * (1.0 / (n * n)))
 
 
@@ -300,12 +302,7 @@ def _geometric_scale(alphas, target, iterations: int) -> Any:
     _, S, target_m1, root_m1 = target
     p = dr.clip(-n * root_m1 / dr.select(S > 0.0, S, 1.0), 0.0, 1.0)
     for _ in range(iterations):
-        P, D, dP = 1.0 - p * alphas[0], -p * alphas[0], -alphas[0]
-        for a in alphas[1:]:
-            f = 1.0 - p * a
-            dP = dP * f - a * P
-            D = D * f - p * a
-            P = P * f
+        P, D, dP = transparency_terms(alphas, p)
         G = dr.select(P < DIRECT_FORM_BELOW, P - (target_m1 + 1.0), D - target_m1)
         p = dr.clip(p - G / dr.select(dP < 0.0, dP, -1.0), 0.0, 1.0)
     return p
@@ -334,11 +331,9 @@ def correct_geometric(alphas: Sequence[Any]) -> list[Any]:
     p = _geometric_scale(alphas, target, GEOMETRIC_ITERATIONS)
     p = dr.select(S <= 0.0, 0.0, dr.select(opaque, 1.0, p))
     out = [p * a for a in alphas[:-1]]
-    # Transparency of the first N - 1 corrected samples, as Q and Q - 1.
-    Q, Q_m1 = 1.0 - out[0], -out[0]
-    for a in out[1:]:
-        Q_m1 = Q_m1 * (1.0 - a) - a
-        Q = Q * (1.0 - a)
+    # Transparency of the first N - 1 corrected samples, as Q and Q - 1 (dQ is unused and
+    # dropped by the JIT).
+    Q, Q_m1, _ = transparency_terms(out, 1.0)
     last = dr.select(Q < DIRECT_FORM_BELOW, 1.0 - (target_m1 + 1.0) / dr.select(Q > 0.0, Q, 1.0),
                      (Q_m1 - target_m1) / dr.select(Q > 0.0, Q, 1.0))
     keep = opaque | (Q <= 0.0)  # `|`, not `~`: also right for Python bools (scalar variants)
