@@ -60,7 +60,34 @@ def _load_scene(mi, scene: str | None, defines: dict[str, str]):
     path = Path(scene)
     if not path.is_file():
         raise UserError(f"scene file not found: {scene}")
+    declared = scene_defaults(path)
+    unknown = sorted(set(defines) - set(declared))
+    if unknown:
+        raise UserError(f"{path.name} declares no parameter {unknown[0]!r} (-D needs a "
+                        f"<default name=...>); declared: {', '.join(declared) or 'none'}")
     return mi.load_file(str(path), **defines)
+
+
+def scene_defaults(path: Path) -> list[str]:
+    """Names of the ``<default name="..." value="..."/>`` parameters a scene file declares."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        raise UserError(f"{path}: not a valid XML scene ({e})") from None
+    return [d.get("name") for d in root.iter("default") if d.get("name")]
+
+
+def _one_line(message: str) -> str:
+    """One line from a Mitsuba loader error: the plugin's own message where Mitsuba embeds a
+    Python traceback (its last line, without the exception class), else all lines joined
+    (Mitsuba's own messages continue on indented lines)."""
+    lines = [line.strip() for line in message.splitlines() if line.strip()]
+    if "Traceback" in message and lines:
+        last = lines[-1]
+        return last.split(": ", 1)[1] if last.split(":", 1)[0].endswith("Error") else last
+    return " ".join(lines)
 
 
 def _kernel_times(dr) -> tuple[float, float]:
@@ -104,7 +131,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     try:
         scene = _load_scene(mi, args.scene, defines)
     except (RuntimeError, ValueError) as e:
-        raise UserError(str(e).splitlines()[-1] if str(e) else repr(e)) from None
+        raise UserError(_one_line(str(e)) or repr(e)) from None
 
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     dr.kernel_history()  # clear

@@ -10,9 +10,10 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from mi_opacorr.scenes import default_scene
+from mi_opacorr.scenes import default_scene, ensure_marschner_lobb, scene_path
 
 RESOLUTION = 24
+SCENE = scene_path("marschner_lobb")
 
 
 def cli(*args, cwd=None) -> subprocess.CompletedProcess:
@@ -52,11 +53,27 @@ def test_render_default_scene_writes_exr_and_png(llvm, tmp_path):
         (["render", "-D", "oversampling=0"], "'oversampling' must be an integer >= 1"),
         (["render", "-D", "novalue"], "-D expects name=value"),
         (["render", "-o", "/nonexistent/dir/out.exr"], "cannot write /nonexistent/dir/out.exr"),
+        (["render", str(SCENE), "-D", "bogus=3"],
+         "marschner_lobb.xml declares no parameter 'bogus'"),
+        (["render", str(SCENE), "-D", "correction=magic"], "unknown correction 'magic'"),
     ],
 )
 def test_user_errors_are_one_line(llvm, tmp_path, args, message):
+    ensure_marschner_lobb()
     result = cli(*args, cwd=tmp_path)
     assert result.returncode == 2
     assert message in result.stderr
     assert "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_render_scene_file_with_defines(llvm, tmp_path):
+    ensure_marschner_lobb()
+    exr = tmp_path / "ml.exr"
+    result = cli("render", str(SCENE), "-D", "resolution=20", "-D", "oversampling=3",
+                 "-D", "correction=exact", "-o", str(exr))
+    assert result.returncode == 0, result.stderr
+    channels = read_exr(exr)
+    want = np.array(mi.render(mi.load_file(str(SCENE), resolution=20, oversampling=3,
+                                           correction="exact")))
+    np.testing.assert_allclose(channels["R"], want[..., 0], atol=1e-6)
