@@ -1,4 +1,5 @@
-"""Command line: ``mi-opacorr render [SCENE.xml] [-D name=value ...] [-o out.exr] [--png out.png]``.
+"""Command line: ``mi-opacorr render [SCENE.xml] [-D name=value ...] [-o out.exr] [--png out.png]``
+and ``mi-opacorr sweep EXPERIMENT.toml`` (see :mod:`mi_opacorr.sweep`).
 
 The stock ``mitsuba`` executable cannot load a Python plugin, so this entry point sets the
 variant, registers ``opacorr``, loads the scene (or the embedded default scene when no file is
@@ -79,7 +80,7 @@ def scene_defaults(path: Path) -> list[str]:
     return [d.get("name") for d in root.iter("default") if d.get("name")]
 
 
-def _one_line(message: str) -> str:
+def one_line(message: str) -> str:
     """One line from a Mitsuba loader error: the plugin's own message where Mitsuba embeds a
     Python traceback (its last line, without the exception class), else all lines joined
     (Mitsuba's own messages continue on indented lines)."""
@@ -131,7 +132,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     try:
         scene = _load_scene(mi, args.scene, defines)
     except (RuntimeError, ValueError) as e:
-        raise UserError(_one_line(str(e)) or repr(e)) from None
+        raise UserError(one_line(str(e)) or repr(e)) from None
 
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     dr.kernel_history()  # clear
@@ -154,6 +155,23 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import mi_opacorr
+
+    from .sweep import SweepError, run
+
+    try:
+        mi_opacorr.set_variant(args.variant)
+    except (mi_opacorr.BackendError, ImportError, AttributeError) as e:
+        raise UserError(f"variant {args.variant!r} unavailable: {e}") from None
+    try:
+        folder = run(Path(args.experiment), Path(args.out) if args.out else None)
+    except SweepError as e:
+        raise UserError(str(e)) from None
+    print(f"metrics: {folder / 'metrics.csv'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mi-opacorr", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -166,6 +184,11 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--variant", default=DEFAULT_VARIANT, help="Mitsuba variant")
     render.add_argument("--spp", type=int, default=None, help="samples per pixel override")
     render.set_defaults(func=cmd_render)
+    sweep = sub.add_parser("sweep", help="render every cell of an experiment file (TOML)")
+    sweep.add_argument("experiment", help="experiment file, see mi_opacorr.sweep")
+    sweep.add_argument("--out", help="output folder (default: sweeps/ next to the file)")
+    sweep.add_argument("--variant", default=DEFAULT_VARIANT, help="Mitsuba variant")
+    sweep.set_defaults(func=cmd_sweep)
     return parser
 
 

@@ -93,6 +93,17 @@ def write_exr(path: Path, channels: dict[str, np.ndarray]) -> Path:
     return path
 
 
+def read_exr_channel(path: Path, name: str) -> np.ndarray:
+    """One channel of an EXR file as float64 (R of an RGB image is ``name="R"``)."""
+    import OpenEXR
+
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        channels = f.channels()
+        if name not in channels:
+            raise ValueError(f"{path}: no channel {name!r} (has {', '.join(channels)})")
+        return np.asarray(channels[name].pixels, np.float64)
+
+
 def panel(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
     """Images side by side with a white gap."""
     h = max(im.shape[0] for im in images)

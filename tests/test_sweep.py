@@ -1,0 +1,87 @@
+"""`mi-opacorr sweep`: grid of scene parameters, metrics table, resume, user errors."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_opacorr.gold import gold_intensity
+from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+
+EXPERIMENT = """
+[sweep]
+name = "mini"
+scenes = ["{scene}"]
+reference = "gold"
+
+[fixed]
+resolution = 12
+termination_threshold = 1
+
+[parameters]
+correction = ["none", "lacroute"]
+oversampling = [1, 3]
+"""
+
+
+def sweep(path, *extra):
+    return subprocess.run([sys.executable, "-m", "mi_opacorr", "sweep", str(path), *extra],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture
+def experiment(tmp_path):
+    ensure_marschner_lobb()
+    path = tmp_path / "exp.toml"
+    path.write_text(EXPERIMENT.format(scene=scene_path("marschner_lobb")))
+    return path
+
+
+def test_sweep_writes_metrics_and_resumes(llvm, experiment, tmp_path):
+    result = sweep(experiment)
+    assert result.returncode == 0, result.stderr
+    assert "[4/4]" in result.stdout and "ETA" in result.stdout
+    metrics = tmp_path / "sweeps" / "mini" / "metrics.csv"
+    rows = list(csv.DictReader(open(metrics)))
+    assert len(rows) == 4
+    assert {(r["correction"], r["oversampling"]) for r in rows} == {
+        ("none", "1"), ("none", "3"), ("lacroute", "1"), ("lacroute", "3")}
+    # one cell against a direct render and the gold standard
+    scene = mi.load_file(str(scene_path("marschner_lobb")), resolution=12, correction="none",
+                         oversampling=3, termination_threshold=1)
+    origins, directions, shape = camera_rays(scene)
+    gold, _ = gold_intensity(origins, directions, unit_step=2 / 64, substeps=32)
+    want = np.abs(np.asarray(mi.render(scene))[..., 0] - gold.reshape(shape)).mean()
+    row = next(r for r in rows if (r["correction"], r["oversampling"]) == ("none", "3"))
+    assert float(row["mean_abs_error"]) == pytest.approx(want, rel=1e-4)
+    assert (metrics.parent / f"{row['cell']}.exr").exists()
+    # resume: nothing is rendered again, the table is unchanged
+    again = sweep(experiment)
+    assert again.returncode == 0 and "4 already done" in again.stdout
+    assert "[1/" not in again.stdout
+    assert len(list(csv.DictReader(open(metrics)))) == 4
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("[sweep]\nscenes = ['{scene}']\n[parameters]\nbogus = [1, 2]\n",
+     "declares no parameter 'bogus'"),
+    ("[sweep]\nscenes = ['nowhere.xml']\n", "scene file not found"),
+    ("[sweep\n", "invalid TOML"),
+    ("[sweep]\nscenes = ['{scene}']\n[parameters]\ncorrection = []\n",
+     "parameters.correction must be a non-empty list"),
+    ("[sweep]\nscenes = ['{scene}']\n[parameters]\ncorrection = ['magic']\n",
+     "unknown correction 'magic'"),
+])
+def test_sweep_user_errors(llvm, tmp_path, text, message):
+    ensure_marschner_lobb()
+    path = tmp_path / "bad.toml"
+    path.write_text(text.format(scene=scene_path("marschner_lobb")))
+    result = sweep(path)
+    assert result.returncode == 2
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
