@@ -334,8 +334,9 @@ def correct_geometric(alphas: Sequence[Any]) -> list[Any]:
     # Transparency of the first N - 1 corrected samples, as Q and Q - 1 (dQ is unused and
     # dropped by the JIT).
     Q, Q_m1, _ = transparency_terms(out, 1.0)
-    last = dr.select(Q < DIRECT_FORM_BELOW, 1.0 - (target_m1 + 1.0) / dr.select(Q > 0.0, Q, 1.0),
-                     (Q_m1 - target_m1) / dr.select(Q > 0.0, Q, 1.0))
+    # 1 - T_v / Q = (Q - T_v) / Q, the numerator "minus one" when Q >= 1/2 (one division)
+    excess = dr.select(Q < DIRECT_FORM_BELOW, Q - (target_m1 + 1.0), Q_m1 - target_m1)
+    last = excess / dr.select(Q > 0.0, Q, 1.0)
     keep = opaque | (Q <= 0.0)  # `|`, not `~`: also right for Python bools (scalar variants)
     last = dr.select(keep, p * alphas[-1], dr.clip(last, 0.0, 1.0))
     return out + [last]
