@@ -95,24 +95,14 @@ def correct_lacroute(alphas: Sequence[Any]) -> list[Any]:
     return [-expm1(log1p(-a) * inv_n) for a in alphas]
 
 
-def transparency_minus_one(alphas: Sequence[Any], p: Any) -> Any:
-    r""":math:`\prod_i (1 - p a_i) - 1`, without the cancellation of the naive form.
-
-    Recurrence :math:`D_k = D_{k-1} (1 - p a_k) - p a_k`, :math:`D_0 = 0`: every term has the
-    same sign, so small opacities (where the product rounds to 1 in float32) keep their
-    contribution.
-    """
-    D = -p * alphas[0]
-    for a in alphas[1:]:
-        pa = p * a
-        D = D * (1.0 - pa) - pa
-    return D
-
-
 def transparency_terms(alphas: Sequence[Any], p: Any) -> tuple[Any, Any, Any]:
     r"""``(P, P - 1, dP/dp)`` of :math:`P(p) = \prod_i (1 - p a_i)` in one pass of ``3N``
-    multiply-adds (``P - 1`` by the cancellation-free recurrence of
-    :func:`transparency_minus_one`)."""
+    multiply-adds.
+
+    ``P - 1`` comes from the recurrence :math:`D_k = D_{k-1} (1 - p a_k) - p a_k`,
+    :math:`D_0 = 0`: every term has the same sign, so small opacities (where the product
+    rounds to 1 in float32) keep their contribution, unlike the naive ``P - 1``.
+    """
     P, D, dP = 1.0 - p * alphas[0], -p * alphas[0], -alphas[0]
     for a in alphas[1:]:
         f = 1.0 - p * a
@@ -127,7 +117,7 @@ def newman_residual(alphas: Sequence[Any], p: Any) -> Any:
 
     Two algebraically equal forms, each accurate where the other is not:
 
-    * ``a_1 + D`` with ``D = prod - 1`` from :func:`transparency_minus_one`: no cancellation
+    * ``a_1 + D`` with ``D = prod - 1`` from :func:`transparency_terms`: no cancellation
       when the product is near 1 (small opacities), where the direct form rounds to 0;
     * ``prod - (1 - a_1)`` from the direct product: relative accuracy ~N ulp when the product
       is small (opacities near 1), where ``a_1 + D`` cancels two numbers near 1.

@@ -57,11 +57,6 @@ def write_csv(path: Path, rows: list[dict]) -> Path:
     return path
 
 
-def read_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def write_sidecar(path: Path, wall_time: float, **info) -> Path:
     """JSON next to a figure: machine facts, wall time and whatever the script adds."""
     data = {"machine": machine_info(), "wall_time_s": round(wall_time, 3), **info}

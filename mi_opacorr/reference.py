@@ -134,7 +134,7 @@ def correct_geometric(alphas: np.ndarray, iterations: int = GEOMETRIC_ITERATIONS
         p = np.clip(n * (1.0 - np.exp(log_P1 / n**2)) / np.where(S > 0, S, 1.0), 0.0, 1.0)
         for _ in range(iterations):
             P = np.prod(1.0 - p * a, axis=0)
-            dP = -np.sum(a * np.prod(1.0 - p * a, axis=0) / (1.0 - p * a), axis=0)
+            dP = -np.sum(a * P / (1.0 - p * a), axis=0)
             dP = np.where(np.isfinite(dP) & (dP < 0), dP, -1.0)
             p = np.clip(p - (P - target) / dP, 0.0, 1.0)
         opaque = a.max(axis=0) >= 1.0
