@@ -47,12 +47,10 @@ def _convert(value: str):
 
 
 def _load_scene(mi, scene: str | None, defines: dict[str, str]):
-    from .scenes import default_scene
+    from .scenes import DEFAULT_SCENE_PARAMETERS, default_scene
 
     if scene is None:
-        keys = {"resolution", "correction", "oversampling", "grid", "unit_step", "max_value",
-                "sample_offset",
-                "transfer", "termination_threshold"}
+        keys = set(DEFAULT_SCENE_PARAMETERS)
         unknown = sorted(set(defines) - keys)
         if unknown:
             raise UserError(f"the default scene has no parameter {unknown[0]!r}; "
@@ -89,6 +87,17 @@ def one_line(message: str) -> str:
         last = lines[-1]
         return last.split(": ", 1)[1] if last.split(":", 1)[0].endswith("Error") else last
     return " ".join(lines)
+
+
+def plugin_message(error: BaseException) -> str:
+    """The plugin's own message from an exception chain (``mi.render`` wraps errors raised
+    inside the integrator), else the outer message on one line."""
+    seen = error
+    while seen is not None:
+        if str(seen).startswith("opacorr:"):
+            return str(seen)
+        seen = seen.__cause__ or seen.__context__
+    return one_line(str(error)) or repr(error)
 
 
 def _kernel_times(dr) -> tuple[float, float]:
@@ -137,7 +146,10 @@ def cmd_render(args: argparse.Namespace) -> int:
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     dr.kernel_history()  # clear
     start = time.perf_counter()
-    image = mi.render(scene, spp=args.spp or 0)
+    try:
+        image = mi.render(scene, spp=args.spp or 0)
+    except (RuntimeError, ValueError) as e:  # e.g. a shaded scene lit by an unsupported emitter
+        raise UserError(plugin_message(e)) from None
     dr.eval(image)
     dr.sync_thread()
     wall = time.perf_counter() - start

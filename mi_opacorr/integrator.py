@@ -11,6 +11,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from . import shading
 from .corrections import CORRECTION_FUNCTIONS, CORRECTIONS, correct_none
 from .geometry import volume_to_local, voxel_spacing
 
@@ -20,7 +21,7 @@ VARIANT = mi.variant()
 #: ``sample()`` runs per pixel on plain Python floats in ``scalar_*`` variants.
 IS_SCALAR = VARIANT.startswith("scalar")
 
-TRANSFERS = ("gray",)
+TRANSFERS = ("gray", "shaded")
 
 #: Default accumulated opacity at which a ray stops (early ray termination).
 DEFAULT_TERMINATION_THRESHOLD = 0.99
@@ -89,8 +90,48 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
      * - transfer
        - |string|
-       - Transfer function: ``gray`` (paper Eq. 7: ``C = a = clip(D / M, 0, 1)``).
-         (Default: ``gray``)
+       - Transfer function: ``gray`` (paper Eq. 7: ``C = a = clip(D / M, 0, 1)``) or
+         ``shaded`` (paper Eq. 8: opacity ``a = clip(D / M, 0, 1)``, colour from Blinn–Phong
+         reflection with the data gradient as the normal, lit by the scene's emitters; see
+         below). (Default: ``gray``)
+
+     * - gradient
+       - |string|
+       - Gradient of the ``shaded`` transfer function: ``grid`` (the paper's scheme 1: central
+         differences at the 8 surrounding grid points, trilinearly interpolated; precomputed
+         at load) or ``sample`` (scheme 2: central differences of the interpolated field at
+         the sample point, 6 extra lookups). (Default: ``grid``)
+
+     * - gradient_step
+       - |float|
+       - Step of the ``sample`` scheme's central differences, in voxels (> 0). With 1 the two
+         schemes are the same function inside the volume (trilinear interpolation commutes
+         with differencing); they differ in the outer voxel layer. (Default: 1)
+
+     * - ambient
+       - |float|
+       - Blinn–Phong ambient coefficient ``k_a >= 0``. (Default: 0.1)
+
+     * - diffuse
+       - |float|
+       - Diffuse coefficient ``k_d >= 0``. (Default: 0.7)
+
+     * - specular
+       - |float|
+       - Specular coefficient ``k_s >= 0``. (Default: 0.2)
+
+     * - shininess
+       - |float|
+       - Specular exponent (> 0). (Default: 20)
+
+     * - base_color
+       - |rgb| or |float|
+       - Colour multiplying the ambient and diffuse terms. (Default: 1, white)
+
+     * - two_sided
+       - |bool|
+       - Light both sides of a gradient (``|n . l|``), as volume renderers usually do: a
+         gradient's sign depends on which side of a feature a sample lies. (Default: true)
 
      * - termination_threshold
        - |float|
@@ -107,6 +148,16 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
     Output: RGB = composited intensity (gray), plus an AOV channel ``opacity`` holding the
     accumulated opacity ``1 - T`` (``mi.render`` returns channels R, G, B, opacity).
 
+    Shading (``transfer = shaded``): each sample's colour is
+    ``C = base (k_a + k_d sum_l E_l |n . w_l|) + k_s sum_l E_l |n . h_l|^shininess`` with the
+    normal ``n = -grad D / |grad D|`` in world space (correct for anisotropic and rotated
+    voxels), ``w_l`` the direction towards light ``l``, ``E_l`` its irradiance and ``h_l``
+    the half vector with the view direction. Lights are the scene's emitters: ``directional``
+    (evaluated once per ray) and ``point``/``spot`` (evaluated at every sample); other
+    emitters raise an error. Without emitters only the ambient term is traced (and a warning
+    logged). Where the gradient vanishes (a change of the normalized data below 1e-6 per
+    unit step) the normal is zero and the sample gets the ambient term only.
+
     Degenerate voxels of ``newman`` and ``exact``: a zero unit sample gives ``p = 0`` (the voxel is
     skipped: a property of the method), an all-zero voxel gives ``p = 0``, and a voxel whose
     ``F(1) >= 0`` (e.g. ``a_1 = 1``) gives ``p = 1``. Opacities are clamped to [0, 1].
@@ -118,8 +169,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
     surfaces in the scene (they are ignored).
 
     Every choice above is fixed at trace time: the ray loop is one symbolic loop, the N
-    samples of a voxel are unrolled in its body, and no correction code is traced for
-    ``none`` or ``N = 1``.
+    samples of a voxel are unrolled in its body, no correction code is traced for ``none`` or
+    ``N = 1``, no gradient code for ``gray`` (or ``shaded`` without lights), and each gradient
+    scheme traces only its own lookups.
 
     .. tabs::
 
@@ -213,6 +265,34 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                 f"early ray termination), got {self.termination_threshold!r}"
             )
 
+        self.gradient = props.get("gradient", shading.DEFAULT_GRADIENT)
+        if self.gradient not in shading.GRADIENT_SCHEMES:
+            raise ValueError(
+                f"opacorr: unknown gradient {self.gradient!r}; allowed values: "
+                + ", ".join(shading.GRADIENT_SCHEMES)
+            )
+        self.gradient_step = _positive(
+            "gradient_step", props.get("gradient_step", shading.DEFAULT_GRADIENT_STEP),
+            "a step in voxels")
+        self.ambient = _non_negative("ambient", props.get("ambient", shading.DEFAULT_AMBIENT))
+        self.diffuse = _non_negative("diffuse", props.get("diffuse", shading.DEFAULT_DIFFUSE))
+        self.specular = _non_negative("specular",
+                                      props.get("specular", shading.DEFAULT_SPECULAR))
+        self.shininess = _positive("shininess",
+                                   props.get("shininess", shading.DEFAULT_SHININESS),
+                                   "the specular exponent")
+        self.base_color = _color("base_color", props.get("base_color", 1.0))
+        self.two_sided = props.get("two_sided", True)
+        if not isinstance(self.two_sided, bool):
+            raise ValueError(
+                f"opacorr: parameter 'two_sided' must be a boolean, got {self.two_sided!r}"
+            )
+        self._shaded = self.transfer == "shaded"
+        self._packed = None
+        if self._shaded and self.gradient == "grid":
+            self._packed = self._pack_value_gradient(grid)
+        self._warned_no_lights = False
+
         # ---------------------- Trace-time specialization ------------------
         # Correction code is only traced where it changes something.
         uses_correction = self.oversampling > 1 and self.correction != "none"
@@ -235,20 +315,33 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
     def parameters_changed(self, keys: list[str] | None = None) -> None:
         if IS_SCALAR:
             self._scalar_data = mi.traverse(self.volume)["data"].array
+        if self._packed is not None:  # the precomputed gradients follow the data
+            self._packed = self._pack_value_gradient(
+                np.asarray(mi.traverse(self.volume)["data"], np.float32))
 
     def to_string(self) -> str:
-        return (
-            "OpacorrIntegrator[\n"
-            f"  correction = {self.correction!r},\n"
-            f"  oversampling = {self.oversampling},\n"
-            f"  unit_step = {self.unit_step:g},\n"
-            f"  sample_offset = {self.sample_offset:g},\n"
-            f"  max_value = {self.max_value:g},\n"
-            f"  transfer = {self.transfer!r},\n"
-            f"  termination_threshold = {self.termination_threshold:g},\n"
-            f"  resolution = {list(self.resolution)}\n"
-            "]"
-        )
+        fields = [
+            f"correction = {self.correction!r}",
+            f"oversampling = {self.oversampling}",
+            f"unit_step = {self.unit_step:g}",
+            f"sample_offset = {self.sample_offset:g}",
+            f"max_value = {self.max_value:g}",
+            f"transfer = {self.transfer!r}",
+        ]
+        if self._shaded:
+            fields += [
+                f"gradient = {self.gradient!r}",
+                f"ambient, diffuse, specular = {self.ambient:g}, {self.diffuse:g}, "
+                f"{self.specular:g}",
+                f"shininess = {self.shininess:g}",
+                f"base_color = {list(self.base_color)}",
+                f"two_sided = {self.two_sided}",
+            ]
+        fields += [
+            f"termination_threshold = {self.termination_threshold:g}",
+            f"resolution = {list(self.resolution)}",
+        ]
+        return "OpacorrIntegrator[\n" + "".join(f"  {f},\n" for f in fields) + "]"
 
     @dr.syntax
     def sample(
@@ -275,8 +368,11 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
             dr.select(t_exit > t_enter, dr.floor((t_exit - t_enter) / step + 0.5), 0.0)
         )
 
+        # Shaded transfer function: lights and view direction, set up once per ray.
+        shade = self._shader(scene, ray) if self._shaded else None
+
         # ------------------------- Loop state ------------------------------
-        L = mi.Float(0.0)                           # composited intensity
+        L = mi.Spectrum(0.0) if self._shaded else mi.Float(0.0)  # composited intensity
         T = mi.Float(1.0)                           # transmittance in front of the sample
         k = mi.UInt32(0)                            # index of the current unit step (voxel)
         active = mi.Bool(active) & (n_voxels > 0)   # rays still marching
@@ -284,15 +380,13 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         while dr.hint(active, label="opacorr"):
             # ---------------- The N samples of voxel k ----------------------
             t_unit = t_enter + (mi.Float(k) + self.sample_offset) * step
-            α = [
-                self._opacity(data, o + (t_unit + j * sub_step) * d, inv_max)
-                for j in range(self.oversampling)
-            ]
-            α_c = self._correct(α)
+            samples = [self._sample(data, o, d, t_unit + j * sub_step, inv_max, shade)
+                       for j in range(self.oversampling)]
+            α_c = self._correct([sample[0] for sample in samples])
 
             # ---------------- Front-to-back compositing ---------------------
-            for a, a_c in zip(α, α_c, strict=True):
-                L += T * a * a_c  # gray transfer function: C = a
+            for (_, color), a_c in zip(samples, α_c, strict=True):
+                L += (T * a_c) * color
                 T *= 1.0 - a_c
 
             k += 1
@@ -320,13 +414,136 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         d = [_affine_row(G[i], dw, 0.0) for i in range(3)]
         return mi.Point3f(*o), mi.Vector3f(*d)
 
-    def _opacity(self, data, g: mi.Point3f, inv_max: float) -> mi.Float:
-        """Gray transfer function at grid point ``g``: ``clip(D(g) / M, 0, 1)``."""
-        return dr.clip(self._trilinear(data, g) * inv_max, 0.0, 1.0)
+    def _sample(self, data, o: mi.Point3f, d: mi.Vector3f, t: mi.Float, inv_max: float, shade):
+        """Opacity and colour of the sample at ray parameter ``t``: ``a = clip(D / M, 0, 1)``,
+        colour ``a`` (gray) or from ``shade`` (see :meth:`_shader`)."""
+        g = o + t * d
+        if shade is None:
+            a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, 1.0)
+            return a, a
+        return shade(data, g, t, inv_max)
 
-    def _trilinear(self, data, g: mi.Point3f) -> mi.Float:
+    def _shader(self, scene: mi.Scene, ray: mi.Ray3f):
+        """The shaded transfer function for this ray: ``shade(data, g, t, inv_max) -> (a, C)``.
+
+        Only what the scene uses is traced: no gradient without lights, one gradient scheme,
+        directional lights once per ray, positional lights per sample."""
+        directional, positional = self._lights(scene)
+        base = mi.Color3f(*self.base_color)
+        if not directional and not positional:
+            if not self._warned_no_lights:
+                mi.Log(mi.LogLevel.Warn, "opacorr: transfer 'shaded' without emitters in the "
+                       "scene: only the ambient term is rendered; add a directional emitter")
+                self._warned_no_lights = True
+            ambient = base * self.ambient
+
+            def shade_ambient(data, g, t, inv_max):
+                a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, 1.0)
+                return a, ambient
+
+            return shade_ambient
+
+        it = dr.zeros(mi.Interaction3f)
+        it.p = ray.o
+        it.time = ray.time
+        fixed_lights = [_light_at(emitter, it) for emitter in directional]
+        view = -ray.d
+        min_length_sq = (shading.ZERO_GRADIENT * self.max_value / self.unit_step) ** 2
+
+        def shade(data, g, t, inv_max):
+            value, world_gradient = self._value_and_gradient(data, g)
+            a = dr.clip(value * inv_max, 0.0, 1.0)
+            normal = shading.outward_normal(world_gradient, min_length_sq)
+            lights = list(fixed_lights)
+            if positional:
+                at = dr.zeros(mi.Interaction3f)
+                at.p = ray(t)
+                at.time = ray.time
+                lights += [_light_at(emitter, at) for emitter in positional]
+            color = shading.blinn_phong(normal, view, lights, base, self.ambient, self.diffuse,
+                                        self.specular, self.shininess, self.two_sided)
+            return a, color
+
+        return shade
+
+    def eval_gradient(self, p: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
+        """Data value and its world-space gradient at world points ``p``, by the configured
+        ``gradient`` scheme: what the shaded transfer function uses (for inspection)."""
+        G = np.diag(list(self.resolution) + [1.0]) @ self.to_local
+        pw = (p.x, p.y, p.z) if not IS_SCALAR else tuple(p)
+        g = mi.Point3f(*(_affine_row(G[i], pw, float(G[i, 3] - 0.5)) for i in range(3)))
+        if self.gradient == "grid" and self._packed is None:  # e.g. a gray integrator
+            self._packed = self._pack_value_gradient(
+                np.asarray(mi.traverse(self.volume)["data"], np.float32))
+        return self._value_and_gradient(self._grid_data(), g)
+
+    def _value_and_gradient(self, data, g: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
+        """Data value and world-space gradient at grid coordinates ``g``."""
+        if self.gradient == "grid":
+            value_gradient = self._trilinear(self._packed, g, _gather4)
+            value = value_gradient[0]
+            index_gradient = (value_gradient[1], value_gradient[2], value_gradient[3])
+        else:
+            value = self._trilinear(data, g)
+            index_gradient = self._sample_gradient(data, g)
+        # d/d(world) = J^T d/d(grid), J = d(grid)/d(world): anisotropic and rotated voxels
+        jacobian = self._grid_jacobian()
+        world_gradient = mi.Vector3f(*(_affine_row(jacobian[:, k], index_gradient, 0.0)
+                                       for k in range(3)))
+        return value, world_gradient
+
+    def _lights(self, scene: mi.Scene) -> tuple[list, list]:
+        """The scene's emitters, split into directional and positional (point, spot) ones."""
+        directional, positional = [], []
+        for emitter in scene.emitters():
+            flags = emitter.flags()
+            if mi.has_flag(flags, mi.EmitterFlags.DeltaDirection):
+                directional.append(emitter)
+            elif mi.has_flag(flags, mi.EmitterFlags.DeltaPosition):
+                positional.append(emitter)
+            else:
+                name = str(emitter).split("[", 1)[0]
+                raise ValueError(
+                    f"opacorr: transfer 'shaded' is lit by directional, point and spot "
+                    f"emitters; the scene has a {name} (remove it or use transfer 'gray')"
+                )
+        return directional, positional
+
+    def _grid_jacobian(self) -> np.ndarray:
+        """``d(grid coordinates) / d(world)``, 3x3: gradients go to world space by its
+        transpose."""
+        return (np.diag(list(self.resolution) + [1.0]) @ self.to_local)[:3, :3]
+
+    def _pack_value_gradient(self, grid: np.ndarray):
+        """``[D, dD/dx, dD/dy, dD/dz]`` per voxel (index units), flat: a corner's value and
+        gradient share one cache line."""
+        values = np.asarray(grid, np.float64)[..., 0]
+        packed = np.concatenate([values[..., None], shading.central_differences(values)], -1)
+        packed = np.ascontiguousarray(packed.reshape(-1, 4), np.float32)
+        return packed if IS_SCALAR else mi.Float(packed.ravel())
+
+    def _sample_gradient(self, data, g: mi.Point3f) -> list:
+        """Scheme 2: central differences of the interpolated field at ``g`` with a step of
+        ``gradient_step`` voxels, clamped to the outer voxel centres (one-sided there)."""
+        out = []
+        for axis, n in enumerate(self.resolution):
+            if n == 1:
+                out.append(0.0)
+                continue
+            x = dr.clip(g[axis], 0.0, n - 1.0)
+            hi = dr.minimum(x + self.gradient_step, n - 1.0)
+            lo = dr.maximum(x - self.gradient_step, 0.0)
+            g_hi, g_lo = list(g), list(g)
+            g_hi[axis], g_lo[axis] = hi, lo
+            difference = self._trilinear(data, mi.Point3f(*g_hi)) - \
+                self._trilinear(data, mi.Point3f(*g_lo))
+            out.append(difference / (hi - lo))  # hi > lo wherever n > 1
+        return out
+
+    def _trilinear(self, data, g: mi.Point3f, gather=None):
         """Trilinear interpolation of the flat grid at grid coordinates ``g`` (own gathers:
         as fast as ``volume.eval_1`` and the same convention, clamped at outer centres)."""
+        gather = gather or _gather
         index = mi.UInt32(0)
         frac = []
         for axis, (n, stride) in enumerate(zip(self.resolution, self._axis_strides,
@@ -339,7 +556,7 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         sx, sy, sz = self._strides
 
         def lerp_x(i):
-            return dr.lerp(_gather(data, i), _gather(data, i + sx), fx)
+            return dr.lerp(gather(data, i), gather(data, i + sx), fx)
 
         c0 = dr.lerp(lerp_x(index), lerp_x(index + sy), fy)
         c1 = dr.lerp(lerp_x(index + sz), lerp_x(index + sz + sy), fy)
@@ -350,6 +567,56 @@ def _gather(data, index):
     if IS_SCALAR:
         return data[int(index)]
     return dr.gather(mi.Float, data, index)
+
+
+def _gather4(packed, index):
+    if IS_SCALAR:
+        return mi.Array4f(*packed[int(index)])
+    return dr.gather(mi.Array4f, packed, index)
+
+
+def _light_at(emitter: mi.Emitter, it: mi.Interaction3f) -> tuple:
+    """(direction towards the light, irradiance) of a delta emitter seen from ``it``."""
+    ds, irradiance = emitter.sample_direction(it, mi.Point2f(0.5), True)
+    return ds.d, irradiance
+
+
+def _positive(name: str, value, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+        0.0 < value < INF
+    ):
+        raise ValueError(f"opacorr: parameter {name!r} ({what}) must be a finite number > 0, "
+                         f"got {value!r}")
+    return float(value)
+
+
+def _non_negative(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+        0.0 <= value < INF
+    ):
+        raise ValueError(f"opacorr: parameter {name!r} must be a finite number >= 0, "
+                         f"got {value!r}")
+    return float(value)
+
+
+def _color(name: str, value) -> tuple[float, float, float]:
+    """An RGB parameter: ``<rgb>``, 3 numbers (a list, or a string ``"r, g, b"``) or one
+    number (gray)."""
+    try:
+        if isinstance(value, str):
+            rgb = [float(c) for c in value.replace(",", " ").split()]
+            rgb = rgb * 3 if len(rgb) == 1 else rgb
+        elif isinstance(value, int | float):
+            rgb = [float(value)] * 3
+        else:
+            rgb = [float(c) for c in value]
+    except (TypeError, ValueError):
+        rgb = []
+    if isinstance(value, bool) or len(rgb) != 3 or not all(0.0 <= c < INF for c in rgb):
+        raise ValueError(f"opacorr: parameter {name!r} must be an RGB colour (<rgb>, 3 "
+                         f"numbers or one, or \"r, g, b\") with finite components >= 0, got "
+                         f"{value!r}")
+    return tuple(rgb)
 
 
 def _affine_row(row: np.ndarray, v: tuple, offset: float):

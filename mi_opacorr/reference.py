@@ -229,6 +229,7 @@ def march(
     sample_offset: float = DEFAULT_SAMPLE_OFFSET,
     termination_threshold: float = 1.0,
     on_voxel=None,
+    color_at=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The integrator's sampling and compositing along rays, for any opacity field.
 
@@ -238,27 +239,145 @@ def march(
     ``N`` samples at ``+ j unit_step / N``. Rays stop after a unit step once the accumulated
     opacity reaches ``termination_threshold`` (1 = never). ``on_voxel(alphas, visited)``,
     if given, sees every unit step's samples ``[N, rays]`` and the mask of rays that composite
-    it (for statistics over the visited voxels). Returns ``(I, opacity)``.
+    it (for statistics over the visited voxels). ``color_at(t)``, if given, returns the
+    colours ``[N, rays, channels]`` at the samples (default: the gray ``C = a``); the
+    intensity then has shape ``[rays, channels]``. Returns ``(I, opacity)``.
     """
     t_enter = np.maximum(t_enter, 0.0)
     n_voxels = np.where(t_exit > t_enter, np.floor((t_exit - t_enter) / unit_step + 0.5), 0)
     n_voxels = n_voxels.astype(np.int64)
     t_enter = np.where(n_voxels > 0, t_enter, 0.0)  # missed rays: keep their samples finite
-    intensity = np.zeros(t_enter.shape)
+    intensity = np.zeros(t_enter.shape + (1,))  # channels broadcast in at the first sample
     transmittance = np.ones(t_enter.shape)
     alive = n_voxels > 0
     k = 0
     offsets = (sample_offset + np.arange(oversampling)[:, None] / oversampling) * unit_step
     while np.any(alive):
-        alphas = opacity_at(t_enter[None] + k * unit_step + offsets)
+        t = t_enter[None] + k * unit_step + offsets
+        alphas = opacity_at(t)
+        colors = alphas[..., None] if color_at is None else color_at(t)
         if on_voxel is not None:
             on_voxel(alphas, alive)
-        for a, a_c in zip(alphas, correct(correction, alphas), strict=True):
-            intensity = np.where(alive, intensity + transmittance * a * a_c, intensity)
+        for c, a_c in zip(colors, correct(correction, alphas), strict=True):
+            weight = np.where(alive, transmittance * a_c, 0.0)[:, None]
+            intensity = intensity + weight * c
             transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)
         k += 1
         alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)
+    if color_at is None:
+        intensity = intensity[..., 0]
     return intensity, 1.0 - transmittance
+
+
+# --------------------------------------------------------------------------- shading
+
+
+def index_gradient_grid(grid: Grid, p_local: np.ndarray) -> np.ndarray:
+    """Scheme 1: the central differences of the grid points (one-sided at the border, 0 along
+    an axis of one voxel), trilinearly interpolated at ``p_local``; data units per voxel."""
+    data = np.asarray(grid.data, np.float64)
+    components = []
+    for axis in (2, 1, 0):  # x, y, z
+        if data.shape[axis] == 1:
+            components.append(np.zeros(p_local.shape[:-1]))
+            continue
+        forward = np.diff(data, axis=axis)  # D[i+1] - D[i]
+        pad_lo = [(0, 0)] * 3
+        pad_hi = [(0, 0)] * 3
+        pad_lo[axis] = (1, 0)
+        pad_hi[axis] = (0, 1)
+        # central (f[i+1] - f[i-1]) / 2 inside; the lone forward/backward difference at the ends
+        left = np.pad(forward, pad_lo, mode="edge")
+        right = np.pad(forward, pad_hi, mode="edge")
+        components.append(Grid((left + right) / 2.0, grid.to_local).trilinear(p_local))
+    return np.stack(components, axis=-1)
+
+
+def index_gradient_sample(grid: Grid, p_local: np.ndarray, step: float) -> np.ndarray:
+    """Scheme 2: central differences of the interpolated field at ``p_local`` with a step of
+    ``step`` voxels, the displaced points clamped to the outer voxel centres (divided by the
+    distance actually spanned; 0 where it is 0). Data units per voxel."""
+    res = np.array(np.shape(grid.data)[::-1], np.float64)
+    g = np.clip(p_local * res - 0.5, 0.0, res - 1.0)
+    out = []
+    for axis in range(3):
+        hi, lo = g.copy(), g.copy()
+        hi[..., axis] = np.minimum(g[..., axis] + step, res[axis] - 1.0)
+        lo[..., axis] = np.maximum(g[..., axis] - step, 0.0)
+        span = hi[..., axis] - lo[..., axis]
+        diff = grid.trilinear((hi + 0.5) / res) - grid.trilinear((lo + 0.5) / res)
+        out.append(np.where(span > 0.0, diff / np.where(span > 0.0, span, 1.0), 0.0))
+    return np.stack(out, axis=-1)
+
+
+def world_gradient(grid: Grid, index_gradient: np.ndarray) -> np.ndarray:
+    """Index-space gradient -> world space: ``J^T grad`` with ``J = d(index) / d(world)``
+    (handles anisotropic and rotated voxels)."""
+    res = np.array(np.shape(grid.data)[::-1], np.float64)
+    jacobian = np.diag(res) @ np.asarray(grid.to_local, np.float64)[:3, :3]
+    return index_gradient @ jacobian
+
+
+def outward_normal(gradient: np.ndarray, min_length: float) -> np.ndarray:
+    """``-g / |g|``, the zero vector where ``|g| <= min_length``."""
+    length = np.linalg.norm(gradient, axis=-1, keepdims=True)
+    ok = length > min_length
+    return np.where(ok, -gradient / np.where(ok, length, 1.0), 0.0)
+
+
+@dataclass
+class Shading:
+    """Parameters of the shaded transfer function (see :mod:`mi_opacorr.shading`).
+    ``lights`` holds ``(direction the light travels, irradiance RGB)`` of directional lights
+    (Mitsuba's ``directional`` emitter), ``point_lights`` ``(position, intensity RGB)``."""
+
+    lights: list
+    point_lights: list = ()
+    gradient: str = "grid"
+    gradient_step: float = 1.0
+    ambient: float = 0.1
+    diffuse: float = 0.7
+    specular: float = 0.2
+    shininess: float = 20.0
+    base_color: tuple = (1.0, 1.0, 1.0)
+    two_sided: bool = True
+    zero_gradient: float = 1e-6
+
+
+def lights_at(points: np.ndarray, shading: Shading) -> list:
+    """``(unit direction towards the light, irradiance)`` of every light at world points."""
+    out = []
+    for travel, irradiance in shading.lights:
+        w = -np.asarray(travel, np.float64)
+        out.append((w / np.linalg.norm(w), np.asarray(irradiance, np.float64)))
+    for position, intensity in shading.point_lights:
+        to_light = np.asarray(position, np.float64) - points
+        dist_sq = np.sum(to_light**2, axis=-1, keepdims=True)
+        out.append((to_light / np.sqrt(dist_sq), np.asarray(intensity, np.float64) / dist_sq))
+    return out
+
+
+def blinn_phong(normal: np.ndarray, view: np.ndarray, lights: list,
+                shading: Shading) -> np.ndarray:
+    """Sample colours ``[..., 3]`` for unit normals (or zero), unit view vectors and the
+    ``lights`` of :func:`lights_at`."""
+    base = np.asarray(shading.base_color, np.float64)
+    diffuse_sum = np.zeros(np.shape(normal)[:-1] + (3,))
+    specular_sum = np.zeros(np.shape(normal)[:-1] + (3,))
+    for w, E in lights:
+        h = w + view
+        h = h / np.linalg.norm(h, axis=-1, keepdims=True)
+        n_dot_l = np.sum(normal * w, axis=-1)
+        n_dot_h = np.sum(normal * h, axis=-1)
+        if shading.two_sided:
+            lit_l, lit_h = np.abs(n_dot_l), np.abs(n_dot_h)
+        else:
+            lit_l = np.maximum(n_dot_l, 0.0)
+            lit_h = np.where(n_dot_l > 0.0, np.maximum(n_dot_h, 0.0), 0.0)
+        diffuse_sum = diffuse_sum + lit_l[..., None] * E
+        specular_sum = specular_sum + (lit_h ** shading.shininess)[..., None] * E
+    return base * (shading.ambient + shading.diffuse * diffuse_sum) + \
+        shading.specular * specular_sum
 
 
 def render_rays(
@@ -267,12 +386,15 @@ def render_rays(
     directions: np.ndarray,
     *,
     max_value: float,
+    shading: Shading | None = None,
     **march_options,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Gray-transfer-function ray casting of ``grid`` along world-space rays (the float64
-    twin of the integrator): ``a = C = clip(D / max_value, 0, 1)`` with trilinear ``D``,
-    sampled and composited by :func:`march` (``unit_step``, ``correction``, ``oversampling``,
-    ``sample_offset``, ``termination_threshold``). Returns ``(intensity, opacity)``.
+    """Ray casting of ``grid`` along world-space rays (the float64 twin of the integrator):
+    ``a = clip(D / max_value, 0, 1)`` with trilinear ``D``, colour ``C = a`` (gray) or, with
+    ``shading``, the Blinn–Phong colour of :func:`blinn_phong`; sampled and composited by
+    :func:`march` (``unit_step``, ``correction``, ``oversampling``, ``sample_offset``,
+    ``termination_threshold``). Returns ``(intensity, opacity)``; intensity is ``[rays, 3]``
+    with shading.
     """
     origins = np.asarray(origins, np.float64)
     directions = np.asarray(directions, np.float64)
@@ -286,4 +408,19 @@ def render_rays(
         p = o[None] + t[..., None] * d[None]
         return np.clip(grid.trilinear(p) / max_value, 0.0, 1.0)
 
-    return march(opacity_at, t0, t1, **march_options)
+    if shading is None:
+        return march(opacity_at, t0, t1, **march_options)
+
+    def color_at(t):
+        p = o[None] + t[..., None] * d[None]
+        if shading.gradient == "grid":
+            index_gradient = index_gradient_grid(grid, p)
+        else:
+            index_gradient = index_gradient_sample(grid, p, shading.gradient_step)
+        # zero test on the normalized data's change per unit step, as the integrator does
+        min_length = shading.zero_gradient * max_value / march_options["unit_step"]
+        normal = outward_normal(world_gradient(grid, index_gradient), min_length)
+        return blinn_phong(normal, -directions[None], lights_at(origins + t[..., None] *
+                                                                directions, shading), shading)
+
+    return march(opacity_at, t0, t1, color_at=color_at, **march_options)

@@ -23,6 +23,21 @@ DEFAULT_CORRECTION = "newman"
 #: Distance of the orthographic camera from the volume centre (outside the [-1, 1]^3 cube).
 CAMERA_DISTANCE = 3.0
 
+#: Direction the default scene's key light travels (from above and left of the camera); only
+#: the shaded transfer function uses it.
+KEY_LIGHT_TRAVEL = (-0.6, -0.8, -2.0)
+
+#: The ``opacorr`` parameters a scene may set besides ``volume`` (the integrator's plugin
+#: reference documents each; tests keep the two in step).
+INTEGRATOR_PARAMETERS = (
+    "correction", "oversampling", "unit_step", "sample_offset", "max_value", "transfer",
+    "gradient", "gradient_step", "ambient", "diffuse", "specular", "shininess", "base_color",
+    "two_sided", "termination_threshold",
+)
+
+#: What ``mi-opacorr render -D`` accepts for the embedded default scene.
+DEFAULT_SCENE_PARAMETERS = ("resolution", "grid") + INTEGRATOR_PARAMETERS
+
 
 #: The repository's scene files and their generated volumes (git-ignored).
 SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
@@ -108,6 +123,7 @@ def default_scene(
             **integrator,
         },
         "sensor": orthographic_sensor(resolution),
+        "key_light": {"type": "directional", "direction": list(KEY_LIGHT_TRAVEL)},
     }
 
 

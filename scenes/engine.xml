@@ -9,6 +9,8 @@
     <default name="termination_threshold" value="0.99"/>
     <default name="sample_offset" value="0.5"/>
     <default name="max_value" value="255"/>
+    <default name="transfer" value="gray"/>
+    <default name="gradient" value="grid"/>
     <default name="volume" value="generated/engine.vol"/>
 
     <integrator type="opacorr">
@@ -17,6 +19,8 @@
         <float name="max_value" value="$max_value"/>
         <float name="termination_threshold" value="$termination_threshold"/>
         <float name="sample_offset" value="$sample_offset"/>
+        <string name="transfer" value="$transfer"/>
+        <string name="gradient" value="$gradient"/>
         <volume type="gridvolume" name="volume">
             <string name="filename" value="$volume"/>
             <transform name="to_world">
@@ -25,6 +29,13 @@
             </transform>
         </volume>
     </integrator>
+
+    <!-- Key light of the shaded transfer function (gray ignores it): light travelling
+         along this direction, from above the camera. -->
+    <emitter type="directional">
+        <vector name="direction" value="-1.5, 2.0, -3.0"/>
+        <rgb name="irradiance" value="1, 1, 1"/>
+    </emitter>
 
     <sensor type="orthographic">
         <transform name="to_world">

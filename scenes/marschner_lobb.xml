@@ -9,6 +9,8 @@
     <default name="termination_threshold" value="0.99"/>
     <default name="sample_offset" value="0.5"/>
     <default name="max_value" value="255"/>
+    <default name="transfer" value="gray"/>
+    <default name="gradient" value="grid"/>
     <default name="volume" value="generated/marschner_lobb_64.vol"/>
     <!-- camera: along -z by default (rings face the viewer); origin="0, -3, 0" up="0, 0, 1"
          gives the side view -->
@@ -21,6 +23,8 @@
         <float name="max_value" value="$max_value"/>
         <float name="termination_threshold" value="$termination_threshold"/>
         <float name="sample_offset" value="$sample_offset"/>
+        <string name="transfer" value="$transfer"/>
+        <string name="gradient" value="$gradient"/>
         <volume type="gridvolume" name="volume">
             <string name="filename" value="$volume"/>
             <transform name="to_world">
@@ -29,6 +33,13 @@
             </transform>
         </volume>
     </integrator>
+
+    <!-- Key light of the shaded transfer function (gray ignores it): light travelling
+         along this direction, from above the camera. -->
+    <emitter type="directional">
+        <vector name="direction" value="-0.6, -0.8, -2.0"/>
+        <rgb name="irradiance" value="1, 1, 1"/>
+    </emitter>
 
     <sensor type="orthographic">
         <transform name="to_world">

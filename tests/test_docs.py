@@ -34,6 +34,12 @@ def test_every_property_is_documented(module):
         assert documented[name], f"{name} has no (Default: ...)"
 
 
+def test_scene_parameter_list_is_complete(module):
+    from mi_opacorr.scenes import INTEGRATOR_PARAMETERS
+
+    assert set(INTEGRATOR_PARAMETERS) == set(documented_defaults(module)) - {"volume"}
+
+
 def test_documented_defaults_match_code(module):
     doc = documented_defaults(module)
     source = Path(module.__file__).read_text()
@@ -42,3 +48,9 @@ def test_documented_defaults_match_code(module):
     assert doc["termination_threshold"] == f"{module.DEFAULT_TERMINATION_THRESHOLD:g}"
     assert doc["oversampling"] == "1" and 'props.get("oversampling", 1)' in source
     assert doc["sample_offset"] == f"{module.DEFAULT_SAMPLE_OFFSET:g}"
+    shading = module.shading
+    assert doc["gradient"] == f"``{shading.DEFAULT_GRADIENT}``"
+    assert doc["gradient_step"] == f"{shading.DEFAULT_GRADIENT_STEP:g}"
+    for name in ("ambient", "diffuse", "specular", "shininess"):
+        assert doc[name] == f"{getattr(shading, 'DEFAULT_' + name.upper()):g}", name
+    assert doc["two_sided"] == "true" and 'props.get("two_sided", True)' in source
