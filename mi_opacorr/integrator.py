@@ -446,8 +446,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         it = dr.zeros(mi.Interaction3f)
         it.p = ray.o
         it.time = ray.time
-        fixed_lights = [_light_at(emitter, it) for emitter in directional]
         view = -ray.d
+        fixed_lights = [(w, E, shading.half_vector(w, view))
+                        for w, E in (_light_at(emitter, it) for emitter in directional)]
         min_length_sq = (shading.ZERO_GRADIENT * self.max_value / self.unit_step) ** 2
 
         def shade(data, g, t, inv_max):
@@ -520,7 +521,15 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         values = np.asarray(grid, np.float64)[..., 0]
         packed = np.concatenate([values[..., None], shading.central_differences(values)], -1)
         packed = np.ascontiguousarray(packed.reshape(-1, 4), np.float32)
-        return packed if IS_SCALAR else mi.Float(packed.ravel())
+        if IS_SCALAR:
+            return packed
+        # Copied into memory Dr.Jit allocated itself: an array wrapping numpy's buffer may be
+        # flagged unaligned, and then 4-float gathers fall back to 4 separate gathers.
+        values = mi.Float(packed.ravel())
+        owned = dr.zeros(mi.Float, dr.width(values))
+        dr.scatter(owned, values, dr.arange(mi.UInt32, dr.width(values)))
+        dr.eval(owned)
+        return owned
 
     def _sample_gradient(self, data, g: mi.Point3f) -> list:
         """Scheme 2: central differences of the interpolated field at ``g`` with a step of

@@ -64,24 +64,33 @@ def outward_normal(gradient, min_length_sq: float):
     return gradient * scale
 
 
+def half_vector(direction, view):
+    """Blinn's half vector ``(w + v) / |w + v|``."""
+    return dr.normalize(direction + view)
+
+
 def blinn_phong(normal, view, lights, base_color, ambient: float, diffuse: float,
                 specular: float, shininess: float, two_sided: bool):
     """Sample colour of the shaded transfer function (see the module docstring).
 
     ``lights`` is a list of ``(direction towards the light, irradiance)`` pairs (unit vectors
-    and colours); ``view`` is the unit vector towards the camera. Returns a colour of the same
-    type as ``base_color`` times the irradiances.
+    and colours) or ``(direction, irradiance, half vector)`` triples where the half vector is
+    known (directional lights: once per ray); ``view`` is the unit vector towards the camera.
+    Returns a colour of the same type as ``base_color`` times the irradiances.
     """
+    # An integral exponent is traced as a chain of multiplications, not exp(s log x).
+    exponent = int(shininess) if float(shininess).is_integer() else shininess
     diffuse_sum = 0.0
     specular_sum = 0.0
-    for direction, irradiance in lights:
+    for direction, irradiance, *known_half in lights:
+        half = known_half[0] if known_half else half_vector(direction, view)
         n_dot_l = dr.dot(normal, direction)
-        n_dot_h = dr.dot(normal, dr.normalize(direction + view))
+        n_dot_h = dr.dot(normal, half)
         if two_sided:
             lit_l, lit_h = dr.abs(n_dot_l), dr.abs(n_dot_h)
         else:
             lit_l = dr.maximum(n_dot_l, 0.0)
             lit_h = dr.select(n_dot_l > 0.0, dr.maximum(n_dot_h, 0.0), 0.0)
         diffuse_sum += irradiance * lit_l
-        specular_sum += irradiance * dr.power(lit_h, shininess)
+        specular_sum += irradiance * dr.power(lit_h, exponent)
     return base_color * (ambient + diffuse * diffuse_sum) + specular * specular_sum

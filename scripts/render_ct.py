@@ -1,14 +1,17 @@
-"""Lee & Newman, Figs. 1, 2 and 5 (top row): CT datasets with the gray transfer function.
+"""Lee & Newman, Figs. 1, 2 and 5: CT datasets, gray (top row) and shaded (bottom row).
 
 For lobster, engine and foot (scenes/<name>.xml, volumes from scripts/make_volumes.py): the
 unit-sampled render (N = 1) and 5x oversampled renders with none / lacroute / newman, side by
-side in figures/ct_<name>_gray.png. The CSV lists per render the mean intensity and the mean
-and max absolute difference from the unit render (the paper's visual argument: correction
-keeps the oversampled image close to the unit one, no correction darkens/saturates it).
+side in figures/ct_<name>_<transfer>.png, for the gray transfer function and the shaded one
+(Blinn–Phong, the scene's directional key light, gradient scheme 1). The CSV lists per render
+the mean intensity and the mean and max absolute difference from the unit render (the
+paper's visual argument: correction keeps the oversampled image close to the unit one, no
+correction darkens/saturates it), and the render time.
 
-Outputs: figures/ct_gray.{csv,json}, figures/ct_<name>_gray.png.
+Outputs: figures/ct_<transfer>.{csv,json}, figures/ct_<name>_<transfer>.png.
 
-Usage: python scripts/render_ct.py [--resolution 512] [--data-dir DIR] [NAME ...]
+Usage: python scripts/render_ct.py [--resolution 512] [--transfer gray shaded] [--data-dir DIR]
+       [NAME ...]
 """
 
 from __future__ import annotations
@@ -21,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-NAME = "ct_gray"
+TRANSFERS = ("gray", "shaded")
 DATASETS = ("lobster", "engine", "foot")
 MODES = ("none", "lacroute", "newman")
 OVERSAMPLING = 5
 
 
-def compute(names, resolution: int, variant: str):
+def compute(names, resolution: int, variant: str, transfer: str):
     import mitsuba as mi
 
     import mi_opacorr
@@ -40,15 +43,16 @@ def compute(names, resolution: int, variant: str):
         images = {}
         for label, n in configs:
             scene = mi.load_file(str(scene_path(name)), resolution=resolution, oversampling=n,
-                                 correction="none" if label == "unit" else label)
+                                 correction="none" if label == "unit" else label,
+                                 transfer=transfer)
             mi.render(scene)  # compile (or load the cached kernel) before timing
             start = time.perf_counter()
             image = np.array(mi.render(scene))
             elapsed = time.perf_counter() - start
-            images[label] = image[..., 0]
-            diff = np.abs(image[..., 0] - images["unit"])
-            rows.append({"dataset": name, "mode": label, "oversampling": n,
-                         "mean_intensity": f"{image[..., 0].mean():.6f}",
+            images[label] = image[..., :3]
+            diff = np.abs(image[..., :3] - images["unit"]).mean(axis=-1)  # mean over R, G, B
+            rows.append({"dataset": name, "transfer": transfer, "mode": label,
+                         "oversampling": n, "mean_intensity": f"{image[..., :3].mean():.6f}",
                          "mean_abs_diff_to_unit": f"{diff.mean():.6f}",
                          "max_abs_diff_to_unit": f"{diff.max():.6f}",
                          "render_time_s": f"{elapsed:.4f}"})
@@ -60,6 +64,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", default=list(DATASETS))
     parser.add_argument("--resolution", type=int, default=512)
+    parser.add_argument("--transfer", nargs="+", choices=TRANSFERS, default=list(TRANSFERS))
     parser.add_argument("--variant", default="llvm_ad_rgb")
     parser.add_argument("--data-dir", default=None, help="CT data folder for make_volumes")
     args = parser.parse_args()
@@ -70,16 +75,17 @@ def main() -> None:
         make += ["--data-dir", args.data_dir]
     if subprocess.run(make, stdout=subprocess.DEVNULL).returncode:
         sys.exit(2)
-    start = time.perf_counter()
-    rows, panels = compute(args.names, args.resolution, args.variant)
-    for name, images in panels.items():
-        write_png(FIGURES / f"ct_{name}_gray.png", panel(images))
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, oversampling=OVERSAMPLING,
-                  panels="unit | none | lacroute | newman (5x)")
-    for row in rows:
-        print(row)
+    for transfer in args.transfer:
+        start = time.perf_counter()
+        rows, panels = compute(args.names, args.resolution, args.variant, transfer)
+        for name, images in panels.items():
+            write_png(FIGURES / f"ct_{name}_{transfer}.png", panel(images))
+        write_csv(FIGURES / f"ct_{transfer}.csv", rows)
+        write_sidecar(FIGURES / f"ct_{transfer}.json", time.perf_counter() - start,
+                      resolution=args.resolution, oversampling=OVERSAMPLING, transfer=transfer,
+                      panels="unit | none | lacroute | newman (5x)")
+        for row in rows:
+            print(row)
 
 
 if __name__ == "__main__":

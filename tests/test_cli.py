@@ -77,3 +77,37 @@ def test_render_scene_file_with_defines(llvm, tmp_path):
     want = np.array(mi.render(mi.load_file(str(SCENE), resolution=20, oversampling=3,
                                            correction="exact")))
     np.testing.assert_allclose(channels["R"], want[..., 0], atol=1e-6)
+
+
+def test_shaded_default_scene(llvm, tmp_path):
+    """-D transfer=shaded lights the default scene with its key light: a colour image that
+    matches the same render through the Python API and differs from the gray one."""
+    exr = tmp_path / "shaded.exr"
+    result = cli("render", "-o", str(exr), "-D", "resolution=16", "-D", "transfer=shaded",
+                 "-D", "gradient=sample", "-D", "base_color=1, 0.5, 0.25")
+    assert result.returncode == 0, result.stderr
+    channels = read_exr(exr)
+    want = np.array(mi.render(mi.load_dict(default_scene(
+        resolution=16, transfer="shaded", gradient="sample", base_color="1, 0.5, 0.25"))))
+    gray = np.array(mi.render(mi.load_dict(default_scene(resolution=16))))
+    np.testing.assert_allclose(channels["R"], want[..., 0], atol=1e-6)
+    np.testing.assert_allclose(channels["B"], want[..., 2], atol=1e-6)
+    assert np.abs(channels["R"] - gray[..., 0]).mean() > 0.01
+    assert channels["B"].mean() < channels["R"].mean()
+
+
+def test_render_time_plugin_error_is_one_line(llvm, tmp_path):
+    """An error raised inside the integrator while rendering (a shaded scene lit by an
+    emitter it does not support) reaches the user as the plugin's own line."""
+    scene = tmp_path / "bad.xml"
+    scene.write_text(SCENE.read_text().replace(
+        '<emitter type="directional">', '<emitter type="constant"/>\n    <emitter '
+        'type="directional">'))
+    ensure_marschner_lobb()
+    volume = SCENE.parent / "generated" / "marschner_lobb_64.vol"
+    result = cli("render", str(scene), "-D", "resolution=8", "-D", "transfer=shaded",
+                 "-D", f"volume={volume}", "-o", str(tmp_path / "x.exr"))
+    assert result.returncode == 2
+    assert "directional, point and spot emitters" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

@@ -298,12 +298,14 @@ def kernel(scene) -> dict:
     ir = k["ir"] if isinstance(k["ir"], str) else k["ir"].getvalue()
     return {"hash": k["hash"], "ops": k["operation_count"],
             "gathers": ir.count("call <16 x float> @llvm.masked.gather")
-            + ir.count("call <8 x float> @llvm.masked.gather")}
+            + ir.count("call <8 x float> @llvm.masked.gather"),
+            "packets": ir.count("call fastcc [4 x")}
 
 
 def test_each_transfer_traces_only_its_own_lookups(llvm, write_grid, rng):
     """Gray traces no gradient code whatever the shading parameters say; ``grid`` gathers the
-    4 floats (value + gradient) of each corner, ``sample`` makes 7 trilinear lookups."""
+    4 floats (value + gradient) of each corner as one packet, ``sample`` makes 7 trilinear
+    lookups."""
     gray, _ = shaded_scene(write_grid, rng, transfer="gray", gradient="sample", ambient=0.3,
                            max_value=200.0)
     gray_plain = mi.load_dict(scene_dict(volume_dict(write_grid(np.ones((7, 6, 5))),
@@ -315,7 +317,9 @@ def test_each_transfer_traces_only_its_own_lookups(llvm, write_grid, rng):
     k_grid = kernel(shaded_scene(write_grid, rng, gradient="grid")[0])
     k_sample = kernel(shaded_scene(write_grid, rng, gradient="sample")[0])
     k_ambient = kernel(shaded_scene(write_grid, rng, emitters=[])[0])
-    assert k_grid["gathers"] == k_gray["gathers"] + 8 * 3  # + 3 gradient floats per corner
+    # one 4-float packet (value + gradient) per corner replaces the gray corner gathers
+    assert k_grid["packets"] == 8 and k_grid["gathers"] == k_gray["gathers"] - 8
+    assert k_gray["packets"] == k_sample["packets"] == k_ambient["packets"] == 0
     assert k_sample["gathers"] == k_gray["gathers"] + 6 * 8  # + 6 trilinear lookups
     assert k_ambient["ops"] < k_grid["ops"]
     assert k_ambient["gathers"] == k_gray["gathers"]  # no gradient without lights
