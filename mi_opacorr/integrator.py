@@ -11,7 +11,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import shading
+from . import preintegration, shading
 from .corrections import CORRECTION_FUNCTIONS, CORRECTIONS, correct_none
 from .geometry import volume_to_local, voxel_spacing
 
@@ -22,6 +22,13 @@ VARIANT = mi.variant()
 IS_SCALAR = VARIANT.startswith("scalar")
 
 TRANSFERS = ("gray", "shaded")
+
+#: Not a per-voxel correction: each segment between consecutive samples is integrated exactly
+#: for linearly varying data, from a table (:mod:`mi_opacorr.preintegration`).
+PREINTEGRATED = "preintegrated"
+
+#: Every value of ``correction``.
+MODES = (*CORRECTIONS, PREINTEGRATED)
 
 #: Default accumulated opacity at which a ray stops (early ray termination).
 DEFAULT_TERMINATION_THRESHOLD = 0.99
@@ -63,7 +70,21 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
          N <= 64) or ``geometric`` (one ``p`` per voxel as in ``newman``, but for Lacroute's
          voxel transparency ``(prod_i (1 - a_i))^(1/N)``, so it converges as N grows; one
          log, two exp and 2 Newton steps per voxel, the last sample fixes the transparency
-         exactly). (Default: ``newman``)
+         exactly), or ``preintegrated`` (no per-voxel correction: every segment between
+         consecutive samples, of length ``unit_step / N``, is integrated exactly for data
+         varying linearly along it, looked up bilinearly in a table built at load; gray and
+         shaded). (Default: ``newman``)
+
+     * - preintegration_resolution
+       - |int|
+       - Entries per axis of the ``preintegrated`` table (front value x back value), on a grid
+         warped towards full opacity; 256 keeps its error below 1e-4. (Default: 256)
+
+     * - jitter
+       - |bool|
+       - Jittered ray starts: each ray's unit samples sit at ``t_enter + (k + xi) unit_step``
+         with ``xi`` uniform in [0, 1) from the sampler (replacing ``sample_offset``), so that
+         several samples per pixel average out wood-grain banding. (Default: false)
 
      * - oversampling
        - |int|
@@ -217,10 +238,10 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
         # --------------------------- Parameters ----------------------------
         self.correction = props.get("correction", DEFAULT_CORRECTION)
-        if self.correction not in CORRECTIONS:
+        if self.correction not in MODES:
             raise ValueError(
                 f"opacorr: unknown correction {self.correction!r}; allowed values: "
-                + ", ".join(CORRECTIONS)
+                + ", ".join(MODES)
             )
         self.transfer = props.get("transfer", "gray")
         if self.transfer not in TRANSFERS:
@@ -287,6 +308,25 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
             raise ValueError(
                 f"opacorr: parameter 'two_sided' must be a boolean, got {self.two_sided!r}"
             )
+        self.preintegration_resolution = props.get("preintegration_resolution",
+                                                   preintegration.DEFAULT_RESOLUTION)
+        if isinstance(self.preintegration_resolution, bool) or not isinstance(
+            self.preintegration_resolution, int
+        ) or self.preintegration_resolution < 2:
+            raise ValueError(
+                "opacorr: parameter 'preintegration_resolution' must be an integer >= 2 (table "
+                f"entries per axis), got {self.preintegration_resolution!r}"
+            )
+        self.jitter = props.get("jitter", False)
+        if not isinstance(self.jitter, bool):
+            raise ValueError(f"opacorr: parameter 'jitter' must be a boolean, got "
+                             f"{self.jitter!r}")
+        self._preintegrated = self.correction == PREINTEGRATED
+        self._table = None
+        if self._preintegrated:
+            table = preintegration.table(1.0 / self.oversampling,
+                                         self.preintegration_resolution)
+            self._table = _device_array(table.reshape(-1, 2))
         self._shaded = self.transfer == "shaded"
         self._packed = None
         if self._shaded and self.gradient == "grid":
@@ -295,7 +335,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
         # ---------------------- Trace-time specialization ------------------
         # Correction code is only traced where it changes something.
-        uses_correction = self.oversampling > 1 and self.correction != "none"
+        uses_correction = self.oversampling > 1 and self.correction not in ("none",
+                                                                            PREINTEGRATED)
         self._correct = CORRECTION_FUNCTIONS[self.correction] if uses_correction else correct_none
         self._terminates = self.termination_threshold < 1.0
         nx, ny, nz = self.resolution
@@ -337,7 +378,10 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                 f"base_color = {list(self.base_color)}",
                 f"two_sided = {self.two_sided}",
             ]
+        if self._preintegrated:
+            fields.append(f"preintegration_resolution = {self.preintegration_resolution}")
         fields += [
+            f"jitter = {self.jitter}",
             f"termination_threshold = {self.termination_threshold:g}",
             f"resolution = {list(self.resolution)}",
         ]
@@ -371,23 +415,40 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         # Shaded transfer function: lights and view direction, set up once per ray.
         shade = self._shader(scene, ray) if self._shaded else None
 
+        # Position of the unit sample in its step: fixed, or per ray from the sampler.
+        offset = sampler.next_1d(active) if self.jitter else self.sample_offset
+        table = self._table
+
         # ------------------------- Loop state ------------------------------
         L = mi.Spectrum(0.0) if self._shaded else mi.Float(0.0)  # composited intensity
         T = mi.Float(1.0)                           # transmittance in front of the sample
         k = mi.UInt32(0)                            # index of the current unit step (voxel)
         active = mi.Bool(active) & (n_voxels > 0)   # rays still marching
+        # preintegrated: value at the front of the next segment (the sample before the first)
+        s_front = mi.Float(0.0)
+        if dr.hint(self._preintegrated, mode="scalar"):
+            s_front = self._sample(data, o, d, t_enter + offset * step - sub_step, inv_max,
+                                   None)[0]
 
         while dr.hint(active, label="opacorr"):
             # ---------------- The N samples of voxel k ----------------------
-            t_unit = t_enter + (mi.Float(k) + self.sample_offset) * step
+            t_unit = t_enter + (mi.Float(k) + offset) * step
             samples = [self._sample(data, o, d, t_unit + j * sub_step, inv_max, shade)
                        for j in range(self.oversampling)]
-            α_c = self._correct([sample[0] for sample in samples])
 
             # ---------------- Front-to-back compositing ---------------------
-            for (_, color), a_c in zip(samples, α_c, strict=True):
-                L += (T * a_c) * color
-                T *= 1.0 - a_c
+            if dr.hint(self._preintegrated, mode="scalar"):
+                for s_back, color in samples:
+                    alpha, emission = self._segment(table, s_front, s_back)
+                    # gray: the table's exact emission; shaded: the back sample's colour
+                    L += T * (alpha * color if self._shaded else emission)
+                    T *= 1.0 - alpha
+                    s_front = s_back
+            else:
+                α_c = self._correct([sample[0] for sample in samples])
+                for (_, color), a_c in zip(samples, α_c, strict=True):
+                    L += (T * a_c) * color
+                    T *= 1.0 - a_c
 
             k += 1
             active &= k < n_voxels
@@ -422,6 +483,25 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
             a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, 1.0)
             return a, a
         return shade(data, g, t, inv_max)
+
+    def _segment(self, table, s_front: mi.Float, s_back: mi.Float) -> tuple[mi.Float, mi.Float]:
+        """``(alpha, I)`` of the segment from ``s_front`` to ``s_back`` (normalized values):
+        bilinear lookup at the warped coordinates ``1 - (1 - s)^(1/3)``."""
+        resolution = self.preintegration_resolution
+        last = resolution - 1.0
+        index = mi.UInt32(0)
+        frac = []
+        for value, stride in ((s_front, resolution), (s_back, 1)):
+            x = (1.0 - dr.cbrt(1.0 - value)) * last
+            x0 = dr.minimum(dr.floor(x), last - 1.0)
+            frac.append(x - x0)
+            index += mi.UInt32(x0) * stride
+        f_front, f_back = frac
+        v0 = dr.lerp(_gather2(table, index), _gather2(table, index + 1), f_back)
+        v1 = dr.lerp(_gather2(table, index + resolution),
+                     _gather2(table, index + resolution + 1), f_back)
+        v = dr.lerp(v0, v1, f_front)
+        return v[0], v[0] * v[1]  # the table holds (alpha, mean colour I / alpha)
 
     def _shader(self, scene: mi.Scene, ray: mi.Ray3f):
         """The shaded transfer function for this ray: ``shade(data, g, t, inv_max) -> (a, C)``.
@@ -520,16 +600,7 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         gradient share one cache line."""
         values = np.asarray(grid, np.float64)[..., 0]
         packed = np.concatenate([values[..., None], shading.central_differences(values)], -1)
-        packed = np.ascontiguousarray(packed.reshape(-1, 4), np.float32)
-        if IS_SCALAR:
-            return packed
-        # Copied into memory Dr.Jit allocated itself: an array wrapping numpy's buffer may be
-        # flagged unaligned, and then 4-float gathers fall back to 4 separate gathers.
-        values = mi.Float(packed.ravel())
-        owned = dr.zeros(mi.Float, dr.width(values))
-        dr.scatter(owned, values, dr.arange(mi.UInt32, dr.width(values)))
-        dr.eval(owned)
-        return owned
+        return _device_array(packed.reshape(-1, 4))
 
     def _sample_gradient(self, data, g: mi.Point3f) -> list:
         """Scheme 2: central differences of the interpolated field at ``g`` with a step of
@@ -576,6 +647,27 @@ def _gather(data, index):
     if IS_SCALAR:
         return data[int(index)]
     return dr.gather(mi.Float, data, index)
+
+
+def _device_array(rows: np.ndarray):
+    """A ``[n, k]`` float table as a flat Dr.Jit array (numpy rows in scalar variants).
+
+    Copied into memory Dr.Jit allocated itself: an array wrapping numpy's buffer may be
+    flagged unaligned, and then k-float packet gathers fall back to k separate gathers."""
+    rows = np.ascontiguousarray(rows, np.float32)
+    if IS_SCALAR:
+        return rows
+    values = mi.Float(rows.ravel())
+    owned = dr.zeros(mi.Float, dr.width(values))
+    dr.scatter(owned, values, dr.arange(mi.UInt32, dr.width(values)))
+    dr.eval(owned)
+    return owned
+
+
+def _gather2(table, index):
+    if IS_SCALAR:
+        return mi.Array2f(*table[int(index)])
+    return dr.gather(mi.Array2f, table, index)
 
 
 def _gather4(packed, index):

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import preintegration
+
 HALF = 0.5
 
 
@@ -251,16 +253,34 @@ def march(
     transmittance = np.ones(t_enter.shape)
     alive = n_voxels > 0
     k = 0
+    # sample_offset may be one value or one per ray (jittered starts)
     offsets = (sample_offset + np.arange(oversampling)[:, None] / oversampling) * unit_step
+    offsets = np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
+    preintegrated = correction == "preintegrated"
+    if preintegrated:  # the front value of the first segment: one sub-step before sample 0
+        s_front = opacity_at(t_enter[None] + offsets[:1] - unit_step / oversampling)[0]
     while np.any(alive):
         t = t_enter[None] + k * unit_step + offsets
         alphas = opacity_at(t)
         colors = alphas[..., None] if color_at is None else color_at(t)
         if on_voxel is not None:
             on_voxel(alphas, alive)
-        for c, a_c in zip(colors, correct(correction, alphas), strict=True):
-            weight = np.where(alive, transmittance * a_c, 0.0)[:, None]
-            intensity = intensity + weight * c
+        if preintegrated:
+            segments = []
+            for s_back in alphas:
+                segments.append(preintegration.segment(s_front, s_back, 1.0 / oversampling))
+                s_front = s_back
+            weights = [alpha for alpha, _ in segments]
+            emissions = [emission for _, emission in segments]
+        else:
+            weights = list(correct(correction, alphas))
+            emissions = [None] * oversampling
+        for c, a_c, emission in zip(colors, weights, emissions, strict=True):
+            if emission is not None and color_at is None:  # gray: the exact segment emission
+                contribution = np.where(alive, transmittance * emission, 0.0)[:, None]
+            else:
+                contribution = np.where(alive, transmittance * a_c, 0.0)[:, None] * c
+            intensity = intensity + contribution
             transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)
         k += 1
         alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)

@@ -32,7 +32,7 @@ KEY_LIGHT_TRAVEL = (-0.6, -0.8, -2.0)
 INTEGRATOR_PARAMETERS = (
     "correction", "oversampling", "unit_step", "sample_offset", "max_value", "transfer",
     "gradient", "gradient_step", "ambient", "diffuse", "specular", "shininess", "base_color",
-    "two_sided", "termination_threshold",
+    "two_sided", "preintegration_resolution", "jitter", "termination_threshold",
 )
 
 #: What ``mi-opacorr render -D`` accepts for the embedded default scene.
