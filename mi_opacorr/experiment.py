@@ -131,21 +131,23 @@ def timed_render(scene, spp: int = 0) -> tuple[np.ndarray, float, float, float]:
     return np.asarray(image), wall, execute, compile_
 
 
-def time_interleaved(scenes: dict, repeats: int) -> dict:
+def time_interleaved(scenes: dict, repeats: int, spp: dict | None = None) -> dict:
     """Warm timings of several scenes side by side: each is rendered once to compile (its
     first-render and compile times kept apart), then all are rendered round-robin
-    ``repeats`` times so machine noise hits them alike. Returns per key the image and the
-    lists of wall and kernel times, plus ``first`` and ``compile`` seconds."""
+    ``repeats`` times so machine noise hits them alike. ``spp`` optionally gives samples per
+    pixel per key (default: the scene's). Returns per key the image and the lists of wall and
+    kernel times, plus ``first`` and ``compile`` seconds."""
     import statistics
 
+    spp = spp or {}
     out = {}
     for key, scene in scenes.items():
-        image, wall, _, compile_ = timed_render(scene)
+        image, wall, _, compile_ = timed_render(scene, spp.get(key, 0))
         out[key] = {"image": image, "first": wall, "compile": compile_, "wall": [],
                     "kernel": []}
     for _ in range(repeats):
         for key, scene in scenes.items():
-            _, wall, execute, _ = timed_render(scene)
+            _, wall, execute, _ = timed_render(scene, spp.get(key, 0))
             out[key]["wall"].append(wall)
             out[key]["kernel"].append(execute)
     for entry in out.values():

@@ -72,8 +72,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
          log, two exp and 2 Newton steps per voxel, the last sample fixes the transparency
          exactly), or ``preintegrated`` (no per-voxel correction: every segment between
          consecutive samples, of length ``unit_step / N``, is integrated exactly for data
-         varying linearly along it, looked up bilinearly in a table built at load; gray and
-         shaded). (Default: ``newman``)
+         varying linearly along it, looked up bilinearly in a table built at load; the
+         segments tile the clipped ray from its entry point, so ``sample_offset`` does not
+         apply; gray and shaded). (Default: ``newman``)
 
      * - preintegration_resolution
        - |int|
@@ -83,8 +84,11 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
      * - jitter
        - |bool|
        - Jittered ray starts: each ray's unit samples sit at ``t_enter + (k + xi) unit_step``
-         with ``xi`` uniform in [0, 1) from the sampler (replacing ``sample_offset``), so that
-         several samples per pixel average out wood-grain banding. (Default: false)
+         for every ``k`` that keeps them inside the box, ``xi`` in [0, 1) drawn from the
+         sampler (replacing ``sample_offset``), so that several samples per pixel average out
+         wood-grain banding (an unbiased estimate of the box integral per unit step). With
+         the example scenes' non-jittered stratified sampler the K draws of a pixel are the K
+         stratum midpoints (at 1 spp: 1/2). (Default: false)
 
      * - oversampling
        - |int|
@@ -418,13 +422,22 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         # Position of the unit sample in its step: fixed, or per ray from the sampler.
         offset = sampler.next_1d(active) if self.jitter else self.sample_offset
         table = self._table
+        if dr.hint(self.jitter and not self._preintegrated, mode="scalar"):
+            # every unit sample inside the box, (k + xi) step < length: then each unit step
+            # of the box holds one uniformly placed sample and the estimate is unbiased
+            n_voxels = mi.UInt32(dr.select(t_exit > t_enter, dr.maximum(
+                dr.ceil((t_exit - t_enter) / step - offset), 0.0), 0.0))
+        if dr.hint(self._preintegrated, mode="scalar"):
+            # Segments tile the clipped ray from its entry (shifted by the jitter, if on):
+            # the front of the first at t_enter, the backs one sub-step apart.
+            offset = (offset if self.jitter else 0.0) + 1.0 / self.oversampling
 
         # ------------------------- Loop state ------------------------------
         L = mi.Spectrum(0.0) if self._shaded else mi.Float(0.0)  # composited intensity
         T = mi.Float(1.0)                           # transmittance in front of the sample
         k = mi.UInt32(0)                            # index of the current unit step (voxel)
         active = mi.Bool(active) & (n_voxels > 0)   # rays still marching
-        # preintegrated: value at the front of the next segment (the sample before the first)
+        # preintegrated: value at the front of the next segment
         s_front = mi.Float(0.0)
         if dr.hint(self._preintegrated, mode="scalar"):
             s_front = self._sample(data, o, d, t_enter + offset * step - sub_step, inv_max,

@@ -228,10 +228,11 @@ def march(
     unit_step: float,
     correction: str = "none",
     oversampling: int = 1,
-    sample_offset: float = DEFAULT_SAMPLE_OFFSET,
+    sample_offset: float | np.ndarray | None = None,
     termination_threshold: float = 1.0,
     on_voxel=None,
     color_at=None,
+    jittered: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The integrator's sampling and compositing along rays, for any opacity field.
 
@@ -243,20 +244,30 @@ def march(
     if given, sees every unit step's samples ``[N, rays]`` and the mask of rays that composite
     it (for statistics over the visited voxels). ``color_at(t)``, if given, returns the
     colours ``[N, rays, channels]`` at the samples (default: the gray ``C = a``); the
-    intensity then has shape ``[rays, channels]``. Returns ``(I, opacity)``.
+    intensity then has shape ``[rays, channels]``. ``jittered`` counts unit samples as the
+    integrator does with jittered starts (every ``k`` with ``(k + offset) unit_step`` inside
+    the box). Returns ``(I, opacity)``.
     """
     t_enter = np.maximum(t_enter, 0.0)
     n_voxels = np.where(t_exit > t_enter, np.floor((t_exit - t_enter) / unit_step + 0.5), 0)
+    if jittered and correction != "preintegrated":  # every unit sample inside the box
+        n_voxels = np.where(t_exit > t_enter, np.maximum(
+            np.ceil((t_exit - t_enter) / unit_step - sample_offset), 0), 0)
     n_voxels = n_voxels.astype(np.int64)
     t_enter = np.where(n_voxels > 0, t_enter, 0.0)  # missed rays: keep their samples finite
     intensity = np.zeros(t_enter.shape + (1,))  # channels broadcast in at the first sample
     transmittance = np.ones(t_enter.shape)
     alive = n_voxels > 0
     k = 0
-    # sample_offset may be one value or one per ray (jittered starts)
-    offsets = (sample_offset + np.arange(oversampling)[:, None] / oversampling) * unit_step
-    offsets = np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
+    # sample_offset may be one value or one per ray (jittered starts). preintegrated: the
+    # offset of the segment grid (default 0: the segments tile the ray from its entry), the
+    # samples are the segments' back ends.
     preintegrated = correction == "preintegrated"
+    if sample_offset is None:
+        sample_offset = 0.0 if preintegrated else DEFAULT_SAMPLE_OFFSET
+    first = sample_offset + (1.0 / oversampling if preintegrated else 0.0)
+    offsets = (first + np.arange(oversampling)[:, None] / oversampling) * unit_step
+    offsets = np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
     if preintegrated:  # the front value of the first segment: one sub-step before sample 0
         s_front = opacity_at(t_enter[None] + offsets[:1] - unit_step / oversampling)[0]
     while np.any(alive):

@@ -11,6 +11,8 @@
     <default name="max_value" value="255"/>
     <default name="transfer" value="gray"/>
     <default name="gradient" value="grid"/>
+    <default name="jitter" value="false"/>
+    <default name="preintegration_resolution" value="256"/>
     <default name="volume" value="generated/engine.vol"/>
 
     <integrator type="opacorr">
@@ -21,6 +23,8 @@
         <float name="sample_offset" value="$sample_offset"/>
         <string name="transfer" value="$transfer"/>
         <string name="gradient" value="$gradient"/>
+        <boolean name="jitter" value="$jitter"/>
+        <integer name="preintegration_resolution" value="$preintegration_resolution"/>
         <volume type="gridvolume" name="volume">
             <string name="filename" value="$volume"/>
             <transform name="to_world">

@@ -2,7 +2,9 @@
 
 Marschner–Lobb (scenes/marschner_lobb.xml, 256^2, view along -z, termination off): mean
 absolute pixel error against the analytic gold standard (mi_opacorr.gold) versus the median
-warm render time, for every correction mode and N, with the unit samples on voxel centres
+warm render time, for every correction mode and N (plus the baselines of issue #10:
+pre-integration at N = 1, 2 and jittered ray starts at several samples per pixel), with the
+unit samples on voxel centres
 (sample_offset 0.5, the default) and at the start of each unit step (0). Engine
 (scenes/engine.xml, 256^2): the same against a lacroute N = 64 render (there is no analytic
 gold for CT data, so this measures convergence to the high-N limit of the same
@@ -25,6 +27,12 @@ import numpy as np
 NAME = "error_vs_time"
 MODES = ("none", "lacroute", "newman", "exact", "geometric")
 OVERSAMPLINGS = (1, 2, 3, 5, 8, 10, 16)
+
+#: The field's baselines (issue #10): pre-integration at N = 1, 2 and jittered ray starts
+#: (lacroute, several samples per pixel averaging the ray offsets), as (mode, N, spp, jitter).
+BASELINES = [("preintegrated", 1, 1, False), ("preintegrated", 2, 1, False),
+             ("lacroute", 1, 4, True), ("lacroute", 1, 16, True), ("lacroute", 2, 4, True),
+             ("preintegrated", 1, 16, True)]
 REFERENCE_N = 64
 GOLD_SUBSTEPS = 32
 
@@ -42,16 +50,19 @@ def panel_rows(panel: str, scene_name: str, resolution: int, offset: float, repe
     from mi_opacorr.experiment import time_interleaved
     from mi_opacorr.scenes import scene_path
 
-    configs = [("unit", 1)] + [(m, n) for n in OVERSAMPLINGS[1:] for m in MODES]
-    scenes = {(m, n): mi.load_file(str(scene_path(scene_name)), resolution=resolution,
-                                   correction="none" if m == "unit" else m, oversampling=n,
-                                   sample_offset=offset, termination_threshold=1)
-              for m, n in configs}
-    timings = time_interleaved(scenes, repeats)
+    configs = [("unit", 1, 1, False)] + [(m, n, 1, False) for n in OVERSAMPLINGS[1:]
+                                         for m in MODES] + BASELINES
+    scenes = {(m, n, spp, jitter): mi.load_file(
+        str(scene_path(scene_name)), resolution=resolution,
+        correction="none" if m == "unit" else m, oversampling=n, sample_offset=offset,
+        termination_threshold=1, jitter=jitter) for m, n, spp, jitter in configs}
+    timings = time_interleaved(scenes, repeats, spp={key: key[2] for key in scenes})
     rows = []
-    for (m, n), t in timings.items():
+    for (m, n, spp, jitter), t in timings.items():
         error = np.abs(t["image"][..., 0] - reference).mean()
-        rows.append({"panel": panel, "mode": m, "oversampling": n, "sample_offset": offset,
+        label = f"{m}+jitter" if jitter else m
+        rows.append({"panel": panel, "mode": label, "oversampling": n, "spp": spp,
+                     "sample_offset": "jittered" if jitter else offset,
                      "mean_abs_error": error, "median_s": t["median"],
                      "min_s": min(t["wall"]), "max_s": max(t["wall"]),
                      "compile_s": t["compile"]})
@@ -94,7 +105,8 @@ def plot(rows: list[dict], path) -> None:
 
     panels = list(dict.fromkeys(r["panel"] for r in rows))
     markers = {"unit": "k*", "none": "C3o", "lacroute": "C0s", "newman": "C2^",
-               "exact": "C1v", "geometric": "C4D"}
+               "exact": "C1v", "geometric": "C4D", "preintegrated": "C5P",
+               "lacroute+jitter": "C6X", "preintegrated+jitter": "C7p"}
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4),
                              constrained_layout=True)
     for ax, panel in zip(axes, panels, strict=True):
@@ -105,7 +117,9 @@ def plot(rows: list[dict], path) -> None:
                       [float(r["mean_abs_error"]) for r in pts], marker, ms=5, label=mode,
                       alpha=0.85)
             for r in pts:
-                ax.annotate(str(r["oversampling"]), (1e3 * float(r["median_s"]),
+                spp = int(r["spp"])
+                ax.annotate(f"{r['oversampling']}" + (f"x{spp}spp" if spp > 1 else ""),
+                            (1e3 * float(r["median_s"]),
                                                      float(r["mean_abs_error"])),
                             fontsize=6, xytext=(2, 2), textcoords="offset points")
         front = sorted((r for r in sub if r["pareto"] in (True, "True")),

@@ -26,6 +26,13 @@ import numpy as np
 
 NAME = "table1_speedup"
 MODES = ("none", "lacroute", "newman", "exact", "geometric")
+
+#: Whole renders also time the field's baselines: pre-integration (issue #10) and Lacroute
+#: with jittered ray starts (one sampler draw per ray on top of lacroute), both at N = 5.
+OVERALL_CONFIGS = {m: {"correction": m} for m in MODES} | {
+    "preintegrated": {"correction": "preintegrated"},
+    "lacroute_jitter": {"correction": "lacroute", "jitter": True},
+}
 CORRECTION_OVERSAMPLINGS = (2, 3, 5, 8, 10, 16)
 OVERALL_N = 5
 BATCH = 1 << 20
@@ -82,7 +89,7 @@ def time_corrections(data: np.ndarray, repeats: int, rng) -> list[dict]:
     return rows
 
 
-def dataset_scene(name: str, data: np.ndarray, spacing, correction: str) -> dict:
+def dataset_scene(name: str, data: np.ndarray, spacing, correction: str, **options) -> dict:
     import mitsuba as mi
 
     from mi_opacorr.datasets import world_extent
@@ -97,7 +104,7 @@ def dataset_scene(name: str, data: np.ndarray, spacing, correction: str) -> dict
         "type": "scene",
         "integrator": {
             "type": "opacorr", "correction": correction, "oversampling": OVERALL_N,
-            "max_value": 255.0,
+            "max_value": 255.0, **options,
             "volume": {"type": "gridvolume", "filename": str(path),
                        "to_world": mi.ScalarTransform4f().scale(extent.tolist())
                        .translate([-0.5, -0.5, -0.5])},
@@ -120,10 +127,11 @@ def time_overall(data_dir, repeats: int) -> list[dict]:
     rows = []
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
         for name, (data, spacing) in volumes.items():
-            scenes = {m: mi.load_dict(dataset_scene(name, data, spacing, m)) for m in MODES}
+            scenes = {m: mi.load_dict(dataset_scene(name, data, spacing, **options))
+                      for m, options in OVERALL_CONFIGS.items()}
             timings = time_interleaved(scenes, repeats)
             base = timings["lacroute"]["median"]
-            for m in MODES:
+            for m in OVERALL_CONFIGS:
                 rows.append({"table": "overall", "dataset": name, "oversampling": OVERALL_N,
                              "mode": m, "median_s": f"{timings[m]['median']:.5f}",
                              "lacroute_over_mode": f"{base / timings[m]['median']:.3f}"})
@@ -133,16 +141,17 @@ def time_overall(data_dir, repeats: int) -> list[dict]:
 
 def summary(rows: list[dict]) -> dict:
     out = {}
-    for m in MODES:
+    for m in OVERALL_CONFIGS:
         overall = [float(r["lacroute_over_mode"]) for r in rows
                    if r["table"] == "overall" and r["mode"] == m]
         alone = [r for r in rows if r["table"] == "correction" and r["mode"] == m
                  and r["oversampling"] == OVERALL_N]
         out[m] = {"overall_speedup_max": max(overall), "overall_speedup_mean":
-                  float(np.mean(overall)), "overall_speedup_min": min(overall),
-                  "correction_alone_speedup_5x": float(alone[0]["lacroute_over_mode"]),
-                  "correction_alone_speedup_5x_net": (
-                      float(alone[0]["lacroute_over_mode_net"]) if m != "none" else None)}
+                  float(np.mean(overall)), "overall_speedup_min": min(overall)}
+        if alone:  # per-voxel corrections only
+            out[m]["correction_alone_speedup_5x"] = float(alone[0]["lacroute_over_mode"])
+            out[m]["correction_alone_speedup_5x_net"] = (
+                float(alone[0]["lacroute_over_mode_net"]) if m != "none" else None)
     return out
 
 

@@ -122,20 +122,20 @@ def column_scene(write_grid, profile: np.ndarray, **kw):
                                    origin=(0.0, 0.0, depth + 2.0), **kw))
 
 
-@pytest.mark.parametrize("n", [1, 2, 5])
+@pytest.mark.parametrize("n", [2, 4])
 def test_linear_ramp_matches_closed_form(llvm, write_grid, n):
-    """Data linear along the ray: every segment is exactly linear (kinks at the first and
-    last voxel centres are sample points), so the render is the exact integral over the
-    sampled span. Its opacity has a closed form, 1 - exp(-(Sigma(s_a) - Sigma(s_b)) / slope
-    per linear piece); its intensity is checked against a dense march."""
+    """Data linear along the ray between the outer voxel centres (constant beyond, where
+    lookups clamp): with an even N the segments, which tile the ray from the box face, have
+    boundaries on the voxel centres, so every segment is exactly linear and the render is the
+    exact integral over the box. Its opacity has a closed form, 1 - exp(-tau) with
+    tau = (Sigma(s_a) - Sigma(s_b)) / slope per linear piece; its intensity is checked against
+    a dense march. (With odd N the kinks fall inside segments: a small error.)"""
     depth = 12
     values = np.linspace(0.05, 0.9, depth)  # s at the voxel centres, front (top) first
     scene = column_scene(write_grid, (values * 255.0)[::-1], correction="preintegrated",
                          oversampling=n)
     img = render(scene)
-    # Sampled span in voxels from the front face: from one sub-step before the first sample
-    # to the last sample
-    start, end = 0.5 - 1.0 / n, depth - 0.5 + (n - 1.0) / n
+    start, end = 0.0, float(depth)  # the segments tile the box
 
     def s_at(x):  # x in voxels from the front face; clamped beyond the outer centres
         return np.interp(x, np.arange(depth) + 0.5, values)

@@ -1,0 +1,114 @@
+"""Wood-grain banding at the unit step, and jittered ray starts averaging it out (issue #10).
+
+The CT scenes (foot and lobster: orthographic views along a grid axis; engine: oblique),
+gray transfer function, lacroute at N = 1: the fixed sample positions of neighbouring rays
+cross the voxel planes in step, which shows as bands (slices). Jittered starts
+(``jitter = true``) move each ray's samples by a fraction of the step drawn from the
+sampler, trading bands for noise that more samples per pixel average out. The scenes use a
+stratified, non-jittered sampler: at 1 spp its draw is the stratum midpoint 1/2 (jitter
+changes nothing), at K spp the K draws of a pixel are the K stratum midpoints. At 1, 4 and
+16 spp, fixed and jittered starts are compared with lacroute at N = 32 with
+``sample_offset = 0`` (its samples tile the box: the continuous integral of the
+reconstruction, which jittered starts estimate without bias per unit step) rendered at the
+same spp (same pixel footprint). Per render: the mean absolute error; its structured part
+(mean |error| after a 5 x 5 box blur: bands survive the blur, per-pixel noise mostly does
+not); and its high-pass part (RMS of the error minus that blur: the bands' fine structure).
+
+Outputs: figures/jitter_banding.{png,csv,json} (panels: fixed 1 spp | fixed 16 spp | jitter
+16 spp | reference 16 spp, and below them their errors x30).
+
+Usage: python scripts/jitter_banding.py [--resolution 256] [--scenes foot,lobster,engine]
+       [--figure foot]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+NAME = "jitter_banding"
+REFERENCE_N = 32
+BLUR = 5
+ERROR_GAIN = 30.0
+SPPS = (1, 4, 16)
+
+
+def box_blur(image: np.ndarray, size: int) -> np.ndarray:
+    """Mean over size x size windows ('valid' part)."""
+    c = np.cumsum(np.cumsum(np.pad(image, ((1, 0), (1, 0))), axis=0), axis=1)
+    return (c[size:, size:] - c[:-size, size:] - c[size:, :-size] + c[:-size, :-size]) / size**2
+
+
+def compute(scene_name: str, resolution: int) -> tuple[list[dict], dict]:
+    import mitsuba as mi
+
+    from mi_opacorr.scenes import scene_path
+
+    path = str(scene_path(scene_name))
+    rows, images = [], {}
+    for spp in SPPS:
+        # the reference sees the same pixel footprint (spp positions per pixel)
+        reference = np.array(mi.render(mi.load_file(path, resolution=resolution,
+                                                    correction="lacroute",
+                                                    oversampling=REFERENCE_N,
+                                                    sample_offset=0.0), spp=spp))[..., 0]
+        images[f"reference_{spp}spp"] = reference
+        for jitter in (False, True):
+            label = f"{'jitter' if jitter else 'fixed'}_{spp}spp"
+            scene = mi.load_file(path, resolution=resolution, correction="lacroute",
+                                 oversampling=1, jitter=jitter)
+            mi.render(scene, spp=spp)  # compile
+            start = time.perf_counter()
+            image = np.array(mi.render(scene, spp=spp))[..., 0]
+            elapsed = time.perf_counter() - start
+            error = image - reference
+            images[label] = image
+            margin = BLUR // 2
+            high_pass = error[margin:-margin, margin:-margin] - box_blur(error, BLUR)
+            rows.append({"scene": scene_name, "config": label, "oversampling": 1,
+                         "jitter": jitter, "spp": spp,
+                         "mean_abs_error": f"{np.abs(error).mean():.6f}",
+                         "structured_error": f"{np.abs(box_blur(error, BLUR)).mean():.6f}",
+                         "high_pass_rms": f"{np.sqrt(np.mean(high_pass**2)):.6f}",
+                         "render_time_s": f"{elapsed:.4f}"})
+            print(rows[-1], flush=True)
+    return rows, images
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--resolution", type=int, default=256)
+    parser.add_argument("--scenes", default="foot,lobster,engine")
+    parser.add_argument("--figure", default="foot", help="scene shown in the figure")
+    args = parser.parse_args()
+    import mi_opacorr
+    from mi_opacorr.experiment import FIGURES, panel, write_csv, write_png, write_sidecar
+
+    mi_opacorr.set_variant("llvm_ad_rgb")
+    start = time.perf_counter()
+    rows, images = [], {}
+    for name in args.scenes.split(","):
+        scene_rows, scene_images = compute(name, args.resolution)
+        rows += scene_rows
+        if name == args.figure:
+            images = scene_images
+    shown = ["fixed_1spp", "fixed_16spp", "jitter_16spp", "reference_16spp"]
+    top = panel([images[k] for k in shown])
+    refs = ["reference_1spp", "reference_16spp", "reference_16spp", "reference_16spp"]
+    bottom = panel([np.abs(images[k] - images[r]) * ERROR_GAIN for k, r in zip(shown, refs,
+                                                                              strict=True)])
+    gap = np.ones((4, top.shape[1]), np.float32)
+    write_png(FIGURES / f"{NAME}.png", np.concatenate([top, gap, bottom], axis=0))
+    write_csv(FIGURES / f"{NAME}.csv", rows)
+    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
+                  resolution=args.resolution, figure_scene=args.figure,
+                  reference=f"lacroute N={REFERENCE_N}, sample_offset 0, same spp",
+                  structured_error=f"mean |{BLUR}x{BLUR} box blur of the error|",
+                  high_pass_rms=f"RMS of the error minus its {BLUR}x{BLUR} box blur",
+                  panels=" | ".join(shown), error_gain=ERROR_GAIN)
+
+
+if __name__ == "__main__":
+    main()
