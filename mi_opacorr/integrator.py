@@ -43,6 +43,7 @@ DEFAULT_SAMPLE_OFFSET = 0.5
 OPACITY_AOV = "opacity"
 
 INF = float("inf")
+NAN = float("nan")
 
 
 class OpacorrIntegrator(mi.SamplingIntegrator):
@@ -440,8 +441,10 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         # preintegrated: value at the front of the next segment
         s_front = mi.Float(0.0)
         if dr.hint(self._preintegrated, mode="scalar"):
-            s_front = self._sample(data, o, d, t_enter + offset * step - sub_step, inv_max,
-                                   None)[0]
+            # a ray that misses the box has t_enter = inf, and o + inf * 0 = NaN would become
+            # an out-of-bounds gather index (the clip in _trilinear does not catch NaN)
+            t_front = dr.select(active, t_enter + offset * step - sub_step, 0.0)
+            s_front = self._sample(data, o, d, t_front, inv_max, None)[0]
 
         while dr.hint(active, label="opacorr"):
             # ---------------- The N samples of voxel k ----------------------
@@ -569,7 +572,11 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         if self.gradient == "grid" and self._packed is None:  # e.g. a gray integrator
             self._packed = self._pack_value_gradient(
                 np.asarray(mi.traverse(self.volume)["data"], np.float32))
-        return self._value_and_gradient(self._grid_data(), g)
+        # a NaN coordinate would become an out-of-bounds gather index: NaN in, NaN out
+        finite = dr.isfinite(g.x) & dr.isfinite(g.y) & dr.isfinite(g.z)
+        value, gradient = self._value_and_gradient(self._grid_data(),
+                                                   dr.select(finite, g, 0.0))
+        return dr.select(finite, value, NAN), dr.select(finite, gradient, NAN)
 
     def _value_and_gradient(self, data, g: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
         """Data value and world-space gradient at grid coordinates ``g``."""
@@ -635,7 +642,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
     def _trilinear(self, data, g: mi.Point3f, gather=None):
         """Trilinear interpolation of the flat grid at grid coordinates ``g`` (own gathers:
-        as fast as ``volume.eval_1`` and the same convention, clamped at outer centres)."""
+        as fast as ``volume.eval_1`` and the same convention, clamped at outer centres).
+        ``g`` must not be NaN: the clip does not catch it and the gather would be unchecked."""
         gather = gather or _gather
         index = mi.UInt32(0)
         frac = []

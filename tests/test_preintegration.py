@@ -272,3 +272,35 @@ def test_jitter_averages_over_sample_offsets(llvm, write_grid, rng, mode):
 def test_bad_parameters(llvm, write_grid, key, value, message):
     with pytest.raises(Exception, match=message):
         mi.load_dict(scene_dict(volume_dict(write_grid(np.ones((3, 3, 3)))), **{key: value}))
+
+
+@pytest.mark.parametrize("jitter", [False, True])
+def test_rays_missing_the_box_read_no_memory_outside_it(llvm, write_grid, rng, capfd, jitter):
+    """Axis-aligned rays beside the box have t_enter = inf, and o + inf * 0 is NaN: before the
+    fix its gather index wrapped to 2^32 - 1 and read before the grid (a segfault on some
+    shapes). Dr.Jit's debug mode bounds-checks every gather and reports it on stderr."""
+    import drjit as dr
+
+    data = (rng.random((5, 6, 7)) * 255.0).astype(np.float32)
+    scene = mi.load_dict(scene_dict(volume_dict(write_grid(data)), width=8, height=8,
+                                    correction="preintegrated", oversampling=2,
+                                    max_value=255.0, jitter=jitter))
+    capfd.readouterr()
+    with dr.scoped_set_flag(dr.JitFlag.Debug, True):
+        img = np.array(mi.render(scene, spp=1))
+    assert "out-of-bounds" not in capfd.readouterr().err
+    assert np.isfinite(img).all() and img[..., 3].max() > 0.0 and img[0, 0, 3] == 0.0
+
+
+def test_eval_gradient_of_nan_points_is_nan(llvm, write_grid, capfd):
+    import drjit as dr
+
+    data = np.linspace(0.0, 255.0, 5 * 6 * 7, dtype=np.float32).reshape(5, 6, 7)
+    scene = mi.load_dict(scene_dict(volume_dict(write_grid(data)), transfer="shaded"))
+    p = mi.Point3f([0.5, float("nan")], [0.5, 0.5], [0.5, 0.5])
+    capfd.readouterr()
+    with dr.scoped_set_flag(dr.JitFlag.Debug, True):
+        value, gradient = scene.integrator().eval_gradient(p)
+        value, gradient = np.array(value), np.array(gradient)
+    assert "out-of-bounds" not in capfd.readouterr().err
+    assert np.isfinite(value[0]) and np.isnan(value[1]) and np.isnan(gradient[:, 1]).all()
