@@ -15,7 +15,7 @@ same spp (same pixel footprint). Per render: the mean absolute error; its struct
 not); and its high-pass part (RMS of the error minus that blur: the bands' fine structure).
 
 Outputs: figures/jitter_banding.{png,csv,json} (panels: fixed 1 spp | fixed 16 spp | jitter
-16 spp | reference 16 spp, and below them their errors x30).
+16 spp | reference 16 spp, below them their errors x30; right: the statistics against spp).
 
 Usage: python scripts/jitter_banding.py [--resolution 256] [--scenes foot,lobster,engine]
        [--figure foot]
@@ -77,6 +77,52 @@ def compute(scene_name: str, resolution: int) -> tuple[list[dict], dict]:
     return rows, images
 
 
+#: Figure columns, and the reference each one's error is taken against (same spp).
+SHOWN = ("fixed_1spp", "fixed_16spp", "jitter_16spp", "reference_16spp")
+SHOWN_REFERENCE = ("reference_1spp", "reference_16spp", "reference_16spp", "reference_16spp")
+
+
+def plot(rows: list[dict], images: dict, figure_scene: str, path) -> None:
+    """Top: the figure scene's renders; bottom: their |error| x ERROR_GAIN; right: the
+    high-pass error (the bands) against spp, fixed vs jittered, for every scene."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(15, 6.4))
+    grid = fig.add_gridspec(2, 6, width_ratios=[1, 1, 1, 1, 0.15, 1.6])
+    for col, (key, ref) in enumerate(zip(SHOWN, SHOWN_REFERENCE, strict=True)):
+        error = np.abs(images[key] - images[ref]) * ERROR_GAIN
+        for row, (image, title) in enumerate(((images[key], key.replace("_", ", ")),
+                                              (error, f"|error| x {ERROR_GAIN:g}"))):
+            ax = fig.add_subplot(grid[row, col])
+            ax.imshow(np.clip(image, 0.0, 1.0), cmap="gray", vmin=0.0, vmax=1.0)
+            ax.set_title(title if row == 0 or key != "reference_16spp" else "(reference)",
+                         fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    for row, (metric, label) in enumerate((("high_pass_rms", "high-pass RMS of error"),
+                                           ("mean_abs_error", "mean |error|"))):
+        ax = fig.add_subplot(grid[row, 5])
+        for k, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):
+            for jitter, style in ((False, "--"), (True, "-")):
+                pts = [(r["spp"], float(r[metric])) for r in rows
+                       if r["scene"] == scene and r["jitter"] is jitter]
+                ax.loglog(*zip(*pts, strict=True), style, marker="o", color=f"C{k}",
+                          label=f"{scene}, {'jitter' if jitter else 'fixed'}")
+        ax.set_xticks(SPPS, [str(s) for s in SPPS])
+        ax.set_xlabel("samples per pixel")
+        ax.set_ylabel(label)
+        if row == 0:
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{figure_scene}: lacroute N = 1, fixed vs jittered starts, against "
+                 f"lacroute N = {REFERENCE_N} (offset 0, same spp)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", type=int, default=256)
@@ -84,7 +130,7 @@ def main() -> None:
     parser.add_argument("--figure", default="foot", help="scene shown in the figure")
     args = parser.parse_args()
     import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, panel, write_csv, write_png, write_sidecar
+    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
 
     mi_opacorr.set_variant("llvm_ad_rgb")
     start = time.perf_counter()
@@ -94,20 +140,14 @@ def main() -> None:
         rows += scene_rows
         if name == args.figure:
             images = scene_images
-    shown = ["fixed_1spp", "fixed_16spp", "jitter_16spp", "reference_16spp"]
-    top = panel([images[k] for k in shown])
-    refs = ["reference_1spp", "reference_16spp", "reference_16spp", "reference_16spp"]
-    bottom = panel([np.abs(images[k] - images[r]) * ERROR_GAIN for k, r in zip(shown, refs,
-                                                                              strict=True)])
-    gap = np.ones((4, top.shape[1]), np.float32)
-    write_png(FIGURES / f"{NAME}.png", np.concatenate([top, gap, bottom], axis=0))
+    plot(rows, images, args.figure, FIGURES / f"{NAME}.png")
     write_csv(FIGURES / f"{NAME}.csv", rows)
     write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
                   resolution=args.resolution, figure_scene=args.figure,
                   reference=f"lacroute N={REFERENCE_N}, sample_offset 0, same spp",
                   structured_error=f"mean |{BLUR}x{BLUR} box blur of the error|",
                   high_pass_rms=f"RMS of the error minus its {BLUR}x{BLUR} box blur",
-                  panels=" | ".join(shown), error_gain=ERROR_GAIN)
+                  panels=" | ".join(SHOWN), error_gain=ERROR_GAIN)
 
 
 if __name__ == "__main__":
