@@ -7,6 +7,8 @@ directly.
 
 from __future__ import annotations
 
+import dataclasses
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -44,6 +46,26 @@ OPACITY_AOV = "opacity"
 
 INF = float("inf")
 NAN = float("nan")
+
+#: Transfer-function parameters exposed by ``mi.traverse`` (differentiable).
+DIFFERENTIABLE_PARAMETERS = ("max_value", "ambient", "diffuse", "specular", "base_color")
+
+#: Upper clamp of sample opacities in the differential passes only: 1 - 2^-24, the largest
+#: float32 below 1. Lacroute's ``1 - (1 - a)^(1/N)`` and the pre-integration warp
+#: ``(1 - s)^(1/3)`` have infinite slopes at 1, so their derivatives are taken there.
+DIFFERENTIAL_A_MAX = 1.0 - 2.0**-24
+
+
+@dataclasses.dataclass
+class _Constants:
+    """Transfer-function constants of one trace: Python floats (literals in the primal
+    kernel) or the traversed Dr.Jit values (attached in the differential passes)."""
+
+    inv_max: object
+    ambient: object
+    diffuse: object
+    specular: object
+    base_color: object
 
 
 class OpacorrIntegrator(mi.SamplingIntegrator):
@@ -337,6 +359,12 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         if self._shaded and self.gradient == "grid":
             self._packed = self._pack_value_gradient(grid)
         self._warned_no_lights = False
+        # Traversable copies of the transfer-function parameters (JIT variants): the primal
+        # kernel bakes the Python floats in, the differential passes read these.
+        self._parameters = {} if IS_SCALAR else {
+            "max_value": mi.Float(self.max_value), "ambient": mi.Float(self.ambient),
+            "diffuse": mi.Float(self.diffuse), "specular": mi.Float(self.specular),
+            "base_color": mi.Color3f(*self.base_color)}
 
         # ---------------------- Trace-time specialization ------------------
         # Correction code is only traced where it changes something.
@@ -357,8 +385,19 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
     def traverse(self, callback: mi.TraversalCallback) -> None:
         callback.put("volume", self.volume, mi.ParamFlags.Differentiable)
+        for name, value in self._parameters.items():
+            callback.put(name, value, mi.ParamFlags.Differentiable)
 
     def parameters_changed(self, keys: list[str] | None = None) -> None:
+        # the primal kernel's constants follow the traversed values (validated as in __init__)
+        for name, value in self._parameters.items():
+            current = [float(c) for c in np.ravel(np.asarray(dr.detach(value)))]
+            if name == "base_color":
+                self.base_color = _color("base_color", current)
+            elif name == "max_value":
+                self.max_value = _positive("max_value", current[0], "a data value")
+            else:
+                setattr(self, name, _non_negative(name, current[0]))
         if IS_SCALAR:
             self._scalar_data = mi.traverse(self.volume)["data"].array
         if self._packed is not None:  # the precomputed gradients follow the data
@@ -404,34 +443,13 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
     ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float]]:
         step = self.unit_step
         sub_step = step / self.oversampling
-        inv_max = 1.0 / self.max_value
+        constants = self._constants(attached=False)
+        inv_max = constants.inv_max
         data = self._grid_data()
-
-        # --------------------- Ray in grid coordinates ---------------------
-        # g = local * resolution - 1/2: voxel centres at integers; t stays in world units.
-        o, d = self._ray_to_grid(ray)
-        t_enter, t_exit = _box_interval(o, d, self.resolution)
-        t_enter = dr.maximum(t_enter, 0.0)
-        t_exit = dr.minimum(t_exit, ray.maxt)
-        n_voxels = mi.UInt32(
-            dr.select(t_exit > t_enter, dr.floor((t_exit - t_enter) / step + 0.5), 0.0)
-        )
-
         # Shaded transfer function: lights and view direction, set up once per ray.
-        shade = self._shader(scene, ray) if self._shaded else None
-
-        # Position of the unit sample in its step: fixed, or per ray from the sampler.
-        offset = sampler.next_1d(active) if self.jitter else self.sample_offset
+        shade = self._shader(scene, ray, constants) if self._shaded else None
+        o, d, t_enter, n_voxels, offset = self._ray_setup(sampler, ray, active)
         table = self._table
-        if dr.hint(self.jitter and not self._preintegrated, mode="scalar"):
-            # every unit sample inside the box, (k + xi) step < length: then each unit step
-            # of the box holds one uniformly placed sample and the estimate is unbiased
-            n_voxels = mi.UInt32(dr.select(t_exit > t_enter, dr.maximum(
-                dr.ceil((t_exit - t_enter) / step - offset), 0.0), 0.0))
-        if dr.hint(self._preintegrated, mode="scalar"):
-            # Segments tile the clipped ray from its entry (shifted by the jitter, if on):
-            # the front of the first at t_enter, the backs one sub-step apart.
-            offset = (offset if self.jitter else 0.0) + 1.0 / self.oversampling
 
         # ------------------------- Loop state ------------------------------
         L = mi.Spectrum(0.0) if self._shaded else mi.Float(0.0)  # composited intensity
@@ -473,6 +491,218 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
         return mi.Spectrum(L), mi.Bool(True), [1.0 - T]
 
+    def _constants(self, attached: bool) -> _Constants:
+        if not attached:
+            return _Constants(1.0 / self.max_value, self.ambient, self.diffuse, self.specular,
+                              mi.Color3f(*self.base_color))
+        p = self._parameters
+        return _Constants(dr.rcp(p["max_value"]), p["ambient"], p["diffuse"], p["specular"],
+                          p["base_color"])
+
+    # ------------------------------------------------------- differentiable rendering
+
+    def render_forward(self, scene: mi.Scene, params, sensor: int | mi.Sensor = 0,
+                       seed: int = 0, spp: int = 0) -> mi.TensorXf:
+        """Forward-mode derivative image (channels R, G, B, opacity) of a render with respect
+        to the parameters with gradients set (``mi.render`` calls this)."""
+        return self._render_differential(dr.ADMode.Forward, scene, sensor, seed, spp)
+
+    def render_backward(self, scene: mi.Scene, params, grad_in: mi.TensorXf,
+                        sensor: int | mi.Sensor = 0, seed: int = 0, spp: int = 0) -> None:
+        """Reverse mode: accumulates ``grad_in`` (an image adjoint) into the gradients of the
+        parameters with gradients enabled (``mi.render`` calls this)."""
+        self._render_differential(dr.ADMode.Backward, scene, sensor, seed, spp, grad_in)
+
+    def _render_differential(self, mode: dr.ADMode, scene: mi.Scene, sensor, seed: int,
+                             spp: int, grad_in=None):
+        """Path replay (Vicini et al. 2021, as Mitsuba's ``prb``): a primal pass without AD
+        gives each ray's radiance and opacity, then :meth:`_replay` re-marches the ray and
+        differentiates one voxel at a time, so memory does not grow with the ray length."""
+        if IS_SCALAR:
+            raise RuntimeError("opacorr: differentiable rendering needs a JIT variant "
+                               "(llvm_ad_rgb or cuda_ad_rgb), not " + VARIANT)
+        from mitsuba.python.ad.integrators.common import ADIntegrator
+
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        film = sensor.film()
+        with dr.suspend_grad():
+            sampler, spp = ADIntegrator.prepare(self, sensor, seed, spp, self.aov_names())
+            ray, weight, pos = ADIntegrator.sample_rays(self, scene, sensor, sampler)
+
+            def splat(value, aovs):
+                # as SamplingIntegrator::render: the ray weight scales the colour, not the AOV
+                block = film.create_block()
+                block.set_coalesce(block.coalesce() and spp >= 4)
+                ADIntegrator._splat_to_block(block, film, pos, value=value,
+                                             weight=mi.Float(1.0), alpha=mi.Float(1.0),
+                                             aovs=aovs, wavelengths=ray.wavelengths)
+                film.put_block(block)
+                return film.develop()
+
+            δL, δA = None, None
+            if mode == dr.ADMode.Backward:
+                # adjoint radiance per ray: differentiate the splatting and weight division
+                with dr.resume_grad():
+                    L1 = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                    A1 = dr.ones(mi.Float, dr.width(ray))
+                    dr.enable_grad(L1, A1)
+                    image = splat(L1 * weight, [A1])
+                    dr.set_grad(image, grad_in)
+                    dr.enqueue(dr.ADMode.Backward, image)
+                    dr.traverse(dr.ADMode.Backward)
+                    δL, δA = dr.grad(L1), dr.grad(A1)
+                film.clear()
+            L, _, aovs = self.sample(scene, sampler.clone(), ray, None, mi.Bool(True))
+            dL, dA = self._replay(mode, scene, sampler, ray, L, aovs[0], δL, δA,
+                                  mi.Bool(True))
+            if mode == dr.ADMode.Forward:
+                return splat(dL * weight, [dA])
+            dr.eval()
+            return None
+
+    @dr.syntax
+    def _replay(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
+                L: mi.Spectrum, opacity: mi.Float, δL, δA, active: mi.Bool) -> tuple:
+        """The adjoint march. Voxel ``v`` composites to ``(E_v, alpha_v)`` (its samples
+        front to back as if in front of it were empty), and the ray to
+        ``L = sum_v T_v E_v``, ``T_{v+1} = T_v (1 - alpha_v)``, so for any parameter
+
+            dL = sum_v T_v dE_v - R_v d alpha_v / (1 - alpha_v),
+
+        ``R_v`` the radiance behind voxel v (the primal ``L`` minus what the replay has
+        composited so far); the opacity AOV likewise with ``E_v = alpha_v``. Each voxel's
+        ``(E_v, alpha_v)`` is recomputed with AD from the grid data and the transfer
+        parameters, so every correction (the fit and root of ``newman``, the Newton steps of
+        ``exact`` and ``geometric``, the table lookups of ``preintegrated``) is differentiated
+        as evaluated. Returns the forward derivatives (zeros in backward mode)."""
+        forward = mode == dr.ADMode.Forward
+        step = self.unit_step
+        sub_step = step / self.oversampling
+        data = self._grid_data()
+        constants = self._constants(attached=True)
+        packed = None
+        if self._shaded and self.gradient == "grid":
+            packed = self._pack_value_gradient_jit(data)
+        shade = (self._shader(scene, ray, constants, packed, DIFFERENTIAL_A_MAX)
+                 if self._shaded else None)
+        o, d, t_enter, n_voxels, offset = self._ray_setup(sampler, ray, active)
+        table = self._table
+
+        L_rem = mi.Spectrum(dr.detach(L)) if self._shaded else mi.Float(dr.detach(L).x)
+        A_rem = mi.Float(dr.detach(opacity))
+        dL = mi.Spectrum(0.0) if self._shaded else mi.Float(0.0)
+        dA = mi.Float(0.0)
+        weight_L = mi.Spectrum(0.0) if forward else mi.Spectrum(δL)
+        if not self._shaded:
+            weight_L = dr.sum(weight_L)  # gray: R = G = B
+        weight_A = mi.Float(0.0) if forward else mi.Float(δA)
+        T = mi.Float(1.0)
+        k = mi.UInt32(0)
+        active = mi.Bool(active) & (n_voxels > 0)
+
+        while dr.hint(active, label="opacorr_adjoint"):
+            t_unit = t_enter + (mi.Float(k) + offset) * step
+            with dr.resume_grad():
+                samples = [self._sample(data, o, d, t_unit + j * sub_step, constants.inv_max,
+                                        shade, DIFFERENTIAL_A_MAX)
+                           for j in range(self.oversampling)]
+                alphas, terms = self._voxel_parts(data, o, d, t_unit - sub_step, constants,
+                                                  table, samples)
+                E = mi.Spectrum(0.0) if self._shaded else mi.Float(0.0)
+                transparency = mi.Float(1.0)
+                for alpha, term in zip(alphas, terms, strict=True):
+                    E += transparency * term
+                    transparency *= 1.0 - alpha
+            kept = dr.detach(transparency)
+            L_rem -= T * dr.detach(E)
+            A_rem -= T * (1.0 - kept)
+            with dr.resume_grad():
+                ratio = dr.select(kept > 0.0, transparency / dr.select(kept > 0.0, kept, 1.0),
+                                  0.0)
+                L_voxel = T * E + L_rem * ratio
+                A_voxel = T * (1.0 - transparency) + A_rem * ratio
+                if dr.hint(forward, mode="scalar"):
+                    dL_voxel, dA_voxel = dr.forward_to(L_voxel, A_voxel)  # one traversal
+                    dL += dL_voxel
+                    dA += dA_voxel
+                else:
+                    adjoint = weight_L * L_voxel
+                    dr.backward_from((dr.sum(adjoint) if self._shaded else adjoint)
+                                     + weight_A * A_voxel)
+            for alpha in alphas:  # the primal's transmittance, factor by factor
+                T *= 1.0 - dr.detach(alpha)
+            k += 1
+            active &= k < n_voxels
+            if dr.hint(self._terminates, mode="scalar"):
+                active &= T > 1.0 - self.termination_threshold
+
+        return mi.Spectrum(dL), dA
+
+    def _voxel_parts(self, data, o, d, t_front, constants: _Constants, table,
+                     samples: list) -> tuple[list, list]:
+        """Per sample of one voxel: its corrected opacity and its colour term (the emission
+        in front of which nothing lies), as the primal composites them."""
+        if self._preintegrated:
+            s_front = self._sample(data, o, d, t_front, constants.inv_max, None,
+                                   DIFFERENTIAL_A_MAX)[0]
+            alphas, terms = [], []
+            for s_back, color in samples:
+                alpha, emission = self._segment(table, s_front, s_back)
+                alphas.append(alpha)
+                terms.append(alpha * color if self._shaded else emission)
+                s_front = s_back
+            return alphas, terms
+        alphas = self._correct([sample[0] for sample in samples])
+        return alphas, [a_c * color for (_, color), a_c in zip(samples, alphas, strict=True)]
+
+    def _pack_value_gradient_jit(self, data):
+        """:meth:`_pack_value_gradient` traced from the flat ``data`` (so it carries AD):
+        central differences inside, one-sided at the border, 0 along an axis of one voxel."""
+        n = dr.width(data)
+        index = dr.arange(mi.UInt32, n)
+        columns = [data]
+        for size, stride in zip(self.resolution, self._axis_strides, strict=True):
+            if size == 1:
+                columns.append(dr.zeros(mi.Float, n))
+                continue
+            coordinate = (index // stride) % size
+            has_lo, has_hi = coordinate > 0, coordinate < size - 1
+            lo = dr.select(has_lo, index - stride, index)
+            hi = dr.select(has_hi, index + stride, index)
+            span = mi.Float(mi.UInt32(has_lo) + mi.UInt32(has_hi))
+            columns.append((dr.gather(mi.Float, data, hi) - dr.gather(mi.Float, data, lo))
+                           / span)
+        packed = dr.zeros(mi.Float, 4 * n)
+        for c, column in enumerate(columns):
+            dr.scatter(packed, column, 4 * index + c)
+        return packed
+
+    def _ray_setup(self, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool) -> tuple:
+        """The ray in grid coordinates, its clipped interval, its number of unit steps and the
+        unit sample's offset in its step: what the primal and the adjoint march share."""
+        step = self.unit_step
+        # g = local * resolution - 1/2: voxel centres at integers; t stays in world units.
+        o, d = self._ray_to_grid(ray)
+        t_enter, t_exit = _box_interval(o, d, self.resolution)
+        t_enter = dr.maximum(t_enter, 0.0)
+        t_exit = dr.minimum(t_exit, ray.maxt)
+        n_voxels = mi.UInt32(
+            dr.select(t_exit > t_enter, dr.floor((t_exit - t_enter) / step + 0.5), 0.0)
+        )
+        # Position of the unit sample in its step: fixed, or per ray from the sampler.
+        offset = sampler.next_1d(active) if self.jitter else self.sample_offset
+        if self.jitter and not self._preintegrated:
+            # every unit sample inside the box, (k + xi) step < length: then each unit step
+            # of the box holds one uniformly placed sample and the estimate is unbiased
+            n_voxels = mi.UInt32(dr.select(t_exit > t_enter, dr.maximum(
+                dr.ceil((t_exit - t_enter) / step - offset), 0.0), 0.0))
+        if self._preintegrated:
+            # Segments tile the clipped ray from its entry (shifted by the jitter, if on):
+            # the front of the first at t_enter, the backs one sub-step apart.
+            offset = (offset if self.jitter else 0.0) + 1.0 / self.oversampling
+        return o, d, t_enter, n_voxels, offset
+
     # ------------------------------------------------------------------ helpers
 
     def _grid_data(self):
@@ -491,12 +721,14 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         d = [_affine_row(G[i], dw, 0.0) for i in range(3)]
         return mi.Point3f(*o), mi.Vector3f(*d)
 
-    def _sample(self, data, o: mi.Point3f, d: mi.Vector3f, t: mi.Float, inv_max: float, shade):
-        """Opacity and colour of the sample at ray parameter ``t``: ``a = clip(D / M, 0, 1)``,
-        colour ``a`` (gray) or from ``shade`` (see :meth:`_shader`)."""
+    def _sample(self, data, o: mi.Point3f, d: mi.Vector3f, t: mi.Float, inv_max, shade,
+                a_max: float = 1.0):
+        """Opacity and colour of the sample at ray parameter ``t``: ``a = clip(D / M, 0, a_max)``
+        (``a_max`` < 1 only in the differential passes), colour ``a`` (gray) or from ``shade``
+        (see :meth:`_shader`)."""
         g = o + t * d
         if shade is None:
-            a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, 1.0)
+            a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, a_max)
             return a, a
         return shade(data, g, t, inv_max)
 
@@ -519,22 +751,25 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         v = dr.lerp(v0, v1, f_front)
         return v[0], v[0] * v[1]  # the table holds (alpha, mean colour I / alpha)
 
-    def _shader(self, scene: mi.Scene, ray: mi.Ray3f):
-        """The shaded transfer function for this ray: ``shade(data, g, t, inv_max) -> (a, C)``.
+    def _shader(self, scene: mi.Scene, ray: mi.Ray3f, constants: _Constants, packed=None,
+                a_max: float = 1.0):
+        """The shaded transfer function for this ray: ``shade(data, g, t, inv_max) -> (a, C)``,
+        with the coefficients of ``constants`` and the grid scheme's ``packed`` table (the
+        precomputed one if None).
 
         Only what the scene uses is traced: no gradient without lights, one gradient scheme,
         directional lights once per ray, positional lights per sample."""
         directional, positional = self._lights(scene)
-        base = mi.Color3f(*self.base_color)
+        base = constants.base_color
         if not directional and not positional:
             if not self._warned_no_lights:
                 mi.Log(mi.LogLevel.Warn, "opacorr: transfer 'shaded' without emitters in the "
                        "scene: only the ambient term is rendered; add a directional emitter")
                 self._warned_no_lights = True
-            ambient = base * self.ambient
+            ambient = base * constants.ambient
 
             def shade_ambient(data, g, t, inv_max):
-                a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, 1.0)
+                a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, a_max)
                 return a, ambient
 
             return shade_ambient
@@ -548,8 +783,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         min_length_sq = (shading.ZERO_GRADIENT * self.max_value / self.unit_step) ** 2
 
         def shade(data, g, t, inv_max):
-            value, world_gradient = self._value_and_gradient(data, g)
-            a = dr.clip(value * inv_max, 0.0, 1.0)
+            value, world_gradient = self._value_and_gradient(data, g, packed)
+            a = dr.clip(value * inv_max, 0.0, a_max)
             normal = shading.outward_normal(world_gradient, min_length_sq)
             lights = list(fixed_lights)
             if positional:
@@ -557,8 +792,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                 at.p = ray(t)
                 at.time = ray.time
                 lights += [_light_at(emitter, at) for emitter in positional]
-            color = shading.blinn_phong(normal, view, lights, base, self.ambient, self.diffuse,
-                                        self.specular, self.shininess, self.two_sided)
+            color = shading.blinn_phong(normal, view, lights, base, constants.ambient,
+                                        constants.diffuse, constants.specular, self.shininess,
+                                        self.two_sided)
             return a, color
 
         return shade
@@ -578,10 +814,13 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                                                    dr.select(finite, g, 0.0))
         return dr.select(finite, value, NAN), dr.select(finite, gradient, NAN)
 
-    def _value_and_gradient(self, data, g: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
-        """Data value and world-space gradient at grid coordinates ``g``."""
+    def _value_and_gradient(self, data, g: mi.Point3f, packed=None
+                            ) -> tuple[mi.Float, mi.Vector3f]:
+        """Data value and world-space gradient at grid coordinates ``g`` (``packed``: the grid
+        scheme's ``[D, gradient]`` table, the precomputed one if None)."""
         if self.gradient == "grid":
-            value_gradient = self._trilinear(self._packed, g, _gather4)
+            packed = self._packed if packed is None else packed
+            value_gradient = self._trilinear(packed, g, _gather4)
             value = value_gradient[0]
             index_gradient = (value_gradient[1], value_gradient[2], value_gradient[3])
         else:
