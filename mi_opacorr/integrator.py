@@ -580,12 +580,18 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         step = self.unit_step
         sub_step = step / self.oversampling
         data = self._grid_data()
-        constants = self._constants(attached=True)
-        packed = None
-        if self._shaded and self.gradient == "grid":
-            packed = self._pack_value_gradient_jit(data)
-        shade = (self._shader(scene, ray, constants, packed, DIFFERENTIAL_A_MAX)
-                 if self._shaded else None)
+        with dr.resume_grad():  # the constants and the grid scheme's table carry AD
+            constants = self._constants(attached=True)
+            packed = None
+            if self._shaded and self.gradient == "grid":
+                packed = self._pack_value_gradient_jit(data)
+            shade = (self._shader(scene, ray, constants, packed, DIFFERENTIAL_A_MAX)
+                     if self._shaded else None)
+            if forward:
+                # derivatives of what is computed outside the loop must exist before it:
+                # forward propagation may not cross into the loop's isolated AD scope
+                dr.forward_to(constants.inv_max, *([] if packed is None else [packed]),
+                              flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         o, d, t_enter, n_voxels, offset = self._ray_setup(sampler, ray, active)
         table = self._table
 
@@ -629,7 +635,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                 else:
                     adjoint = weight_L * L_voxel
                     dr.backward_from((dr.sum(adjoint) if self._shaded else adjoint)
-                                     + weight_A * A_voxel)
+                                     + weight_A * A_voxel,
+                                     flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
             for alpha in alphas:  # the primal's transmittance, factor by factor
                 T *= 1.0 - dr.detach(alpha)
             k += 1
@@ -766,11 +773,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                 mi.Log(mi.LogLevel.Warn, "opacorr: transfer 'shaded' without emitters in the "
                        "scene: only the ambient term is rendered; add a directional emitter")
                 self._warned_no_lights = True
-            ambient = base * constants.ambient
-
             def shade_ambient(data, g, t, inv_max):
                 a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, a_max)
-                return a, ambient
+                return a, base * constants.ambient
 
             return shade_ambient
 
