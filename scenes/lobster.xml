@@ -15,7 +15,7 @@
     <default name="preintegration_resolution" value="256"/>
     <default name="volume" value="generated/lobster.vol"/>
 
-    <integrator type="opacorr">
+    <integrator type="opacorr" id="integrator">
         <string name="correction" value="$correction"/>
         <integer name="oversampling" value="$oversampling"/>
         <float name="max_value" value="$max_value"/>

@@ -19,7 +19,7 @@
     <default name="origin" value="0, 0, 3"/>
     <default name="up" value="0, 1, 0"/>
 
-    <integrator type="opacorr">
+    <integrator type="opacorr" id="integrator">
         <string name="correction" value="$correction"/>
         <integer name="oversampling" value="$oversampling"/>
         <float name="max_value" value="$max_value"/>

@@ -148,3 +148,26 @@ def test_traversed_parameters_drive_the_primal(llvm, write_grid, rng):
     params["integrator.max_value"] = mi.Float(-1.0)
     with pytest.raises(ValueError, match="max_value"):
         params.update()
+
+
+@pytest.mark.parametrize(("mode", "n"), [("lacroute", 3), ("preintegrated", 2), ("newman", 3),
+                                         ("exact", 3)])
+def test_gradients_are_finite_at_full_opacity(llvm, write_grid, rng, mode, n):
+    """Lacroute's ``1 - (1 - a)^(1/N)`` and the table's warp have infinite slopes at a = 1:
+    the differential passes take them at DIFFERENTIAL_A_MAX, so no NaN or Inf reaches the
+    gradients of a volume with saturated voxels (and of zero voxels)."""
+    data = (255.0 * rng.random((5, 6, 7))).astype(np.float32)
+    data[1:3, 2:5, 1:6] = 255.0
+    data[3, :, :] = 0.0
+    scene = mi.load_dict(scene_dict(volume_dict(write_grid(data), mi.ScalarTransform4f()
+                                                .translate([-0.5] * 3)),
+                                    sensor="perspective", width=WIDTH, height=HEIGHT,
+                                    origin=(0.3, 0.4, 3.0), max_value=255.0,
+                                    correction=mode, oversampling=n))
+    params = mi.traverse(scene)
+    dr.enable_grad(params["integrator.volume.data"], params["integrator.max_value"])
+    params.update()
+    dr.backward(dr.sum(mi.render(scene, params), axis=None))
+    grad = np.array(dr.grad(params["integrator.volume.data"]))
+    assert np.isfinite(grad).all() and np.abs(grad).max() > 0.0
+    assert np.isfinite(np.array(dr.grad(params["integrator.max_value"]))).all()

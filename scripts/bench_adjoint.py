@@ -1,0 +1,122 @@
+"""Cost of a reverse-mode pass (path replay) against the primal render, as N grows.
+
+Marschner–Lobb 64^3 at 256^2 (the ML scene, gray, termination off so every ray marches the
+whole box), lacroute and newman, N in {1, 2, 5, 10, 20}. Each configuration runs in its own
+process (peak memory is a per-process high-water mark): two warm primal renders, then two
+warm reverse passes (``dr.backward`` of the image sum with respect to the grid data; each
+includes the primal pass that path replay needs). Reported: median warm times, the reverse /
+primal time ratio, and the process's peak resident memory after the primal renders and after
+the reverse passes. Path replay differentiates one voxel at a time, so the reverse pass
+should need memory independent of N; AD through a recorded loop would keep every sample's
+intermediate values (N x steps x pixels).
+
+Outputs: figures/bench_adjoint.{csv,json}.
+
+Usage: python scripts/bench_adjoint.py [--resolution 256] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+NAME = "bench_adjoint"
+MODES = ("lacroute", "newman")
+OVERSAMPLINGS = (1, 2, 5, 10, 20)
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def child(mode: str, n: int, resolution: int, repeats: int) -> dict:
+    import drjit as dr
+    import mitsuba as mi
+
+    import mi_opacorr
+    from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
+
+    mi_opacorr.set_variant("llvm_ad_rgb")
+    ensure_marschner_lobb()
+    scene = mi.load_file(str(scene_path("marschner_lobb")), resolution=resolution,
+                         correction=mode, oversampling=n, termination_threshold=1)
+
+    def primal() -> None:
+        dr.eval(mi.render(scene))
+
+    params = mi.traverse(scene)
+    key = "integrator.volume.data"
+
+    def reverse() -> None:
+        dr.enable_grad(params[key])
+        params.update()
+        dr.backward(dr.sum(mi.render(scene, params), axis=None))
+        dr.eval(dr.grad(params[key]))
+        dr.disable_grad(params[key])
+        params.update()
+
+    def timed(fn) -> list[float]:
+        out = []
+        for _ in range(repeats + 1):  # the first call compiles
+            start = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - start)
+        return out
+
+    primal_times = timed(primal)
+    rss_primal = peak_rss_mb()
+    reverse_times = timed(reverse)
+    rss_reverse = peak_rss_mb()
+    return {"mode": mode, "oversampling": n,
+            "primal_s": statistics.median(primal_times[1:]),
+            "reverse_s": statistics.median(reverse_times[1:]),
+            "primal_first_s": primal_times[0], "reverse_first_s": reverse_times[0],
+            "peak_rss_primal_mb": rss_primal, "peak_rss_reverse_mb": rss_reverse}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--resolution", type=int, default=256)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--child", nargs=2, metavar=("MODE", "N"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(child(args.child[0], int(args.child[1]), args.resolution,
+                               args.repeats)))
+        return
+
+    import mi_opacorr
+    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
+
+    mi_opacorr.set_variant("llvm_ad_rgb")
+    start = time.perf_counter()
+    rows = []
+    for mode in MODES:
+        for n in OVERSAMPLINGS:
+            out = subprocess.run([sys.executable, __file__, "--child", mode, str(n),
+                                  "--resolution", str(args.resolution),
+                                  "--repeats", str(args.repeats)],
+                                 check=True, capture_output=True, text=True)
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            rows.append({"mode": mode, "oversampling": n,
+                         "primal_ms": f"{1e3 * r['primal_s']:.1f}",
+                         "reverse_ms": f"{1e3 * r['reverse_s']:.1f}",
+                         "reverse_over_primal": f"{r['reverse_s'] / r['primal_s']:.2f}",
+                         "reverse_first_call_ms": f"{1e3 * r['reverse_first_s']:.0f}",
+                         "peak_rss_primal_mb": f"{r['peak_rss_primal_mb']:.0f}",
+                         "peak_rss_reverse_mb": f"{r['peak_rss_reverse_mb']:.0f}"})
+            print(rows[-1], flush=True)
+    write_csv(FIGURES / f"{NAME}.csv", rows)
+    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
+                  resolution=args.resolution, repeats=args.repeats,
+                  scene="marschner_lobb 64^3, gray, termination off",
+                  reverse="dr.backward of the image sum w.r.t. the grid data, incl. its primal")
+
+
+if __name__ == "__main__":
+    main()
