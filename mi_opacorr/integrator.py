@@ -216,6 +216,21 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
     load time only. Not supported: multi-channel grids, other volume plugins, media or
     surfaces in the scene (they are ignored).
 
+    Differentiable rendering (JIT variants): ``mi.render(scene, params)`` differentiates in
+    reverse (``dr.backward``) and forward (``dr.forward``) mode with respect to the grid data
+    (``integrator.volume.data``) and the traversed transfer parameters ``max_value``,
+    ``ambient``, ``diffuse``, ``specular`` and ``base_color``, for every correction and N.
+    It uses path replay (as Mitsuba's ``prb``): a primal pass without AD, then a second march
+    that recomputes each voxel with AD and propagates its share of the derivative at once,
+    so memory does not grow with the number of steps. Each correction is differentiated as
+    evaluated (the fit and root of ``newman``, the Newton steps of ``exact`` and
+    ``geometric``, the bilinear table of ``preintegrated``); the ``grid`` gradient scheme's
+    per-voxel gradients are rebuilt with AD from the data. Opacities are clamped to
+    ``1 - 2^-24`` in the differential passes only, where Lacroute's correction and the
+    table's warp have infinite slopes at 1. Gradients are those of the render as computed,
+    early termination included: voxels behind a ray's stop get none from that ray.
+    The primal render (``mi.render`` without ``params``) traces the same kernel as before.
+
     Every choice above is fixed at trace time: the ray loop is one symbolic loop, the N
     samples of a voxel are unrolled in its body, no correction code is traced for ``none`` or
     ``N = 1``, no gradient code for ``gray`` (or ``shaded`` without lights), and each gradient
