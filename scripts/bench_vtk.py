@@ -1,6 +1,6 @@
 """Side-by-side benchmark against VTK's CPU ray caster (vtkFixedPointVolumeRayCastMapper).
 
-Optional peer (``pip install -e .[peers]``, the ``vtk`` wheel renders offscreen on the CPU
+Optional peer (``pip install -e .[bench]``, the ``vtk`` wheel renders offscreen on the CPU
 without a GPU). Same volume, image, sample distance and transfer function on both sides:
 Marschner–Lobb 256^3 (8-bit), 512^2 orthographic view along -z framing the volume, sample
 distance voxel / N, thin gray linear transfer function (opacity 0.02 D/255 per voxel; this
@@ -134,7 +134,7 @@ def main() -> None:
     try:
         import vtk
     except ImportError as e:
-        raise SystemExit("bench_vtk: needs the optional peer: pip install -e .[peers]") from e
+        raise SystemExit("bench_vtk: needs the optional peer: pip install -e .[bench]") from e
     import drjit as dr
     import mitsuba as mi
 
