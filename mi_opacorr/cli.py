@@ -177,7 +177,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except (mi_opacorr.BackendError, ImportError, AttributeError) as e:
         raise UserError(f"variant {args.variant!r} unavailable: {e}") from None
     try:
-        folder = run(Path(args.experiment), Path(args.out) if args.out else None)
+        folder = run(Path(args.experiment), Path(args.out) if args.out else None,
+                     backend=args.backend)
     except SweepError as e:
         raise UserError(str(e)) from None
     print(f"metrics: {folder / 'metrics.csv'}")
@@ -200,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("experiment", help="experiment file, see mi_opacorr.sweep")
     sweep.add_argument("--out", help="output folder (default: sweeps/ next to the file)")
     sweep.add_argument("--variant", default=DEFAULT_VARIANT, help="Mitsuba variant")
+    sweep.add_argument("--backend", choices=["local", "ray"], default=None,
+                       help="where cells render (default: the file's sweep.backend, else "
+                            "local; ray needs the distributed extra)")
     sweep.set_defaults(func=cmd_sweep)
     return parser
 

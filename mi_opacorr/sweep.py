@@ -2,9 +2,10 @@
 
 An experiment file names scene files, a grid of scene parameters (their ``<default>``s) and a
 reference; every combination is rendered, its image written as EXR, and one row per cell
-appended to ``metrics.csv`` (parameters, render time with compile time apart, mean/max
-absolute error and PSNR of the intensity against the reference). A rerun skips the cells
-already in ``metrics.csv`` whose image exists, so an interrupted sweep resumes.
+appended to ``metrics.csv`` (parameters, median warm render time with min/max and compile
+time apart, mean/max absolute error and PSNR of the intensity against the reference). A
+rerun skips the cells already in ``metrics.csv`` whose image exists, so an interrupted
+sweep resumes.
 
 Example::
 
@@ -12,23 +13,48 @@ Example::
     name = "fig7"                            # output folder: <out>/<name>
     scenes = ["scenes/marschner_lobb.xml"]   # relative to the experiment file
     reference = "gold"                       # "gold" (analytic ML), an EXR path, or a table
-                                             # of scene parameters to render the reference
+                                             # of parameters overriding the cell's to render
+                                             # the reference, e.g. {oversampling = 64}
+    timing = "interleaved"                   # "warm" (default): each cell compiled, then
+                                             # timed once; "interleaved": all cells compiled,
+                                             # then timed round-robin `repeats` times
+    repeats = 5
+    backend = "local"                        # or "ray" (pip install ray): cells as Ray tasks
     [fixed]
     resolution = 64
     termination_threshold = 1
 
-    [parameters]
+    [parameters]                             # every combination of these
     correction = ["none", "lacroute", "newman"]
     oversampling = [1, 5]
 
-``reference = "gold"`` is the Marschner–Lobb gold standard (:mod:`mi_opacorr.gold`) along the
-scene's camera rays, so it only makes sense for Marschner–Lobb scenes.
+    [[cells]]                                # and these cells besides (over [fixed])
+    correction = "lacroute"
+    jitter = true
+    spp = 16
+
+``spp`` (samples per pixel) is the one key that is not a scene parameter: it is passed to
+``mi.render``. ``reference = "gold"`` is the Marschner–Lobb gold standard
+(:mod:`mi_opacorr.gold`) along each cell's camera rays, so it only makes sense for
+Marschner–Lobb scenes. References are computed once per distinct set of rays (gold) or of
+reference parameters (a table).
+
+The ``ray`` backend renders cells in Ray tasks (``ray.init(address=ray_address)``; the
+default starts a local instance, ``ray_address = "auto"`` joins a running cluster, whose
+nodes need this package and the scene files at the same paths); the driver computes the
+metrics and writes the images as tasks finish, so resume works the same. Its timings come
+from whichever worker ran the cell, so ``timing = "interleaved"`` is refused there.
+
+:func:`run` takes a file or the same structure as a dict (``base`` folder for relative
+paths), which is how the scripts in ``scripts/`` sweep; :func:`read_metrics` reads the table.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import itertools
+import statistics
 import time
 from pathlib import Path
 
@@ -40,6 +66,14 @@ PSNR_PEAK = 1.0
 
 #: Substeps per unit step of the gold standard (see scripts/gold_convergence.py).
 GOLD_SUBSTEPS = 32
+
+#: Keys of a cell that are render arguments, not scene parameters.
+RENDER_KEYS = ("spp",)
+
+TIMINGS = ("warm", "interleaved")
+BACKENDS = ("local", "ray")
+SWEEP_KEYS = {"name", "scenes", "reference", "timing", "repeats", "backend", "ray_address"}
+DEFAULT_REPEATS = 3
 
 
 class SweepError(ValueError):
@@ -53,25 +87,48 @@ def load_experiment(path: Path) -> dict:
         raise SweepError(f"experiment file not found: {path}") from None
     except tomllib.TOMLDecodeError as e:
         raise SweepError(f"{path}: invalid TOML ({e})") from None
+    return validate(spec, str(path))
+
+
+def validate(spec: dict, where: str = "experiment") -> dict:
     sweep = spec.get("sweep", {})
     if not sweep.get("scenes"):
-        raise SweepError(f"{path}: [sweep] needs scenes = [\"scene.xml\", ...]")
-    unknown = set(spec) - {"sweep", "fixed", "parameters"}
+        raise SweepError(f"{where}: [sweep] needs scenes = [\"scene.xml\", ...]")
+    unknown = set(spec) - {"sweep", "fixed", "parameters", "cells"}
     if unknown:
-        raise SweepError(f"{path}: unknown table [{sorted(unknown)[0]}]; allowed: sweep, "
-                         "fixed, parameters")
+        raise SweepError(f"{where}: unknown table [{sorted(unknown)[0]}]; allowed: sweep, "
+                         "fixed, parameters, cells")
+    unknown = set(sweep) - SWEEP_KEYS
+    if unknown:
+        raise SweepError(f"{where}: unknown key sweep.{sorted(unknown)[0]}; allowed: "
+                         + ", ".join(sorted(SWEEP_KEYS)))
     for name, values in spec.get("parameters", {}).items():
         if not isinstance(values, list) or not values:
-            raise SweepError(f"{path}: parameters.{name} must be a non-empty list")
+            raise SweepError(f"{where}: parameters.{name} must be a non-empty list")
+    if not all(isinstance(c, dict) for c in spec.get("cells", [])):
+        raise SweepError(f"{where}: cells must be an array of tables ([[cells]])")
+    if sweep.get("timing", "warm") not in TIMINGS:
+        raise SweepError(f"{where}: sweep.timing must be one of {', '.join(TIMINGS)}, got "
+                         f"{sweep['timing']!r}")
+    if sweep.get("backend", "local") not in BACKENDS:
+        raise SweepError(f"{where}: sweep.backend must be one of {', '.join(BACKENDS)}, got "
+                         f"{sweep['backend']!r}")
+    repeats = sweep.get("repeats", DEFAULT_REPEATS)
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise SweepError(f"{where}: sweep.repeats must be an integer >= 1, got {repeats!r}")
     return spec
 
 
 def cells(spec: dict) -> list[dict]:
-    """Every combination of the parameter grid (in file order), with the fixed values."""
+    """Every combination of the parameter grid (in file order), then the extra cells, each
+    over the fixed values."""
     grid = spec.get("parameters", {})
     names = list(grid)
-    return [{**spec.get("fixed", {}), **dict(zip(names, combo, strict=True))}
-            for combo in itertools.product(*(grid[n] for n in names))]
+    fixed = spec.get("fixed", {})
+    product = [{**fixed, **dict(zip(names, combo, strict=True))}
+               for combo in itertools.product(*(grid[n] for n in names))] if grid else []
+    extra = [{**fixed, **c} for c in spec.get("cells", [])]
+    return product + extra if (product or extra) else [dict(fixed)]
 
 
 def cell_id(scene: Path, params: dict) -> str:
@@ -79,92 +136,182 @@ def cell_id(scene: Path, params: dict) -> str:
     return "_".join(str(p).replace("/", "-").replace(" ", "") for p in parts)
 
 
-def reference_image(mi, spec: dict, scene_file: Path, fixed: dict, base: Path) -> np.ndarray:
-    from .experiment import read_exr_channel
-    from .gold import gold_intensity
-    from .scenes import camera_rays
-
-    reference = spec["sweep"].get("reference", "gold")
-    if reference == "gold":
-        scene = mi.load_file(str(scene_file), **as_strings(fixed))
-        origins, directions, shape = camera_rays(scene)
-        gold, _ = gold_intensity(origins, directions, unit_step=scene.integrator().unit_step,
-                                 substeps=GOLD_SUBSTEPS)
-        return gold.reshape(shape)
-    if isinstance(reference, dict):
-        scene = mi.load_file(str(scene_file), **as_strings({**fixed, **reference}))
-        return np.asarray(mi.render(scene))[..., 0].astype(np.float64)
-    path = (base / reference) if not Path(reference).is_absolute() else Path(reference)
-    if not path.is_file():
-        raise SweepError(f"reference image not found: {path}")
-    return read_exr_channel(path, "R")
-
-
 def as_strings(params: dict) -> dict:
     """Scene-file parameters as Mitsuba expects them (``load_file`` substitutes strings)."""
-    return {k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in params.items()}
+    return {k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in params.items()
+            if k not in RENDER_KEYS}
 
 
-def run(experiment: Path, out: Path | None = None, log=print) -> Path:
-    """Render every cell of ``experiment``; returns the output folder."""
+def load_scene(mi, scene_file: Path, params: dict):
+    from .cli import one_line
+
+    try:
+        return mi.load_file(str(scene_file), **as_strings(params))
+    except (RuntimeError, ValueError) as e:
+        raise SweepError(f"{cell_id(scene_file, params)}: {one_line(str(e))}") from None
+
+
+class References:
+    """Reference intensity per cell, computed once per distinct rays (gold) or parameters."""
+
+    def __init__(self, mi, spec: dict, base: Path) -> None:
+        self.mi, self.base = mi, base
+        self.reference = spec["sweep"].get("reference", "gold")
+        self.cache: dict = {}
+
+    def __call__(self, scene_file: Path, params: dict, scene=None) -> np.ndarray:
+        from .experiment import read_exr_channel
+        from .gold import gold_intensity
+        from .scenes import camera_rays
+
+        mi, reference = self.mi, self.reference
+        if reference == "gold":
+            scene = scene or load_scene(mi, scene_file, params)
+            origins, directions, shape = camera_rays(scene)
+            unit_step = scene.integrator().unit_step
+            key = hashlib.sha1(origins.tobytes() + directions.tobytes()
+                               + np.float64(unit_step).tobytes()).hexdigest()
+            if key not in self.cache:
+                gold, _ = gold_intensity(origins, directions, unit_step=unit_step,
+                                         substeps=GOLD_SUBSTEPS)
+                self.cache[key] = gold.reshape(shape)
+            return self.cache[key]
+        if isinstance(reference, dict):
+            merged = {**params, **reference}
+            key = (scene_file, tuple(sorted((k, str(v)) for k, v in merged.items())))
+            if key not in self.cache:
+                ref_scene = load_scene(mi, scene_file, merged)
+                image = mi.render(ref_scene, spp=int(merged.get("spp", 0)))
+                self.cache[key] = np.asarray(image)[..., 0].astype(np.float64)
+            return self.cache[key]
+        path = (self.base / reference) if not Path(reference).is_absolute() else Path(reference)
+        if not path.is_file():
+            raise SweepError(f"reference image not found: {path}")
+        if path not in self.cache:
+            self.cache[path] = read_exr_channel(path, "R")
+        return self.cache[path]
+
+
+def _render_cell(variant: str, scene_file: str, params: dict, repeats: int) -> tuple:
+    """One cell in a fresh process (Ray task): ``(image, wall times, compile s)``."""
     import drjit as dr
     import mitsuba as mi
 
-    from .cli import one_line, scene_defaults, write_outputs
+    import mi_opacorr
+
     from .experiment import timed_render
 
-    spec = load_experiment(experiment)
-    base = experiment.parent
-    name = spec["sweep"].get("name", experiment.stem)
+    mi_opacorr.set_variant(variant)
+    scene = load_scene(mi, Path(scene_file), params)
+    spp = int(params.get("spp", 0))
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        _, _, _, compile_s = timed_render(scene, spp)
+        walls, image = [], None
+        for _ in range(repeats):
+            image, wall, _, _ = timed_render(scene, spp)
+            walls.append(wall)
+    return image, walls, compile_s
+
+
+def read_metrics(folder: Path) -> list[dict]:
+    with open(Path(folder) / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def run(experiment: Path | dict, out: Path | None = None, log=print,
+        backend: str | None = None, base: Path | None = None) -> Path:
+    """Render every cell of ``experiment`` (a TOML file, or its content as a dict with
+    relative paths taken from ``base``); returns the output folder."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from .cli import scene_defaults, write_outputs
+    from .experiment import time_interleaved, timed_render
+
+    if isinstance(experiment, dict):
+        spec = validate(experiment)
+        base = Path(base or ".")
+        name = spec["sweep"].get("name", "sweep")
+    else:
+        spec = load_experiment(experiment)
+        base = experiment.parent
+        name = spec["sweep"].get("name", experiment.stem)
+    settings = spec["sweep"]
+    backend = backend or settings.get("backend", "local")
+    if backend not in BACKENDS:
+        raise SweepError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    timing = settings.get("timing", "warm")
+    repeats = settings.get("repeats", DEFAULT_REPEATS) if timing == "interleaved" else 1
+    if backend == "ray" and timing == "interleaved":
+        raise SweepError("timing = 'interleaved' needs backend 'local' (Ray workers' timings "
+                         "are not side by side)")
     folder = (out or base / "sweeps") / name
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise SweepError(f"cannot write to {folder}: {e}") from None
     metrics = folder / "metrics.csv"
-    done = set()
-    if metrics.exists():
-        with open(metrics, newline="") as f:
-            done = {row["cell"] for row in csv.DictReader(f)}
-    all_cells = [(base / s, c) for s in spec["sweep"]["scenes"] for c in cells(spec)]
+    done = {row["cell"] for row in read_metrics(folder)} if metrics.exists() else set()
+    all_cells = [(base / s, c) for s in settings["scenes"] for c in cells(spec)]
     for scene_file, _ in all_cells:
         if not scene_file.is_file():
             raise SweepError(f"scene file not found: {scene_file}")
     for scene_file in {s for s, _ in all_cells}:
-        declared = set(scene_defaults(scene_file))
-        used = set(spec.get("fixed", {})) | set(spec.get("parameters", {}))
+        declared = set(scene_defaults(scene_file)) | set(RENDER_KEYS)
+        used = {k for _, c in all_cells for k in c}
+        if isinstance(settings.get("reference"), dict):
+            used |= set(settings["reference"])
         if used - declared:
             raise SweepError(f"{scene_file.name} declares no parameter "
                              f"{sorted(used - declared)[0]!r}; declared: "
                              f"{', '.join(sorted(declared))}")
     todo = [(s, c) for s, c in all_cells
             if not (cell_id(s, c) in done and (folder / f"{cell_id(s, c)}.exr").exists())]
-    log(f"sweep {name}: {len(all_cells)} cells, {len(all_cells) - len(todo)} already done")
-    references: dict[Path, np.ndarray] = {}
+    log(f"sweep {name}: {len(all_cells)} cells, {len(all_cells) - len(todo)} already done"
+        f" ({backend}, {timing} timing)")
+    references = References(mi, spec, base)
     fieldnames = ["cell", "scene", *sorted({k for _, c in all_cells for k in c}),
-                  "time_s", "compile_s", "mean_abs_error", "max_abs_error", "psnr_db"]
+                  "time_s", "time_min_s", "time_max_s", "compile_s", "mean_abs_error",
+                  "max_abs_error", "psnr_db"]
     new_file = not metrics.exists()
     start = time.perf_counter()
-    with open(metrics, "a", newline="") as f, dr.scoped_set_flag(dr.JitFlag.KernelHistory,
-                                                                  True):
-        writer = csv.DictWriter(f, fieldnames=fieldnames)
+
+    def results():
+        """(scene_file, params, scene or None, image, wall times, compile s) per cell, as
+        they finish."""
+        if backend == "ray":
+            yield from _ray_results(settings, todo, repeats)
+            return
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            if timing == "interleaved":
+                scenes = {i: load_scene(mi, s, c) for i, (s, c) in enumerate(todo)}
+                spp = {i: int(c.get("spp", 0)) for i, (_, c) in enumerate(todo)}
+                timings = time_interleaved(scenes, repeats, spp)
+                for i, (s, c) in enumerate(todo):
+                    t = timings[i]
+                    yield s, c, scenes[i], t["image"], t["wall"], t["compile"]
+                return
+            for s, c in todo:
+                scene = load_scene(mi, s, c)
+                spp = int(c.get("spp", 0))
+                _, _, _, compile_s = timed_render(scene, spp)  # compiles (or loads cached)
+                image, wall, _, _ = timed_render(scene, spp)  # warm
+                yield s, c, scene, image, [wall], compile_s
+
+    with open(metrics, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fieldnames, restval="")
         if new_file:
             writer.writeheader()
-        for i, (scene_file, params) in enumerate(todo):
-            if scene_file not in references:
-                references[scene_file] = reference_image(mi, spec, scene_file,
-                                                         spec.get("fixed", {}), base)
-            try:
-                scene = mi.load_file(str(scene_file), **as_strings(params))
-            except (RuntimeError, ValueError) as e:
-                raise SweepError(f"{cell_id(scene_file, params)}: {one_line(str(e))}") from None
-            _, _, _, compile_s = timed_render(scene)  # compiles (or loads the cached kernel)
-            image, wall, _, _ = timed_render(scene)  # warm
+        for i, (scene_file, params, scene, image, walls, compile_s) in enumerate(results()):
+            reference = references(scene_file, params, scene)
             write_outputs(mi, image, folder / f"{cell_id(scene_file, params)}.exr", None)
-            err = np.abs(image[..., 0].astype(np.float64) - references[scene_file])
+            err = np.abs(np.asarray(image)[..., 0].astype(np.float64) - reference)
             mse = float((err ** 2).mean())
+            wall = statistics.median(walls)
             writer.writerow({"cell": cell_id(scene_file, params), "scene": scene_file.name,
-                             **params, "time_s": f"{wall:.5f}", "compile_s": f"{compile_s:.4f}",
+                             **params, "time_s": f"{wall:.5f}",
+                             "time_min_s": f"{min(walls):.5f}",
+                             "time_max_s": f"{max(walls):.5f}", "compile_s": f"{compile_s:.4f}",
                              "mean_abs_error": f"{err.mean():.6g}",
                              "max_abs_error": f"{err.max():.6g}",
                              "psnr_db": f"{10 * np.log10(PSNR_PEAK ** 2 / mse):.3f}"
@@ -175,3 +322,34 @@ def run(experiment: Path, out: Path | None = None, log=print) -> Path:
             log(f"[{i + 1}/{len(todo)}] {cell_id(scene_file, params)}: {wall * 1e3:.1f} ms, "
                 f"error {err.mean():.4g}  (ETA {eta:.0f} s)")
     return folder
+
+
+def _ray_results(settings: dict, todo: list, repeats: int):
+    """Cells as Ray tasks, yielded as they complete."""
+    import mitsuba as mi
+
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("backend 'ray' needs Ray: pip install 'ray[default]' (or "
+                         "pip install -e .[distributed])") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=settings.get("ray_address"), include_dashboard=False,
+                 log_to_driver=False)
+    try:
+        task = ray.remote(_render_cell)
+        variant = mi.variant()
+        pending = {task.remote(variant, str(s), c, repeats): (s, c) for s, c in todo}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            s, c = pending.pop(ready[0])
+            try:
+                image, walls, compile_s = ray.get(ready[0])
+            except ray.exceptions.RayTaskError as e:
+                cause = e.cause if isinstance(getattr(e, "cause", None), Exception) else e
+                raise SweepError(f"{cell_id(s, c)}: {cause}") from None
+            yield s, c, None, image, walls, compile_s
+    finally:
+        if started:
+            ray.shutdown()

@@ -85,3 +85,68 @@ def test_sweep_user_errors(llvm, tmp_path, text, message):
     assert result.returncode == 2
     assert message in result.stderr and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def spec_dict(scene, **sweep_keys) -> dict:
+    return {"sweep": {"name": "api", "scenes": [str(scene)], **sweep_keys},
+            "fixed": {"resolution": 10, "termination_threshold": 1},
+            "parameters": {"oversampling": [1, 2]},
+            "cells": [{"correction": "lacroute", "oversampling": 1, "jitter": True,
+                       "spp": 4}]}
+
+
+def test_sweep_api_interleaved_cells_spp_and_rendered_reference(llvm, tmp_path):
+    """The Python API with a dict: product + extra cells, spp as a render argument,
+    interleaved timing with repeats, and a reference rendered with overriding parameters."""
+    from mi_opacorr.sweep import read_metrics, run
+
+    scene = ensure_marschner_lobb() and scene_path("marschner_lobb")
+    reference = {"correction": "lacroute", "oversampling": 8, "sample_offset": 0.0,
+                 "jitter": False, "spp": 1}
+    folder = run(spec_dict(scene, timing="interleaved", repeats=2, reference=reference),
+                 out=tmp_path, log=lambda _: None)
+    rows = read_metrics(folder)
+    assert [(r["oversampling"], r["spp"], r["jitter"]) for r in rows] == [
+        ("1", "", ""), ("2", "", ""), ("1", "4", "True")]
+    assert all(float(r["time_min_s"]) <= float(r["time_s"]) <= float(r["time_max_s"])
+               for r in rows)
+    ref = np.asarray(mi.render(mi.load_file(str(scene), resolution=10, termination_threshold=1,
+                                            correction="lacroute", oversampling=8,
+                                            sample_offset=0.0)))[..., 0]
+    jittered = np.asarray(mi.render(mi.load_file(str(scene), resolution=10,
+                                                 termination_threshold=1,
+                                                 correction="lacroute", oversampling=1,
+                                                 jitter="true"),
+                                    spp=4))[..., 0]
+    assert float(rows[2]["mean_abs_error"]) == pytest.approx(np.abs(jittered - ref).mean(),
+                                                             rel=1e-4)
+
+
+def test_sweep_on_ray_matches_local(llvm, tmp_path):
+    """The Ray backend (optional extra) renders the same images and errors as local."""
+    pytest.importorskip("ray")
+    from mi_opacorr.sweep import read_metrics, run
+
+    scene = ensure_marschner_lobb() and scene_path("marschner_lobb")
+    local = read_metrics(run(spec_dict(scene), out=tmp_path / "local", log=lambda _: None))
+    remote = read_metrics(run(spec_dict(scene), out=tmp_path / "ray", backend="ray",
+                              log=lambda _: None))
+    assert [r["cell"] for r in remote] != [] and sorted(r["cell"] for r in remote) == sorted(
+        r["cell"] for r in local)
+    by_cell = {r["cell"]: r for r in local}
+    for r in remote:
+        assert r["mean_abs_error"] == by_cell[r["cell"]]["mean_abs_error"]
+
+
+@pytest.mark.parametrize(("keys", "message"), [
+    ({"timing": "interleaved", "backend": "ray"}, "needs backend 'local'"),
+    ({"backend": "spark"}, "sweep.backend must be one of local, ray"),
+    ({"timing": "sometimes"}, "sweep.timing must be one of warm, interleaved"),
+    ({"repeats": 0}, "sweep.repeats must be an integer >= 1"),
+    ({"speed": "fast"}, "unknown key sweep.speed"),
+])
+def test_sweep_settings_errors(llvm, tmp_path, keys, message):
+    from mi_opacorr.sweep import SweepError, run
+
+    with pytest.raises(SweepError, match=message):
+        run(spec_dict(scene_path("marschner_lobb"), **keys), out=tmp_path, log=lambda _: None)
