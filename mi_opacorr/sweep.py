@@ -46,7 +46,8 @@ metrics and writes the images as tasks finish, so resume works the same. Its tim
 from whichever worker ran the cell, so ``timing = "interleaved"`` is refused there.
 
 :func:`run` takes a file or the same structure as a dict (``base`` folder for relative
-paths), which is how the scripts in ``scripts/`` sweep; :func:`read_metrics` reads the table.
+paths; there ``reference`` may also be a precomputed intensity array), which is how the
+scripts in ``scripts/`` sweep; :func:`read_metrics` reads the table.
 """
 
 from __future__ import annotations
@@ -165,7 +166,9 @@ class References:
         from .scenes import camera_rays
 
         mi, reference = self.mi, self.reference
-        if reference == "gold":
+        if isinstance(reference, np.ndarray):  # Python API: a precomputed image
+            return reference
+        if isinstance(reference, str) and reference == "gold":
             scene = scene or load_scene(mi, scene_file, params)
             origins, directions, shape = camera_rays(scene)
             unit_step = scene.integrator().unit_step

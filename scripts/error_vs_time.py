@@ -8,8 +8,8 @@ unit samples on voxel centres
 (sample_offset 0.5, the default) and at the start of each unit step (0). Engine
 (scenes/engine.xml, 256^2): the same against a lacroute N = 64 render (there is no analytic
 gold for CT data, so this measures convergence to the high-N limit of the same
-reconstruction, not accuracy). Timings: all configurations of a panel rendered round-robin
-(mi_opacorr.experiment.time_interleaved), compile excluded and reported apart.
+reconstruction, not accuracy). Each panel is one sweep (mi_opacorr.sweep, interleaved
+timing: all configurations rendered round-robin, compile excluded and reported apart).
 
 Outputs: figures/error_vs_time.{png,csv,json}; the Pareto front (no other point is both
 faster and more accurate) is marked in the CSV and the plot.
@@ -20,9 +20,9 @@ Usage: python scripts/error_vs_time.py [--repeats 5] [--resolution 256]
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
-
-import numpy as np
+from pathlib import Path
 
 NAME = "error_vs_time"
 MODES = ("none", "lacroute", "newman", "exact", "geometric")
@@ -43,57 +43,56 @@ def pareto(points: list[tuple[float, float]]) -> list[bool]:
             for t, e in points]
 
 
-def panel_rows(panel: str, scene_name: str, resolution: int, offset: float, repeats: int,
-               reference) -> list[dict]:
-    import mitsuba as mi
-
-    from mi_opacorr.experiment import time_interleaved
+def panel_spec(name: str, scene_name: str, resolution: int, offset: float, repeats: int,
+               reference) -> dict:
+    """One panel as a sweep (mi_opacorr.sweep): every mode x N, the unit render and the
+    baselines, timed interleaved."""
     from mi_opacorr.scenes import scene_path
 
-    configs = [("unit", 1, 1, False)] + [(m, n, 1, False) for n in OVERSAMPLINGS[1:]
-                                         for m in MODES] + BASELINES
-    scenes = {(m, n, spp, jitter): mi.load_file(
-        str(scene_path(scene_name)), resolution=resolution,
-        correction="none" if m == "unit" else m, oversampling=n, sample_offset=offset,
-        termination_threshold=1, jitter=jitter) for m, n, spp, jitter in configs}
-    timings = time_interleaved(scenes, repeats, spp={key: key[2] for key in scenes})
+    return {
+        "sweep": {"name": name, "scenes": [str(scene_path(scene_name))],
+                  "reference": reference, "timing": "interleaved", "repeats": repeats},
+        "fixed": {"resolution": resolution, "termination_threshold": 1,
+                  "sample_offset": offset, "jitter": False, "spp": 1},
+        "parameters": {"correction": list(MODES), "oversampling": list(OVERSAMPLINGS[1:])},
+        "cells": [{"correction": "none", "oversampling": 1}] + [
+            {"correction": m, "oversampling": n, "spp": spp, "jitter": jitter}
+            for m, n, spp, jitter in BASELINES],
+    }
+
+
+def panel_rows(panel: str, spec: dict, out) -> list[dict]:
+    from mi_opacorr.sweep import read_metrics, run
+
     rows = []
-    for (m, n, spp, jitter), t in timings.items():
-        error = np.abs(t["image"][..., 0] - reference).mean()
-        label = f"{m}+jitter" if jitter else m
-        rows.append({"panel": panel, "mode": label, "oversampling": n, "spp": spp,
-                     "sample_offset": "jittered" if jitter else offset,
-                     "mean_abs_error": error, "median_s": t["median"],
-                     "min_s": min(t["wall"]), "max_s": max(t["wall"]),
-                     "compile_s": t["compile"]})
+    for r in read_metrics(run(spec, out=out, log=print)):
+        jitter = r["jitter"] == "True"
+        n = int(r["oversampling"])
+        mode = "unit" if (r["correction"], n, jitter) == ("none", 1, False) else r["correction"]
+        rows.append({"panel": panel, "mode": f"{mode}+jitter" if jitter else mode,
+                     "oversampling": n, "spp": int(r["spp"]),
+                     "sample_offset": "jittered" if jitter else float(r["sample_offset"]),
+                     "mean_abs_error": float(r["mean_abs_error"]),
+                     "median_s": float(r["time_s"]), "min_s": float(r["time_min_s"]),
+                     "max_s": float(r["time_max_s"]), "compile_s": float(r["compile_s"])})
     for row, front in zip(rows, pareto([(r["median_s"], r["mean_abs_error"]) for r in rows]),
                           strict=True):
         row["pareto"] = front
     return rows
 
 
-def compute(resolution: int, repeats: int) -> list[dict]:
-    import drjit as dr
-    import mitsuba as mi
-
-    from mi_opacorr.gold import gold_intensity
-    from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+def compute(resolution: int, repeats: int, out) -> list[dict]:
+    from mi_opacorr.scenes import ensure_marschner_lobb
 
     ensure_marschner_lobb()
-    ml = mi.load_file(str(scene_path("marschner_lobb")), resolution=resolution)
-    origins, directions, shape = camera_rays(ml)
-    gold = gold_intensity(origins, directions, unit_step=ml.integrator().unit_step,
-                          substeps=GOLD_SUBSTEPS)[0].reshape(shape)
-    engine_ref = np.asarray(mi.render(mi.load_file(
-        str(scene_path("engine")), resolution=resolution, correction="lacroute",
-        oversampling=REFERENCE_N, termination_threshold=1, sample_offset=0.0)))[..., 0]
+    engine_reference = {"correction": "lacroute", "oversampling": REFERENCE_N,
+                        "sample_offset": 0.0, "jitter": False, "spp": 1}
     rows = []
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-        for offset in (0.5, 0.0):
-            rows += panel_rows(f"ML vs gold, offset {offset}", "marschner_lobb", resolution,
-                               offset, repeats, gold)
-        rows += panel_rows(f"engine vs lacroute N={REFERENCE_N}", "engine", resolution, 0.0,
-                           repeats, engine_ref)
+    for offset in (0.5, 0.0):
+        rows += panel_rows(f"ML vs gold, offset {offset}", panel_spec(
+            f"ml_offset_{offset}", "marschner_lobb", resolution, offset, repeats, "gold"), out)
+    rows += panel_rows(f"engine vs lacroute N={REFERENCE_N}", panel_spec(
+        "engine", "engine", resolution, 0.0, repeats, engine_reference), out)
     return rows
 
 
@@ -138,13 +137,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--keep", metavar="DIR", default=None,
+                        help="keep the sweeps' images and metrics in DIR (a rerun resumes "
+                             "there); default: a temporary folder, every cell rendered anew")
     args = parser.parse_args()
     import mi_opacorr
     from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
 
     mi_opacorr.set_variant("llvm_ad_rgb")
     start = time.perf_counter()
-    rows = compute(args.resolution, args.repeats)
+    with tempfile.TemporaryDirectory() as scratch:
+        rows = compute(args.resolution, args.repeats, Path(args.keep or scratch))
     table = [{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()}
              for r in rows]
     write_csv(FIGURES / f"{NAME}.csv", table)

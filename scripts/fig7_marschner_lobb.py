@@ -20,7 +20,9 @@ Usage: python scripts/fig7_marschner_lobb.py [--variant llvm_ad_rgb] [--resoluti
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -48,17 +50,21 @@ GOLD_SUBSTEPS = 32
 ERROR_GAIN = 10.0
 
 
-def compute(variant: str, resolution: int) -> tuple[list[dict], dict[str, np.ndarray], dict]:
+def compute(variant: str, resolution: int, out: Path) -> tuple[list[dict],
+                                                                dict[str, np.ndarray], dict]:
     import mitsuba as mi
 
     import mi_opacorr
+    from mi_opacorr.experiment import read_exr_channel
     from mi_opacorr.gold import gold_intensity, point_sampled
     from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+    from mi_opacorr.sweep import read_metrics, run
     from mi_opacorr.volumes import marschner_lobb
 
     mi_opacorr.set_variant(variant)
     volumes = {"u8": ensure_marschner_lobb(quantize=True),
                "f32": ensure_marschner_lobb(quantize=False)}
+    volume_names = {str(path): name for name, path in volumes.items()}
 
     def load(view: str, volume: str, correction: str, n: int, offset: float = 0.5):
         origin, up = VIEWS[view]
@@ -77,6 +83,7 @@ def compute(variant: str, resolution: int) -> tuple[list[dict], dict[str, np.nda
 
     rows, images, info = [], {}, {"gold_substeps": GOLD_SUBSTEPS, "resolution": resolution,
                                   "termination_threshold": 1.0, "paper_mean_error_5x": PAPER}
+    configs = [("unit", 1)] + [(m, n) for n in OVERSAMPLINGS for m in MODES]
     for view in VIEWS:
         reference_scene = load(view, "u8", "none", 1)
         origins, directions, shape = camera_rays(reference_scene)
@@ -96,15 +103,27 @@ def compute(variant: str, resolution: int) -> tuple[list[dict], dict[str, np.nda
                                        unit_step=reference_scene.integrator().unit_step)
                 rows.append(row(view, "analytic", "lacroute", n, offset,
                                 scheme.reshape(shape), gold))
-        configs = [("unit", 1)] + [(m, n) for n in OVERSAMPLINGS for m in MODES]
-        for volume, offset in [("u8", 0.5), ("f32", 0.5), ("u8", 0.0)]:
-            for mode, n in configs:
-                scene = load(view, volume, "none" if mode == "unit" else mode, n, offset)
-                intensity = np.array(mi.render(scene))[..., 0].astype(np.float64)
-                rows.append(row(view, volume, mode, n, offset, intensity, gold))
-                if (view, volume, offset) == ("z", "u8", 0.5) and (mode == "unit"
-                                                                    or n == FIGURE_N):
-                    images[mode] = intensity
+        # The grid renders: one sweep (mi_opacorr.sweep) per view against its gold.
+        origin, up = VIEWS[view]
+        spec = {"sweep": {"name": f"fig7_{view}", "scenes": [str(scene_path("marschner_lobb"))],
+                          "reference": gold},
+                "fixed": {"resolution": resolution, "termination_threshold": 1,
+                          "origin": origin, "up": up},
+                "cells": [{"volume": str(volumes[volume]), "sample_offset": offset,
+                           "correction": "none" if mode == "unit" else mode,
+                           "oversampling": n}
+                          for volume, offset in [("u8", 0.5), ("f32", 0.5), ("u8", 0.0)]
+                          for mode, n in configs]}
+        folder = run(spec, out=out, log=lambda _: None)
+        for r in read_metrics(folder):
+            volume, offset, n = volume_names[r["volume"]], float(r["sample_offset"]), int(
+                r["oversampling"])
+            mode = "unit" if (r["correction"], n) == ("none", 1) else r["correction"]
+            intensity = read_exr_channel(folder / f"{r['cell']}.exr", "R")
+            rows.append(row(view, volume, mode, n, offset, intensity, gold))
+            if (view, volume, offset) == ("z", "u8", 0.5) and (mode == "unit"
+                                                                or n == FIGURE_N):
+                images[mode] = intensity
     return rows, images, info
 
 
@@ -126,7 +145,8 @@ def main() -> None:
     from mi_opacorr.experiment import FIGURES, write_csv, write_exr, write_sidecar
 
     start = time.perf_counter()
-    rows, images, info = compute(args.variant, args.resolution)
+    with tempfile.TemporaryDirectory() as scratch:
+        rows, images, info = compute(args.variant, args.resolution, Path(scratch))
     FIGURES.mkdir(exist_ok=True)
     write_csv(FIGURES / f"{NAME}.csv", rows)
     write_exr(FIGURES / f"{NAME}.exr", images)
