@@ -1,8 +1,10 @@
 """Cost of a reverse-mode pass (path replay) against the primal render, as N grows.
 
 Marschner–Lobb 64^3 at 256^2 (the ML scene, gray, termination off so every ray marches the
-whole box), lacroute and newman, N in {1, 2, 5, 10, 20}. Each configuration runs in its own
-process (peak memory is a per-process high-water mark): two warm primal renders, then two
+whole box), lacroute and newman, N in {1, 2, 5, 10, 20}; and lacroute at N = 5 on ML grids
+of 32^3 and 128^3 (32 and 128 steps per ray: memory against ray length). Each
+configuration runs in its own process (peak memory is a per-process high-water mark; the
+volumes are written beforehand, so their generation is not counted): warm primal renders, then
 warm reverse passes (``dr.backward`` of the image sum with respect to the grid data; each
 includes the primal pass that path replay needs). Reported: median warm times, the reverse /
 primal time ratio, and the process's peak resident memory after the primal renders and after
@@ -28,13 +30,16 @@ import time
 NAME = "bench_adjoint"
 MODES = ("lacroute", "newman")
 OVERSAMPLINGS = (1, 2, 5, 10, 20)
+#: Ray length: ML grids of these sizes at N = 5 (the steps per ray grow with the grid).
+GRIDS = (32, 64, 128)
+GRID_N = 5
 
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
-def child(mode: str, n: int, resolution: int, repeats: int) -> dict:
+def child(mode: str, n: int, resolution: int, repeats: int, grid: int = 64) -> dict:
     import drjit as dr
     import mitsuba as mi
 
@@ -42,9 +47,10 @@ def child(mode: str, n: int, resolution: int, repeats: int) -> dict:
     from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
 
     mi_opacorr.set_variant("llvm_ad_rgb")
-    ensure_marschner_lobb()
+    volume = ensure_marschner_lobb(grid)
     scene = mi.load_file(str(scene_path("marschner_lobb")), resolution=resolution,
-                         correction=mode, oversampling=n, termination_threshold=1)
+                         correction=mode, oversampling=n, termination_threshold=1,
+                         volume=str(volume))
 
     def primal() -> None:
         dr.eval(mi.render(scene))
@@ -72,7 +78,7 @@ def child(mode: str, n: int, resolution: int, repeats: int) -> dict:
     rss_primal = peak_rss_mb()
     reverse_times = timed(reverse)
     rss_reverse = peak_rss_mb()
-    return {"mode": mode, "oversampling": n,
+    return {"mode": mode, "oversampling": n, "grid": grid,
             "primal_s": statistics.median(primal_times[1:]),
             "reverse_s": statistics.median(reverse_times[1:]),
             "primal_first_s": primal_times[0], "reverse_first_s": reverse_times[0],
@@ -83,38 +89,44 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--child", nargs=2, metavar=("MODE", "N"), help=argparse.SUPPRESS)
+    parser.add_argument("--child", nargs=3, metavar=("MODE", "N", "GRID"),
+                        help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         print(json.dumps(child(args.child[0], int(args.child[1]), args.resolution,
-                               args.repeats)))
+                               args.repeats, int(args.child[2]))))
         return
 
     import mi_opacorr
     from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
+    from mi_opacorr.scenes import ensure_marschner_lobb
 
     mi_opacorr.set_variant("llvm_ad_rgb")
     start = time.perf_counter()
+    for grid in GRIDS:
+        ensure_marschner_lobb(grid)
     rows = []
-    for mode in MODES:
-        for n in OVERSAMPLINGS:
-            out = subprocess.run([sys.executable, __file__, "--child", mode, str(n),
-                                  "--resolution", str(args.resolution),
-                                  "--repeats", str(args.repeats)],
-                                 check=True, capture_output=True, text=True)
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            rows.append({"mode": mode, "oversampling": n,
-                         "primal_ms": f"{1e3 * r['primal_s']:.1f}",
-                         "reverse_ms": f"{1e3 * r['reverse_s']:.1f}",
-                         "reverse_over_primal": f"{r['reverse_s'] / r['primal_s']:.2f}",
-                         "reverse_first_call_ms": f"{1e3 * r['reverse_first_s']:.0f}",
-                         "peak_rss_primal_mb": f"{r['peak_rss_primal_mb']:.0f}",
-                         "peak_rss_reverse_mb": f"{r['peak_rss_reverse_mb']:.0f}"})
-            print(rows[-1], flush=True)
+    configs = [(mode, n, 64) for mode in MODES for n in OVERSAMPLINGS] + [
+        ("lacroute", GRID_N, grid) for grid in GRIDS if grid != 64]
+    for mode, n, grid in configs:
+        out = subprocess.run([sys.executable, __file__, "--child", mode, str(n), str(grid),
+                              "--resolution", str(args.resolution),
+                              "--repeats", str(args.repeats)],
+                             check=True, capture_output=True, text=True)
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append({"mode": mode, "oversampling": n, "grid": grid,
+                     "steps_per_ray": grid,
+                     "primal_ms": f"{1e3 * r['primal_s']:.1f}",
+                     "reverse_ms": f"{1e3 * r['reverse_s']:.1f}",
+                     "reverse_over_primal": f"{r['reverse_s'] / r['primal_s']:.2f}",
+                     "reverse_first_call_ms": f"{1e3 * r['reverse_first_s']:.0f}",
+                     "peak_rss_primal_mb": f"{r['peak_rss_primal_mb']:.0f}",
+                     "peak_rss_reverse_mb": f"{r['peak_rss_reverse_mb']:.0f}"})
+        print(rows[-1], flush=True)
     write_csv(FIGURES / f"{NAME}.csv", rows)
     write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
                   resolution=args.resolution, repeats=args.repeats,
-                  scene="marschner_lobb 64^3, gray, termination off",
+                  scene="marschner_lobb 64^3 (and 32^3, 128^3 at N=5), gray, termination off",
                   reverse="dr.backward of the image sum w.r.t. the grid data, incl. its primal")
 
 
