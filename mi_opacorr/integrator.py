@@ -377,9 +377,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
         # kernel bakes the Python floats in, the differential passes read these.
         self._parameters = {} if IS_SCALAR else {
-            "max_value": mi.Float(self.max_value), "ambient": mi.Float(self.ambient),
-            "diffuse": mi.Float(self.diffuse), "specular": mi.Float(self.specular),
-            "base_color": mi.Color3f(*self.base_color)}
+            name: mi.Color3f(*self.base_color) if name == "base_color"
+            else mi.Float(getattr(self, name)) for name in DIFFERENTIABLE_PARAMETERS}
 
         # ---------------------- Trace-time specialization ------------------
         # Correction code is only traced where it changes something.
