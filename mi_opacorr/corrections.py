@@ -96,20 +96,26 @@ def correct_lacroute(alphas: Sequence[Any]) -> list[Any]:
 
 
 def transparency_terms(alphas: Sequence[Any], p: Any) -> tuple[Any, Any, Any]:
-    r"""``(P, P - 1, dP/dp)`` of :math:`P(p) = \prod_i (1 - p a_i)` in one pass of ``3N``
-    multiply-adds.
+    r"""``(P, P - 1, dP/dp)`` of :math:`P(p) = \prod_i (1 - p a_i)` in about ``3N``
+    multiply-adds, combined pairwise as a tree.
 
-    ``P - 1`` comes from the recurrence :math:`D_k = D_{k-1} (1 - p a_k) - p a_k`,
-    :math:`D_0 = 0`: every term has the same sign, so small opacities (where the product
-    rounds to 1 in float32) keep their contribution, unlike the naive ``P - 1``.
+    ``P - 1`` is built without cancellation: two partial products combine as
+    :math:`D = D_1 + D_2 P_1` (from :math:`(1 + D_1)(1 + D_2) - 1`), a sum of two terms of the
+    same sign, so small opacities (where the product rounds to 1 in float32) keep their
+    contribution, unlike the naive ``P - 1``. The tree (depth ``log2 N``) rather than a
+    left-to-right recurrence (depth ``N``) matters for speed: the JIT runs one SIMD packet at
+    a time per thread, so a long chain of dependent multiply-adds waits on their latency.
     """
-    P, D, dP = 1.0 - p * alphas[0], -p * alphas[0], -alphas[0]
-    for a in alphas[1:]:
-        f = 1.0 - p * a
-        dP = dP * f - a * P
-        D = D * f - p * a
-        P = P * f
-    return P, D, dP
+    terms = [(1.0 - p * a, -p * a, -a) for a in alphas]
+    while len(terms) > 1:
+        merged = []
+        for k in range(0, len(terms) - 1, 2):
+            (P1, D1, dP1), (P2, D2, dP2) = terms[k], terms[k + 1]
+            merged.append((P1 * P2, dr.fma(D2, P1, D1), dr.fma(dP1, P2, P1 * dP2)))
+        if len(terms) % 2:
+            merged.append(terms[-1])
+        terms = merged
+    return terms[0]
 
 
 def newman_residual(alphas: Sequence[Any], p: Any) -> Any:
