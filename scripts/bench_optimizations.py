@@ -67,7 +67,7 @@ def main() -> None:
 
     import mi_opacorr
     from mi_opacorr import reference
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
+    from mi_opacorr.experiment import FIGURES, timed_render, write_csv, write_sidecar
     from mi_opacorr.geometry import volume_to_local
     from mi_opacorr.scenes import camera_rays, default_scene
 
@@ -90,11 +90,8 @@ def main() -> None:
 
     def render(key) -> tuple[np.ndarray, float]:
         with context(key):
-            t0 = time.perf_counter()
-            image = mi.render(scenes[key])
-            dr.eval(image)
-            dr.sync_thread()
-            return image, time.perf_counter() - t0
+            image, wall, _, _ = timed_render(scenes[key])
+            return image, wall
 
     first, images, times = {}, {}, {k: [] for k in CONFIGS}
     for key in CONFIGS:
@@ -124,16 +121,10 @@ def main() -> None:
                                     oversampling=N,
                                     termination_threshold=it.termination_threshold)
     numpy_s = time.perf_counter() - t0
-    dr.eval(mi.render(small))
-    jit_times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        image = mi.render(small)
-        dr.eval(image)
-        dr.sync_thread()
-        jit_times.append(time.perf_counter() - t0)
-    jit_s = statistics.median(jit_times)
-    got = np.array(image)[..., 0].ravel()
+    timed_render(small)  # compile
+    runs = [timed_render(small) for _ in range(args.repeats)]
+    jit_s = statistics.median(r[1] for r in runs)
+    got = np.array(runs[-1][0])[..., 0].ravel()
     small_samples = REFERENCE_RESOLUTION**2 * GRID * N
     rows.append({"config": f"numpy float64 reference, {REFERENCE_RESOLUTION}^2",
                  "median_ms": f"{1e3 * numpy_s:.1f}",
