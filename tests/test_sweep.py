@@ -150,3 +150,21 @@ def test_sweep_settings_errors(llvm, tmp_path, keys, message):
 
     with pytest.raises(SweepError, match=message):
         run(spec_dict(scene_path("marschner_lobb"), **keys), out=tmp_path, log=lambda _: None)
+
+
+def test_sweep_ray_backend_without_ray_is_one_clear_line(llvm, experiment, tmp_path):
+    """Ray is an optional extra: without it (here a stub package that fails to import),
+    --backend ray is a user error naming the fix, not a traceback."""
+    import os
+
+    stub = tmp_path / "stub" / "ray"
+    stub.mkdir(parents=True)
+    (stub / "__init__.py").write_text("raise ImportError('no ray here')\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(stub.parent), os.environ.get("PYTHONPATH", "")])}
+    result = subprocess.run([sys.executable, "-m", "mi_opacorr", "sweep", str(experiment),
+                             "--backend", "ray"], capture_output=True, text=True, timeout=300,
+                            env=env)
+    assert result.returncode == 2
+    assert "backend 'ray' needs Ray" in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
