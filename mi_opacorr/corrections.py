@@ -196,13 +196,14 @@ def exact_scale(alphas: Sequence[Any], iterations: int = EXACT_ITERATIONS) -> An
       0, never left of the root) Newton descends monotonically; for a homogeneous voxel ``H``
       is linear and ``p_0`` is already exact.
     * Float32: both terms are evaluated "minus one" (``expm1(log P / N)`` with
-      ``log P = log1p(P - 1)`` from the cancellation-free recurrence when ``P >= 1/2``, and
+      ``log P = log1p(P - 1)`` from the cancellation-free product tree when ``P >= 1/2``, and
       ``expm1(log1p(-a_1) / N)``), so small opacities keep their precision.
     * A bracket ``[lo, hi]`` is kept, initialised from ``(1 - p a_max)^N <= P <= 1 - p a_max``
       and narrowed by every iterate; a Newton step that leaves it (e.g. ``P`` underflowing
       where later samples are opaque) is replaced by bisection.
 
-    Each iteration costs ``3N`` multiply-adds (``P``, ``P - 1`` and ``P'`` by recurrences),
+    Each iteration costs ``3N`` multiply-adds (``P``, ``P - 1`` and ``P'``, see
+    :func:`transparency_terms`),
     one ``log`` and one ``exp``. The degenerate cases are those of :func:`newman_scale`
     (``a_1 = 0``: 0; ``F(1) >= 0``: 1).
     """

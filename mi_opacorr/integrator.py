@@ -788,6 +788,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
                        "scene: only the ambient term is rendered; add a directional emitter")
                 self._warned_no_lights = True
             def shade_ambient(data, g, t, inv_max):
+                # the product is formed here, not once per ray, so that in forward mode it
+                # lies inside the loop's AD scope (in the primal it folds to a literal)
                 a = dr.clip(self._trilinear(data, g) * inv_max, 0.0, a_max)
                 return a, base * constants.ambient
 
