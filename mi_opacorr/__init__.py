@@ -14,8 +14,10 @@ import sys
 import mitsuba as mi
 
 from .backend import BackendError, check_variant_backend, llvm_version
+from .corrections import register_correction
 
-__all__ = ["BackendError", "llvm_version", "register", "set_variant", "PLUGIN_NAME"]
+__all__ = ["BackendError", "llvm_version", "register", "register_correction", "set_variant",
+           "PLUGIN_NAME"]
 __version__ = "0.1.0"
 
 #: Name under which the integrator is registered with Mitsuba.

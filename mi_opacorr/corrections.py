@@ -17,6 +17,8 @@ from typing import Any
 
 import drjit as dr
 
+from . import fastmath
+
 #: Correction modes, in the order the documentation lists them.
 CORRECTIONS = ("none", "lacroute", "newman", "exact", "geometric")
 
@@ -88,9 +90,19 @@ def correct_none(alphas: Sequence[Any]) -> list[Any]:
 def correct_lacroute(alphas: Sequence[Any]) -> list[Any]:
     r"""Lacroute/Lichtenbelt: :math:`a' = 1 - (1 - a)^{1/N}` per sample.
 
-    Evaluated as ``-expm1(log1p(-a) / N)``, which keeps full relative precision for small ``a``
-    (the naive form returns 0 for ``a < 2^-24 N`` in float32) and gives exactly 1 at ``a = 1``.
+    On the LLVM backend's primal path by the short polynomials of :mod:`mi_opacorr.fastmath`
+    (same accuracy, about half the cost); elsewhere (Python floats, CUDA, arrays with
+    gradients) by :func:`correct_lacroute_precise`.
     """
+    if fastmath.uses_polynomials(alphas[0]):
+        return [fastmath.lacroute(a, len(alphas)) for a in alphas]
+    return correct_lacroute_precise(alphas)
+
+
+def correct_lacroute_precise(alphas: Sequence[Any]) -> list[Any]:
+    r"""Lacroute's :math:`1 - (1 - a)^{1/N}` as ``-expm1(log1p(-a) / N)``: Dr.Jit's ``log`` and
+    ``exp``, full relative precision for small ``a`` (the naive form returns 0 for
+    ``a < 2^-24 N`` in float32), exactly 1 at ``a = 1``, differentiable."""
     inv_n = 1.0 / len(alphas)
     return [-expm1(log1p(-a) * inv_n) for a in alphas]
 
@@ -339,7 +351,7 @@ def correct_geometric(alphas: Sequence[Any]) -> list[Any]:
     return out + [last]
 
 
-#: Correction functions by mode name.
+#: Correction functions by mode name (the built-in ones, then any registered).
 CORRECTION_FUNCTIONS: dict[str, Callable[[Sequence[Any]], list[Any]]] = {
     "none": correct_none,
     "lacroute": correct_lacroute,
@@ -347,3 +359,26 @@ CORRECTION_FUNCTIONS: dict[str, Callable[[Sequence[Any]], list[Any]]] = {
     "exact": correct_exact,
     "geometric": correct_geometric,
 }
+
+#: Mode names that are not per-voxel corrections but still taken (the integrator's own).
+RESERVED_NAMES = ("preintegrated",)
+
+
+def register_correction(name: str, function: Callable[[Sequence[Any]], list[Any]]) -> None:
+    """Make ``function`` the correction ``name`` of ``opacorr`` integrators created afterwards.
+
+    For experiments with new corrections (``scripts/per_voxel_study.py`` registers its
+    candidates this way) without editing the package. ``function`` gets the opacities of one
+    unit step's ``N`` samples as a list of Dr.Jit arrays (``[0]`` the unit sample) and returns
+    the ``N`` corrected opacities, which must lie in [0, 1]; it is traced into the ray-march
+    kernel, unrolled (``N`` is fixed) and, in differentiable renders, differentiated as traced.
+    Built-in names cannot be replaced; registering a name again replaces the earlier function.
+    """
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"register_correction: name must be an identifier, got {name!r}")
+    if name in CORRECTIONS or name in RESERVED_NAMES:
+        raise ValueError(f"register_correction: {name!r} is a built-in correction; built-in "
+                         "names: " + ", ".join((*CORRECTIONS, *RESERVED_NAMES)))
+    if not callable(function):
+        raise TypeError(f"register_correction: function must be callable, got {function!r}")
+    CORRECTION_FUNCTIONS[name] = function

@@ -86,7 +86,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
      * - correction
        - |string|
        - Opacity correction of the oversampled samples: ``none`` (raw per-voxel opacity
-         ``a``), ``lacroute`` (``a' = 1 - (1 - a)^(1/N)`` per sample), ``newman`` (Lee &
+         ``a``), ``lacroute`` (``a' = 1 - (1 - a)^(1/N)`` per sample; on the LLVM backend by
+         short polynomials for ``log2`` and ``exp2 - 1``, a few ulps), ``newman`` (Lee &
          Newman: all N samples of a voxel scaled by one ``p`` from the quadratic fit of
          ``F(p) = prod_i (1 - p a_i) - (1 - a_1)``), ``exact`` (the same with the exact
          root of ``F``: 9 safeguarded Newton steps, ``|p - p*| <= 1e-6`` in float32 for
@@ -97,7 +98,8 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
          consecutive samples, of length ``unit_step / N``, is integrated exactly for data
          varying linearly along it, looked up bilinearly in a table built at load; the
          segments tile the clipped ray from its entry point, so ``sample_offset`` does not
-         apply; gray and shaded). (Default: ``newman``)
+         apply; gray and shaded), or a name registered with
+         ``mi_opacorr.register_correction`` before the scene is loaded. (Default: ``newman``)
 
      * - preintegration_resolution
        - |int|
@@ -280,10 +282,11 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
 
         # --------------------------- Parameters ----------------------------
         self.correction = props.get("correction", DEFAULT_CORRECTION)
-        if self.correction not in MODES:
+        allowed = (*CORRECTION_FUNCTIONS, PREINTEGRATED)  # built-in, registered, preintegrated
+        if self.correction not in allowed:
             raise ValueError(
                 f"opacorr: unknown correction {self.correction!r}; allowed values: "
-                + ", ".join(MODES)
+                + ", ".join(allowed)
             )
         self.transfer = props.get("transfer", "gray")
         if self.transfer not in TRANSFERS:

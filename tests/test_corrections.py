@@ -129,3 +129,30 @@ def test_lacroute_small_opacity_keeps_precision(llvm):
 
 def test_twins_use_the_same_iteration_counts():
     assert R.GEOMETRIC_ITERATIONS == C.GEOMETRIC_ITERATIONS >= 1
+
+
+def test_registered_correction_renders_like_its_builtin_twin(llvm):
+    """A correction registered by name is traced like a built-in one."""
+    from mi_opacorr.scenes import default_scene
+
+    name = "lacroute_registered_twin"
+    C.register_correction(name, C.correct_lacroute)
+    try:
+        images = {mode: np.asarray(mi.render(mi.load_dict(default_scene(
+            resolution=24, correction=mode, oversampling=3)))) for mode in (name, "lacroute")}
+        assert np.array_equal(images[name], images["lacroute"])
+        with pytest.raises(RuntimeError, match=f"allowed values: .*{name}"):  # via Mitsuba
+            mi.load_dict(default_scene(resolution=8, correction="no_such_mode"))
+    finally:
+        C.CORRECTION_FUNCTIONS.pop(name)
+
+
+@pytest.mark.parametrize("name", ["lacroute", "preintegrated", "not an identifier", 3])
+def test_register_correction_rejects_bad_names(name):
+    with pytest.raises(ValueError, match="register_correction"):
+        C.register_correction(name, C.correct_lacroute)
+
+
+def test_register_correction_rejects_non_callables():
+    with pytest.raises(TypeError, match="callable"):
+        C.register_correction("not_callable", 0.5)

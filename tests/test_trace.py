@@ -37,8 +37,10 @@ def test_unit_sampling_traces_no_correction(llvm, mode):
 def test_correction_code_only_where_used(llvm):
     ops = {mode: render_kernels(correction=mode, oversampling=5)[0]["operation_count"]
            for mode in ("none", "lacroute", "newman", "exact", "geometric")}
-    assert ops["none"] < ops["newman"] < ops["lacroute"]  # N pow calls cost more than one fit
+    assert ops["none"] < ops["newman"] < ops["lacroute"]  # N polynomial pows cost more than a fit
     assert ops["exact"] > ops["newman"]  # the Newton iterations on top of the fit's pieces
-    assert ops["geometric"] < ops["lacroute"]  # 3 transcendental calls per voxel, not 2N
+    # geometric's 3 library transcendentals, Newton step and last-sample fix-up per voxel
+    # outweigh lacroute's 2N short polynomials (mi_opacorr.fastmath) at N = 5
+    assert ops["lacroute"] < ops["geometric"] < ops["exact"]
     off = render_kernels(correction="none", oversampling=5, termination_threshold=1.0)[0]
     assert off["operation_count"] < ops["none"]  # no termination test when it is disabled
