@@ -95,7 +95,7 @@ def _horner(coefficients: tuple[float, ...], x: Any) -> Any:
 def uses_polynomials(a: Any) -> bool:
     """Whether :func:`lacroute` takes the polynomial path for ``a`` (decided at trace time)."""
     return (isinstance(a, dr.ArrayBase) and dr.backend_v(a) == dr.JitBackend.LLVM
-            and not dr.grad_enabled(a))
+            and dr.type_v(a) == dr.VarType.Float32 and not dr.grad_enabled(a))
 
 
 def log2_transparency(a: Any) -> Any:

@@ -112,7 +112,17 @@ def _scaled(weights, alphas):
 
 
 def extinction_scaled(alphas):
-    return alphas if len(alphas) == 1 else _scaled(_extinctions(alphas), alphas)
+    import drjit as dr
+
+    if len(alphas) == 1:
+        return alphas
+    extinctions = _extinctions(alphas)
+    # p must keep every p w_i <= 1; scaling the weights to a maximum of 1 lets p live in [0, 1]
+    largest = extinctions[0]
+    for x in extinctions[1:]:
+        largest = dr.maximum(largest, x)
+    inv = 1.0 / dr.select(largest > 0.0, largest, 1.0)
+    return _scaled([x * inv for x in extinctions], alphas)
 
 
 def taylor_scaled(alphas):

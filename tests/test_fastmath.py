@@ -83,6 +83,7 @@ def test_polynomials_only_on_the_llvm_primal_path(llvm):
     a = mi.Float(0.3)
     assert F.uses_polynomials(a)
     assert not F.uses_polynomials(0.3)  # Python floats (scalar variants)
+    assert not F.uses_polynomials(dr.llvm.Float64(0.3))  # the bit tricks are float32's
     dr.enable_grad(a)
     assert not F.uses_polynomials(a)  # bit manipulation has no derivative
     # with gradients the correction is the differentiable log1p/expm1 form, same values
