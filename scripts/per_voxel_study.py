@@ -25,7 +25,7 @@ Candidates (the ones not built in are defined here and registered with
   uses fastmath's polynomials on LLVM): what the polynomial evaluation itself buys.
 
 Outputs: figures/per_voxel_study.{png,csv,json}. Usage:
-python scripts/per_voxel_study.py [--repeats 5] [--resolution 256] [--no-float64]
+python scripts/per_voxel_study.py [--repeats 5] [--resolution 256] [--no-float64] [--plot-only]
 """
 
 from __future__ import annotations
@@ -237,6 +237,7 @@ def plot(rows: list[dict], path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import LogFormatter
 
     panels = list(dict.fromkeys(r["panel"] for r in rows))
     modes = [m for m in (*BUILT_IN, *CANDIDATES) if m not in ("none", "lacroute")]
@@ -252,6 +253,9 @@ def plot(rows: list[dict], path) -> None:
             axes[1, col].plot([r["oversampling"] for r in pts],
                               [r["time_ratio"] for r in pts], **style)
         axes[0, col].axhline(ERROR_RATIO_MAX, color="k", ls="--", lw=0.8)
+        axes[0, col].yaxis.set_major_formatter(LogFormatter(labelOnlyBase=False))
+        axes[0, col].yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False,
+                                                            minor_thresholds=(2, 0.5)))
         axes[1, col].axhline(TIME_RATIO_MAX, color="k", ls="--", lw=0.8)
         axes[0, col].set_title(label, fontsize=9)
         axes[0, col].set_ylabel("mean |error| / lacroute's")
@@ -267,7 +271,19 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-float64", action="store_true",
                         help="skip the panel against the float64 continuous reference")
+    parser.add_argument("--plot-only", action="store_true",
+                        help="redraw the figure from figures/per_voxel_study.csv")
     args = parser.parse_args()
+    if args.plot_only:
+        import csv
+
+        from mi_opacorr.experiment import FIGURES
+
+        with open(FIGURES / f"{NAME}.csv") as f:
+            rows = [{k: (v if k in ("panel", "mode") else float(v)) for k, v in r.items()}
+                    for r in csv.DictReader(f)]
+        plot(rows, FIGURES / f"{NAME}.png")
+        return
     import mi_opacorr
     from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
     from mi_opacorr.scenes import ensure_marschner_lobb
