@@ -92,8 +92,9 @@ class OpacorrIntegrator(mi.SamplingIntegrator):
          ``F(p) = prod_i (1 - p a_i) - (1 - a_1)``), ``exact`` (the same with the exact
          root of ``F``: 9 safeguarded Newton steps, ``|p - p*| <= 1e-6`` in float32 for
          N <= 64) or ``geometric`` (one ``p`` per voxel as in ``newman``, but for Lacroute's
-         voxel transparency ``(prod_i (1 - a_i))^(1/N)``, so it converges as N grows; one
-         log, two exp and 2 Newton steps per voxel, the last sample fixes the transparency
+         voxel transparency ``(prod_i (1 - a_i))^(1/N)``, so it converges as N grows on
+         Marschner-Lobb, not on dense CT; ceil(N/4) log, two exp and 1 Newton step per
+         voxel, the last sample fixes the transparency
          exactly), or ``preintegrated`` (no per-voxel correction: every segment between
          consecutive samples, of length ``unit_step / N``, is integrated exactly for data
          varying linearly along it, looked up bilinearly in a table built at load; the
