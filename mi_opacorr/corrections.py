@@ -94,7 +94,7 @@ def correct_lacroute(alphas: Sequence[Any]) -> list[Any]:
     (same accuracy, about half the cost); elsewhere (Python floats, CUDA, arrays with
     gradients) by :func:`correct_lacroute_precise`.
     """
-    if fastmath.uses_polynomials(alphas[0]):
+    if all(fastmath.uses_polynomials(a) for a in alphas):  # trace time: types, not values
         return [fastmath.lacroute(a, len(alphas)) for a in alphas]
     return correct_lacroute_precise(alphas)
 
