@@ -9,7 +9,10 @@ which compiles, is reported apart):
 - ``volume_eval``: the trilinear lookups through Mitsuba's ``gridvolume.eval_1`` (one
   interaction per sample) instead of our own 8 gathers on the flat array;
 - ``evaluated_loop``: Dr.Jit's evaluated loops (``JitFlag.SymbolicLoops`` off): one kernel
-  launch per unit step with the loop state in memory, instead of one kernel per render.
+  launch per unit step with the loop state in memory, instead of one kernel per render;
+- ``precise_pow``: lacroute's ``1 - (1 - a)^(1/N)`` by Dr.Jit's ``log``/``exp``
+  (``corrections.correct_lacroute_precise``, registered as a correction) instead of the short
+  polynomials of :mod:`mi_opacorr.fastmath`.
 
 Nominal throughput counts 512^2 x 64 x N ray samples (termination makes the real count
 smaller). The same rays at 256^2 are then cast by the float64 numpy reference
@@ -37,7 +40,7 @@ GRID = 64
 RESOLUTION = 512
 REFERENCE_RESOLUTION = 256
 N = 5
-CONFIGS = ("baseline", "no_termination", "volume_eval", "evaluated_loop")
+CONFIGS = ("baseline", "no_termination", "volume_eval", "evaluated_loop", "precise_pow")
 
 
 def volume_eval_trilinear(integrator):
@@ -72,14 +75,18 @@ def main() -> None:
     from mi_opacorr.scenes import camera_rays, default_scene
 
     mi_opacorr.set_variant("llvm_ad_rgb")
+    from mi_opacorr import corrections
+
+    corrections.register_correction("lacroute_precise", corrections.correct_lacroute_precise)
     start = time.perf_counter()
 
-    def scene(resolution=RESOLUTION, **kw):
+    def scene(resolution=RESOLUTION, correction="lacroute", **kw):
         return mi.load_dict(default_scene(resolution=resolution, grid=GRID,
-                                          correction="lacroute", oversampling=N, **kw))
+                                          correction=correction, oversampling=N, **kw))
 
     scenes = {"baseline": scene(), "no_termination": scene(termination_threshold=1.0),
-              "volume_eval": scene(), "evaluated_loop": scene()}
+              "volume_eval": scene(), "evaluated_loop": scene(),
+              "precise_pow": scene(correction="lacroute_precise")}
     integrator = scenes["volume_eval"].integrator()
     integrator._trilinear = volume_eval_trilinear(integrator)
 
