@@ -91,7 +91,7 @@ def correct_lacroute(alphas: Sequence[Any]) -> list[Any]:
     r"""Lacroute/Lichtenbelt: :math:`a' = 1 - (1 - a)^{1/N}` per sample.
 
     On the LLVM backend's primal path by the short polynomials of :mod:`mi_opacorr.fastmath`
-    (same accuracy, about half the cost); elsewhere (Python floats, CUDA, arrays with
+    (same accuracy, cheaper); elsewhere (Python floats, CUDA, arrays with
     gradients) by :func:`correct_lacroute_precise`.
     """
     if all(fastmath.uses_polynomials(a) for a in alphas):  # trace time: types, not values

@@ -8,10 +8,11 @@ special values, denormals). Lacroute's correction needs neither: its argument ``
 .. math::  a' = -\operatorname{exp2m1}\big(\log_2(1 - a) / N\big)
 
 with both functions reduced to a short polynomial (degrees :data:`LOG2_DEGREE` and
-:data:`EXP2M1_DEGREE`), the correction costs about half as much, with an error of a few float32
-ulps (measured: relative error <= 3.3e-7 against float64 for every float32 a in [0, 1] with a
-normal result and N <= 64, against 2.3e-7 for the ``log1p``/``expm1`` form; ``a / N`` kept for
-tiny ``a``, exactly 1 at a = 1; tests/test_fastmath.py).
+:data:`EXP2M1_DEGREE`), the correction costs less (renders take 1.07-1.31x longer with
+Dr.Jit's functions: scripts/bench_optimizations.py, scripts/per_voxel_study.py), with an error
+of a few float32 ulps (measured: relative error <= 3.3e-7 against float64 for every float32 a
+in [0, 1] with a normal result and N <= 64, against 2.3e-7 for the ``log1p``/``expm1`` form;
+``a / N`` kept for tiny ``a``, exactly 1 at a = 1; tests/test_fastmath.py).
 
 * ``log2(1 - a)``: ``1 - a = m 2^e`` with ``m`` in [sqrt(1/2), sqrt(2)) (bit manipulation),
   ``log2 m = f q(f)`` with ``f = m - 1``. Where ``e = 0`` the rounding of ``1 - a`` is avoided
@@ -49,8 +50,8 @@ SQRT_HALF_BITS = 0x3F3504F3
 MANTISSA_MASK = 0x7FFFFF
 MANTISSA_BITS = 23
 
-#: Opacity below which ``1 - a`` has exponent 0 in the reduction (``1 - a >= sqrt(1/2)``):
-#: there ``f = -a`` exactly.
+#: Opacity up to which ``1 - a`` has exponent 0 in the reduction (``1 - a >= sqrt(1/2)``),
+#: so that ``f = -a`` exactly (the code tests the exponent itself; tests probe this edge).
 EXACT_F_BELOW = 1.0 - math.sqrt(0.5)
 
 #: Lower clamp of the exponent of exp2m1: 2^-64 - 1 is -1 in float32, and ``n`` stays a
@@ -107,7 +108,8 @@ def log2_transparency(a: Any) -> Any:
     shifted = dr.reinterpret_array(Int, x) - SQRT_HALF_BITS
     exponent = shifted >> MANTISSA_BITS  # arithmetic shift: e of 1 - a = m 2^e
     m = dr.reinterpret_array(Float, (shifted & MANTISSA_MASK) + SQRT_HALF_BITS)
-    f = dr.select(a <= EXACT_F_BELOW, -a, m - 1.0)
+    # where 1 - a needs no exponent (e = 0), f = (1 - a) - 1 = -a exactly, unrounded
+    f = dr.select(exponent == 0, -a, m - 1.0)
     log2 = dr.fma(f, _horner(LOG2_COEFFICIENTS, f), Float(exponent))
     return dr.select(a >= 1.0, -math.inf, log2)
 

@@ -58,6 +58,18 @@ def test_lacroute_polynomials_match_float64(llvm, n):
     assert not np.signbit(got[a == 0.0][0])  # +0, so that 1 - a' is exactly 1
 
 
+def test_reduction_edge_at_sqrt_half(llvm):
+    """Every float32 opacity within 4096 ulps of 1 - sqrt(1/2), where 1 - a changes exponent
+    (the f = -a shortcut must switch exactly there)."""
+    edge = np.float32(F.EXACT_F_BELOW)
+    steps = np.arange(-4096, 4097, dtype=np.int64)
+    a = (edge.view(np.int32).astype(np.int64) + steps).astype(np.int32).view(np.float32)
+    a64 = a.astype(np.float64)
+    for n in (2, 5, 16):
+        got = np.asarray(F.lacroute(mi.Float(a), n), np.float64)
+        np.testing.assert_allclose(got, lacroute64(a64, n), rtol=RTOL)
+
+
 def test_small_opacities_keep_relative_precision(llvm):
     """1 - a rounds to 1 for a < 2^-25; the reduction takes f = -a there instead."""
     a = np.float32(1e-9)
