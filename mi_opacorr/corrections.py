@@ -41,6 +41,12 @@ GEOMETRIC_ITERATIONS = 1
 #: Largest starting point of the exact root: the largest float32 below 1.
 EXACT_START_MAX = 1.0 - 2.0**-24
 
+#: Smallest normal float32. The JIT flushes denormals in some operations and not in others,
+#: so a denormal ``a_max`` would make ``1 / a_max`` overflow to inf and ``0 * inf`` a NaN in
+#: the exact root's bracket (found by the hypothesis test at a = 2^-149); opacities below
+#: this count as zero there.
+FLOAT32_TINY = 2.0**-126
+
 # p at which the paper samples F(p) to fit its quadratic: 0, HALF and 1.
 HALF = 0.5
 
@@ -228,12 +234,13 @@ def exact_scale(alphas: Sequence[Any], iterations: int = EXACT_ITERATIONS) -> An
     target = expm1(log1p(-a1) * (1.0 / n))  # (1 - a_1)^(1/N) - 1, in [-1, 0]
     # Bracket from (1 - p a_max)^N <= P(p) <= 1 - p a_max at the root P = 1 - a_1:
     # (1 - (1 - a_1)^(1/N)) / a_max <= p* <= a_1 / a_max.
-    inv_max = 1.0 / dr.select(a_max > 0.0, a_max, 1.0)
+    inv_max = 1.0 / dr.select(a_max >= FLOAT32_TINY, a_max, 1.0)
     lo = dr.clip(-target * inv_max, 0.0, 1.0)
     hi = dr.clip(a1 * inv_max, lo, 1.0)
     # Start at the tangent root (never left of p*), inside the bracket and below 1: at p = 1
     # an opaque later sample makes P = 0, where the slope of H is infinite.
-    p = dr.minimum(dr.minimum(-n * target / dr.select(S > 0.0, S, 1.0), hi), EXACT_START_MAX)
+    p = dr.minimum(dr.minimum(-n * target / dr.select(S >= FLOAT32_TINY, S, 1.0), hi),
+                   EXACT_START_MAX)
     p = dr.maximum(p, lo)
     for _ in range(iterations):
         P, D, dP = transparency_terms(alphas, p)
@@ -248,7 +255,7 @@ def exact_scale(alphas: Sequence[Any], iterations: int = EXACT_ITERATIONS) -> An
         inside = (newton >= lo) & (newton <= hi) & (P > 0.0) & (slope < 0.0)
         p = dr.select(inside, newton, 0.5 * (lo + hi))
     F1 = newman_residual(alphas, 1.0)
-    return dr.select(a1 <= 0.0, 0.0, dr.select(F1 >= 0.0, 1.0, p))
+    return dr.select(a1 < FLOAT32_TINY, 0.0, dr.select(F1 >= 0.0, 1.0, p))
 
 
 def correct_exact(alphas: Sequence[Any]) -> list[Any]:

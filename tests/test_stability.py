@@ -179,6 +179,16 @@ voxel = st.sampled_from(OVERSAMPLINGS).flatmap(
         min_size=n, max_size=n))
 
 
+@pytest.mark.parametrize("n", [2, 3, 5])
+@pytest.mark.parametrize("mode", MODES)
+def test_smallest_denormal_voxels(llvm, mode, n):
+    """a = 2^-149 (and mixed with normal values): exact's bracket once overflowed to NaN."""
+    tiny = float(np.float32(2.0**-149))
+    stack = np.array([[tiny, tiny, 0.5, tiny], [tiny, 0.5, tiny, 1.0]] + [[tiny] * 4] * (n - 2))
+    corrected = drjit_correct(mode, stack)
+    check_voxel_properties(stack, corrected, f"{mode}, N = {n}")
+
+
 @settings(max_examples=60, deadline=None)
 @given(voxel)
 def test_random_voxels_property(voxel_values):
