@@ -4,7 +4,7 @@ Each function takes the opacities of the ``N`` samples of one unit step (one vox
 list of Dr.Jit arrays (``alphas[0]`` is the *unit sample*) and returns the corrected list. The
 list length ``N`` is known at trace time, so every loop below unrolls into straight-line code.
 The functions also run on plain Python floats (the ``scalar_*`` variants). Their float64 numpy
-twins live in :mod:`mi_opacorr.reference`; tests compare the two directly.
+twins live in :mod:`mi_opacorr.twin.corrections`; tests compare the two directly.
 
 Opacities must already lie in ``[0, 1]`` (the transfer function clamps them).
 """
@@ -389,3 +389,16 @@ def register_correction(name: str, function: Callable[[Sequence[Any]], list[Any]
     if not callable(function):
         raise TypeError(f"register_correction: function must be callable, got {function!r}")
     CORRECTION_FUNCTIONS[name] = function
+
+
+def correction_names() -> tuple[str, ...]:
+    """Every per-voxel correction an integrator created now accepts (built-in, registered)."""
+    return tuple(CORRECTION_FUNCTIONS)
+
+
+def correction_for(name: str, oversampling: int) -> Callable[[Sequence[Any]], list[Any]]:
+    """The function that corrects one voxel's samples: :func:`correct_none` where no
+    correction changes anything (``N = 1``, ``none``), so no correction code is traced."""
+    if oversampling == 1 or name == "none":
+        return correct_none
+    return CORRECTION_FUNCTIONS[name]

@@ -30,11 +30,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .reference import unit_box_interval
+from .twin.grid import unit_box_interval
+from .twin.march import march
 from .volumes import marschner_lobb
 
 #: Richardson factor of a second-order method: the error falls by 2^2 when h halves.
 SECOND_ORDER_GAIN = 4.0
+
+#: Substeps per unit step of the gold standard every experiment uses (its convergence is
+#: measured by scripts/gold_convergence.py).
+GOLD_SUBSTEPS = 32
 
 #: Rays per chunk of the vectorized quadrature (bounds memory at ~100 MB).
 CHUNK_RAYS = 4096
@@ -90,7 +95,7 @@ def gold_intensity(
     directions: np.ndarray,
     *,
     unit_step: float,
-    substeps: int = 32,
+    substeps: int = GOLD_SUBSTEPS,
     density: Density = marschner_lobb,
     eps: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -112,7 +117,7 @@ def point_sampled(
     directions: np.ndarray,
     **march_options,
 ) -> np.ndarray:
-    """The integrator's sampling and compositing (:func:`mi_opacorr.reference.march`)
+    """The integrator's sampling and compositing (:func:`mi_opacorr.twin.march`)
     applied to the *analytic* density on [-1, 1]^3: no grid, no reconstruction, so its
     difference from :func:`gold_intensity` is the error of the sampling scheme alone.
 
@@ -120,8 +125,6 @@ def point_sampled(
     ``[u/2, L + u/2]`` as N grows, so ``lacroute`` tends to the gold standard of the density
     shifted by half a unit step; with ``sample_offset = 0`` it tends to the gold standard.
     """
-    from .reference import march
-
     origins = np.asarray(origins, np.float64)
     directions = np.asarray(directions, np.float64)
     directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)

@@ -10,15 +10,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
 
+from .parameters import DEFAULT_CORRECTION, SCENE_KEYS
 from .volumes import EIGHT_BIT_MAX, marschner_lobb_grid, write_vol
 
 #: Default scene settings (the paper's Fig. 7: 5x oversampling, 64^3 grid).
 DEFAULT_GRID = 64
 DEFAULT_RESOLUTION = 256
 DEFAULT_OVERSAMPLING = 5
-DEFAULT_CORRECTION = "newman"
 
 #: Distance of the orthographic camera from the volume centre (outside the [-1, 1]^3 cube).
 CAMERA_DISTANCE = 3.0
@@ -27,19 +28,15 @@ CAMERA_DISTANCE = 3.0
 #: the shaded transfer function uses it.
 KEY_LIGHT_TRAVEL = (-0.6, -0.8, -2.0)
 
-#: The ``opacorr`` parameters a scene may set besides ``volume`` (the integrator's plugin
-#: reference documents each; tests keep the two in step).
-INTEGRATOR_PARAMETERS = (
-    "correction", "oversampling", "unit_step", "sample_offset", "max_value", "transfer",
-    "gradient", "gradient_step", "ambient", "diffuse", "specular", "shininess", "base_color",
-    "two_sided", "preintegration_resolution", "jitter", "termination_threshold",
-)
+#: The ``opacorr`` parameters a scene may set besides ``volume`` (from the parameter table).
+INTEGRATOR_PARAMETERS = SCENE_KEYS
 
 #: What ``mi-opacorr render -D`` accepts for the embedded default scene.
 DEFAULT_SCENE_PARAMETERS = ("resolution", "grid") + INTEGRATOR_PARAMETERS
 
 
-#: The repository's scene files and their generated volumes (git-ignored).
+#: The repository's scene files; the volumes they read are generated into GENERATED_DIR
+#: (git-ignored).
 SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
 GENERATED_DIR = SCENES_DIR / "generated"
 
@@ -49,39 +46,29 @@ def scene_path(name: str) -> Path:
     return SCENES_DIR / f"{name}.xml"
 
 
+def generated_dir() -> Path:
+    """Where generated volumes go: ``scenes/generated`` in a checkout (the scene files read
+    them from there), else ``$MI_OPACORR_CACHE`` or ``~/.cache/mi-opacorr``."""
+    if SCENES_DIR.is_dir():
+        return GENERATED_DIR
+    return Path(os.environ.get("MI_OPACORR_CACHE") or Path.home() / ".cache" / "mi-opacorr")
+
+
 def ensure_marschner_lobb(n: int = DEFAULT_GRID, quantize: bool = True) -> Path:
-    """Write ``scenes/generated/marschner_lobb_<n>.vol`` (read by marschner_lobb.xml) if it
-    is missing, and return its path."""
+    """The generated ``n^3`` Marschner–Lobb ``.vol`` file (8-bit values unless not
+    ``quantize``), written once and reused; ``scenes/marschner_lobb.xml`` reads the 64^3 one."""
     suffix = "" if quantize else "_f32"
-    path = GENERATED_DIR / f"marschner_lobb_{n}{suffix}.vol"
-    _write_once(path, lambda: marschner_lobb_grid(n, quantize))
-    return path
-
-
-def _write_once(path: Path, make) -> None:
+    path = generated_dir() / f"marschner_lobb_{n}{suffix}.vol"
     if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".tmp{os.getpid()}")
-        write_vol(tmp, make())
+        write_vol(tmp, marschner_lobb_grid(n, quantize))
         tmp.replace(path)  # atomic: concurrent writers cannot leave a half-written file
-
-
-def cache_dir() -> Path:
-    """Where generated volumes go: ``$MI_OPACORR_CACHE`` or ``~/.cache/mi-opacorr``."""
-    root = os.environ.get("MI_OPACORR_CACHE") or Path.home() / ".cache" / "mi-opacorr"
-    return Path(root)
-
-
-def marschner_lobb_volume(n: int = DEFAULT_GRID, quantize: bool = True) -> Path:
-    """Path of the generated ``n^3`` ML ``.vol`` file (written once, then reused)."""
-    path = cache_dir() / f"marschner_lobb_{n}{'_u8' if quantize else '_f32'}.vol"
-    _write_once(path, lambda: marschner_lobb_grid(n, quantize))
     return path
 
 
 def orthographic_sensor(resolution: int, distance: float = CAMERA_DISTANCE) -> dict:
     """Orthographic camera along -z framing x, y in [-1, 1], one ray per pixel centre."""
-    import mitsuba as mi
-
     return {
         "type": "orthographic",
         "to_world": mi.ScalarTransform4f().look_at(
@@ -106,8 +93,6 @@ def default_scene(
     **integrator: object,
 ) -> dict:
     """The embedded default scene as a ``mi.load_dict`` dictionary (a variant must be set)."""
-    import mitsuba as mi
-
     return {
         "type": "scene",
         "integrator": {
@@ -117,7 +102,7 @@ def default_scene(
             "max_value": EIGHT_BIT_MAX,  # a = rho: the gold standard's opacity
             "volume": {
                 "type": "gridvolume",
-                "filename": str(marschner_lobb_volume(grid)),
+                "filename": str(ensure_marschner_lobb(grid)),
                 "to_world": mi.ScalarTransform4f().translate([-1.0, -1.0, -1.0]).scale(2.0),
             },
             **integrator,
@@ -131,8 +116,6 @@ def camera_rays(scene) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """World-space rays through the pixel centres of the scene's first sensor, as float64
     ``(origins[n, 3], directions[n, 3], (height, width))`` in row-major pixel order: the rays
     ``mi.render`` traces with a non-jittered 1-spp stratified sampler and a box filter."""
-    import mitsuba as mi
-
     sensor = scene.sensors()[0]
     width, height = sensor.film().crop_size()
     j, i = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")

@@ -1,8 +1,9 @@
 r"""The shaded transfer function (paper Eq. 8): Blinn–Phong reflection with the data gradient
-as the surface normal, and the grid-point gradients of scheme 1.
+as the surface normal.
 
 Pure functions on Dr.Jit values (any variant, scalar included); their float64 numpy twins are
-in :mod:`mi_opacorr.reference`. Conventions:
+in :mod:`mi_opacorr.twin.shading`; :mod:`mi_opacorr.classification` applies them per sample and
+:mod:`mi_opacorr.grid` computes the gradients. Conventions:
 
 - The normal is ``n = -grad D / |grad D|``: it points from dense to less dense material, out
   of a surface. Where the gradient vanishes (flat regions) it has no direction: the normal is
@@ -20,7 +21,6 @@ in :mod:`mi_opacorr.reference`. Conventions:
 from __future__ import annotations
 
 import drjit as dr
-import numpy as np
 
 GRADIENT_SCHEMES = ("grid", "sample")
 
@@ -42,18 +42,6 @@ DEFAULT_SHININESS = 20.0
 #: no direction: its normal is zero (ambient only). Relative, so it does not depend on the
 #: data range or the voxel size.
 ZERO_GRADIENT = 1e-6
-
-
-def central_differences(data: np.ndarray) -> np.ndarray:
-    """Gradient of a grid ``data[z, y, x]`` at its points, in data units per voxel, as
-    ``[z, y, x, (d/dx, d/dy, d/dz)]`` float64: central differences inside, one-sided at the
-    border, 0 along an axis of one voxel (the paper's scheme 1 before interpolation)."""
-    data = np.asarray(data, np.float64)
-    out = np.zeros(data.shape + (3,))
-    for component, axis in enumerate((2, 1, 0)):  # x, y, z are array axes 2, 1, 0
-        if data.shape[axis] > 1:
-            out[..., component] = np.gradient(data, axis=axis, edge_order=1)
-    return out
 
 
 def outward_normal(gradient, min_length_sq: float):

@@ -59,14 +59,18 @@ import statistics
 import time
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
 import tomllib
 
+from . import scenefiles
+from .gold import GOLD_SUBSTEPS, gold_intensity
+from .outputs import read_exr_channel, write_render
+from .scenes import camera_rays
+from .timing import time_interleaved, timed_render
+
 #: Peak value for PSNR: intensities live on [0, 1].
 PSNR_PEAK = 1.0
-
-#: Substeps per unit step of the gold standard (see scripts/gold_convergence.py).
-GOLD_SUBSTEPS = 32
 
 #: Keys of a cell that are render arguments, not scene parameters.
 RENDER_KEYS = ("spp",)
@@ -137,39 +141,29 @@ def cell_id(scene: Path, params: dict) -> str:
     return "_".join(str(p).replace("/", "-").replace(" ", "") for p in parts)
 
 
-def as_strings(params: dict) -> dict:
-    """Scene-file parameters as Mitsuba expects them (``load_file`` substitutes strings)."""
-    return {k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in params.items()
-            if k not in RENDER_KEYS}
-
-
-def load_scene(mi, scene_file: Path, params: dict):
-    from .cli import one_line
-
+def load_scene(scene_file: Path, params: dict):
+    """One cell's scene (its render keys left out), errors named by the cell."""
+    scene_params = {k: v for k, v in params.items() if k not in RENDER_KEYS}
     try:
-        return mi.load_file(str(scene_file), **as_strings(params))
-    except (RuntimeError, ValueError) as e:
-        raise SweepError(f"{cell_id(scene_file, params)}: {one_line(str(e))}") from None
+        return scenefiles.load_scene(scene_file, scene_params, cell_id(scene_file, params))
+    except scenefiles.SceneError as e:
+        raise SweepError(str(e)) from None
 
 
 class References:
     """Reference intensity per cell, computed once per distinct rays (gold) or parameters."""
 
-    def __init__(self, mi, spec: dict, base: Path) -> None:
-        self.mi, self.base = mi, base
+    def __init__(self, spec: dict, base: Path) -> None:
+        self.base = base
         self.reference = spec["sweep"].get("reference", "gold")
         self.cache: dict = {}
 
     def __call__(self, scene_file: Path, params: dict, scene=None) -> np.ndarray:
-        from .experiment import read_exr_channel
-        from .gold import gold_intensity
-        from .scenes import camera_rays
-
-        mi, reference = self.mi, self.reference
+        reference = self.reference
         if isinstance(reference, np.ndarray):  # Python API: a precomputed image
             return reference
         if isinstance(reference, str) and reference == "gold":
-            scene = scene or load_scene(mi, scene_file, params)
+            scene = scene or load_scene(scene_file, params)
             origins, directions, shape = camera_rays(scene)
             unit_step = scene.integrator().unit_step
             key = hashlib.sha1(origins.tobytes() + directions.tobytes()
@@ -183,7 +177,7 @@ class References:
             merged = {**params, **reference}
             key = (scene_file, tuple(sorted((k, str(v)) for k, v in merged.items())))
             if key not in self.cache:
-                ref_scene = load_scene(mi, scene_file, merged)
+                ref_scene = load_scene(scene_file, merged)
                 image = mi.render(ref_scene, spp=int(merged.get("spp", 0)))
                 self.cache[key] = np.asarray(image)[..., 0].astype(np.float64)
             return self.cache[key]
@@ -197,22 +191,16 @@ class References:
 
 def _render_cell(variant: str, scene_file: str, params: dict, repeats: int) -> tuple:
     """One cell in a fresh process (Ray task): ``(image, wall times, compile s)``."""
-    import drjit as dr
-    import mitsuba as mi
-
-    import mi_opacorr
-
-    from .experiment import timed_render
+    import mi_opacorr  # the worker's own process: register opacorr for the variant
 
     mi_opacorr.set_variant(variant)
-    scene = load_scene(mi, Path(scene_file), params)
+    scene = load_scene(Path(scene_file), params)
     spp = int(params.get("spp", 0))
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-        _, _, _, compile_s = timed_render(scene, spp)
-        walls, image = [], None
-        for _ in range(repeats):
-            image, wall, _, _ = timed_render(scene, spp)
-            walls.append(wall)
+    _, _, _, compile_s = timed_render(scene, spp)
+    walls, image = [], None
+    for _ in range(repeats):
+        image, wall, _, _ = timed_render(scene, spp)
+        walls.append(wall)
     return image, walls, compile_s
 
 
@@ -225,12 +213,6 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
         backend: str | None = None, base: Path | None = None) -> Path:
     """Render every cell of ``experiment`` (a TOML file, or its content as a dict with
     relative paths taken from ``base``); returns the output folder."""
-    import drjit as dr
-    import mitsuba as mi
-
-    from .cli import scene_defaults, write_outputs
-    from .experiment import time_interleaved, timed_render
-
     if isinstance(experiment, dict):
         spec = validate(experiment)
         base = Path(base or ".")
@@ -259,20 +241,19 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
     for scene_file, _ in all_cells:
         if not scene_file.is_file():
             raise SweepError(f"scene file not found: {scene_file}")
+    used = {k for _, c in all_cells for k in c}
+    if isinstance(settings.get("reference"), dict):
+        used |= set(settings["reference"])
     for scene_file in {s for s, _ in all_cells}:
-        declared = set(scene_defaults(scene_file)) | set(RENDER_KEYS)
-        used = {k for _, c in all_cells for k in c}
-        if isinstance(settings.get("reference"), dict):
-            used |= set(settings["reference"])
-        if used - declared:
-            raise SweepError(f"{scene_file.name} declares no parameter "
-                             f"{sorted(used - declared)[0]!r}; declared: "
-                             f"{', '.join(sorted(declared))}")
+        try:
+            scenefiles.check_declared(scene_file, used, RENDER_KEYS)
+        except scenefiles.SceneError as e:
+            raise SweepError(str(e)) from None
     todo = [(s, c) for s, c in all_cells
             if not (cell_id(s, c) in done and (folder / f"{cell_id(s, c)}.exr").exists())]
     log(f"sweep {name}: {len(all_cells)} cells, {len(all_cells) - len(todo)} already done"
         f" ({backend}, {timing} timing)")
-    references = References(mi, spec, base)
+    references = References(spec, base)
     fieldnames = ["cell", "scene", *sorted({k for _, c in all_cells for k in c}),
                   "time_s", "time_min_s", "time_max_s", "compile_s", "mean_abs_error",
                   "max_abs_error", "psnr_db"]
@@ -285,21 +266,20 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
         if backend == "ray":
             yield from _ray_results(settings, todo, repeats)
             return
-        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-            if timing == "interleaved":
-                scenes = {i: load_scene(mi, s, c) for i, (s, c) in enumerate(todo)}
-                spp = {i: int(c.get("spp", 0)) for i, (_, c) in enumerate(todo)}
-                timings = time_interleaved(scenes, repeats, spp)
-                for i, (s, c) in enumerate(todo):
-                    t = timings[i]
-                    yield s, c, scenes[i], t["image"], t["wall"], t["compile"]
-                return
-            for s, c in todo:
-                scene = load_scene(mi, s, c)
-                spp = int(c.get("spp", 0))
-                _, _, _, compile_s = timed_render(scene, spp)  # compiles (or loads cached)
-                image, wall, _, _ = timed_render(scene, spp)  # warm
-                yield s, c, scene, image, [wall], compile_s
+        if timing == "interleaved":
+            scenes = {i: load_scene(s, c) for i, (s, c) in enumerate(todo)}
+            spp = {i: int(c.get("spp", 0)) for i, (_, c) in enumerate(todo)}
+            timings = time_interleaved(scenes, repeats, spp)
+            for i, (s, c) in enumerate(todo):
+                t = timings[i]
+                yield s, c, scenes[i], t["image"], t["wall"], t["compile"]
+            return
+        for s, c in todo:
+            scene = load_scene(s, c)
+            spp = int(c.get("spp", 0))
+            _, _, _, compile_s = timed_render(scene, spp)  # compiles (or loads cached)
+            image, wall, _, _ = timed_render(scene, spp)  # warm
+            yield s, c, scene, image, [wall], compile_s
 
     with open(metrics, "a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fieldnames, restval="")
@@ -307,7 +287,7 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
             writer.writeheader()
         for i, (scene_file, params, scene, image, walls, compile_s) in enumerate(results()):
             reference = references(scene_file, params, scene)
-            write_outputs(mi, image, folder / f"{cell_id(scene_file, params)}.exr", None)
+            write_render(image, folder / f"{cell_id(scene_file, params)}.exr")
             err = np.abs(np.asarray(image)[..., 0].astype(np.float64) - reference)
             mse = float((err ** 2).mean())
             wall = statistics.median(walls)
@@ -329,8 +309,6 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
 
 def _ray_results(settings: dict, todo: list, repeats: int):
     """Cells as Ray tasks, yielded as they complete."""
-    import mitsuba as mi
-
     try:
         import ray
     except ImportError:

@@ -16,7 +16,7 @@ which compiles, is reported apart):
 
 Nominal throughput counts 512^2 x 64 x N ray samples (termination makes the real count
 smaller). The same rays at 256^2 are then cast by the float64 numpy reference
-(:func:`mi_opacorr.reference.render_rays`, the tests' twin of the integrator) and by the
+(:func:`mi_opacorr.twin.render_rays`, the tests' twin of the integrator) and by the
 integrator (warm); the ratio is the target "Dr.Jit at least 100x numpy". Each image is also
 compared with the baseline's (max abs difference), so the speed-ups change nothing visible.
 
@@ -69,9 +69,9 @@ def main() -> None:
     import mitsuba as mi
 
     import mi_opacorr
-    from mi_opacorr import reference
+    from mi_opacorr import twin as reference
     from mi_opacorr.experiment import FIGURES, timed_render, write_csv, write_sidecar
-    from mi_opacorr.geometry import volume_to_local
+    from mi_opacorr.grid import volume_to_local
     from mi_opacorr.scenes import camera_rays, default_scene
 
     mi_opacorr.set_variant("llvm_ad_rgb")

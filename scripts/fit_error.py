@@ -4,7 +4,7 @@ Marschner–Lobb.
 
 Visited voxels are the unit steps a ray composites before early termination (threshold 0.99,
 the default), sampled exactly as the integrator samples them (the float64 reference caster,
-``mi_opacorr.reference.march``), on the scene's camera rays at a reduced image size. p_fit and
+``mi_opacorr.twin.march``), on the scene's camera rays at a reduced image size. p_fit and
 p_exact come from the plugin's float32 code (``newman_scale``, ``exact_scale``; the latter is
 within 1e-6 of the true root). Statistics are over all visited voxels and over the non-empty
 ones (some sample > 0; empty voxels have p_fit = p_exact = 0).
@@ -35,9 +35,9 @@ def fit_errors(name: str, n: int, resolution: int) -> np.ndarray:
     import drjit as dr
     import mitsuba as mi
 
-    from mi_opacorr import reference
+    from mi_opacorr import twin as reference
     from mi_opacorr.corrections import exact_scale, newman_scale
-    from mi_opacorr.geometry import volume_to_local
+    from mi_opacorr.grid import volume_to_local
     from mi_opacorr.scenes import camera_rays, scene_path
     from mi_opacorr.volumes import read_vol
 

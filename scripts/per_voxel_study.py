@@ -168,8 +168,8 @@ def float64_reference(resolution: int):
     import mitsuba as mi
     import numpy as np
 
-    from mi_opacorr import reference
-    from mi_opacorr.geometry import volume_to_local
+    from mi_opacorr import twin as reference
+    from mi_opacorr.grid import volume_to_local
     from mi_opacorr.scenes import camera_rays, scene_path
 
     scene = mi.load_file(str(scene_path("engine")), resolution=str(resolution),

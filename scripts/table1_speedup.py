@@ -42,7 +42,7 @@ PAPER = {"correction_alone": 12.0, "overall": 1.85}
 
 def opacity_batch(data: np.ndarray, n: int, rng) -> np.ndarray:
     """``[n, BATCH]`` opacities: n samples one voxel long along z at random positions."""
-    from mi_opacorr.reference import Grid
+    from mi_opacorr.twin import Grid
 
     nz, ny, nx = data.shape
     start = rng.random((BATCH, 3)) * np.array([nx - 1, ny - 1, nz - 2])

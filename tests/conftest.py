@@ -1,4 +1,5 @@
-"""Shared fixtures: variants (skipped with a reason when unavailable), scene builders, rays."""
+"""Shared fixtures: variants (skipped with a reason when unavailable), a seeded RNG, grid
+files. Helpers that tests import are in ``helpers.py``."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import numpy as np
 import pytest
 
 import mi_opacorr
-from mi_opacorr.scenes import camera_rays  # noqa: F401  (re-exported for the tests)
 from mi_opacorr.volumes import write_vol
 
 JIT_VARIANTS = ["llvm_ad_rgb", "cuda_ad_rgb"]
@@ -53,30 +53,6 @@ def rng():
     return np.random.default_rng(20261213)
 
 
-def volume_dict(path, to_world=None) -> dict:
-    out = {"type": "gridvolume", "filename": str(path)}
-    if to_world is not None:
-        out["to_world"] = to_world
-    return out
-
-
-def scene_dict(volume: dict, *, sensor: str = "orthographic", width: int = 16, height: int = 16,
-               origin=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), **integrator) -> dict:
-    """Scene with one opacorr integrator and a camera shooting one ray per pixel centre."""
-    sensor_dict = {
-        "type": sensor,
-        "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=list(target),
-                                                   up=[0.0, 1.0, 0.0]),
-        "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
-        "film": {"type": "hdrfilm", "width": width, "height": height,
-                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-    }
-    if sensor == "perspective":
-        sensor_dict["fov"] = 40.0
-    return {"type": "scene", "sensor": sensor_dict,
-            "integrator": {"type": "opacorr", "volume": volume, **integrator}}
-
-
 @pytest.fixture
 def write_grid(tmp_path):
     """Write a [z, y, x] array as a .vol file in tmp_path and return its path."""
@@ -87,8 +63,3 @@ def write_grid(tmp_path):
         return write_vol(tmp_path / f"grid{counter[0]}.vol", np.asarray(data, np.float32))
 
     return write
-
-
-def render(scene) -> np.ndarray:
-    """(H, W, 4) float64 array: R, G, B, opacity."""
-    return np.array(mi.render(scene), np.float64)

@@ -1,4 +1,4 @@
-"""The Dr.Jit corrections against their float64 numpy twins (mi_opacorr.reference)."""
+"""The Dr.Jit corrections against their float64 numpy twins (mi_opacorr.twin)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mi_opacorr import corrections as C
-from mi_opacorr import reference as R
+from mi_opacorr import twin as R
 
 #: float32 evaluation of the same formulas: a few ulps of values in [0, 1].
 FLOAT32_ATOL = 2e-6

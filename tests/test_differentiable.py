@@ -14,7 +14,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from conftest import scene_dict, volume_dict
+from helpers import scene_dict, volume_dict
 
 #: Central-difference steps: data units (of 255) and transfer coefficients.
 DATA_STEP = 0.5

@@ -1,13 +1,32 @@
-"""The integrator's docstring is its plugin reference: every property is documented, with
-the default the code uses."""
+"""The parameter table is the one source: the plugin reference (docstring), the README table,
+the default scene's and the CLI's keys and the integrator's properties all follow it."""
 
 from __future__ import annotations
 
 import importlib
 import re
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import mitsuba as mi
+import numpy as np
 import pytest
+from helpers import scene_dict, volume_dict
+
+from mi_opacorr import parameters
+from mi_opacorr.parameters import PARAMETERS, Derived
+from mi_opacorr.scenes import DEFAULT_SCENE_PARAMETERS, SCENES_DIR
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+#: A value other than the default for each parameter, valid for a 4^3 test volume.
+NON_DEFAULTS = {
+    "correction": "lacroute", "preintegration_resolution": 17, "jitter": True,
+    "oversampling": 3, "unit_step": 0.25, "sample_offset": 0.25, "max_value": 7.0,
+    "transfer": "shaded", "gradient": "sample", "gradient_step": 0.5, "ambient": 0.3,
+    "diffuse": 0.4, "specular": 0.6, "shininess": 7.0, "base_color": (0.5, 0.25, 1.0),
+    "two_sided": False, "termination_threshold": 0.5,
+}
 
 
 @pytest.fixture
@@ -25,32 +44,55 @@ def documented_defaults(module) -> dict[str, str]:
     return out
 
 
-def test_every_property_is_documented(module):
-    read = set(re.findall(r'props\.get\(\s*"(\w+)"', Path(module.__file__).read_text()))
+def test_docstring_documents_every_parameter_with_its_default(module):
     documented = documented_defaults(module)
-    assert read, "no properties found: the regex is stale"
-    assert read == set(documented), read ^ set(documented)
-    for name in read - {"volume"}:
-        assert documented[name], f"{name} has no (Default: ...)"
+    assert set(documented) == {"volume"} | {p.name for p in PARAMETERS}
+    for p in PARAMETERS:
+        assert documented[p.name] == parameters.format_default(p), p.name
 
 
-def test_scene_parameter_list_is_complete(module):
-    from mi_opacorr.scenes import INTEGRATOR_PARAMETERS
+def test_every_parameter_reaches_the_integrator(llvm, write_grid):
+    """Each table entry is read as a property (Mitsuba rejects unread ones) and kept."""
+    assert set(NON_DEFAULTS) == {p.name for p in PARAMETERS}, "update NON_DEFAULTS"
+    scene = mi.load_dict(scene_dict(volume_dict(write_grid(np.ones((4, 4, 4)))),
+                                    **NON_DEFAULTS))
+    integrator = scene.integrator()
+    for name, value in NON_DEFAULTS.items():
+        assert getattr(integrator, name) == value, name
 
-    assert set(INTEGRATOR_PARAMETERS) == set(documented_defaults(module)) - {"volume"}
+
+def test_defaults_are_the_tables(llvm, write_grid):
+    data = np.arange(64, dtype=np.float32).reshape(4, 4, 4)
+    integrator = mi.load_dict(scene_dict(volume_dict(write_grid(data)))).integrator()
+    for p in PARAMETERS:
+        if not isinstance(p.default, Derived):
+            assert getattr(integrator, p.name) == p.default, p.name
+    assert integrator.max_value == 63.0 and integrator.unit_step == pytest.approx(0.25)
 
 
-def test_documented_defaults_match_code(module):
-    doc = documented_defaults(module)
-    source = Path(module.__file__).read_text()
-    assert doc["correction"] == f"``{module.DEFAULT_CORRECTION}``"
-    assert doc["transfer"] == "``gray``" and module.TRANSFERS[0] == "gray"
-    assert doc["termination_threshold"] == f"{module.DEFAULT_TERMINATION_THRESHOLD:g}"
-    assert doc["oversampling"] == "1" and 'props.get("oversampling", 1)' in source
-    assert doc["sample_offset"] == f"{module.DEFAULT_SAMPLE_OFFSET:g}"
-    shading = module.shading
-    assert doc["gradient"] == f"``{shading.DEFAULT_GRADIENT}``"
-    assert doc["gradient_step"] == f"{shading.DEFAULT_GRADIENT_STEP:g}"
-    for name in ("ambient", "diffuse", "specular", "shininess"):
-        assert doc[name] == f"{getattr(shading, 'DEFAULT_' + name.upper()):g}", name
-    assert doc["two_sided"] == "true" and 'props.get("two_sided", True)' in source
+def test_traversed_parameters_are_the_differentiable_ones(llvm, write_grid):
+    scene = mi.load_dict(scene_dict(volume_dict(write_grid(np.ones((4, 4, 4))))))
+    keys = {k.split(".", 1)[1] for k in mi.traverse(scene).keys() if k.startswith("integrator")}
+    assert keys == {"volume.data"} | set(parameters.DIFFERENTIABLE)
+
+
+def test_readme_table_is_generated_from_the_table():
+    text = README.read_text()
+    block = re.search(r"<!-- parameters:begin -->\n(.*?)\n<!-- parameters:end -->", text,
+                      re.DOTALL)
+    assert block, "README lacks the generated parameter table markers"
+    assert block.group(1).strip() == parameters.markdown_table().strip(), (
+        "README parameter table is stale: python -m mi_opacorr.parameters --update-readme")
+
+
+def test_default_scene_and_scene_files_offer_table_keys():
+    assert set(DEFAULT_SCENE_PARAMETERS) == {"resolution", "grid"} | set(parameters.SCENE_KEYS)
+    for path in SCENES_DIR.glob("*.xml"):
+        root = ET.parse(path).getroot()
+        declared = {d.get("name") for d in root.iter("default")}
+        integrator = root.find("integrator")
+        used = {e.get("name") for e in integrator if e.get("name") != "volume"}
+        assert used <= set(parameters.SCENE_KEYS), (path.name, used - set(parameters.SCENE_KEYS))
+        for e in integrator:  # every $reference is a declared <default>
+            value = e.get("value", "")
+            assert not value.startswith("$") or value[1:] in declared, (path.name, value)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 import pytest
-from conftest import scene_dict, volume_dict
+from helpers import scene_dict, volume_dict
 
 
 def load(volume, **kw):

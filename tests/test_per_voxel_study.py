@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mi_opacorr import corrections as C
-from mi_opacorr import reference as R
+from mi_opacorr import twin as R
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "per_voxel_study.py"
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 import pytest
-from conftest import camera_rays, render, scene_dict, volume_dict
+from helpers import camera_rays, render, scene_dict, volume_dict
 
 from mi_opacorr import preintegration as P
-from mi_opacorr import reference as R
-from mi_opacorr.geometry import volume_to_local
+from mi_opacorr import twin as R
+from mi_opacorr.grid import volume_to_local
 
 #: Float64 segment formula vs a brute-force midpoint march with BRUTE_STEPS steps (second
 #: order: error ~ sigma'' / (24 n^2), ~4e-10 for values away from 1).

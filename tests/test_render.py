@@ -6,10 +6,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from conftest import camera_rays, render, scene_dict, volume_dict
+from helpers import camera_rays, render, scene_dict, volume_dict
 
-from mi_opacorr import reference as R
-from mi_opacorr.geometry import volume_to_local
+from mi_opacorr import twin as R
+from mi_opacorr.grid import volume_to_local
 
 #: float32 ray casting vs the float64 reference: positions and weights carry ~1e-7 relative
 #: rounding per sample; over <= ~100 composited samples that stays below this (measured: 3e-6).

@@ -8,12 +8,12 @@ import sys
 import mitsuba as mi
 import numpy as np
 import pytest
-from conftest import render
+from helpers import render
 
 from mi_opacorr import datasets
-from mi_opacorr import reference as R
-from mi_opacorr.geometry import volume_to_local
+from mi_opacorr import twin as R
 from mi_opacorr.gold import gold_intensity
+from mi_opacorr.grid import volume_to_local
 from mi_opacorr.scenes import (
     SCENES_DIR,
     camera_rays,

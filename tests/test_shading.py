@@ -8,11 +8,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from conftest import camera_rays, render, scene_dict, volume_dict
+from helpers import camera_rays, render, scene_dict, volume_dict
 
-from mi_opacorr import reference as R
-from mi_opacorr import shading
-from mi_opacorr.geometry import volume_to_local
+from mi_opacorr import grid, shading
+from mi_opacorr import twin as R
+from mi_opacorr.grid import volume_to_local
 
 #: float32 vs float64 on gradients of O(1..100) data per voxel: relative rounding ~1e-6.
 GRADIENT_RTOL = 1e-5
@@ -144,7 +144,7 @@ def test_sample_scheme_with_half_step_differs_from_grid(llvm, write_grid, rng):
 
 def test_central_differences_match_numpy_gradient(rng):
     data = rng.random((5, 1, 6))
-    got = shading.central_differences(data)
+    got = grid.central_differences(data)
     np.testing.assert_allclose(got[..., 0], np.gradient(data, axis=2))
     np.testing.assert_allclose(got[..., 2], np.gradient(data, axis=0))
     assert np.all(got[..., 1] == 0.0)  # an axis of one voxel has no slope

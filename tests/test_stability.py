@@ -7,12 +7,12 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from conftest import render, scene_dict, volume_dict
+from helpers import render, scene_dict, volume_dict
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mi_opacorr import corrections as C
-from mi_opacorr import reference as R
+from mi_opacorr import twin as R
 
 OVERSAMPLINGS = [1, 2, 3, 5, 8, 16, 32, 64]
 MODES = list(C.CORRECTIONS)

@@ -1,0 +1,162 @@
+"""What turns a sample's data value into opacity and colour: the transfer functions.
+
+- ``gray`` (paper Eq. 7): ``C = a = clip(D / M, 0, 1)``;
+- ``shaded`` (paper Eq. 8): the same opacity, colour from Blinn–Phong reflection
+  (:mod:`mi_opacorr.shading`) with the data gradient as the normal, lit by the scene's
+  emitters;
+- the pre-integration table (:mod:`mi_opacorr.preintegration`): opacity and emission of a
+  whole segment between two samples.
+
+A classifier is built once per trace (:func:`classifier`) and called per sample as
+``classify(g, t) -> (a, C)`` at grid point ``g`` and ray parameter ``t``. Only what the scene
+uses is traced: no gradient without lights, one gradient scheme, directional lights once per
+ray, positional lights per sample. The float64 twin is :mod:`mi_opacorr.twin.shading`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import drjit as dr
+import mitsuba as mi
+
+from . import preintegration, shading
+from .grid import Grid, device_array, gather
+
+
+@dataclasses.dataclass
+class Constants:
+    """Transfer-function constants of one trace: Python floats (literals in the primal
+    kernel) or the traversed Dr.Jit values (attached in the differential passes)."""
+
+    inv_max: object
+    ambient: object
+    diffuse: object
+    specular: object
+    base_color: object
+
+
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """What a trace's transfer function is, fixed at load: the lighting model, the gradient
+    scheme and the constants that are never differentiated."""
+
+    shaded: bool
+    gradient: str
+    gradient_step: float
+    shininess: float
+    two_sided: bool
+    # |grad D|^2 below which a normal has no direction (shading.ZERO_GRADIENT per unit step)
+    min_gradient_sq: float
+
+
+Classify = Callable[[mi.Point3f, mi.Float], tuple]
+
+
+def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=None, ray=None,
+               packed=None, a_max: float = 1.0, on_no_lights=None) -> Classify:
+    """``classify(g, t) -> (a, C)`` for this trace: opacity ``clip(D / M, 0, a_max)``
+    (``a_max < 1`` only in the differential passes) and colour ``a`` (gray) or the shaded
+    colour (``packed``: the ``grid`` scheme's ``[D, gradient]`` table)."""
+    if not model.shaded:
+        def classify_gray(g, t):
+            a = dr.clip(grid.trilinear(data, g) * constants.inv_max, 0.0, a_max)
+            return a, a
+
+        return classify_gray
+    directional, positional = scene_lights(scene)
+    if not directional and not positional:
+        if on_no_lights is not None:
+            on_no_lights()
+
+        def classify_ambient(g, t):
+            # the product is formed here, not once per ray, so that in forward mode it lies
+            # inside the loop's AD scope (in the primal it folds to a literal)
+            a = dr.clip(grid.trilinear(data, g) * constants.inv_max, 0.0, a_max)
+            return a, constants.base_color * constants.ambient
+
+        return classify_ambient
+    return _shaded(model, grid, data, constants, ray, packed, a_max, directional, positional)
+
+
+def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a_max: float,
+            directional: list, positional: list) -> Classify:
+    """The Blinn–Phong classifier of a lit scene."""
+    it = dr.zeros(mi.Interaction3f)
+    it.p = ray.o
+    it.time = ray.time
+    view = -ray.d
+    fixed_lights = [(w, E, shading.half_vector(w, view))
+                    for w, E in (light_at(emitter, it) for emitter in directional)]
+
+    def classify_shaded(g, t):
+        value, world_gradient = grid.value_and_gradient(data, g, model.gradient, packed,
+                                                        model.gradient_step)
+        a = dr.clip(value * constants.inv_max, 0.0, a_max)
+        normal = shading.outward_normal(world_gradient, model.min_gradient_sq)
+        lights = list(fixed_lights)
+        if positional:
+            at = dr.zeros(mi.Interaction3f)
+            at.p = ray(t)
+            at.time = ray.time
+            lights += [light_at(emitter, at) for emitter in positional]
+        color = shading.blinn_phong(normal, view, lights, constants.base_color,
+                                    constants.ambient, constants.diffuse, constants.specular,
+                                    model.shininess, model.two_sided)
+        return a, color
+
+    return classify_shaded
+
+
+def scene_lights(scene: mi.Scene) -> tuple[list, list]:
+    """The scene's emitters, split into directional and positional (point, spot) ones."""
+    directional, positional = [], []
+    for emitter in scene.emitters():
+        flags = emitter.flags()
+        if mi.has_flag(flags, mi.EmitterFlags.DeltaDirection):
+            directional.append(emitter)
+        elif mi.has_flag(flags, mi.EmitterFlags.DeltaPosition):
+            positional.append(emitter)
+        else:
+            name = str(emitter).split("[", 1)[0]
+            raise ValueError(
+                f"opacorr: transfer 'shaded' is lit by directional, point and spot "
+                f"emitters; the scene has a {name} (remove it or use transfer 'gray')"
+            )
+    return directional, positional
+
+
+def light_at(emitter: mi.Emitter, it: mi.Interaction3f) -> tuple:
+    """(direction towards the light, irradiance) of a delta emitter seen from ``it``."""
+    ds, irradiance = emitter.sample_direction(it, mi.Point2f(0.5), True)
+    return ds.d, irradiance
+
+
+class PreintegrationTable:
+    """The ``(alpha, mean colour)`` table of segments ``unit_step / N`` long, on the device,
+    and its bilinear lookup at the warped coordinates ``1 - (1 - s)^(1/3)``."""
+
+    def __init__(self, oversampling: int, resolution: int) -> None:
+        self.resolution = resolution
+        table = preintegration.table(1.0 / oversampling, resolution)
+        self.table = device_array(table.reshape(-1, 2))
+
+    def segment(self, s_front: mi.Float, s_back: mi.Float) -> tuple[mi.Float, mi.Float]:
+        """``(alpha, I)`` of the segment from ``s_front`` to ``s_back`` (normalized
+        values)."""
+        resolution, table = self.resolution, self.table
+        last = resolution - 1.0
+        index = mi.UInt32(0)
+        frac = []
+        for value, stride in ((s_front, resolution), (s_back, 1)):
+            x = (1.0 - dr.cbrt(1.0 - value)) * last
+            x0 = dr.minimum(dr.floor(x), last - 1.0)
+            frac.append(x - x0)
+            index += mi.UInt32(x0) * stride
+        f_front, f_back = frac
+        v0 = dr.lerp(gather(table, index, 2), gather(table, index + 1, 2), f_back)
+        v1 = dr.lerp(gather(table, index + resolution, 2),
+                     gather(table, index + resolution + 1, 2), f_back)
+        v = dr.lerp(v0, v1, f_front)
+        return v[0], v[0] * v[1]  # the table holds (alpha, mean colour I / alpha)

@@ -1,0 +1,299 @@
+"""The volume as the ray caster sees it: storage, gathers, trilinear interpolation, gradients,
+box clipping and the world-to-grid map.
+
+Grid coordinates put voxel ``(i, j, k)``'s centre at the integer point ``(i, j, k)``:
+``g = local * resolution - 1/2`` with ``local`` the gridvolume's unit cube (Mitsuba's
+cell-centred convention); lookups clamp at the outer voxel centres. Ray parameters stay in
+world units. Works in every variant (``scalar_*`` included, on plain Python floats). The
+float64 twin is :mod:`mi_opacorr.twin.grid`.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+#: Relative tolerance when checking the transform parsed from the volume against its bbox
+#: (Mitsuba prints matrices with 6 significant digits).
+TRANSFORM_CHECK_RTOL = 1e-4
+
+INF = float("inf")
+
+_MATRIX_RE = re.compile(r"to_local\s*=\s*Transform\[\s*matrix=(\[\[.*?\]\])", re.DOTALL)
+
+
+# --------------------------------------------------------------------------- placement
+
+
+def volume_to_local(volume) -> np.ndarray:
+    """The 4x4 world-to-local matrix of a gridvolume (local = its unit cube), float64.
+
+    Mitsuba 3.9 does not expose ``to_world`` through ``traverse`` (no public API for it); its
+    ``to_string`` prints the matrix with 6 significant digits. Axis-aligned volumes (the
+    common case: scale and translate, possibly mirrored) are rebuilt exactly from the float32
+    bounding box; others use the printed matrix. Either way the result is checked against
+    ``bbox()``.
+    """
+    bbox = volume.bbox()
+    lo = np.array([float(bbox.min[i]) for i in range(3)])
+    hi = np.array([float(bbox.max[i]) for i in range(3)])
+    match = _MATRIX_RE.search(str(volume))
+    if match is None:
+        warnings.warn("opacorr: could not read the volume's to_world; assuming it is "
+                      "axis-aligned (scale + translate)", stacklevel=3)
+        printed = np.eye(4)
+    else:
+        rows = re.findall(r"\[([^\[\]]+)\]", match.group(1))
+        printed = np.array([[float(v) for v in r.split(",")] for r in rows])
+    linear = printed[:3, :3]
+    if np.count_nonzero(linear - np.diag(np.diag(linear))) == 0:
+        extent = hi - lo
+        sign = np.sign(np.diag(linear))
+        to_local = np.eye(4)
+        to_local[:3, :3] = np.diag(sign / extent)
+        to_local[:3, 3] = np.where(sign > 0, -lo, hi) / extent
+    else:
+        to_local = printed
+    corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
+    world = corners @ np.linalg.inv(to_local).T
+    scale = max(np.abs(hi - lo).max(), 1e-30)
+    if not (np.allclose(world[:, :3].min(0), lo, atol=TRANSFORM_CHECK_RTOL * scale)
+            and np.allclose(world[:, :3].max(0), hi, atol=TRANSFORM_CHECK_RTOL * scale)):
+        raise ValueError(
+            "opacorr: parameter 'volume': its to_world is inconsistent (Mitsuba's to_local does "
+            "not invert it, so its bounding box and lookups disagree); a rotate() with a "
+            "non-unit axis does this: normalize the axis"
+        )
+    return to_local
+
+
+def voxel_spacing(to_local: np.ndarray, resolution) -> tuple[float, float, float]:
+    """World-space length of one voxel along each grid axis."""
+    to_world = np.linalg.inv(to_local)
+    return tuple(float(np.linalg.norm(to_world[:3, i]) / n) for i, n in enumerate(resolution))
+
+
+def central_differences(data: np.ndarray) -> np.ndarray:
+    """Gradient of a grid ``data[z, y, x]`` at its points, in data units per voxel, as
+    ``[z, y, x, (d/dx, d/dy, d/dz)]`` float64: central differences inside, one-sided at the
+    border, 0 along an axis of one voxel (the paper's scheme 1 before interpolation)."""
+    data = np.asarray(data, np.float64)
+    out = np.zeros(data.shape + (3,))
+    for component, axis in enumerate((2, 1, 0)):  # x, y, z are array axes 2, 1, 0
+        if data.shape[axis] > 1:
+            out[..., component] = np.gradient(data, axis=axis, edge_order=1)
+    return out
+
+
+# --------------------------------------------------------------------------- storage
+
+
+def is_scalar_variant() -> bool:
+    """``scalar_*`` variants trace per pixel on plain Python floats (no gathers)."""
+    return mi.variant().startswith("scalar")
+
+
+def device_array(rows: np.ndarray):
+    """A ``[n, k]`` float table as a flat Dr.Jit array (numpy rows in scalar variants).
+
+    Copied into memory Dr.Jit allocated itself: an array wrapping numpy's buffer may be
+    flagged unaligned, and then k-float packet gathers fall back to k separate gathers."""
+    rows = np.ascontiguousarray(rows, np.float32)
+    if is_scalar_variant():
+        return rows
+    values = mi.Float(rows.ravel())
+    owned = dr.zeros(mi.Float, dr.width(values))
+    dr.scatter(owned, values, dr.arange(mi.UInt32, dr.width(values)))
+    dr.eval(owned)
+    return owned
+
+
+def gather(data, index, width: int = 1):
+    """``width`` consecutive floats of a flat table at row ``index`` (one packet gather)."""
+    kind = {1: mi.Float, 2: mi.Array2f, 4: mi.Array4f}[width]
+    if isinstance(index, int):  # scalar variants: a Python index into a host array
+        row = data[index]
+        return row if width == 1 else kind(*row)
+    return dr.gather(kind, data, index)
+
+
+def affine_row(row: np.ndarray, v: tuple, offset: float):
+    """``row[:3] . v + offset``, skipping zero coefficients (axis-aligned volumes)."""
+    out = offset
+    for c, x in zip(row[:3], v, strict=True):
+        if c != 0.0:
+            out = dr.fma(float(c), x, out)
+    return out
+
+
+class Grid:
+    """One single-channel gridvolume: where it sits and how it is read."""
+
+    def __init__(self, volume: mi.Volume, resolution: tuple[int, int, int]) -> None:
+        self.volume = volume
+        self.resolution = resolution  # (nx, ny, nz)
+        self.to_local = volume_to_local(volume)
+        self.scalar = is_scalar_variant()
+        nx, ny, nz = resolution
+        # Flat-index strides of the x, y, z axes, and the offsets of the +x, +y, +z cell
+        # corners (0 along an axis of one voxel, where both corners coincide).
+        self.axis_strides = (1, nx, nx * ny)
+        self.corner_strides = (int(nx > 1), nx * int(ny > 1), nx * ny * int(nz > 1))
+        # d(grid coordinates) / d(world) as an affine map: g = local * n - 1/2
+        self.to_grid = np.diag(list(resolution) + [1.0]) @ self.to_local
+        self.to_grid[:3, 3] -= 0.5
+        self._scalar_data = None
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Follow the volume's data after ``mi.traverse`` updated it (scalar variants copy)."""
+        if self.scalar:
+            self._scalar_data = mi.traverse(self.volume)["data"].array
+
+    def data(self):
+        """The grid values as a flat array, read at render time so updates apply."""
+        if self.scalar:
+            return self._scalar_data
+        return mi.traverse(self.volume)["data"].array
+
+    def numpy(self) -> np.ndarray:
+        """The grid values as float32 ``[z, y, x, 1]``."""
+        return np.asarray(mi.traverse(self.volume)["data"], np.float32)
+
+    def spacing(self) -> tuple[float, float, float]:
+        return voxel_spacing(self.to_local, self.resolution)
+
+    def jacobian(self) -> np.ndarray:
+        """``d(grid coordinates) / d(world)``, 3x3: gradients go to world space by its
+        transpose."""
+        return self.to_grid[:3, :3]
+
+    # ------------------------------------------------------------------ rays
+
+    def world_to_grid(self, p) -> mi.Point3f:
+        """World points -> grid coordinates (affine, constants baked in at trace time)."""
+        pw = tuple(p) if self.scalar else (p.x, p.y, p.z)
+        return mi.Point3f(*(affine_row(self.to_grid[i], pw, float(self.to_grid[i, 3]))
+                            for i in range(3)))
+
+    def ray_to_grid(self, ray: mi.Ray3f) -> tuple[mi.Point3f, mi.Vector3f]:
+        """A world ray in grid coordinates; ``t`` keeps its world meaning."""
+        G = self.to_grid
+        ow = (ray.o.x, ray.o.y, ray.o.z)
+        dw = (ray.d.x, ray.d.y, ray.d.z)
+        o = [affine_row(G[i], ow, float(G[i, 3])) for i in range(3)]
+        d = [affine_row(G[i], dw, 0.0) for i in range(3)]
+        return mi.Point3f(*o), mi.Vector3f(*d)
+
+    def box_interval(self, o: mi.Point3f, d: mi.Vector3f) -> tuple[mi.Float, mi.Float]:
+        """Slab test against the grid box ``[-1/2, n - 1/2]^3``; rays parallel to a slab are
+        handled explicitly (no ``0 * inf``). ``(t_enter, t_exit)``, empty if enter >= exit."""
+        t_lo, t_hi = mi.Float(-INF), mi.Float(INF)
+        for axis, n in enumerate(self.resolution):
+            lo, hi = -0.5, n - 0.5
+            oa, da = o[axis], d[axis]
+            parallel = da == 0.0
+            inv = 1.0 / dr.select(parallel, 1.0, da)
+            ta, tb = (lo - oa) * inv, (hi - oa) * inv
+            inside = (oa >= lo) & (oa <= hi)
+            t_lo = dr.maximum(t_lo, dr.select(parallel, dr.select(inside, -INF, INF),
+                                              dr.minimum(ta, tb)))
+            t_hi = dr.minimum(t_hi, dr.select(parallel, dr.select(inside, INF, -INF),
+                                              dr.maximum(ta, tb)))
+        return t_lo, t_hi
+
+    # ------------------------------------------------------------------ lookups
+
+    def trilinear(self, data, g: mi.Point3f, width: int = 1):
+        """Trilinear interpolation of the flat table ``data`` (``width`` floats per voxel)
+        at grid coordinates ``g`` (own gathers: as fast as ``volume.eval_1``, the same
+        convention, clamped at outer centres). ``g`` must not be NaN: the clip does not catch
+        it and the gather would be unchecked."""
+        index = mi.UInt32(0)
+        frac = []
+        for axis, (n, stride) in enumerate(zip(self.resolution, self.axis_strides,
+                                               strict=True)):
+            x = dr.clip(g[axis], 0.0, n - 1.0)
+            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
+            frac.append(x - x0)
+            index += mi.UInt32(x0) * stride
+        fx, fy, fz = frac
+        sx, sy, sz = self.corner_strides
+
+        def lerp_x(i):
+            return dr.lerp(gather(data, i, width), gather(data, i + sx, width), fx)
+
+        c0 = dr.lerp(lerp_x(index), lerp_x(index + sy), fy)
+        c1 = dr.lerp(lerp_x(index + sz), lerp_x(index + sz + sy), fy)
+        return dr.lerp(c0, c1, fz)
+
+    def sample_gradient(self, data, g: mi.Point3f, step: float) -> list:
+        """Scheme 2: central differences of the interpolated field at ``g`` with a step of
+        ``step`` voxels, clamped to the outer voxel centres (one-sided there); index units."""
+        out = []
+        for axis, n in enumerate(self.resolution):
+            if n == 1:
+                out.append(0.0)
+                continue
+            x = dr.clip(g[axis], 0.0, n - 1.0)
+            hi = dr.minimum(x + step, n - 1.0)
+            lo = dr.maximum(x - step, 0.0)
+            g_hi, g_lo = list(g), list(g)
+            g_hi[axis], g_lo[axis] = hi, lo
+            difference = self.trilinear(data, mi.Point3f(*g_hi)) - \
+                self.trilinear(data, mi.Point3f(*g_lo))
+            out.append(difference / (hi - lo))  # hi > lo wherever n > 1
+        return out
+
+    def value_and_gradient(self, data, g: mi.Point3f, scheme: str, packed=None,
+                           step: float = 1.0) -> tuple[mi.Float, mi.Vector3f]:
+        """Data value and world-space gradient at grid coordinates ``g``: scheme ``grid``
+        interpolates the ``packed`` ``[D, gradient]`` table, ``sample`` differences ``data``
+        with ``step`` voxels."""
+        if scheme == "grid":
+            value_gradient = self.trilinear(packed, g, 4)
+            value = value_gradient[0]
+            index_gradient = (value_gradient[1], value_gradient[2], value_gradient[3])
+        else:
+            value = self.trilinear(data, g)
+            index_gradient = self.sample_gradient(data, g, step)
+        # d/d(world) = J^T d/d(grid), J = d(grid)/d(world): anisotropic and rotated voxels
+        jacobian = self.jacobian()
+        world_gradient = mi.Vector3f(*(affine_row(jacobian[:, k], index_gradient, 0.0)
+                                       for k in range(3)))
+        return value, world_gradient
+
+    # ------------------------------------------------------------------ gradient tables
+
+    def pack_value_gradient(self, grid: np.ndarray):
+        """``[D, dD/dx, dD/dy, dD/dz]`` per voxel (index units), flat: a corner's value and
+        gradient share one cache line (the ``grid`` scheme's table, built at load)."""
+        values = np.asarray(grid, np.float64)[..., 0]
+        packed = np.concatenate([values[..., None], central_differences(values)], -1)
+        return device_array(packed.reshape(-1, 4))
+
+    def pack_value_gradient_jit(self, data):
+        """:meth:`pack_value_gradient` traced from the flat ``data`` (so it carries AD):
+        central differences inside, one-sided at the border, 0 along an axis of one voxel."""
+        n = dr.width(data)
+        index = dr.arange(mi.UInt32, n)
+        columns = [data]
+        for size, stride in zip(self.resolution, self.axis_strides, strict=True):
+            if size == 1:
+                columns.append(dr.zeros(mi.Float, n))
+                continue
+            coordinate = (index // stride) % size
+            has_lo, has_hi = coordinate > 0, coordinate < size - 1
+            lo = dr.select(has_lo, index - stride, index)
+            hi = dr.select(has_hi, index + stride, index)
+            span = mi.Float(mi.UInt32(has_lo) + mi.UInt32(has_hi))
+            columns.append((dr.gather(mi.Float, data, hi) - dr.gather(mi.Float, data, lo))
+                           / span)
+        packed = dr.zeros(mi.Float, 4 * n)
+        for c, column in enumerate(columns):
+            dr.scatter(packed, column, 4 * index + c)
+        return packed

@@ -1,0 +1,220 @@
+r"""The ray march: one voxel step, shared by the primal render and the adjoint replay.
+
+A camera ray is clipped to the grid box, which holds ``round(length / unit_step)`` unit
+steps; unit sample ``k`` lies at ``t_enter + (k + offset) unit_step`` and its ``N`` samples
+at ``+ j unit_step / N``. :func:`voxel` takes one voxel's samples, classifies and corrects
+them (or, ``preintegrated``, looks each segment up in the table); :func:`contribution`
+composites one of them front to back, ``I = sum_i C_i a_i prod_{j<i} (1 - a_j)``.
+
+:func:`primal` marches with that step and early ray termination; :func:`adjoint` marches
+again with the same step recomputed under AD (path replay, Vicini et al. 2021, as Mitsuba's
+``prb``): voxel ``v`` composites to ``(E_v, alpha_v)`` as if in front of it were empty, the
+ray to ``L = sum_v T_v E_v``, ``T_{v+1} = T_v (1 - alpha_v)``, so for any parameter
+
+    dL = sum_v T_v dE_v - R_v d alpha_v / (1 - alpha_v),
+
+``R_v`` the radiance behind voxel ``v`` (the primal ``L`` minus what the replay has composited
+so far); the opacity AOV likewise with ``E_v = alpha_v``. Memory does not grow with the ray
+length. Every choice is fixed at trace time (plain Python ``if``s and ``dr.hint(...,
+mode="scalar")``). The float64 twin is :mod:`mi_opacorr.twin.march`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import drjit as dr
+import mitsuba as mi
+
+from .classification import PreintegrationTable
+from .grid import Grid
+
+
+class Plan:
+    """How rays are marched, fixed at load (the integrator's sampling parameters).
+
+    A plain class, not a dataclass: Dr.Jit treats dataclasses read in a loop as loop state
+    and would write their fields back."""
+
+    def __init__(self, grid: Grid, unit_step: float, oversampling: int, sample_offset: float,
+                 jitter: bool, termination_threshold: float, shaded: bool,
+                 correct: Callable | None, table: PreintegrationTable | None) -> None:
+        self.grid = grid
+        self.unit_step = unit_step
+        self.oversampling = oversampling
+        self.sample_offset = sample_offset
+        self.jitter = jitter
+        self.termination_threshold = termination_threshold
+        self.shaded = shaded
+        self.correct = correct  # one voxel's opacities -> corrected (None: preintegrated)
+        self.table = table  # preintegrated: the segment table
+
+    @property
+    def preintegrated(self) -> bool:
+        return self.table is not None
+
+    @property
+    def sub_step(self) -> float:
+        return self.unit_step / self.oversampling
+
+    @property
+    def terminates(self) -> bool:
+        return self.termination_threshold < 1.0
+
+
+@dataclasses.dataclass
+class Segment:
+    """A ray in grid coordinates, clipped to the box: what both marches start from."""
+
+    o: mi.Point3f
+    d: mi.Vector3f
+    t_enter: mi.Float
+    n_voxels: mi.UInt32
+    offset: object  # unit sample's place in its step: a float, or per ray with jitter
+
+
+def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool) -> Segment:
+    """The ray in grid coordinates, its clipped interval, its number of unit steps and the
+    unit sample's offset in its step."""
+    step = plan.unit_step
+    o, d = plan.grid.ray_to_grid(ray)
+    t_enter, t_exit = plan.grid.box_interval(o, d)
+    t_enter = dr.maximum(t_enter, 0.0)
+    t_exit = dr.minimum(t_exit, ray.maxt)
+    n_voxels = mi.UInt32(
+        dr.select(t_exit > t_enter, dr.floor((t_exit - t_enter) / step + 0.5), 0.0)
+    )
+    # Position of the unit sample in its step: fixed, or per ray from the sampler.
+    offset = sampler.next_1d(active) if plan.jitter else plan.sample_offset
+    if plan.jitter and not plan.preintegrated:
+        # every unit sample inside the box, (k + xi) step < length: then each unit step of
+        # the box holds one uniformly placed sample and the estimate is unbiased
+        n_voxels = mi.UInt32(dr.select(t_exit > t_enter, dr.maximum(
+            dr.ceil((t_exit - t_enter) / step - offset), 0.0), 0.0))
+    if plan.preintegrated:
+        # Segments tile the clipped ray from its entry (shifted by the jitter, if on): the
+        # front of the first at t_enter, the backs one sub-step apart.
+        offset = (offset if plan.jitter else 0.0) + 1.0 / plan.oversampling
+    return Segment(o, d, t_enter, n_voxels, offset)
+
+
+def first_front(plan: Plan, opacity, seg: Segment, active: mi.Bool) -> mi.Float:
+    """``preintegrated``: the value at the front of the ray's first segment."""
+    # a ray that misses the box has t_enter = inf, and o + inf * 0 = NaN would become an
+    # out-of-bounds gather index (the clip in Grid.trilinear does not catch NaN)
+    t_front = dr.select(active, seg.t_enter + seg.offset * plan.unit_step - plan.sub_step, 0.0)
+    return opacity(seg.o + t_front * seg.d)
+
+
+def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=None
+          ) -> tuple[list, object]:
+    """The N samples of unit step ``k``, classified and corrected: a list of
+    ``(alpha, colour, emission)`` per sample for :func:`contribution`, and the value at the
+    back of the last segment (``preintegrated``; else ``s_front``). ``s_front`` None:
+    recompute the front of the first segment (the adjoint does, under AD)."""
+    t_unit = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
+    samples = [classify(seg.o + t * seg.d, t)
+               for t in (t_unit + j * plan.sub_step for j in range(plan.oversampling))]
+    if not plan.preintegrated:
+        alphas = plan.correct([a for a, _ in samples])
+        return [(a_c, color, None) for (_, color), a_c in zip(samples, alphas, strict=True)], \
+            s_front
+    if s_front is None:
+        t = t_unit - plan.sub_step
+        s_front = opacity(seg.o + t * seg.d)
+    parts = []
+    for s_back, color in samples:
+        alpha, emission = plan.table.segment(s_front, s_back)
+        # gray: the table's exact emission; shaded: the back sample's colour
+        parts.append((alpha, None, alpha * color if plan.shaded else emission))
+        s_front = s_back
+    return parts, s_front
+
+
+def contribution(T, part: tuple):
+    """What one sample adds in front of transmittance ``T``."""
+    alpha, color, emission = part
+    return T * emission if emission is not None else (T * alpha) * color
+
+
+@dr.syntax
+def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
+           active: mi.Bool) -> tuple[object, mi.Float]:
+    """Front-to-back compositing with early termination: ``(L, T)`` per ray."""
+    seg = clip_ray(plan, sampler, ray, active)
+
+    # ------------------------- Loop state ------------------------------
+    L = mi.Spectrum(0.0) if plan.shaded else mi.Float(0.0)  # composited intensity
+    T = mi.Float(1.0)                           # transmittance in front of the sample
+    k = mi.UInt32(0)                            # index of the current unit step (voxel)
+    active = mi.Bool(active) & (seg.n_voxels > 0)  # rays still marching
+    s_front = mi.Float(0.0)                     # preintegrated: front of the next segment
+    if dr.hint(plan.preintegrated, mode="scalar"):
+        s_front = first_front(plan, opacity, seg, active)
+
+    while dr.hint(active, label="opacorr"):
+        parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
+        for part in parts:
+            L += contribution(T, part)
+            T *= 1.0 - part[0]
+        if dr.hint(plan.preintegrated, mode="scalar"):
+            s_front = s_back
+        k += 1
+        active &= k < seg.n_voxels
+        if dr.hint(plan.terminates, mode="scalar"):
+            active &= T > 1.0 - plan.termination_threshold
+    return L, T
+
+
+@dr.syntax
+def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
+            L: mi.Spectrum, opacity_aov: mi.Float, δL, δA, active: mi.Bool) -> tuple:
+    """The replay: propagates each voxel's share of the derivative as it goes (``forward``:
+    returns the derivatives ``(dL, dA)``; backward: accumulates ``δL``, ``δA`` into the
+    parameters and returns zeros). ``classify``/``opacity`` must read attached values."""
+    seg = clip_ray(plan, sampler, ray, active)
+
+    L_rem = mi.Spectrum(dr.detach(L)) if plan.shaded else mi.Float(dr.detach(L).x)
+    A_rem = mi.Float(dr.detach(opacity_aov))       # what lies behind the current voxel
+    dL = mi.Spectrum(0.0) if plan.shaded else mi.Float(0.0)
+    dA = mi.Float(0.0)
+    weight_L = mi.Spectrum(0.0) if forward else mi.Spectrum(δL)
+    if not plan.shaded:
+        weight_L = dr.sum(weight_L)  # gray: R = G = B
+    weight_A = mi.Float(0.0) if forward else mi.Float(δA)
+    T = mi.Float(1.0)
+    k = mi.UInt32(0)
+    active = mi.Bool(active) & (seg.n_voxels > 0)
+
+    while dr.hint(active, label="opacorr_adjoint"):
+        with dr.resume_grad():
+            parts, _ = voxel(plan, classify, opacity, seg, k)
+            E = mi.Spectrum(0.0) if plan.shaded else mi.Float(0.0)
+            transparency = mi.Float(1.0)
+            for part in parts:
+                E += contribution(transparency, part)
+                transparency *= 1.0 - part[0]
+        kept = dr.detach(transparency)
+        L_rem -= T * dr.detach(E)
+        A_rem -= T * (1.0 - kept)
+        with dr.resume_grad():
+            ratio = dr.select(kept > 0.0, transparency / dr.select(kept > 0.0, kept, 1.0), 0.0)
+            L_voxel = T * E + L_rem * ratio
+            A_voxel = T * (1.0 - transparency) + A_rem * ratio
+            if dr.hint(forward, mode="scalar"):
+                dL_voxel, dA_voxel = dr.forward_to(L_voxel, A_voxel)  # one traversal
+                dL += dL_voxel
+                dA += dA_voxel
+            else:
+                adjoint_L = weight_L * L_voxel
+                dr.backward_from((dr.sum(adjoint_L) if plan.shaded else adjoint_L)
+                                 + weight_A * A_voxel,
+                                 flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        for part in parts:  # the primal's transmittance, factor by factor
+            T *= 1.0 - dr.detach(part[0])
+        k += 1
+        active &= k < seg.n_voxels
+        if dr.hint(plan.terminates, mode="scalar"):
+            active &= T > 1.0 - plan.termination_threshold
+    return mi.Spectrum(dL), dA

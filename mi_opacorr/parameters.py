@@ -1,0 +1,391 @@
+"""The ``opacorr`` integrator's parameters: one table, from which everything else is derived.
+
+Each :class:`Parameter` holds its name, type, default, validation, documentation, whether
+``mi.traverse`` exposes it as differentiable and whether scene files and the command line
+may set it (``<default name=...>`` / ``-D name=value``). The integrator reads its properties
+through :func:`read`, its docstring's parameter table is :func:`rst_table`, the README's is
+:func:`markdown_table`, and the default scene and the CLI take their keys from
+:data:`SCENE_KEYS`. Nothing here imports Mitsuba: the table can be read without a variant.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import preintegration, shading
+from .corrections import CORRECTIONS, correction_names
+
+#: Not a per-voxel correction: each segment between consecutive samples is integrated exactly
+#: for linearly varying data, from a table (:mod:`mi_opacorr.preintegration`).
+PREINTEGRATED = "preintegrated"
+
+#: Every built-in value of ``correction``.
+MODES = (*CORRECTIONS, PREINTEGRATED)
+
+#: Lighting models of the transfer function (paper Eq. 7 and Eq. 8).
+TRANSFERS = ("gray", "shaded")
+
+#: Default correction mode: the paper's method (irrelevant at the default oversampling of 1).
+DEFAULT_CORRECTION = "newman"
+
+#: Default accumulated opacity at which a ray stops (early ray termination).
+DEFAULT_TERMINATION_THRESHOLD = 0.99
+
+#: Default position of the unit sample in its unit step: voxel centres for axis-aligned rays.
+DEFAULT_SAMPLE_OFFSET = 0.5
+
+#: Prefix of every message about a bad property (the plugin's name).
+PREFIX = "opacorr: parameter"
+
+
+class Derived:
+    """A default computed from the volume at load time (``unit_step``, ``max_value``)."""
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One integrator property."""
+
+    name: str
+    kind: str  # Mitsuba's doc type: string, integer, float, boolean, rgb
+    default: object  # a value, or a Derived default the integrator computes
+    check: Callable[[str, object], object]  # validates, returns the normalized value
+    doc: str
+    differentiable: bool = False
+    scene_key: bool = True  # settable by <default>/-D
+    summary: str = ""  # one line for the README table
+
+
+# --------------------------------------------------------------------------- validators
+
+
+def _is_number(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | float)
+
+
+def one_of(allowed: Callable[[], Sequence[str]]) -> Callable[[str, object], str]:
+    """A string from ``allowed()`` (called at load time, so registered names count)."""
+
+    def check(name: str, value) -> str:
+        names = tuple(allowed())
+        if value not in names:
+            raise ValueError(f"opacorr: unknown {name} {value!r}; allowed values: "
+                             + ", ".join(names))
+        return value
+
+    return check
+
+
+def integer_at_least(low: int, what: str) -> Callable[[str, object], int]:
+    def check(name: str, value) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{PREFIX} {name!r} must be an integer >= {low} ({what}), got "
+                             f"{value!r}")
+        return value
+
+    return check
+
+
+def positive(what: str, role: str = "", unit: str = "") -> Callable[[str, object], float]:
+    """A finite number > 0: "must be {what} > 0{unit}"; ``role`` (if any) follows the name."""
+    label = f" ({role})" if role else ""
+
+    def check(name: str, value) -> float:
+        if not _is_number(value) or not 0.0 < value < math.inf:
+            raise ValueError(f"{PREFIX} {name!r}{label} must be {what} > 0{unit}, got "
+                             f"{value!r}")
+        return float(value)
+
+    return check
+
+
+def non_negative(name: str, value) -> float:
+    if not _is_number(value) or not 0.0 <= value < math.inf:
+        raise ValueError(f"{PREFIX} {name!r} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
+def in_interval(low: float, high: float, closed_low: bool, closed_high: bool,
+                why: str) -> Callable[[str, object], float]:
+    brackets = ("[" if closed_low else "(") + f"{low:g}, {high:g}" + ("]" if closed_high else ")")
+
+    def check(name: str, value) -> float:
+        ok = _is_number(value) and (low <= value if closed_low else low < value) and (
+            value <= high if closed_high else value < high)
+        if not ok:
+            raise ValueError(f"{PREFIX} {name!r} must lie in {brackets} ({why}), got {value!r}")
+        return float(value)
+
+    return check
+
+
+def boolean(name: str, value) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{PREFIX} {name!r} must be a boolean, got {value!r}")
+    return value
+
+
+def rgb(name: str, value) -> tuple[float, float, float]:
+    """``<rgb>``, 3 numbers (a sequence, or a string ``"r, g, b"``) or one number (gray)."""
+    try:
+        if isinstance(value, str):
+            values = [float(c) for c in value.replace(",", " ").split()]
+            values = values * 3 if len(values) == 1 else values
+        elif _is_number(value):
+            values = [float(value)] * 3
+        else:
+            values = [float(c) for c in value]
+    except (TypeError, ValueError):
+        values = []
+    if isinstance(value, bool) or len(values) != 3 or not all(0.0 <= c < math.inf
+                                                              for c in values):
+        raise ValueError(f"{PREFIX} {name!r} must be an RGB colour (<rgb>, 3 numbers or one, "
+                         f"or \"r, g, b\") with finite components >= 0, got {value!r}")
+    return tuple(values)
+
+
+# --------------------------------------------------------------------------- the table
+
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter(
+        "correction", "string", DEFAULT_CORRECTION,
+        one_of(lambda: (*correction_names(), PREINTEGRATED)),
+        "Opacity correction of the oversampled samples: ``none`` (raw per-voxel opacity "
+        "``a``), ``lacroute`` (``a' = 1 - (1 - a)^(1/N)`` per sample; on the LLVM backend by "
+        "short polynomials for ``log2`` and ``exp2 - 1``, a few ulps), ``newman`` (Lee & "
+        "Newman: all N samples of a voxel scaled by one ``p`` from the quadratic fit of "
+        "``F(p) = prod_i (1 - p a_i) - (1 - a_1)``), ``exact`` (the same with the exact root "
+        "of ``F``: 9 safeguarded Newton steps, ``|p - p*| <= 1e-6`` in float32 for N <= 64) "
+        "or ``geometric`` (one ``p`` per voxel as in ``newman``, but for Lacroute's voxel "
+        "transparency ``(prod_i (1 - a_i))^(1/N)``, so it converges as N grows on "
+        "Marschner-Lobb, not on dense CT; ceil(N/4) log, two exp and 1 Newton step per voxel, "
+        "the last sample fixes the transparency exactly), or ``preintegrated`` (no per-voxel "
+        "correction: every segment between consecutive samples, of length ``unit_step / N``, "
+        "is integrated exactly for data varying linearly along it, looked up bilinearly in a "
+        "table built at load; the segments tile the clipped ray from its entry point, so "
+        "``sample_offset`` does not apply; gray and shaded), or a name registered with "
+        "``mi_opacorr.register_correction`` before the scene is loaded.",
+        summary=(
+        '`none`, `lacroute`, `newman`, `exact`, `geometric`, `preintegrated`, or a '
+        'registered name')),
+    Parameter(
+        "oversampling", "integer", 1, integer_at_least(1, "samples per unit step"),
+        "Samples per unit step, ``N >= 1``. The first of the N samples is the unit sample. "
+        "With ``N = 1`` every correction gives the plain unit-sampled render.",
+        summary='N ≥ 1 samples per unit step; the first is the unit sample'),
+    Parameter(
+        "unit_step", "float", Derived("the smallest voxel spacing of the volume"),
+        positive("a finite length", unit=" in world units"),
+        "Length of one unit step (one voxel) in world units; opacities are defined per unit "
+        "step.",
+        summary='unit step (one voxel) in world units; opacities are per unit step'),
+    Parameter(
+        "sample_offset", "float", DEFAULT_SAMPLE_OFFSET,
+        in_interval(0.0, 1.0, True, False, "fraction of the unit step"),
+        "Position of the unit sample inside its unit step, as a fraction in [0, 1): unit "
+        "sample ``k`` lies at ``t_enter + (k + sample_offset) unit_step``. 0.5 puts the unit "
+        "samples of axis-aligned rays on voxel centres; with 0 the N samples of each unit step "
+        "tile the box exactly, so ``lacroute`` converges to the continuous integral as N grows "
+        "(with 0.5 its limit is that integral shifted by half a step).",
+        summary=(
+        'unit sample k at `t_enter + (k + offset) unit_step`; 0.5: voxel centres, 0: the '
+        'N samples tile each step')),
+    Parameter(
+        "max_value", "float", Derived("the maximum of the grid, or 1 for an all-zero grid"),
+        positive("a finite value"),
+        "Data value ``M`` that maps to full opacity and intensity.", differentiable=True,
+        summary='data value M of full opacity'),
+    Parameter(
+        "transfer", "string", TRANSFERS[0], one_of(lambda: TRANSFERS),
+        "Transfer function: ``gray`` (paper Eq. 7: ``C = a = clip(D / M, 0, 1)``) or "
+        "``shaded`` (paper Eq. 8: opacity ``a = clip(D / M, 0, 1)``, colour from Blinn–Phong "
+        "reflection with the data gradient as the normal, lit by the scene's emitters; see "
+        "below).",
+        summary=(
+        '`gray`: `C = a = clip(D/M, 0, 1)` (paper Eq. 7); `shaded`: same opacity, '
+        "Blinn–Phong colour lit by the scene's emitters (Eq. 8)")),
+    Parameter(
+        "gradient", "string", shading.DEFAULT_GRADIENT, one_of(lambda: shading.GRADIENT_SCHEMES),
+        "Gradient of the ``shaded`` transfer function: ``grid`` (the paper's scheme 1: central "
+        "differences at the 8 surrounding grid points, trilinearly interpolated; precomputed "
+        "at load) or ``sample`` (scheme 2: central differences of the interpolated field at "
+        "the sample point, 6 extra lookups).",
+        summary='shaded only: `grid` (paper scheme 1) or `sample` (scheme 2)'),
+    Parameter(
+        "gradient_step", "float", shading.DEFAULT_GRADIENT_STEP,
+        positive("a finite number", "a step in voxels"),
+        "Step of the ``sample`` scheme's central differences, in voxels (> 0). With 1 the two "
+        "schemes are the same function inside the volume (trilinear interpolation commutes "
+        "with differencing); they differ in the outer voxel layer.",
+        summary='step of the `sample` scheme in voxels'),
+    Parameter("ambient", "float", shading.DEFAULT_AMBIENT, non_negative,
+              "Blinn–Phong ambient coefficient ``k_a >= 0``.", differentiable=True,
+        summary='Blinn–Phong ambient coefficient ≥ 0'),
+    Parameter("diffuse", "float", shading.DEFAULT_DIFFUSE, non_negative,
+              "Diffuse coefficient ``k_d >= 0``.", differentiable=True,
+        summary='diffuse coefficient ≥ 0'),
+    Parameter("specular", "float", shading.DEFAULT_SPECULAR, non_negative,
+              "Specular coefficient ``k_s >= 0``.", differentiable=True,
+        summary='specular coefficient ≥ 0'),
+    Parameter("shininess", "float", shading.DEFAULT_SHININESS,
+              positive("a finite number", "the specular exponent"), "Specular exponent (> 0).",
+        summary='specular exponent > 0'),
+    Parameter("base_color", "rgb", (1.0, 1.0, 1.0), rgb,
+              "Colour multiplying the ambient and diffuse terms (an ``<rgb>`` or one number).",
+              differentiable=True,
+        summary='colour of the ambient and diffuse terms (rgb, one number or `"r, g, b"`)'),
+    Parameter(
+        "two_sided", "boolean", True, boolean,
+        "Light both sides of a gradient (``|n . l|``), as volume renderers usually do: a "
+        "gradient's sign depends on which side of a feature a sample lies.",
+        summary='light both sides of a gradient (`\\|n·l\\|`)'),
+    Parameter(
+        "preintegration_resolution", "integer", preintegration.DEFAULT_RESOLUTION,
+        integer_at_least(2, "table entries per axis"),
+        "Entries per axis of the ``preintegrated`` table (front value x back value), on a "
+        "grid warped towards full opacity; 256 keeps its error below 1e-4.",
+        summary='`preintegrated` only: table entries per axis (≥ 2)'),
+    Parameter(
+        "jitter", "boolean", False, boolean,
+        "Jittered ray starts: each ray's unit samples sit at ``t_enter + (k + xi) unit_step`` "
+        "for every ``k`` that keeps them inside the box, ``xi`` in [0, 1) drawn from the "
+        "sampler (replacing ``sample_offset``), so that several samples per pixel average out "
+        "wood-grain banding (an unbiased estimate of the box integral per unit step). With "
+        "the example scenes' non-jittered stratified sampler the K draws of a pixel are the K "
+        "stratum midpoints (at 1 spp: 1/2).",
+        summary=(
+        'jittered ray starts: unit sample k at `t_enter + (k + ξ) unit_step`, ξ from the '
+        'sampler per ray (replaces `sample_offset`)')),
+    Parameter(
+        "termination_threshold", "float", DEFAULT_TERMINATION_THRESHOLD,
+        in_interval(0.0, 1.0, False, True, "1 disables early ray termination"),
+        "Early ray termination: a ray stops after the voxel at which its accumulated opacity "
+        "reaches this value; 1 disables it.",
+        summary='stop a ray once its accumulated opacity reaches this; 1 disables'),
+)
+
+BY_NAME = {p.name: p for p in PARAMETERS}
+
+#: What scene files may declare as ``<default>`` and ``-D`` may set, in table order.
+SCENE_KEYS = tuple(p.name for p in PARAMETERS if p.scene_key)
+
+#: Parameters ``mi.traverse`` exposes as differentiable, in table order.
+DIFFERENTIABLE = tuple(p.name for p in PARAMETERS if p.differentiable)
+
+
+def read(get: Callable[[str, object], object], derived: dict[str, Callable[[], object]]
+         ) -> dict[str, object]:
+    """Every parameter's validated value: ``get(name, default)`` reads a property (e.g.
+    ``props.get``); ``derived[name]()`` computes a :class:`Derived` default (called only when
+    the property is absent)."""
+    values = {}
+    for p in PARAMETERS:
+        if isinstance(p.default, Derived):
+            value = get(p.name, None)
+            value = derived[p.name]() if value is None else value
+        else:
+            value = get(p.name, p.default)
+        values[p.name] = p.check(p.name, value)
+    return values
+
+
+def format_default(p: Parameter, style: str = "rst") -> str:
+    """The default as the docs print it: ``gray`` as a literal, 0.99 as ``0.99``."""
+    value = p.default
+    if isinstance(value, Derived):
+        return value.text
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f"``{value}``" if style == "rst" else f"`{value}`"
+    if isinstance(value, tuple):
+        return "1, white" if value == (1.0, 1.0, 1.0) else ", ".join(f"{v:g}" for v in value)
+    return f"{value:g}"
+
+
+_RST_TYPES = {"string": "|string|", "integer": "|int|", "float": "|float|",
+              "boolean": "|bool|", "rgb": "|rgb| or |float|"}
+
+
+def rst_table(indent: str = "    ") -> str:
+    """The ``.. pluginparameters::`` block of the integrator's docstring (``volume`` first)."""
+    rows = [("volume", "|volume|",
+             "The grid volume to render: a nested ``gridvolume`` named ``volume`` holding one "
+             "channel of data values as stored (e.g. 0..255 for 8-bit CT), placed in the world "
+             "by its ``to_world``. Required.")]
+    rows += [(p.name, _RST_TYPES[p.kind], f"{p.doc} (Default: {format_default(p)})")
+             for p in PARAMETERS]
+    lines = [f"{indent}.. pluginparameters::", ""]
+    for name, kind, doc in rows:
+        lines += [f"{indent} * - {name}", f"{indent}   - {kind}"]
+        lines += _wrap(doc, f"{indent}   - ", f"{indent}     ")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def markdown_table() -> str:
+    """The README's parameter table: name, type, default, meaning, differentiable."""
+    lines = ["| name | type | default | meaning | AD |", "|---|---|---|---|---|",
+             "| `volume` | gridvolume | required | one-channel grid, values as stored, placed "
+             "by its `to_world` | yes |"]
+    for p in PARAMETERS:
+        lines.append(f"| `{p.name}` | {p.kind} | {format_default(p, 'md')} | {p.summary} | "
+                     f"{'yes' if p.differentiable else ''} |")
+    return "\n".join(lines)
+
+
+README_BEGIN, README_END = "<!-- parameters:begin -->", "<!-- parameters:end -->"
+
+
+def update_readme(path) -> bool:
+    """Rewrite the README's generated parameter table; True if it changed."""
+    path = Path(path)
+    text = path.read_text()
+    head, _, rest = text.partition(README_BEGIN)
+    _, _, tail = rest.partition(README_END)
+    new = f"{head}{README_BEGIN}\n{markdown_table()}\n{README_END}{tail}"
+    if new != text:
+        path.write_text(new)
+    return new != text
+
+
+def _wrap(text: str, first: str, rest: str, width: int = 92) -> list[str]:
+    lines, line = [], first
+    for word in text.split():
+        if len(line) + len(word) + 1 > width and line.strip() not in ("", "-"):
+            lines.append(line.rstrip())
+            line = rest
+        line += word + " "
+    lines.append(line.rstrip())
+    return lines
+
+
+def convert(value: str) -> object:
+    """A ``-D`` string as the typed value a Python-built scene takes (int, float, bool, str)."""
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    if value.lower() in ("true", "false"):
+        return value.lower() == "true"
+    return value
+
+
+if __name__ == "__main__":  # python -m mi_opacorr.parameters --update-readme
+    import sys
+
+    if sys.argv[1:] == ["--update-readme"]:
+        readme = Path(__file__).resolve().parents[1] / "README.md"
+        print(f"{readme}: {'updated' if update_readme(readme) else 'up to date'}")
+    else:
+        print(markdown_table())

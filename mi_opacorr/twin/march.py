@@ -1,0 +1,156 @@
+r"""Float64 twin of :mod:`mi_opacorr.march` and of the whole integrator: sampling along
+clipped rays, correction, front-to-back compositing
+:math:`I = \sum_i C_i a_i \prod_{j<i} (1 - a_j)`, and :func:`render_rays`, ray casting of a
+grid along world rays with the gray or shaded transfer function."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import preintegration
+from .corrections import correct
+from .grid import (
+    Grid,
+    index_gradient_grid,
+    index_gradient_sample,
+    unit_box_interval,
+    world_gradient,
+)
+from .shading import Shading, blinn_phong, lights_at, outward_normal
+
+
+def composite(colors: np.ndarray, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    r"""Front-to-back compositing along axis 0: returns ``(I, accumulated opacity)``."""
+    T = np.cumprod(np.concatenate([np.ones_like(alphas[:1]), 1.0 - alphas[:-1]]), axis=0)
+    return np.sum(colors * alphas * T, axis=0), 1.0 - T[-1] * (1.0 - alphas[-1])
+
+
+#: Default position of the unit sample inside its unit step (fraction of the step): 1/2 puts
+#: the unit samples of axis-aligned rays on voxel centres.
+DEFAULT_SAMPLE_OFFSET = 0.5
+
+
+def march(
+    opacity_at,
+    t_enter: np.ndarray,
+    t_exit: np.ndarray,
+    *,
+    unit_step: float,
+    correction: str = "none",
+    oversampling: int = 1,
+    sample_offset: float | np.ndarray | None = None,
+    termination_threshold: float = 1.0,
+    on_voxel=None,
+    color_at=None,
+    jittered: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The integrator's sampling and compositing along rays, for any opacity field.
+
+    ``opacity_at(t)`` returns the opacities (= gray colours) in [0, 1] at ray parameters
+    ``t[N, rays]``. The clipped ray ``[t_enter, t_exit]`` holds ``round(length / unit_step)``
+    unit steps; unit sample ``k`` sits at ``t_enter + (k + sample_offset) unit_step`` and its
+    ``N`` samples at ``+ j unit_step / N``. Rays stop after a unit step once the accumulated
+    opacity reaches ``termination_threshold`` (1 = never). ``on_voxel(alphas, visited)``,
+    if given, sees every unit step's samples ``[N, rays]`` and the mask of rays that composite
+    it (for statistics over the visited voxels). ``color_at(t)``, if given, returns the
+    colours ``[N, rays, channels]`` at the samples (default: the gray ``C = a``); the
+    intensity then has shape ``[rays, channels]``. ``jittered`` counts unit samples as the
+    integrator does with jittered starts (every ``k`` with ``(k + offset) unit_step`` inside
+    the box). Returns ``(I, opacity)``.
+    """
+    t_enter = np.maximum(t_enter, 0.0)
+    n_voxels = np.where(t_exit > t_enter, np.floor((t_exit - t_enter) / unit_step + 0.5), 0)
+    if jittered and correction != "preintegrated":  # every unit sample inside the box
+        n_voxels = np.where(t_exit > t_enter, np.maximum(
+            np.ceil((t_exit - t_enter) / unit_step - sample_offset), 0), 0)
+    n_voxels = n_voxels.astype(np.int64)
+    t_enter = np.where(n_voxels > 0, t_enter, 0.0)  # missed rays: keep their samples finite
+    intensity = np.zeros(t_enter.shape + (1,))  # channels broadcast in at the first sample
+    transmittance = np.ones(t_enter.shape)
+    alive = n_voxels > 0
+    k = 0
+    # sample_offset may be one value or one per ray (jittered starts). preintegrated: the
+    # offset of the segment grid (default 0: the segments tile the ray from its entry), the
+    # samples are the segments' back ends.
+    preintegrated = correction == "preintegrated"
+    if sample_offset is None:
+        sample_offset = 0.0 if preintegrated else DEFAULT_SAMPLE_OFFSET
+    first = sample_offset + (1.0 / oversampling if preintegrated else 0.0)
+    offsets = (first + np.arange(oversampling)[:, None] / oversampling) * unit_step
+    offsets = np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
+    if preintegrated:  # the front value of the first segment: one sub-step before sample 0
+        s_front = opacity_at(t_enter[None] + offsets[:1] - unit_step / oversampling)[0]
+    while np.any(alive):
+        t = t_enter[None] + k * unit_step + offsets
+        alphas = opacity_at(t)
+        colors = alphas[..., None] if color_at is None else color_at(t)
+        if on_voxel is not None:
+            on_voxel(alphas, alive)
+        if preintegrated:
+            segments = []
+            for s_back in alphas:
+                segments.append(preintegration.segment(s_front, s_back, 1.0 / oversampling))
+                s_front = s_back
+            weights = [alpha for alpha, _ in segments]
+            emissions = [emission for _, emission in segments]
+        else:
+            weights = list(correct(correction, alphas))
+            emissions = [None] * oversampling
+        for c, a_c, emission in zip(colors, weights, emissions, strict=True):
+            if emission is not None and color_at is None:  # gray: the exact segment emission
+                contribution = np.where(alive, transmittance * emission, 0.0)[:, None]
+            else:
+                contribution = np.where(alive, transmittance * a_c, 0.0)[:, None] * c
+            intensity = intensity + contribution
+            transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)
+        k += 1
+        alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)
+    if color_at is None:
+        intensity = intensity[..., 0]
+    return intensity, 1.0 - transmittance
+
+
+def render_rays(
+    grid: Grid,
+    origins: np.ndarray,
+    directions: np.ndarray,
+    *,
+    max_value: float,
+    shading: Shading | None = None,
+    **march_options,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ray casting of ``grid`` along world-space rays (the float64 twin of the integrator):
+    ``a = clip(D / max_value, 0, 1)`` with trilinear ``D``, colour ``C = a`` (gray) or, with
+    ``shading``, the Blinn–Phong colour of :func:`blinn_phong`; sampled and composited by
+    :func:`march` (``unit_step``, ``correction``, ``oversampling``, ``sample_offset``,
+    ``termination_threshold``). Returns ``(intensity, opacity)``; intensity is ``[rays, 3]``
+    with shading.
+    """
+    origins = np.asarray(origins, np.float64)
+    directions = np.asarray(directions, np.float64)
+    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    M = np.asarray(grid.to_local, np.float64)
+    o = origins @ M[:3, :3].T + M[:3, 3]
+    d = directions @ M[:3, :3].T
+    t0, t1 = unit_box_interval(o, d)
+
+    def opacity_at(t):
+        p = o[None] + t[..., None] * d[None]
+        return np.clip(grid.trilinear(p) / max_value, 0.0, 1.0)
+
+    if shading is None:
+        return march(opacity_at, t0, t1, **march_options)
+
+    def color_at(t):
+        p = o[None] + t[..., None] * d[None]
+        if shading.gradient == "grid":
+            index_gradient = index_gradient_grid(grid, p)
+        else:
+            index_gradient = index_gradient_sample(grid, p, shading.gradient_step)
+        # zero test on the normalized data's change per unit step, as the integrator does
+        min_length = shading.zero_gradient * max_value / march_options["unit_step"]
+        normal = outward_normal(world_gradient(grid, index_gradient), min_length)
+        return blinn_phong(normal, -directions[None], lights_at(origins + t[..., None] *
+                                                                directions, shading), shading)
+
+    return march(opacity_at, t0, t1, color_at=color_at, **march_options)

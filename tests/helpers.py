@@ -1,0 +1,40 @@
+"""Helpers the tests import (``from helpers import ...``): scene builders, rendering, rays."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+
+from mi_opacorr.scenes import camera_rays
+
+__all__ = ["camera_rays", "render", "scene_dict", "volume_dict"]
+
+
+def volume_dict(path, to_world=None) -> dict:
+    out = {"type": "gridvolume", "filename": str(path)}
+    if to_world is not None:
+        out["to_world"] = to_world
+    return out
+
+
+def scene_dict(volume: dict, *, sensor: str = "orthographic", width: int = 16, height: int = 16,
+               origin=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), **integrator) -> dict:
+    """Scene with one opacorr integrator and a camera shooting one ray per pixel centre."""
+    sensor_dict = {
+        "type": sensor,
+        "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=list(target),
+                                                   up=[0.0, 1.0, 0.0]),
+        "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+        "film": {"type": "hdrfilm", "width": width, "height": height,
+                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+    }
+    if sensor == "perspective":
+        sensor_dict["fov"] = 40.0
+    return {"type": "scene", "sensor": sensor_dict,
+            "integrator": {"type": "opacorr", "volume": volume, **integrator}}
+
+
+
+def render(scene) -> np.ndarray:
+    """(H, W, 4) float64 array: R, G, B, opacity."""
+    return np.array(mi.render(scene), np.float64)
