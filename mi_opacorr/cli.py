@@ -13,9 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-import mi_opacorr
-
+from .backend import BackendError
 from .outputs import write_render
+from .registration import set_variant
 from .scenefiles import SceneError, load_scene, plugin_message
 from .sweep import BACKENDS, SweepError, run
 from .timing import timed_render
@@ -42,8 +42,8 @@ def _parse_defines(defines: list[str]) -> dict[str, str]:
 
 def _set_variant(variant: str) -> None:
     try:
-        mi_opacorr.set_variant(variant)
-    except (mi_opacorr.BackendError, ImportError, AttributeError) as e:
+        set_variant(variant)
+    except (BackendError, ImportError, AttributeError) as e:
         raise UserError(f"variant {variant!r} unavailable: {e}") from None
 
 

@@ -10,9 +10,11 @@ Arrays are returned as ``[z, y, x]`` (x fastest in the file); spacing is ``(x, y
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
 
 DATA_ENV = "MI_OPACORR_DATA"
@@ -209,8 +211,6 @@ def load_slc(path: str | Path) -> tuple[np.ndarray, tuple[float, float, float]]:
 
 def load_js_scalars(path: str | Path) -> np.ndarray:
     """KVS.js ``LobsterData.js``: ``dimx/dimy/dimz`` and a ``scalars = [...]`` array."""
-    import re
-
     text = Path(path).read_text()
     dims = [int(re.search(rf"dim{axis}\s*=\s*(\d+)", text).group(1)) for axis in "xyz"]
     body = text[text.index("scalars = ["):text.index("];")]
@@ -223,8 +223,6 @@ def load_js_scalars(path: str | Path) -> np.ndarray:
 def load_png_stack(folder: str | Path, pattern: str = "*.png") -> np.ndarray:
     """A folder of 8-bit grayscale PNG slices, in name order, as ``[z, y, x]`` (read with
     Mitsuba's bitmap loader, so no imaging library is needed; a variant must be set)."""
-    import mitsuba as mi
-
     files = sorted(Path(folder).glob(pattern))
     if not files:
         raise DataError(f"no {pattern} slices in {folder}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from mitsuba.python.ad.integrators.common import ADIntegrator
 
 from . import march, parameters, shading
 from .classification import Constants, Model, PreintegrationTable, classifier
@@ -258,8 +259,6 @@ PARAMETER_TABLE
                                "(llvm_ad_rgb or cuda_ad_rgb), not " + VARIANT)
         # ADIntegrator's prepare() and sample_rays() are public helpers of Mitsuba's Python
         # integrators; we borrow them unbound rather than copy them.
-        from mitsuba.python.ad.integrators.common import ADIntegrator
-
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         film = sensor.film()

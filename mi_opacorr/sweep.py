@@ -2,8 +2,9 @@
 
 An experiment file names scene files, a grid of scene parameters (their ``<default>``s) and a
 reference; every combination is rendered, its image written as EXR, and one row per cell
-appended to ``metrics.csv`` (parameters, median warm render time with min/max and compile
-time apart, mean/max absolute error and PSNR of the intensity against the reference). A
+appended to ``metrics.csv`` (parameters, median warm render time with min/max, median kernel
+time and compile time apart (:mod:`mi_opacorr.timing`), mean intensity, mean/max absolute
+error and PSNR of the intensity against the reference). A
 rerun skips the cells already in ``metrics.csv`` whose image exists, so an interrupted
 sweep resumes.
 
@@ -12,9 +13,10 @@ Example::
     [sweep]
     name = "fig7"                            # output folder: <out>/<name>
     scenes = ["scenes/marschner_lobb.xml"]   # relative to the experiment file
-    reference = "gold"                       # "gold" (analytic ML), an EXR path, or a table
-                                             # of parameters overriding the cell's to render
-                                             # the reference, e.g. {oversampling = 64}
+    reference = "gold"                       # "gold" (analytic ML), an EXR path, "none"
+                                             # (timings only), or a table of parameters
+                                             # overriding the cell's to render the
+                                             # reference, e.g. {oversampling = 64}
     timing = "interleaved"                   # "warm" (default): each cell compiled, then
                                              # timed once; "interleaved": all cells compiled,
                                              # then timed round-robin `repeats` times
@@ -53,6 +55,7 @@ scripts in ``scripts/`` sweep; :func:`read_metrics` reads the table.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import itertools
 import statistics
@@ -66,6 +69,7 @@ import tomllib
 from . import scenefiles
 from .gold import GOLD_SUBSTEPS, gold_intensity
 from .outputs import read_exr_channel, write_render
+from .registration import set_variant
 from .scenes import camera_rays
 from .timing import time_interleaved, timed_render
 
@@ -158,10 +162,12 @@ class References:
         self.reference = spec["sweep"].get("reference", "gold")
         self.cache: dict = {}
 
-    def __call__(self, scene_file: Path, params: dict, scene=None) -> np.ndarray:
+    def __call__(self, scene_file: Path, params: dict, scene=None) -> np.ndarray | None:
         reference = self.reference
         if isinstance(reference, np.ndarray):  # Python API: a precomputed image
             return reference
+        if isinstance(reference, str) and reference == "none":  # timing-only sweeps
+            return None
         if isinstance(reference, str) and reference == "gold":
             scene = scene or load_scene(scene_file, params)
             origins, directions, shape = camera_rays(scene)
@@ -189,19 +195,32 @@ class References:
         return self.cache[path]
 
 
-def _render_cell(variant: str, scene_file: str, params: dict, repeats: int) -> tuple:
-    """One cell in a fresh process (Ray task): ``(image, wall times, compile s)``."""
-    import mi_opacorr  # the worker's own process: register opacorr for the variant
+@dataclasses.dataclass
+class Result:
+    """One rendered cell: its image and timings (``scene`` is None for Ray cells)."""
 
-    mi_opacorr.set_variant(variant)
+    scene_file: Path
+    params: dict
+    scene: object
+    image: np.ndarray
+    walls: list
+    kernels: list
+    compile_s: float
+
+
+def _render_cell(variant: str, scene_file: str, params: dict, repeats: int) -> tuple:
+    """One cell in a fresh process (Ray task): ``(image, wall times, kernel times,
+    compile s)``."""
+    set_variant(variant)  # the worker's own process: register opacorr for the variant
     scene = load_scene(Path(scene_file), params)
     spp = int(params.get("spp", 0))
     _, _, _, compile_s = timed_render(scene, spp)
-    walls, image = [], None
+    walls, kernels, image = [], [], None
     for _ in range(repeats):
-        image, wall, _, _ = timed_render(scene, spp)
+        image, wall, kernel, _ = timed_render(scene, spp)
         walls.append(wall)
-    return image, walls, compile_s
+        kernels.append(kernel)
+    return image, walls, kernels, compile_s
 
 
 def read_metrics(folder: Path) -> list[dict]:
@@ -213,14 +232,7 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
         backend: str | None = None, base: Path | None = None) -> Path:
     """Render every cell of ``experiment`` (a TOML file, or its content as a dict with
     relative paths taken from ``base``); returns the output folder."""
-    if isinstance(experiment, dict):
-        spec = validate(experiment)
-        base = Path(base or ".")
-        name = spec["sweep"].get("name", "sweep")
-    else:
-        spec = load_experiment(experiment)
-        base = experiment.parent
-        name = spec["sweep"].get("name", experiment.stem)
+    spec, base, name = _read_spec(experiment, base)
     settings = spec["sweep"]
     backend = backend or settings.get("backend", "local")
     if backend not in BACKENDS:
@@ -235,8 +247,38 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise SweepError(f"cannot write to {folder}: {e}") from None
+    all_cells = _checked_cells(spec, base)
     metrics = folder / "metrics.csv"
     done = {row["cell"] for row in read_metrics(folder)} if metrics.exists() else set()
+    todo = [(s, c) for s, c in all_cells
+            if not (cell_id(s, c) in done and (folder / f"{cell_id(s, c)}.exr").exists())]
+    log(f"sweep {name}: {len(all_cells)} cells, {len(all_cells) - len(todo)} already done"
+        f" ({backend}, {timing} timing)")
+    if backend == "ray":
+        results = _ray_results(settings, todo, repeats)
+    else:
+        results = _local_results(todo, timing, repeats)
+    fieldnames = ["cell", "scene", *sorted({k for _, c in all_cells for k in c}), *METRICS]
+    _write_metrics(metrics, fieldnames, results, References(spec, base), folder, len(todo), log)
+    return folder
+
+
+#: Columns of metrics.csv after the cell's parameters.
+METRICS = ("time_s", "time_min_s", "time_max_s", "kernel_s", "compile_s", "mean_intensity",
+           "mean_abs_error", "max_abs_error", "psnr_db")
+
+
+def _read_spec(experiment: Path | dict, base: Path | None) -> tuple[dict, Path, str]:
+    if isinstance(experiment, dict):
+        spec = validate(experiment)
+        return spec, Path(base or "."), spec["sweep"].get("name", "sweep")
+    spec = load_experiment(experiment)
+    return spec, experiment.parent, spec["sweep"].get("name", experiment.stem)
+
+
+def _checked_cells(spec: dict, base: Path) -> list[tuple[Path, dict]]:
+    """Every (scene file, cell), the files present and declaring what the cells set."""
+    settings = spec["sweep"]
     all_cells = [(base / s, c) for s in settings["scenes"] for c in cells(spec)]
     for scene_file, _ in all_cells:
         if not scene_file.is_file():
@@ -249,62 +291,62 @@ def run(experiment: Path | dict, out: Path | None = None, log=print,
             scenefiles.check_declared(scene_file, used, RENDER_KEYS)
         except scenefiles.SceneError as e:
             raise SweepError(str(e)) from None
-    todo = [(s, c) for s, c in all_cells
-            if not (cell_id(s, c) in done and (folder / f"{cell_id(s, c)}.exr").exists())]
-    log(f"sweep {name}: {len(all_cells)} cells, {len(all_cells) - len(todo)} already done"
-        f" ({backend}, {timing} timing)")
-    references = References(spec, base)
-    fieldnames = ["cell", "scene", *sorted({k for _, c in all_cells for k in c}),
-                  "time_s", "time_min_s", "time_max_s", "compile_s", "mean_abs_error",
-                  "max_abs_error", "psnr_db"]
+    return all_cells
+
+
+def _local_results(todo: list, timing: str, repeats: int):
+    """Cells rendered in this process, as they finish."""
+    if timing == "interleaved":
+        scenes = {i: load_scene(s, c) for i, (s, c) in enumerate(todo)}
+        spp = {i: int(c.get("spp", 0)) for i, (_, c) in enumerate(todo)}
+        timings = time_interleaved(scenes, repeats, spp)
+        for i, (s, c) in enumerate(todo):
+            t = timings[i]
+            yield Result(s, c, scenes[i], t["image"], t["wall"], t["kernel"], t["compile"])
+        return
+    for s, c in todo:
+        scene = load_scene(s, c)
+        spp = int(c.get("spp", 0))
+        _, _, _, compile_s = timed_render(scene, spp)  # compiles (or loads cached)
+        image, wall, kernel, _ = timed_render(scene, spp)  # warm
+        yield Result(s, c, scene, image, [wall], [kernel], compile_s)
+
+
+def _write_metrics(metrics: Path, fieldnames: list, results, references, folder: Path,
+                   count: int, log) -> None:
+    """Append one row per finished cell (flushed at once, so an interrupted sweep resumes)."""
     new_file = not metrics.exists()
     start = time.perf_counter()
-
-    def results():
-        """(scene_file, params, scene or None, image, wall times, compile s) per cell, as
-        they finish."""
-        if backend == "ray":
-            yield from _ray_results(settings, todo, repeats)
-            return
-        if timing == "interleaved":
-            scenes = {i: load_scene(s, c) for i, (s, c) in enumerate(todo)}
-            spp = {i: int(c.get("spp", 0)) for i, (_, c) in enumerate(todo)}
-            timings = time_interleaved(scenes, repeats, spp)
-            for i, (s, c) in enumerate(todo):
-                t = timings[i]
-                yield s, c, scenes[i], t["image"], t["wall"], t["compile"]
-            return
-        for s, c in todo:
-            scene = load_scene(s, c)
-            spp = int(c.get("spp", 0))
-            _, _, _, compile_s = timed_render(scene, spp)  # compiles (or loads cached)
-            image, wall, _, _ = timed_render(scene, spp)  # warm
-            yield s, c, scene, image, [wall], compile_s
-
     with open(metrics, "a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fieldnames, restval="")
         if new_file:
             writer.writeheader()
-        for i, (scene_file, params, scene, image, walls, compile_s) in enumerate(results()):
-            reference = references(scene_file, params, scene)
-            write_render(image, folder / f"{cell_id(scene_file, params)}.exr")
-            err = np.abs(np.asarray(image)[..., 0].astype(np.float64) - reference)
-            mse = float((err ** 2).mean())
-            wall = statistics.median(walls)
-            writer.writerow({"cell": cell_id(scene_file, params), "scene": scene_file.name,
-                             **params, "time_s": f"{wall:.5f}",
-                             "time_min_s": f"{min(walls):.5f}",
-                             "time_max_s": f"{max(walls):.5f}", "compile_s": f"{compile_s:.4f}",
-                             "mean_abs_error": f"{err.mean():.6g}",
-                             "max_abs_error": f"{err.max():.6g}",
-                             "psnr_db": f"{10 * np.log10(PSNR_PEAK ** 2 / mse):.3f}"
-                             if mse > 0 else "inf"})
+        for i, r in enumerate(results):
+            cell = cell_id(r.scene_file, r.params)
+            write_render(r.image, folder / f"{cell}.exr")
+            intensity = np.asarray(r.image)[..., 0].astype(np.float64)
+            wall = statistics.median(r.walls)
+            row = {"cell": cell, "scene": r.scene_file.name, **r.params,
+                   "time_s": f"{wall:.5f}", "time_min_s": f"{min(r.walls):.5f}",
+                   "time_max_s": f"{max(r.walls):.5f}",
+                   "kernel_s": f"{statistics.median(r.kernels):.5f}",
+                   "compile_s": f"{r.compile_s:.4f}", "mean_intensity": f"{intensity.mean():.9g}"}
+            reference = references(r.scene_file, r.params, r.scene)
+            if reference is not None:
+                row.update(error_metrics(intensity, reference))
+            writer.writerow(row)
             f.flush()
-            elapsed = time.perf_counter() - start
-            eta = elapsed / (i + 1) * (len(todo) - i - 1)
-            log(f"[{i + 1}/{len(todo)}] {cell_id(scene_file, params)}: {wall * 1e3:.1f} ms, "
-                f"error {err.mean():.4g}  (ETA {eta:.0f} s)")
-    return folder
+            eta = (time.perf_counter() - start) / (i + 1) * (count - i - 1)
+            log(f"[{i + 1}/{count}] {cell}: {wall * 1e3:.1f} ms, "
+                f"error {row.get('mean_abs_error', '-')}  (ETA {eta:.0f} s)")
+
+
+def error_metrics(intensity: np.ndarray, reference: np.ndarray) -> dict[str, str]:
+    """Mean and max absolute error and PSNR of an intensity image against a reference."""
+    err = np.abs(intensity - reference)
+    mse = float((err ** 2).mean())
+    return {"mean_abs_error": f"{err.mean():.6g}", "max_abs_error": f"{err.max():.6g}",
+            "psnr_db": f"{10 * np.log10(PSNR_PEAK ** 2 / mse):.3f}" if mse > 0 else "inf"}
 
 
 def _ray_results(settings: dict, todo: list, repeats: int):
@@ -326,11 +368,11 @@ def _ray_results(settings: dict, todo: list, repeats: int):
             ready, _ = ray.wait(list(pending), num_returns=1)
             s, c = pending.pop(ready[0])
             try:
-                image, walls, compile_s = ray.get(ready[0])
+                image, walls, kernels, compile_s = ray.get(ready[0])
             except ray.exceptions.RayTaskError as e:
                 cause = e.cause if isinstance(getattr(e, "cause", None), Exception) else e
                 raise SweepError(f"{cell_id(s, c)}: {cause}") from None
-            yield s, c, None, image, walls, compile_s
+            yield Result(s, c, None, image, walls, kernels, compile_s)
     finally:
         if started:
             ray.shutdown()

@@ -27,6 +27,12 @@ import subprocess
 import sys
 import time
 
+import drjit as dr
+import mitsuba as mi
+
+from mi_opacorr import harness
+from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
+
 NAME = "bench_adjoint"
 MODES = ("lacroute", "newman")
 OVERSAMPLINGS = (1, 2, 5, 10, 20)
@@ -40,13 +46,8 @@ def peak_rss_mb() -> float:
 
 
 def child(mode: str, n: int, resolution: int, repeats: int, grid: int = 64) -> dict:
-    import drjit as dr
-    import mitsuba as mi
 
-    import mi_opacorr
-    from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
 
-    mi_opacorr.set_variant("llvm_ad_rgb")
     volume = ensure_marschner_lobb(grid)
     scene = mi.load_file(str(scene_path("marschner_lobb")), resolution=resolution,
                          correction=mode, oversampling=n, termination_threshold=1,
@@ -85,24 +86,20 @@ def child(mode: str, n: int, resolution: int, repeats: int, grid: int = 64) -> d
             "peak_rss_primal_mb": rss_primal, "peak_rss_reverse_mb": rss_reverse}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--child", nargs=3, metavar=("MODE", "N", "GRID"),
                         help=argparse.SUPPRESS)
-    args = parser.parse_args()
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
     if args.child:
         print(json.dumps(child(args.child[0], int(args.child[1]), args.resolution,
                                args.repeats, int(args.child[2]))))
         return
-
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-    from mi_opacorr.scenes import ensure_marschner_lobb
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
     for grid in GRIDS:
         ensure_marschner_lobb(grid)
     rows = []
@@ -111,7 +108,7 @@ def main() -> None:
     for mode, n, grid in configs:
         out = subprocess.run([sys.executable, __file__, "--child", mode, str(n), str(grid),
                               "--resolution", str(args.resolution),
-                              "--repeats", str(args.repeats)],
+                              "--repeats", str(args.repeats), "--variant", args.variant],
                              check=True, capture_output=True, text=True)
         r = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append({"mode": mode, "oversampling": n, "grid": grid,
@@ -123,9 +120,7 @@ def main() -> None:
                      "peak_rss_primal_mb": f"{r['peak_rss_primal_mb']:.0f}",
                      "peak_rss_reverse_mb": f"{r['peak_rss_reverse_mb']:.0f}"})
         print(rows[-1], flush=True)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, repeats=args.repeats,
+    run.finish(rows, resolution=args.resolution, repeats=args.repeats,
                   scene="marschner_lobb 64^3 (and 32^3, 128^3 at N=5), gray, termination off",
                   reverse="dr.backward of the image sum w.r.t. the grid data, incl. its primal")
 

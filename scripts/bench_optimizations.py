@@ -27,13 +27,20 @@ Usage: python scripts/bench_optimizations.py [--repeats 5]
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import statistics
 import time
 import types
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import corrections, harness
+from mi_opacorr import twin as reference
+from mi_opacorr.grid import volume_to_local
+from mi_opacorr.scenes import camera_rays, default_scene
+from mi_opacorr.timing import timed_render
 
 NAME = "bench_optimizations"
 GRID = 64
@@ -43,43 +50,27 @@ N = 5
 CONFIGS = ("baseline", "no_termination", "volume_eval", "evaluated_loop", "precise_pow")
 
 
-def volume_eval_trilinear(integrator):
-    """A ``_trilinear`` that asks the gridvolume plugin (same convention, clamped)."""
-    import drjit as dr
-    import mitsuba as mi
+def volume_eval_trilinear(grid):
+    """A ``Grid.trilinear`` that asks the gridvolume plugin (same convention, clamped)."""
 
-    to_world = np.linalg.inv(integrator.to_local)
-    resolution = integrator.resolution
+    to_world = np.linalg.inv(grid.to_local)
+    resolution = grid.resolution
 
-    def trilinear(self, data, g, gather=None):
+    def trilinear(self, data, g, width=1):
         local = [(g[i] + 0.5) / resolution[i] for i in range(3)]
         it = dr.zeros(mi.Interaction3f)
         it.p = mi.Point3f(*(sum(float(to_world[r, c]) * local[c] for c in range(3))
                             + float(to_world[r, 3]) for r in range(3)))
         return self.volume.eval_1(it)
 
-    return types.MethodType(trilinear, integrator)
+    return types.MethodType(trilinear, grid)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    args = parser.parse_args()
-    import drjit as dr
-    import mitsuba as mi
-
-    import mi_opacorr
-    from mi_opacorr import twin as reference
-    from mi_opacorr.experiment import FIGURES, timed_render, write_csv, write_sidecar
-    from mi_opacorr.grid import volume_to_local
-    from mi_opacorr.scenes import camera_rays, default_scene
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    from mi_opacorr import corrections
-
+    run = harness.start(NAME, __doc__, lambda p: p.add_argument("--repeats", type=int,
+                                                                default=5))
+    args = run.args
     corrections.register_correction("lacroute_precise", corrections.correct_lacroute_precise)
-    start = time.perf_counter()
-
     def scene(resolution=RESOLUTION, correction="lacroute", **kw):
         return mi.load_dict(default_scene(resolution=resolution, grid=GRID,
                                           correction=correction, oversampling=N, **kw))
@@ -88,7 +79,7 @@ def main() -> None:
               "volume_eval": scene(), "evaluated_loop": scene(),
               "precise_pow": scene(correction="lacroute_precise")}
     integrator = scenes["volume_eval"].integrator()
-    integrator._trilinear = volume_eval_trilinear(integrator)
+    integrator.grid.trilinear = volume_eval_trilinear(integrator.grid)
 
     def context(key):
         if key == "evaluated_loop":
@@ -145,9 +136,7 @@ def main() -> None:
                  "first_render_ms": "", "max_abs_difference": ""})
     for r in rows:
         print(r, flush=True)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start, grid=GRID,
-                  resolution=RESOLUTION, oversampling=N, correction="lacroute",
+    run.finish(rows, grid=GRID, resolution=RESOLUTION, oversampling=N, correction="lacroute",
                   repeats=args.repeats, numpy_over_drjit=numpy_s / jit_s,
                   nominal_samples=samples)
 

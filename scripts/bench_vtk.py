@@ -26,11 +26,16 @@ Usage: python scripts/bench_vtk.py [--grid 256] [--resolution 512] [--repeats 3]
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import harness
+from mi_opacorr.scenes import ensure_marschner_lobb, orthographic_sensor
+from mi_opacorr.volumes import marschner_lobb_grid
 
 NAME = "bench_vtk"
 OPACITY_SCALE = 0.02
@@ -42,8 +47,9 @@ class VtkRenderer:
     """VTK's CPU fixed-point ray caster set up like our scene."""
 
     def __init__(self, grid: np.ndarray, resolution: int) -> None:
-        import vtk
+        import vtk  # the optional peer (bench extra): imported only when benchmarked
         from vtk.util import numpy_support
+
 
         self.vtk, self.numpy_support = vtk, numpy_support
         n = grid.shape[0]
@@ -110,9 +116,7 @@ class VtkRenderer:
 
 
 def our_scene(volume_path: str, resolution: int, n: int):
-    import mitsuba as mi
 
-    from mi_opacorr.scenes import orthographic_sensor
 
     return mi.load_dict({
         "type": "scene",
@@ -125,30 +129,21 @@ def our_scene(volume_path: str, resolution: int, n: int):
     })
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--grid", type=int, default=256)
     parser.add_argument("--resolution", type=int, default=512)
     parser.add_argument("--repeats", type=int, default=3)
-    args = parser.parse_args()
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
     try:
         import vtk
     except ImportError as e:
         raise SystemExit("bench_vtk: needs the optional peer: pip install -e .[bench]") from e
-    import drjit as dr
-    import mitsuba as mi
-
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-    from mi_opacorr.scenes import GENERATED_DIR
-    from mi_opacorr.volumes import marschner_lobb_grid, write_vol
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
     grid = marschner_lobb_grid(args.grid)  # 8-bit values as float32
-    path = GENERATED_DIR / f"marschner_lobb_{args.grid}.vol"
-    if not path.exists():
-        write_vol(path, grid)
+    path = ensure_marschner_lobb(args.grid)
     peer = VtkRenderer(grid, args.resolution)
     samples = args.resolution**2 * args.grid  # per unit of N
 
@@ -194,9 +189,7 @@ def main() -> None:
             "vtk_drift_percent": f"{100 * (means[n][1] / means[1][1] - 1):+.3f}",
         })
         print(rows[-1], flush=True)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  vtk=vtk.vtkVersion.GetVTKVersion(), grid=args.grid,
+    run.finish(rows, vtk=vtk.vtkVersion.GetVTKVersion(), grid=args.grid,
                   resolution=args.resolution, timed_oversampling=TIMED_N,
                   opacity_scale=OPACITY_SCALE,
                   samples="rays x grid depth x N (nominal, both sides)")

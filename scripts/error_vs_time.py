@@ -19,13 +19,21 @@ Usage: python scripts/error_vs_time.py [--repeats 5] [--resolution 256]
 
 from __future__ import annotations
 
-import argparse
 import tempfile
-import time
 from pathlib import Path
 
+import matplotlib
+
+from mi_opacorr import harness
+from mi_opacorr.corrections import CORRECTIONS
+from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
+from mi_opacorr.sweep import read_metrics, run
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+
 NAME = "error_vs_time"
-MODES = ("none", "lacroute", "newman", "exact", "geometric")
+MODES = CORRECTIONS
 OVERSAMPLINGS = (1, 2, 3, 5, 8, 10, 16)
 
 #: The field's baselines (issue #10): pre-integration at N = 1, 2 and jittered ray starts
@@ -34,9 +42,6 @@ BASELINES = [("preintegrated", 1, 1, False), ("preintegrated", 2, 1, False),
              ("lacroute", 1, 4, True), ("lacroute", 1, 16, True), ("lacroute", 2, 4, True),
              ("preintegrated", 1, 16, True)]
 REFERENCE_N = 64
-GOLD_SUBSTEPS = 32
-
-
 def pareto(points: list[tuple[float, float]]) -> list[bool]:
     """True where no other point has both smaller time and smaller error."""
     return [not any((t2 <= t and e2 < e) or (t2 < t and e2 <= e) for t2, e2 in points)
@@ -47,7 +52,6 @@ def panel_spec(name: str, scene_name: str, resolution: int, offset: float, repea
                reference) -> dict:
     """One panel as a sweep (mi_opacorr.sweep): every mode x N, the unit render and the
     baselines, timed interleaved."""
-    from mi_opacorr.scenes import scene_path
 
     return {
         "sweep": {"name": name, "scenes": [str(scene_path(scene_name))],
@@ -62,7 +66,6 @@ def panel_spec(name: str, scene_name: str, resolution: int, offset: float, repea
 
 
 def panel_rows(panel: str, spec: dict, out) -> list[dict]:
-    from mi_opacorr.sweep import read_metrics, run
 
     rows = []
     for r in read_metrics(run(spec, out=out, log=print)):
@@ -82,7 +85,6 @@ def panel_rows(panel: str, spec: dict, out) -> list[dict]:
 
 
 def compute(resolution: int, repeats: int, out) -> list[dict]:
-    from mi_opacorr.scenes import ensure_marschner_lobb
 
     ensure_marschner_lobb()
     engine_reference = {"correction": "lacroute", "oversampling": REFERENCE_N,
@@ -97,10 +99,7 @@ def compute(resolution: int, repeats: int, out) -> list[dict]:
 
 
 def plot(rows: list[dict], path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     panels = list(dict.fromkeys(r["panel"] for r in rows))
     markers = {"unit": "k*", "none": "C3o", "lacroute": "C0s", "newman": "C2^",
@@ -133,28 +132,23 @@ def plot(rows: list[dict], path) -> None:
     fig.savefig(path, dpi=120)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--keep", metavar="DIR", default=None,
                         help="keep the sweeps' images and metrics in DIR (a rerun resumes "
                              "there); default: a temporary folder, every cell rendered anew")
-    args = parser.parse_args()
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
 
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
     with tempfile.TemporaryDirectory() as scratch:
         rows = compute(args.resolution, args.repeats, Path(args.keep or scratch))
     table = [{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()}
              for r in rows]
-    write_csv(FIGURES / f"{NAME}.csv", table)
-    plot(table, FIGURES / f"{NAME}.png")
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, repeats=args.repeats,
-                  engine_reference=f"lacroute N={REFERENCE_N}, sample_offset 0")
+    run.finish(table, plot=lambda path: plot(table, path), resolution=args.resolution,
+               repeats=args.repeats, engine_reference=f"lacroute N={REFERENCE_N}, sample_offset 0")
     for r in table:
         if r["pareto"]:
             print(r)

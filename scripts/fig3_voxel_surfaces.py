@@ -14,24 +14,27 @@ Usage: python scripts/fig3_voxel_surfaces.py
 
 from __future__ import annotations
 
-import time
-
+import drjit as dr
+import matplotlib
+import mitsuba as mi
 import numpy as np
 
+from mi_opacorr import harness
+from mi_opacorr.corrections import CORRECTION_FUNCTIONS, CORRECTIONS
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+
 NAME = "fig3_voxel_surfaces"
-MODES = ("none", "lacroute", "newman", "exact")
+#: The corrections the paper's figure compares (geometric is this project's).
+MODES = tuple(m for m in CORRECTIONS if m != "geometric")
 LEVELS = 256  # 8-bit values
 CSV_STRIDE = 5
 
 
 def compute() -> dict[str, np.ndarray]:
-    import drjit as dr
-    import mitsuba as mi
 
-    import mi_opacorr
-    from mi_opacorr.corrections import CORRECTION_FUNCTIONS
 
-    mi_opacorr.set_variant("llvm_ad_rgb")
     v1, v2 = np.meshgrid(np.arange(LEVELS), np.arange(LEVELS), indexing="ij")
     a = [(v / 255.0).astype(np.float32).ravel() for v in (v1, v2)]
     out = {"v1": v1, "v2": v2, "unit_opacity": a[0].reshape(v1.shape),
@@ -46,10 +49,7 @@ def compute() -> dict[str, np.ndarray]:
 
 
 def plot(data: dict[str, np.ndarray], path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     columns = ("unit", *MODES)
     fig, axes = plt.subplots(3, len(columns), figsize=(3.0 * len(columns), 8.4),
@@ -79,17 +79,13 @@ def plot(data: dict[str, np.ndarray], path) -> None:
 
 
 def main() -> None:
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-
-    start = time.perf_counter()
+    run = harness.start(NAME, __doc__)
     data = compute()
     sl = (slice(None, None, CSV_STRIDE), slice(None, None, CSV_STRIDE))
     keys = [k for k in data if k not in ("v1", "v2")]
     rows = [{"v1": int(a), "v2": int(b), **{k: f"{data[k][sl].ravel()[i]:.6f}" for k in keys}}
             for i, (a, b) in enumerate(zip(data["v1"][sl].ravel(), data["v2"][sl].ravel(),
                                            strict=True))]
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    plot(data, FIGURES / f"{NAME}.png")
     summary = {
         "max_abs_newman_minus_exact_opacity": float(np.abs(
             data["newman_opacity"] - data["exact_opacity"]).max()),
@@ -104,7 +100,7 @@ def main() -> None:
         "newman_opacity_when_v1_is_0_max": float(data["newman_opacity"][0].max()),
         "lacroute_opacity_when_v1_is_0_max": float(data["lacroute_opacity"][0].max()),
     }
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start, **summary)
+    run.finish(rows, plot=lambda path: plot(data, path), **summary)
     for k, v in summary.items():
         print(f"{k}: {v:.3g}")
 

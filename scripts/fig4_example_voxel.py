@@ -14,14 +14,23 @@ Usage: python scripts/fig4_example_voxel.py
 
 from __future__ import annotations
 
-import time
-
+import drjit as dr
+import matplotlib
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import harness
+from mi_opacorr.corrections import CORRECTION_FUNCTIONS, CORRECTIONS
+from mi_opacorr.outputs import write_csv
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "fig4_example_voxel"
 UNIT_SAMPLE = 67.0
 SAMPLES = (67.0, 69.2, 73.4, 78.6, 84.8)
-MODES = ("none", "lacroute", "newman", "exact")
+#: The corrections the paper's figure compares (geometric is this project's).
+MODES = tuple(m for m in CORRECTIONS if m != "geometric")
 
 #: Degenerate voxels (8-bit values, N = 5 unless stated by the tuple's length).
 DEGENERATE = {
@@ -35,10 +44,7 @@ DEGENERATE = {
 
 
 def voxel_rows(label: str, values) -> list[dict]:
-    import drjit as dr
-    import mitsuba as mi
 
-    from mi_opacorr.corrections import CORRECTION_FUNCTIONS
 
     a = [float(v) / 255.0 for v in values]
     rows = [{"voxel": label, "mode": "unit", "p": "", "corrected": f"{a[0]:.6f}",
@@ -61,10 +67,7 @@ def voxel_rows(label: str, values) -> list[dict]:
 
 
 def plot(rows: list[dict], path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     labels = [r["mode"] for r in rows]
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.2), constrained_layout=True)
@@ -80,18 +83,12 @@ def plot(rows: list[dict], path) -> None:
 
 
 def main() -> None:
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
+    run = harness.start(NAME, __doc__)
     rows = voxel_rows("example", SAMPLES)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    plot(rows, FIGURES / f"{NAME}.png")
     degenerate = [r for label, v in DEGENERATE.items() for r in voxel_rows(label, v)]
-    write_csv(FIGURES / "degenerate_voxels.csv", degenerate)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  samples=SAMPLES, unit_sample=UNIT_SAMPLE, degenerate=DEGENERATE)
+    write_csv(run.out / "degenerate_voxels.csv", degenerate)
+    run.finish(rows, plot=lambda path: plot(rows, path), samples=SAMPLES,
+               unit_sample=UNIT_SAMPLE, degenerate=DEGENERATE)
     for r in rows + degenerate:
         print(r)
 

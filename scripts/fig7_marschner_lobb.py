@@ -19,15 +19,28 @@ Usage: python scripts/fig7_marschner_lobb.py [--variant llvm_ad_rgb] [--resoluti
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
 
+from mi_opacorr import harness
+from mi_opacorr.corrections import CORRECTIONS
+from mi_opacorr.gold import GOLD_SUBSTEPS, gold_intensity, point_sampled
+from mi_opacorr.outputs import (
+    panel,
+    read_exr_channel,
+    write_exr,
+    write_png,
+)
+from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+from mi_opacorr.sweep import read_metrics, run
+from mi_opacorr.volumes import marschner_lobb
+
 NAME = "fig7_marschner_lobb"
-MODES = ("none", "lacroute", "newman", "exact", "geometric")
+MODES = CORRECTIONS
 OVERSAMPLINGS = (2, 3, 5, 10)
 FIGURE_N = 5
 
@@ -41,27 +54,11 @@ SAMPLE_OFFSETS = (0.5, 0.0)
 VIEWS = {"z": ("0, 0, 3", "0, 1, 0"), "side": ("0, -3, 0", "0, 0, 1")}
 PAPER = {"none": 0.1200, "lacroute": 0.0895, "newman": 0.0894}  # mean error at 5x (Fig. 7)
 
-#: Gold quadrature: segments per unit step (Richardson from 16 and 32): mean error <= 5e-8,
-#: max 3e-5 at the side view's singular bottom rows
-#: (scripts/gold_convergence.py).
-GOLD_SUBSTEPS = 32
-
 #: Error maps are scaled by this factor in the figure.
 ERROR_GAIN = 10.0
 
 
-def compute(variant: str, resolution: int, out: Path) -> tuple[list[dict],
-                                                                dict[str, np.ndarray], dict]:
-    import mitsuba as mi
-
-    import mi_opacorr
-    from mi_opacorr.experiment import read_exr_channel
-    from mi_opacorr.gold import gold_intensity, point_sampled
-    from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
-    from mi_opacorr.sweep import read_metrics, run
-    from mi_opacorr.volumes import marschner_lobb
-
-    mi_opacorr.set_variant(variant)
+def compute(resolution: int, out: Path) -> tuple[list[dict], dict[str, np.ndarray], dict]:
     volumes = {"u8": ensure_marschner_lobb(quantize=True),
                "f32": ensure_marschner_lobb(quantize=False)}
     volume_names = {str(path): name for name, path in volumes.items()}
@@ -128,7 +125,6 @@ def compute(variant: str, resolution: int, out: Path) -> tuple[list[dict],
 
 
 def plot(images: dict[str, np.ndarray], path) -> None:
-    from mi_opacorr.experiment import panel, write_png
 
     order = ["gold", "unit", *MODES]
     top = panel([images[k] for k in order])
@@ -137,21 +133,13 @@ def plot(images: dict[str, np.ndarray], path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variant", default="llvm_ad_rgb")
-    parser.add_argument("--resolution", type=int, default=256)
-    args = parser.parse_args()
-
-    from mi_opacorr.experiment import FIGURES, write_csv, write_exr, write_sidecar
-
-    start = time.perf_counter()
+    run_ = harness.start(NAME, __doc__, lambda p: p.add_argument("--resolution", type=int,
+                                                                 default=256))
     with tempfile.TemporaryDirectory() as scratch:
-        rows, images, info = compute(args.variant, args.resolution, Path(scratch))
-    FIGURES.mkdir(exist_ok=True)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_exr(FIGURES / f"{NAME}.exr", images)
-    plot(images, FIGURES / f"{NAME}.png")
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start, **info)
+        rows, images, info = compute(run_.args.resolution, Path(scratch))
+    run_.out.mkdir(parents=True, exist_ok=True)
+    write_exr(run_.path(ext="exr"), images)
+    run_.finish(rows, plot=lambda path: plot(images, path), **info)
     for row in rows:
         if (row["volume"], row["sample_offset"]) == ("u8", 0.5) and row["oversampling"] in (
                 1, FIGURE_N):

@@ -16,13 +16,24 @@ Usage: python scripts/fit_error.py [--resolution 64] [--data-dir DIR]
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+import drjit as dr
+import matplotlib
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import harness
+from mi_opacorr import twin as reference
+from mi_opacorr.corrections import exact_scale, newman_scale
+from mi_opacorr.grid import volume_to_local
+from mi_opacorr.scenes import camera_rays, scene_path
+from mi_opacorr.volumes import read_vol
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "fit_error"
 DATASETS = ("lobster", "engine", "marschner_lobb")
@@ -32,14 +43,7 @@ LARGE_ERROR = 0.1
 
 
 def fit_errors(name: str, n: int, resolution: int) -> np.ndarray:
-    import drjit as dr
-    import mitsuba as mi
 
-    from mi_opacorr import twin as reference
-    from mi_opacorr.corrections import exact_scale, newman_scale
-    from mi_opacorr.grid import volume_to_local
-    from mi_opacorr.scenes import camera_rays, scene_path
-    from mi_opacorr.volumes import read_vol
 
     scene = mi.load_file(str(scene_path(name)), resolution=resolution, oversampling=n)
     integrator = scene.integrator()
@@ -75,10 +79,7 @@ def statistics(errors: np.ndarray) -> dict:
 
 
 def plot(rows: list[dict], path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)
     for name in DATASETS:
@@ -96,22 +97,19 @@ def plot(rows: list[dict], path) -> None:
     fig.savefig(path, dpi=120)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--resolution", type=int, default=64)
     parser.add_argument("--data-dir", default=None)
-    args = parser.parse_args()
 
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
 
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
     make = [sys.executable, str(Path(__file__).with_name("make_volumes.py")), *DATASETS]
     if args.data_dir:
         make += ["--data-dir", args.data_dir]
     if subprocess.run(make, stdout=subprocess.DEVNULL).returncode:
         sys.exit(2)
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
     rows = []
     for name in DATASETS:
         for n in OVERSAMPLINGS:
@@ -121,11 +119,8 @@ def main() -> None:
                              **{k: (f"{v:.6g}" if isinstance(v, float) else v)
                                 for k, v in statistics(errors[sel]).items()}})
             print(rows[-2], rows[-1], sep="\n", flush=True)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    plot(rows, FIGURES / f"{NAME}.png")
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, paper_lobster_5x=PAPER_LOBSTER_5X,
-                  termination_threshold=0.99)
+    run.finish(rows, plot=lambda path: plot(rows, path), resolution=args.resolution,
+               paper_lobster_5x=PAPER_LOBSTER_5X, termination_threshold=0.99)
 
 
 if __name__ == "__main__":

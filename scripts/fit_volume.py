@@ -19,10 +19,19 @@ Usage: python scripts/fit_volume.py [--iterations 200] [--grid 24] [--resolution
 
 from __future__ import annotations
 
-import argparse
 import time
 
+import drjit as dr
+import matplotlib
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import harness
+from mi_opacorr.scenes import generated_dir
+from mi_opacorr.volumes import marschner_lobb_grid, write_vol
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "fit_volume"
 #: (correction, N) of the integrator being fitted.
@@ -36,7 +45,6 @@ UPS = ((0.0, 1.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0))
 
 
 def scene_dict(path: str, resolution: int, correction: str, n: int) -> dict:
-    import mitsuba as mi
 
     scene = {"type": "scene", "integrator": {
         "type": "opacorr", "correction": correction, "oversampling": n, "max_value": 255.0,
@@ -56,8 +64,6 @@ def scene_dict(path: str, resolution: int, correction: str, n: int) -> dict:
 
 def fit(truth_path: str, initial_path: str, resolution: int, iterations: int,
         correction: str, n: int, targets: list, truth: np.ndarray) -> dict:
-    import drjit as dr
-    import mitsuba as mi
 
     scene = mi.load_dict(scene_dict(initial_path, resolution, correction, n))
     params = mi.traverse(scene)
@@ -89,10 +95,7 @@ def fit(truth_path: str, initial_path: str, resolution: int, iterations: int,
 
 
 def plot(results: dict, targets: list, initial_images: list, path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     columns = 2 + len(results)
     fig = plt.figure(figsize=(2.2 * columns + 4.5, 4.8))
@@ -118,25 +121,18 @@ def plot(results: dict, targets: list, initial_images: list, path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--iterations", type=int, default=200)
     parser.add_argument("--grid", type=int, default=24)
     parser.add_argument("--resolution", type=int, default=64)
-    args = parser.parse_args()
-    import drjit as dr
-    import mitsuba as mi
 
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-    from mi_opacorr.scenes import GENERATED_DIR
-    from mi_opacorr.volumes import marschner_lobb_grid, write_vol
 
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
     truth = marschner_lobb_grid(args.grid, quantize=False)
-    truth_path = write_vol(GENERATED_DIR / f"fit_truth_{args.grid}.vol", truth)
-    initial_path = write_vol(GENERATED_DIR / f"fit_initial_{args.grid}.vol",
+    truth_path = write_vol(generated_dir() / f"fit_truth_{args.grid}.vol", truth)
+    initial_path = write_vol(generated_dir() / f"fit_initial_{args.grid}.vol",
                              np.full_like(truth, INITIAL_VALUE))
     with dr.suspend_grad():
         target_scene = mi.load_dict(scene_dict(str(truth_path), args.resolution, *TARGET))
@@ -158,10 +154,9 @@ def main() -> None:
                      "initial_volume_rms": f"{np.sqrt(np.mean((INITIAL_VALUE - truth) ** 2)):.3f}",
                      "seconds_per_iteration": f"{r['seconds_per_iteration']:.3f}"})
         print(rows[-1], flush=True)
-    plot(results, [np.array(t) for t in targets], initial_images, FIGURES / f"{NAME}.png")
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  grid=args.grid, resolution=args.resolution, iterations=args.iterations,
+    images = [np.array(t) for t in targets]
+    run.finish(rows, plot=lambda path: plot(results, images, initial_images, path),
+               grid=args.grid, resolution=args.resolution, iterations=args.iterations,
                   target=f"{TARGET[0]} N={TARGET[1]}", learning_rate=LEARNING_RATE,
                   initial_value=INITIAL_VALUE,
                   loss_curves={f"{c} N={n}": r["losses"] for (c, n), r in results.items()})

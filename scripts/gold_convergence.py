@@ -13,28 +13,28 @@ Usage: python scripts/gold_convergence.py [--resolution 64]
 
 from __future__ import annotations
 
-import argparse
-import time
-
+import matplotlib
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import harness
+from mi_opacorr.gold import GOLD_SUBSTEPS, emission_absorption, gold_intensity
+from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+from mi_opacorr.volumes import marschner_lobb
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "gold_convergence"
 SUBSTEPS = (2, 4, 8, 16, 32, 64, 128)
 EPSILONS = (1e-3, 1e-6, 1e-9)
 #: Substeps of the gold used by the figure scripts (see fig7_marschner_lobb.py).
-GOLD_SUBSTEPS = 32
 VIEWS = {"z": ("0, 0, 3", "0, 1, 0"), "side": ("0, -3, 0", "0, 0, 1")}
 
 
 def compute(resolution: int) -> tuple[list[dict], list[dict]]:
-    import mitsuba as mi
 
-    import mi_opacorr
-    from mi_opacorr.gold import emission_absorption, gold_intensity
-    from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
-    from mi_opacorr.volumes import marschner_lobb
 
-    mi_opacorr.set_variant("llvm_ad_rgb")
     ensure_marschner_lobb()
     rows, eps_rows = [], []
     for view, (origin, up) in VIEWS.items():
@@ -63,10 +63,7 @@ def compute(resolution: int) -> tuple[list[dict], list[dict]]:
 
 
 def plot(rows: list[dict], path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for view in VIEWS:
@@ -84,18 +81,11 @@ def plot(rows: list[dict], path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--resolution", type=int, default=64)
-    args = parser.parse_args()
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-
-    start = time.perf_counter()
-    rows, eps_rows = compute(args.resolution)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    plot(rows, FIGURES / f"{NAME}.png")
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, gold_substeps=GOLD_SUBSTEPS,
-                  clamp_independence=eps_rows)
+    run = harness.start(NAME, __doc__, lambda p: p.add_argument("--resolution", type=int,
+                                                                default=64))
+    rows, eps_rows = compute(run.args.resolution)
+    run.finish(rows, plot=lambda path: plot(rows, path), resolution=run.args.resolution,
+               gold_substeps=GOLD_SUBSTEPS, clamp_independence=eps_rows)
     for r in rows + eps_rows:
         print(r)
 

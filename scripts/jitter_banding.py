@@ -23,10 +23,17 @@ Usage: python scripts/jitter_banding.py [--resolution 256] [--scenes foot,lobste
 
 from __future__ import annotations
 
-import argparse
 import time
 
+import matplotlib
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import harness
+from mi_opacorr.scenes import scene_path
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "jitter_banding"
 REFERENCE_N = 32
@@ -42,9 +49,7 @@ def box_blur(image: np.ndarray, size: int) -> np.ndarray:
 
 
 def compute(scene_name: str, resolution: int) -> tuple[list[dict], dict]:
-    import mitsuba as mi
 
-    from mi_opacorr.scenes import scene_path
 
     path = str(scene_path(scene_name))
     rows, images = [], {}
@@ -85,10 +90,7 @@ SHOWN_REFERENCE = ("reference_1spp", "reference_16spp", "reference_16spp", "refe
 def plot(rows: list[dict], images: dict, figure_scene: str, path) -> None:
     """Top: the figure scene's renders; bottom: their |error| x ERROR_GAIN; right: the
     high-pass error (the bands) against spp, fixed vs jittered, for every scene."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=(15, 6.4))
     grid = fig.add_gridspec(2, 6, width_ratios=[1, 1, 1, 1, 0.15, 1.6])
@@ -123,27 +125,23 @@ def plot(rows: list[dict], images: dict, figure_scene: str, path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--scenes", default="foot,lobster,engine")
     parser.add_argument("--figure", default="foot", help="scene shown in the figure")
-    args = parser.parse_args()
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
 
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
     rows, images = [], {}
     for name in args.scenes.split(","):
         scene_rows, scene_images = compute(name, args.resolution)
         rows += scene_rows
         if name == args.figure:
             images = scene_images
-    plot(rows, images, args.figure, FIGURES / f"{NAME}.png")
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, figure_scene=args.figure,
+    run.finish(rows, plot=lambda path: plot(rows, images, args.figure, path),
+               resolution=args.resolution, figure_scene=args.figure,
                   reference=f"lacroute N={REFERENCE_N}, sample_offset 0, same spp",
                   structured_error=f"mean |{BLUR}x{BLUR} box blur of the error|",
                   high_pass_rms=f"RMS of the error minus its {BLUR}x{BLUR} box blur",

@@ -4,48 +4,49 @@ Renders the default scene (Marschner–Lobb, 16^2) once per correction mode and 
 (and with termination off) and records, from Dr.Jit's kernel history, how many JIT kernels
 ran over the image and the operation count and hash of the ray-march kernel. With N = 1 every
 mode traces the same kernel (no correction code); at N = 5 each mode adds only its own
-arithmetic.
+arithmetic. Equal hashes mean identical kernels (and images).
 
 Outputs: figures/kernel_sizes.{csv,json}.
 
-Usage: python scripts/kernel_sizes.py
+Usage: python scripts/kernel_sizes.py [--variant llvm_ad_rgb]
 """
 
 from __future__ import annotations
 
-import time
+import drjit as dr
+import mitsuba as mi
 
-MODES = ("none", "lacroute", "newman", "exact", "geometric")
+from mi_opacorr import harness
+from mi_opacorr.corrections import CORRECTIONS
+from mi_opacorr.scenes import default_scene
+
+NAME = "kernel_sizes"
 RESOLUTION = 16
 
 
+def march_kernel(scene) -> tuple[int, dict]:
+    """(number of JIT kernels over the image, the first of them) of one render."""
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history()
+        dr.eval(mi.render(scene))
+        kernels = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT
+                   and k["size"] == RESOLUTION * RESOLUTION]
+    return len(kernels), kernels[0]
+
+
 def main() -> None:
-    import drjit as dr
-    import mitsuba as mi
-
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-    from mi_opacorr.scenes import default_scene
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
+    run = harness.start(NAME, __doc__)
     rows = []
-    configs = [(m, n, 0.99) for n in (1, 5) for m in MODES] + [("none", 5, 1.0)]
+    configs = [(m, n, 0.99) for n in (1, 5) for m in CORRECTIONS] + [("none", 5, 1.0)]
     for mode, n, threshold in configs:
         scene = mi.load_dict(default_scene(resolution=RESOLUTION, correction=mode,
                                            oversampling=n, termination_threshold=threshold))
-        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-            dr.kernel_history()
-            dr.eval(mi.render(scene))
-            kernels = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT
-                       and k["size"] == RESOLUTION * RESOLUTION]
+        count, kernel = march_kernel(scene)
         rows.append({"mode": mode, "oversampling": n, "termination_threshold": threshold,
-                     "march_kernels": len(kernels),
-                     "operations": kernels[0]["operation_count"], "hash": kernels[0]["hash"]})
+                     "march_kernels": count, "operations": kernel["operation_count"],
+                     "hash": kernel["hash"]})
         print(rows[-1])
-    write_csv(FIGURES / "kernel_sizes.csv", rows)
-    write_sidecar(FIGURES / "kernel_sizes.json", time.perf_counter() - start,
-                  resolution=RESOLUTION)
+    run.finish(rows, resolution=RESOLUTION)
 
 
 if __name__ == "__main__":

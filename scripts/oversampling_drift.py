@@ -14,37 +14,38 @@ Usage: python scripts/oversampling_drift.py [--resolution 256]
 
 from __future__ import annotations
 
-import argparse
-import time
+import matplotlib
 
-import numpy as np
+from mi_opacorr import harness
+from mi_opacorr.corrections import CORRECTIONS
+from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
+from mi_opacorr.volumes import EIGHT_BIT_MAX
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "oversampling_drift"
-MODES = ("none", "lacroute", "newman", "exact", "geometric")
+MODES = CORRECTIONS
 OVERSAMPLINGS = (1, 2, 3, 5, 10, 20)
 OPACITY_SCALE = 0.02
-DATA_MAX = {"marschner_lobb": 255.0, "engine": 255.0}
+DATA_MAX = {"marschner_lobb": EIGHT_BIT_MAX, "engine": EIGHT_BIT_MAX}
 #: Unit samples on voxel centres (default) and at the start of each unit step.
 SAMPLE_OFFSETS = (0.5, 0.0)
 
 
 def compute(resolution: int) -> list[dict]:
-    import mitsuba as mi
-
-    from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
-
+    """One sweep per dataset and offset over modes x N; the drift from each mode's N = 1."""
     ensure_marschner_lobb()
     rows = []
     for name, data_max in DATA_MAX.items():
         for offset in SAMPLE_OFFSETS:
-            means = {}
-            for mode in MODES:
-                for n in OVERSAMPLINGS:
-                    scene = mi.load_file(str(scene_path(name)), resolution=resolution,
-                                         correction=mode, oversampling=n,
-                                         termination_threshold=1, sample_offset=offset,
-                                         max_value=data_max / OPACITY_SCALE)
-                    means[mode, n] = float(np.asarray(mi.render(scene))[..., 0].mean())
+            cells = harness.sweep_rows(
+                scene_path(name), {"correction": list(MODES), "oversampling": list(OVERSAMPLINGS)},
+                fixed={"resolution": resolution, "termination_threshold": 1,
+                       "sample_offset": offset, "max_value": data_max / OPACITY_SCALE},
+                repeats=1, timing="warm")
+            means = {(c["correction"], int(c["oversampling"])): float(c["mean_intensity"])
+                     for c in cells}
             for (mode, n), mean in means.items():
                 base = means[mode, 1]
                 rows.append({"dataset": name, "sample_offset": offset, "mode": mode,
@@ -54,11 +55,6 @@ def compute(resolution: int) -> list[dict]:
 
 
 def plot(rows, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = list(DATA_MAX)
     fig, axes = plt.subplots(len(SAMPLE_OFFSETS), len(names), figsize=(9, 6.4),
                              constrained_layout=True)
@@ -79,19 +75,11 @@ def plot(rows, path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--resolution", type=int, default=256)
-    args = parser.parse_args()
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
-    rows = compute(args.resolution)
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    plot(rows, FIGURES / f"{NAME}.png")
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, opacity_scale=OPACITY_SCALE)
+    run = harness.start(NAME, __doc__, lambda p: p.add_argument("--resolution", type=int,
+                                                                default=256))
+    rows = compute(run.args.resolution)
+    run.finish(rows, plot=lambda path: plot(rows, path), resolution=run.args.resolution,
+               opacity_scale=OPACITY_SCALE)
     for r in rows:
         if r["oversampling"] == OVERSAMPLINGS[-1]:
             print(r)

@@ -30,15 +30,31 @@ python scripts/per_voxel_study.py [--repeats 5] [--resolution 256] [--no-float64
 
 from __future__ import annotations
 
-import argparse
+import csv
 import math
 import tempfile
-import time
 from pathlib import Path
+
+import drjit as dr
+import matplotlib
+import mitsuba as mi
+import numpy as np
+from matplotlib.ticker import LogFormatter
+
+from mi_opacorr import corrections, fastmath, harness
+from mi_opacorr import twin as reference
+from mi_opacorr.corrections import CORRECTIONS
+from mi_opacorr.grid import volume_to_local
+from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
+from mi_opacorr.sweep import read_metrics, run
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "per_voxel_study"
 OVERSAMPLINGS = (2, 3, 5, 8, 10, 16)
-BUILT_IN = ("none", "lacroute", "newman", "geometric")
+#: The built-in corrections compared (exact is newman's root made exact: left out, slow).
+BUILT_IN = tuple(m for m in CORRECTIONS if m != "exact")
 CANDIDATES = ("extinction_scaled", "taylor_scaled", "taylor_split", "taylor_split_fast",
               "lacroute_precise")
 REFERENCE_N = 64
@@ -56,7 +72,6 @@ TAYLOR_TERMS = tuple(1.0 / math.factorial(k + 1) for k in range(6))
 
 def taylor_opacity(x):
     """``1 - 1 / T_6(x)``: below ``1 - e^{-x}`` (``T_6(x) <= e^x``), increasing, 1 at inf."""
-    import drjit as dr
 
     t = TAYLOR_TERMS[-1]
     for c in reversed(TAYLOR_TERMS[:-1]):
@@ -67,9 +82,7 @@ def taylor_opacity(x):
 
 def _extinctions(alphas, fast: bool = False):
     """``-ln(1 - a)`` per sample (opacities clamped below 1 so that it stays finite)."""
-    import drjit as dr
 
-    from mi_opacorr import corrections, fastmath
 
     out = []
     for a in alphas:
@@ -84,9 +97,7 @@ def _extinctions(alphas, fast: bool = False):
 def _fix_last(first, last_weight, target_m1):
     """The first N - 1 corrected opacities, then the last one that makes the voxel's
     transparency equal its target ``T_v`` (given as ``T_v - 1``)."""
-    import drjit as dr
 
-    from mi_opacorr import corrections
 
     Q, Q_m1, _ = corrections.transparency_terms(first, 1.0)
     excess = dr.select(Q < corrections.DIRECT_FORM_BELOW, Q - (target_m1 + 1.0), Q_m1 - target_m1)
@@ -97,9 +108,7 @@ def _fix_last(first, last_weight, target_m1):
 def _scaled(weights, alphas):
     """One ``p`` per voxel on ``weights`` (geometric's tangent start and Newton step) for
     Lacroute's voxel transparency, fixed exactly by the last sample."""
-    import drjit as dr
 
-    from mi_opacorr import corrections
 
     opaque, _, target_m1, root_m1 = corrections._geometric_target(alphas)
     total = weights[0]
@@ -112,7 +121,6 @@ def _scaled(weights, alphas):
 
 
 def extinction_scaled(alphas):
-    import drjit as dr
 
     if len(alphas) == 1:
         return alphas
@@ -133,7 +141,6 @@ def taylor_scaled(alphas):
 
 
 def _taylor_split(alphas, fast: bool):
-    from mi_opacorr import corrections
 
     n = len(alphas)
     if n == 1:
@@ -151,7 +158,6 @@ def taylor_split_fast(alphas):
 
 
 def register_candidates() -> None:
-    from mi_opacorr import corrections
 
     functions = {"extinction_scaled": extinction_scaled, "taylor_scaled": taylor_scaled,
                  "taylor_split": taylor_split, "taylor_split_fast": taylor_split_fast,
@@ -165,12 +171,7 @@ def register_candidates() -> None:
 def float64_reference(resolution: int):
     """Engine's continuous limit (sample_offset 0) from the numpy twin: lacroute at
     FLOAT64_NS, extrapolated with the convergence order measured from the three."""
-    import mitsuba as mi
-    import numpy as np
 
-    from mi_opacorr import twin as reference
-    from mi_opacorr.grid import volume_to_local
-    from mi_opacorr.scenes import camera_rays, scene_path
 
     scene = mi.load_file(str(scene_path("engine")), resolution=str(resolution),
                          correction="lacroute", oversampling="1", termination_threshold="1",
@@ -193,8 +194,6 @@ def float64_reference(resolution: int):
 def panel(label: str, scene_name: str, resolution: int, offset: float, reference, repeats: int,
           out: Path) -> list[dict]:
     """One sweep per N (every mode side by side, interleaved timing)."""
-    from mi_opacorr.scenes import scene_path
-    from mi_opacorr.sweep import read_metrics, run
 
     rows = []
     for n in OVERSAMPLINGS:
@@ -233,11 +232,7 @@ def verdicts(rows: list[dict]) -> dict:
 
 
 def plot(rows: list[dict], path) -> None:
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import LogFormatter
 
     panels = list(dict.fromkeys(r["panel"] for r in rows))
     modes = [m for m in (*BUILT_IN, *CANDIDATES) if m not in ("none", "lacroute")]
@@ -265,33 +260,26 @@ def plot(rows: list[dict], path) -> None:
     fig.savefig(path, dpi=120)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-float64", action="store_true",
                         help="skip the panel against the float64 continuous reference")
     parser.add_argument("--plot-only", action="store_true",
                         help="redraw the figure from figures/per_voxel_study.csv")
-    args = parser.parse_args()
+
+
+def main() -> None:
+    run_ = harness.start(NAME, __doc__, configure)
+    args = run_.args
     if args.plot_only:
-        import csv
-
-        from mi_opacorr.experiment import FIGURES
-
-        with open(FIGURES / f"{NAME}.csv") as f:
+        with open(run_.path()) as f:
             rows = [{k: (v if k in ("panel", "mode") else float(v)) for k, v in r.items()}
                     for r in csv.DictReader(f)]
-        plot(rows, FIGURES / f"{NAME}.png")
+        plot(rows, run_.path(ext="png"))
         return
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
-    from mi_opacorr.scenes import ensure_marschner_lobb
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
     register_candidates()
     ensure_marschner_lobb()
-    start = time.perf_counter()
     lacroute_64 = {"correction": "lacroute", "oversampling": REFERENCE_N, "sample_offset": 0.0}
     info = {}
     with tempfile.TemporaryDirectory() as scratch:
@@ -307,14 +295,11 @@ def main() -> None:
                           FLOAT64_RESOLUTION, 0.0, limit, args.repeats, out)
     table = [{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()}
              for r in rows]
-    write_csv(FIGURES / f"{NAME}.csv", table)
-    plot(rows, FIGURES / f"{NAME}.png")
     result = verdicts(rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start,
-                  resolution=args.resolution, repeats=args.repeats,
-                  acceptance={"error_ratio_max": ERROR_RATIO_MAX,
+    run_.finish(table, plot=lambda path: plot(rows, path), resolution=args.resolution,
+                repeats=args.repeats, acceptance={"error_ratio_max": ERROR_RATIO_MAX,
                               "time_ratio_below": TIME_RATIO_MAX},
-                  verdicts=result, float64_reference=info)
+                verdicts=result, float64_reference=info)
     for label, modes in result.items():
         for mode, v in modes.items():
             print(f"{label:34s} {mode:18s} error<=5%: {v['error_ok']!s:5s} (worst "

@@ -16,27 +16,26 @@ Usage: python scripts/render_ct.py [--resolution 512] [--transfer gray shaded] [
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
+
+from mi_opacorr import harness
+from mi_opacorr.outputs import panel, write_png
+from mi_opacorr.scenes import scene_path
 
 TRANSFERS = ("gray", "shaded")
 DATASETS = ("lobster", "engine", "foot")
+#: The corrections shown beside the unit render (the paper's Figs. 1, 2, 5).
 MODES = ("none", "lacroute", "newman")
 OVERSAMPLING = 5
 
 
-def compute(names, resolution: int, variant: str, transfer: str):
-    import mitsuba as mi
-
-    import mi_opacorr
-    from mi_opacorr.scenes import scene_path
-
-    mi_opacorr.set_variant(variant)
+def compute(names, resolution: int, transfer: str):
     rows, panels = [], {}
     for name in names:
         configs = [("unit", 1)] + [(mode, OVERSAMPLING) for mode in MODES]
@@ -60,30 +59,27 @@ def compute(names, resolution: int, variant: str, transfer: str):
     return rows, panels
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("names", nargs="*", default=list(DATASETS))
     parser.add_argument("--resolution", type=int, default=512)
     parser.add_argument("--transfer", nargs="+", choices=TRANSFERS, default=list(TRANSFERS))
-    parser.add_argument("--variant", default="llvm_ad_rgb")
     parser.add_argument("--data-dir", default=None, help="CT data folder for make_volumes")
-    args = parser.parse_args()
-    from mi_opacorr.experiment import FIGURES, panel, write_csv, write_png, write_sidecar
 
+
+def main() -> None:
+    args = harness.start("ct", __doc__, configure).args
     make = [sys.executable, str(Path(__file__).with_name("make_volumes.py")), *args.names]
     if args.data_dir:
         make += ["--data-dir", args.data_dir]
     if subprocess.run(make, stdout=subprocess.DEVNULL).returncode:
         sys.exit(2)
     for transfer in args.transfer:
-        start = time.perf_counter()
-        rows, panels = compute(args.names, args.resolution, args.variant, transfer)
+        run = harness.Run(f"ct_{transfer}", args)  # one table per transfer function
+        rows, panels = compute(args.names, args.resolution, transfer)
         for name, images in panels.items():
-            write_png(FIGURES / f"ct_{name}_{transfer}.png", panel(images))
-        write_csv(FIGURES / f"ct_{transfer}.csv", rows)
-        write_sidecar(FIGURES / f"ct_{transfer}.json", time.perf_counter() - start,
-                      resolution=args.resolution, oversampling=OVERSAMPLING, transfer=transfer,
-                      panels="unit | none | lacroute | newman (5x)")
+            write_png(run.out / f"ct_{name}_{transfer}.png", panel(images))
+        run.finish(rows, resolution=args.resolution, oversampling=OVERSAMPLING,
+                   transfer=transfer, panels="unit | none | lacroute | newman (5x)")
         for row in rows:
             print(row)
 

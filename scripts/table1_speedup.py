@@ -18,14 +18,23 @@ Usage: python scripts/table1_speedup.py [--repeats 7] [--data-dir DIR]
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
+from mi_opacorr import datasets, harness
+from mi_opacorr.corrections import CORRECTION_FUNCTIONS, CORRECTIONS
+from mi_opacorr.datasets import world_extent
+from mi_opacorr.scenes import generated_dir, orthographic_sensor
+from mi_opacorr.timing import time_interleaved
+from mi_opacorr.twin import Grid
+from mi_opacorr.volumes import marschner_lobb_grid, write_vol
+
 NAME = "table1_speedup"
-MODES = ("none", "lacroute", "newman", "exact", "geometric")
+MODES = CORRECTIONS
 
 #: Whole renders also time the field's baselines: pre-integration (issue #10) and Lacroute
 #: with jittered ray starts (one sampler draw per ray on top of lacroute), both at N = 5.
@@ -42,7 +51,6 @@ PAPER = {"correction_alone": 12.0, "overall": 1.85}
 
 def opacity_batch(data: np.ndarray, n: int, rng) -> np.ndarray:
     """``[n, BATCH]`` opacities: n samples one voxel long along z at random positions."""
-    from mi_opacorr.twin import Grid
 
     nz, ny, nx = data.shape
     start = rng.random((BATCH, 3)) * np.array([nx - 1, ny - 1, nz - 2])
@@ -53,10 +61,7 @@ def opacity_batch(data: np.ndarray, n: int, rng) -> np.ndarray:
 
 
 def time_corrections(data: np.ndarray, repeats: int, rng) -> list[dict]:
-    import drjit as dr
-    import mitsuba as mi
 
-    from mi_opacorr.corrections import CORRECTION_FUNCTIONS
 
     rows = []
     for n in CORRECTION_OVERSAMPLINGS:
@@ -90,13 +95,9 @@ def time_corrections(data: np.ndarray, repeats: int, rng) -> list[dict]:
 
 
 def dataset_scene(name: str, data: np.ndarray, spacing, correction: str, **options) -> dict:
-    import mitsuba as mi
 
-    from mi_opacorr.datasets import world_extent
-    from mi_opacorr.scenes import GENERATED_DIR, orthographic_sensor
-    from mi_opacorr.volumes import write_vol
 
-    path = GENERATED_DIR / f"table1_{name}.vol"
+    path = generated_dir() / f"table1_{name}.vol"
     if not path.exists():
         write_vol(path, data.astype(np.float32))
     extent = world_extent(data.shape[::-1], spacing)
@@ -114,28 +115,22 @@ def dataset_scene(name: str, data: np.ndarray, spacing, correction: str, **optio
 
 
 def time_overall(data_dir, repeats: int) -> list[dict]:
-    import drjit as dr
-    import mitsuba as mi
 
-    from mi_opacorr import datasets
-    from mi_opacorr.experiment import time_interleaved
-    from mi_opacorr.volumes import marschner_lobb_grid
 
     volumes = {"marschner_lobb": (marschner_lobb_grid(64), (1.0, 1.0, 1.0))}
     for name, info in datasets.DATASETS.items():
         volumes[name] = (datasets.load_dataset(name, data_dir)[0], info.spacing)
     rows = []
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-        for name, (data, spacing) in volumes.items():
-            scenes = {m: mi.load_dict(dataset_scene(name, data, spacing, **options))
-                      for m, options in OVERALL_CONFIGS.items()}
-            timings = time_interleaved(scenes, repeats)
-            base = timings["lacroute"]["median"]
-            for m in OVERALL_CONFIGS:
-                rows.append({"table": "overall", "dataset": name, "oversampling": OVERALL_N,
-                             "mode": m, "median_s": f"{timings[m]['median']:.5f}",
-                             "lacroute_over_mode": f"{base / timings[m]['median']:.3f}"})
-                print(rows[-1], flush=True)
+    for name, (data, spacing) in volumes.items():
+        scenes = {m: mi.load_dict(dataset_scene(name, data, spacing, **options))
+                  for m, options in OVERALL_CONFIGS.items()}
+        timings = time_interleaved(scenes, repeats)
+        base = timings["lacroute"]["median"]
+        for m in OVERALL_CONFIGS:
+            rows.append({"table": "overall", "dataset": name, "oversampling": OVERALL_N,
+                         "mode": m, "median_s": f"{timings[m]['median']:.5f}",
+                         "lacroute_over_mode": f"{base / timings[m]['median']:.3f}"})
+            print(rows[-1], flush=True)
     return rows
 
 
@@ -155,27 +150,23 @@ def summary(rows: list[dict]) -> dict:
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(parser) -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--data-dir", default=None)
-    args = parser.parse_args()
-    import mi_opacorr
-    from mi_opacorr import datasets
-    from mi_opacorr.experiment import FIGURES, write_csv, write_sidecar
 
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
     engine, _ = datasets.load_dataset("engine", args.data_dir)
     rows = time_corrections(engine.astype(np.float64), args.repeats,
                             np.random.default_rng(1))
     rows += time_overall(args.data_dir, args.repeats)
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    write_csv(FIGURES / f"{NAME}.csv", [{k: r.get(k, "") for k in keys} for r in rows])
     result = summary(rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start, paper=PAPER,
-                  speedup_of_each_mode_over_lacroute=result, batch_voxels=BATCH,
-                  resolution=RESOLUTION, repeats=args.repeats)
+    run.finish([{k: r.get(k, "") for k in keys} for r in rows], paper=PAPER,
+               speedup_of_each_mode_over_lacroute=result, batch_voxels=BATCH,
+               resolution=RESOLUTION, repeats=args.repeats)
     for m, v in result.items():
         print(m, v)
 

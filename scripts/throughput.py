@@ -14,11 +14,16 @@ Usage: python scripts/throughput.py [--repeats 5]
 
 from __future__ import annotations
 
-import argparse
-import time
+import mitsuba as mi
+
+from mi_opacorr import harness
+from mi_opacorr.corrections import CORRECTIONS
+from mi_opacorr.scenes import default_scene
+from mi_opacorr.timing import time_interleaved
+from mi_opacorr.volumes import EIGHT_BIT_MAX
 
 NAME = "throughput"
-MODES = ("none", "lacroute", "newman", "exact", "geometric")
+MODES = CORRECTIONS
 GRID = 256
 RESOLUTION = 512
 OVERSAMPLING = 5
@@ -27,28 +32,16 @@ PEERS_SAMPLES_PER_S = {"vtk_fixed_point_cpu": 88e6, "plain_drjit_marcher": (92e6
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    args = parser.parse_args()
-
-    import drjit as dr
-    import mitsuba as mi
-
-    import mi_opacorr
-    from mi_opacorr.experiment import FIGURES, time_interleaved, write_csv, write_sidecar
-    from mi_opacorr.scenes import default_scene
-    from mi_opacorr.volumes import EIGHT_BIT_MAX
-
-    mi_opacorr.set_variant("llvm_ad_rgb")
-    start = time.perf_counter()
+    run = harness.start(NAME, __doc__, lambda p: p.add_argument("--repeats", type=int,
+                                                                default=5))
+    args = run.args
     scenes = {m: mi.load_dict(default_scene(resolution=RESOLUTION, correction=m,
                                             oversampling=OVERSAMPLING, grid=GRID,
                                             max_value=EIGHT_BIT_MAX / OPACITY_SCALE,
                                             termination_threshold=1.0))
               for m in MODES}
     samples = RESOLUTION * RESOLUTION * GRID * OVERSAMPLING
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-        timings = time_interleaved(scenes, args.repeats)
+    timings = time_interleaved(scenes, args.repeats)
     rows = []
     for m, t in timings.items():
         kernel = sorted(t["kernel"])[len(t["kernel"]) // 2]
@@ -57,10 +50,8 @@ def main() -> None:
                      "msamples_per_s": f"{samples / t['median'] / 1e6:.1f}",
                      "msamples_per_s_kernel": f"{samples / kernel / 1e6:.1f}"})
         print(rows[-1])
-    write_csv(FIGURES / f"{NAME}.csv", rows)
-    write_sidecar(FIGURES / f"{NAME}.json", time.perf_counter() - start, grid=GRID,
-                  resolution=RESOLUTION, oversampling=OVERSAMPLING,
-                  opacity_scale=OPACITY_SCALE, peers=PEERS_SAMPLES_PER_S)
+    run.finish(rows, grid=GRID, resolution=RESOLUTION, oversampling=OVERSAMPLING,
+               opacity_scale=OPACITY_SCALE, peers=PEERS_SAMPLES_PER_S)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,59 @@
+"""Registering the ``opacorr`` integrator with Mitsuba, for the active variant and again after
+every ``mi.set_variant`` (Mitsuba binds a Python plugin class to one variant). Registration
+first checks the Dr.Jit backend: an ``llvm_*`` variant with a missing or too old libLLVM
+raises :class:`~mi_opacorr.backend.BackendError` (with the fix) instead of aborting in the
+JIT."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import mitsuba as mi
+
+from .backend import check_variant_backend
+
+#: Name under which the integrator is registered with Mitsuba.
+PLUGIN_NAME = "opacorr"
+
+_INTEGRATOR_MODULE = "mi_opacorr.integrator"
+
+
+def register() -> None:
+    """(Re)define and register the ``opacorr`` integrator for the active variant.
+
+    Idempotent. Mitsuba binds a Python plugin class to the variant active when the class was
+    defined, so after a variant switch the integrator module is reloaded first.
+    """
+    variant = mi.variant()
+    if variant is None:
+        raise RuntimeError("mi_opacorr.register(): set a Mitsuba variant first, "
+                           "e.g. mi_opacorr.set_variant('llvm_ad_rgb')")
+    check_variant_backend(variant)
+    # the integrator module defines its class for the variant active when it is imported:
+    # imported here, at registration, and reloaded after a switch (not a module-level import)
+    module = sys.modules.get(_INTEGRATOR_MODULE)
+    if module is None:
+        module = importlib.import_module(_INTEGRATOR_MODULE)
+    elif module.VARIANT != variant:
+        module = importlib.reload(module)
+    mi.register_integrator(PLUGIN_NAME, lambda props: module.OpacorrIntegrator(props))
+
+
+def set_variant(variant: str) -> None:
+    """Check the backend, then ``mi.set_variant(variant)`` (which registers ``opacorr``)."""
+    check_variant_backend(variant)
+    mi.set_variant(variant)
+    register()  # also done by the variant callback; repeated here for an unchanged variant
+
+
+def _on_variant_change(old: str | None, new: str | None) -> None:
+    if new is not None:
+        register()
+
+
+def install() -> None:
+    """Register now (if a variant is set) and after every variant switch."""
+    mi.detail.add_variant_callback(_on_variant_change)
+    if mi.variant() is not None:
+        register()
