@@ -132,10 +132,13 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
     return parts, s_front
 
 
-def contribution(T, part: tuple):
-    """What one sample adds in front of transmittance ``T``."""
+def contribution(T, part: tuple, weight_first: bool = True):
+    """What one sample adds in front of transmittance ``T``: ``(T a) C`` (the primal's order)
+    or, ``weight_first`` False, ``T (a C)`` (the adjoint's, where ``T`` is the voxel's own)."""
     alpha, color, emission = part
-    return T * emission if emission is not None else (T * alpha) * color
+    if emission is not None:
+        return T * emission
+    return (T * alpha) * color if weight_first else T * (alpha * color)
 
 
 @dr.syntax
@@ -193,7 +196,7 @@ def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, r
             E = mi.Spectrum(0.0) if plan.shaded else mi.Float(0.0)
             transparency = mi.Float(1.0)
             for part in parts:
-                E += contribution(transparency, part)
+                E += contribution(transparency, part, weight_first=False)
                 transparency *= 1.0 - part[0]
         kept = dr.detach(transparency)
         L_rem -= T * dr.detach(E)

@@ -33,4 +33,4 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv
-.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test,figures,distributed]"
+.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test,figures,distributed,io]"

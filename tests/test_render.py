@@ -9,6 +9,7 @@ import pytest
 from helpers import camera_rays, render, scene_dict, volume_dict
 
 from mi_opacorr import twin as R
+from mi_opacorr.corrections import CORRECTIONS
 from mi_opacorr.grid import volume_to_local
 
 #: float32 ray casting vs the float64 reference: positions and weights carry ~1e-7 relative
@@ -18,7 +19,7 @@ RENDER_ATOL = 1e-5
 #: Homogeneous closed forms involve no interpolation error, only float32 compositing.
 CLOSED_FORM_ATOL = 2e-6
 
-MODES = ["none", "lacroute", "newman", "exact", "geometric"]
+MODES = list(CORRECTIONS)
 OVERSAMPLINGS = [1, 2, 3, 5, 8]
 
 #: Homogeneous test volume: opacity per voxel and number of voxels crossed along z.

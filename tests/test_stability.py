@@ -69,6 +69,7 @@ def check_voxel_properties(stack, corrected, label):
     assert np.all(np.diff(1.0 - T, axis=0) >= -1e-12), label
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", OVERSAMPLINGS)
 @pytest.mark.parametrize("mode", MODES)
 def test_special_voxels_float32(llvm, rng, mode, n):
@@ -89,6 +90,7 @@ def test_special_voxels_float64(rng, mode, n):
         check_voxel_properties(stack, corrected, f"{mode} N={n} {name}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", OVERSAMPLINGS[1:])
 def test_exact_root_and_transparency(llvm, rng, n):
     for name, stack in special_voxels(n, rng).items():
@@ -121,6 +123,7 @@ def adversarial_voxels(rng, n: int, count: int = 40000) -> np.ndarray:
 EXACT_COUNT_MARGIN_ATOL = 0.5 * EXACT_ROOT_ATOL
 
 
+@pytest.mark.slow
 def test_exact_iteration_count_is_sufficient_and_needed(llvm):
     """The fixed iteration count, justified on a large randomized and adversarial batch:
     EXACT_ITERATIONS meet half the bound for every N <= 64, two fewer miss it."""
@@ -189,6 +192,7 @@ def test_smallest_denormal_voxels(llvm, mode, n):
     check_voxel_properties(stack, corrected, f"{mode}, N = {n}")
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(voxel)
 def test_random_voxels_property(voxel_values):

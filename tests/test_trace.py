@@ -6,6 +6,7 @@ import drjit as dr
 import mitsuba as mi
 import pytest
 
+from mi_opacorr.corrections import CORRECTIONS
 from mi_opacorr.scenes import default_scene
 
 RESOLUTION = 16
@@ -27,7 +28,7 @@ def test_one_kernel_per_render(llvm):
     assert len(kernels) == 1
 
 
-@pytest.mark.parametrize("mode", ["none", "lacroute", "newman", "exact", "geometric"])
+@pytest.mark.parametrize("mode", CORRECTIONS)
 def test_unit_sampling_traces_no_correction(llvm, mode):
     """With N = 1 every mode traces the very same kernel (same hash): no correction code."""
     assert render_kernels(correction=mode, oversampling=1)[0]["hash"] == \
@@ -36,7 +37,7 @@ def test_unit_sampling_traces_no_correction(llvm, mode):
 
 def test_correction_code_only_where_used(llvm):
     ops = {mode: render_kernels(correction=mode, oversampling=5)[0]["operation_count"]
-           for mode in ("none", "lacroute", "newman", "exact", "geometric")}
+           for mode in CORRECTIONS}
     assert ops["none"] < ops["newman"] < ops["lacroute"]  # N polynomial pows cost more than a fit
     assert ops["exact"] > ops["newman"]  # the Newton iterations on top of the fit's pieces
     # geometric's 3 library transcendentals, Newton step and last-sample fix-up per voxel
