@@ -11,9 +11,11 @@ from __future__ import annotations
 from .backend import BackendError, llvm_version
 from .corrections import register_correction
 from .registration import PLUGIN_NAME, install, register, set_variant
+from .volume_io import Volume, VolumeError, load_volume
+from .volume_scenes import volume_scene
 
-__all__ = ["BackendError", "llvm_version", "register", "register_correction", "set_variant",
-           "PLUGIN_NAME"]
+__all__ = ["BackendError", "PLUGIN_NAME", "Volume", "VolumeError", "llvm_version",
+           "load_volume", "register", "register_correction", "set_variant", "volume_scene"]
 __version__ = "0.1.0"
 
 install()

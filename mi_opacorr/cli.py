@@ -1,5 +1,10 @@
-"""Command line: ``mi-opacorr render [SCENE.xml] [-D name=value ...] [-o out.exr] [--png out.png]``
-and ``mi-opacorr sweep EXPERIMENT.toml`` (see :mod:`mi_opacorr.sweep`).
+"""Command line: ``mi-opacorr render [SCENE.xml | VOLUME] [-D name=value ...] [-o out.exr]
+[--png out.png]``, ``mi-opacorr info VOLUME``, ``mi-opacorr scene VOLUME -o scene.xml`` and
+``mi-opacorr sweep EXPERIMENT.toml`` (see :mod:`mi_opacorr.sweep`).
+
+A VOLUME is any file :func:`mi_opacorr.load_volume` reads (``--dims``, ``--dtype``,
+``--spacing``, ``--byte-order`` describe raw data); it is rendered framed by a camera in world
+units (``--view``, ``--resolution``, ``--perspective``).
 
 The stock ``mitsuba`` executable cannot load a Python plugin, so this entry point sets the
 variant, registers ``opacorr``, loads the scene (or the embedded default scene when no file is
@@ -13,12 +18,23 @@ import argparse
 import sys
 from pathlib import Path
 
+import mitsuba as mi
+
 from .backend import BackendError
 from .outputs import write_render
 from .registration import set_variant
 from .scenefiles import SceneError, load_scene, plugin_message
 from .sweep import BACKENDS, SweepError, run
 from .timing import timed_render
+from .volume_io import Volume, VolumeError, load_volume
+from .volume_scenes import (
+    DEFAULT_RESOLUTION,
+    DEFAULT_VIEW,
+    parse_resolution,
+    parse_view,
+    volume_scene,
+    write_scene,
+)
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 
@@ -47,16 +63,67 @@ def _set_variant(variant: str) -> None:
         raise UserError(f"variant {variant!r} unavailable: {e}") from None
 
 
+def _is_scene_file(target: str | None) -> bool:
+    return target is None or target.lower().endswith(".xml")
+
+
+def _volume(args: argparse.Namespace) -> Volume:
+    """The VOLUME argument read with the raw-layout flags."""
+    spacing = _numbers("--spacing", args.spacing, float) if args.spacing else None
+    dims = _numbers("--dims", args.dims, int) if args.dims else None
+    try:
+        return load_volume(args.target, format=args.format, dims=dims, dtype=args.dtype,
+                           spacing=spacing, byte_order=args.byte_order)
+    except VolumeError as e:
+        raise UserError(str(e)) from None
+
+
+def _numbers(flag: str, text: str, kind) -> tuple:
+    try:
+        values = tuple(kind(v) for v in text.replace("x", ",").split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise UserError(f"{flag} expects 3 numbers X,Y,Z, got {text!r}")
+    return values
+
+
+def _camera(args: argparse.Namespace) -> tuple:
+    try:
+        parse_view(args.view)
+        return args.view, parse_resolution(args.resolution), args.perspective
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def _load_target(args: argparse.Namespace, defines: dict):
+    """The scene to render: a scene file, the default scene, or one around a volume file."""
+    if _is_scene_file(args.target):
+        framing = [f for f in ("view", "resolution", "perspective") if getattr(args, f)]
+        if framing:
+            raise UserError(f"--{framing[0]} frames a volume file; for a scene file set its "
+                            "<default>s with -D")
+        try:
+            return load_scene(Path(args.target) if args.target else None, defines)
+        except SceneError as e:
+            raise UserError(str(e)) from None
+    args.view = args.view or DEFAULT_VIEW
+    args.resolution = args.resolution or "x".join(map(str, DEFAULT_RESOLUTION))
+    view, resolution, fov = _camera(args)
+    volume = _volume(args)
+    try:
+        return mi.load_dict(volume_scene(volume, view, resolution, fov, **defines))
+    except (RuntimeError, ValueError) as e:
+        raise UserError(f"{args.target}: {plugin_message(e)}") from None
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     defines = _parse_defines(args.define)
     for out in (args.output, args.png):
         if out is not None and not Path(out).resolve().parent.is_dir():
             raise UserError(f"cannot write {out}: directory does not exist")
     _set_variant(args.variant)
-    try:
-        scene = load_scene(Path(args.scene) if args.scene else None, defines)
-    except SceneError as e:
-        raise UserError(str(e)) from None
+    scene = _load_target(args, defines)
     try:
         image, wall, execute_s, compile_s = timed_render(scene, args.spp or 0)
     except (RuntimeError, ValueError) as e:  # e.g. a shaded scene lit by an unsupported emitter
@@ -66,11 +133,46 @@ def cmd_render(args: argparse.Namespace) -> int:
                      Path(args.png) if args.png else None)
     except (RuntimeError, OSError) as e:
         raise UserError(f"cannot write output: {e}") from None
-    print(f"rendered {args.scene or 'default scene'} [{args.variant}] in {wall:.3f} s "
+    print(f"rendered {args.target or 'default scene'} [{args.variant}] in {wall:.3f} s "
           f"(kernel compile {compile_s:.3f} s, kernel execution {execute_s:.3f} s)")
     for out in (args.output, args.png):
         if out:
             print(f"wrote {out}")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    volume = _volume(args)
+    stats = volume.statistics()
+    nx, ny, nz = volume.dims
+    print(f"{args.target}")
+    print(f"  dims       {nx} x {ny} x {nz} (x, y, z), {volume.data.dtype}")
+    print(f"  spacing    {_triple(volume.spacing)} (world units per voxel)")
+    print(f"  origin     {_triple(volume.origin)} (voxel 0's centre)")
+    for k, row in enumerate(("direction", "", "")):
+        print(f"  {row:10s} {_triple(volume.direction[k])}")
+    print(f"  range      {stats['min']:g} .. {stats['max']:g}")
+    print(f"  percentile 1: {stats['p1']:g}, 50: {stats['p50']:g}, 99: {stats['p99']:g}, "
+          f"99.9: {stats['p99.9']:g}")
+    print(f"  zero       {100 * stats['zero_fraction']:.1f} % of the voxels")
+    return 0
+
+
+def _triple(values) -> str:
+    return ", ".join(f"{float(v):.6g}" for v in values)
+
+
+def cmd_scene(args: argparse.Namespace) -> int:
+    defines = _parse_defines(args.define)
+    args.view = args.view or DEFAULT_VIEW
+    args.resolution = args.resolution or "x".join(map(str, DEFAULT_RESOLUTION))
+    view, resolution, fov = _camera(args)
+    volume = _volume(args)
+    try:
+        path = write_scene(volume, Path(args.output), view, resolution, fov, **defines)
+    except (VolumeError, ValueError, OSError) as e:
+        raise UserError(str(e)) from None
+    print(f"wrote {path} and {path.with_suffix('.vol')}")
     return 0
 
 
@@ -88,15 +190,31 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mi-opacorr", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    render = sub.add_parser("render", help="render a scene file (or the default scene)")
-    render.add_argument("scene", nargs="?", help="Mitsuba XML scene (default: embedded ML scene)")
+    render = sub.add_parser("render", help="render a scene file, a volume file or the "
+                            "default scene")
+    render.add_argument("target", nargs="?", metavar="SCENE.xml|VOLUME",
+                        help="Mitsuba XML scene or volume file (default: embedded ML scene)")
     render.add_argument("-D", dest="define", action="append", default=[], metavar="NAME=VALUE",
-                        help="set a scene parameter declared with <default name=...>")
+                        help="a scene file's <default>, or an opacorr parameter for a volume")
     render.add_argument("-o", "--output", default="out.exr", help="EXR output (default out.exr)")
     render.add_argument("--png", help="also write an 8-bit PNG of the intensity")
     render.add_argument("--variant", default=DEFAULT_VARIANT, help="Mitsuba variant")
     render.add_argument("--spp", type=int, default=None, help="samples per pixel override")
+    _add_framing(render)
+    _add_layout(render)
     render.set_defaults(func=cmd_render)
+    info = sub.add_parser("info", help="dims, spacing, placement and values of a volume file")
+    info.add_argument("target", metavar="VOLUME")
+    _add_layout(info)
+    info.set_defaults(func=cmd_info)
+    scene = sub.add_parser("scene", help="write a scene file (+ .vol) for a volume file")
+    scene.add_argument("target", metavar="VOLUME")
+    scene.add_argument("-o", "--output", required=True, help="scene file to write (.xml)")
+    scene.add_argument("-D", dest="define", action="append", default=[], metavar="NAME=VALUE",
+                       help="an opacorr parameter's default in the scene")
+    _add_framing(scene)
+    _add_layout(scene)
+    scene.set_defaults(func=cmd_scene)
     sweep = sub.add_parser("sweep", help="render every cell of an experiment file (TOML)")
     sweep.add_argument("experiment", help="experiment file, see mi_opacorr.sweep")
     sweep.add_argument("--out", help="output folder (default: sweeps/ next to the file)")
@@ -108,8 +226,42 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_framing(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--view", default=None, help="+x|-x|+y|-y|+z|-z|iso|AZIMUTH,ELEVATION "
+                        f"(direction the camera looks; default {DEFAULT_VIEW})")
+    parser.add_argument("--resolution", default=None, metavar="W[xH]",
+                        help=f"image size (default {DEFAULT_RESOLUTION[0]})")
+    parser.add_argument("--perspective", type=float, default=None, metavar="FOV",
+                        help="perspective camera with this field of view in degrees "
+                             "(default: orthographic)")
+
+
+def _add_layout(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--format", default=None, help="volume format, if not the extension's")
+    parser.add_argument("--dims", default=None, metavar="X,Y,Z", help="raw data: dimensions")
+    parser.add_argument("--dtype", default=None, help="raw data: e.g. uint8, uint16, float32")
+    parser.add_argument("--byte-order", default=None, choices=["little", "big"],
+                        help="raw data: byte order (default little)")
+    parser.add_argument("--spacing", default=None, metavar="X,Y,Z",
+                        help="voxel size in world units (overrides the file's)")
+
+
+def _glue_view_values(argv: list[str]) -> list[str]:
+    """``--view -x`` as ``--view=-x``: argparse would take ``-x`` for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--view" and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            out.append(f"--view={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(_glue_view_values(argv))
     try:
         return args.func(args)
     except UserError as e:

@@ -17,13 +17,15 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
+from .volume_io import VolumeError, read_raw
+
 DATA_ENV = "MI_OPACORR_DATA"
 
 #: Default data folder: ``../shared/data`` relative to the repository root.
 DEFAULT_DATA_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-class DataError(FileNotFoundError):
+class DataError(VolumeError):
     """A dataset or the data folder is missing or does not match its description."""
 
 
@@ -79,86 +81,12 @@ def data_dir(path: str | Path | None = None) -> Path:
 
 def load_raw(path: str | Path, dims: tuple[int, int, int], dtype: str = "uint8",
              byte_order: str = "little") -> np.ndarray:
-    """Read a headerless raw volume of ``dims = (x, y, z)``, x fastest, as ``[z, y, x]``.
-
-    ``dtype`` is any numpy scalar type name (``uint8``, ``uint16``, ``int16``, ``float32``,
-    ...); ``byte_order`` is ``little`` or ``big`` (ignored for 1-byte types).
-    """
-    if byte_order not in ("little", "big"):
-        raise ValueError(f"load_raw: byte_order must be 'little' or 'big', got {byte_order!r}")
-    if len(dims) != 3 or any(int(n) < 1 for n in dims):
-        raise ValueError(f"load_raw: dims must be three positive sizes (x, y, z), got {dims}")
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"volume file not found: {path}")
-    kind = np.dtype(dtype).newbyteorder("<" if byte_order == "little" else ">")
-    expected = int(np.prod(dims)) * kind.itemsize
-    size = path.stat().st_size
-    if size != expected:
-        raise DataError(
-            f"{path}: {size} bytes, but dims {tuple(dims)} of {np.dtype(dtype).name} need "
-            f"{expected}: wrong shape or type"
-        )
-    x, y, z = (int(n) for n in dims)
-    return np.fromfile(path, kind).reshape(z, y, x).astype(np.dtype(dtype).newbyteorder("="))
+    """Read a headerless raw volume of ``dims = (x, y, z)``, x fastest, as ``[z, y, x]``
+    (:func:`mi_opacorr.volume_io.read_raw`: the size is checked against dims x dtype)."""
+    return read_raw(Path(path), dims, dtype, byte_order)
 
 
 # ------------------------------------------------------------------------- other formats
-
-#: numpy types of the NRRD and inviwo/volvis ``.dat`` type names.
-_HEADER_TYPES = {
-    "uchar": "uint8", "unsigned char": "uint8", "uint8": "uint8", "char": "int8",
-    "int8": "int8", "ushort": "uint16", "unsigned short": "uint16", "uint16": "uint16",
-    "short": "int16", "int16": "int16", "float": "float32", "float32": "float32",
-    "double": "float64",
-}
-
-
-def load_nrrd(path: str | Path) -> tuple[np.ndarray, tuple[float, float, float]]:
-    """A raw-encoded NRRD volume (attached or detached ``datafile``): ``(data, spacing)``."""
-    path = Path(path)
-    raw = path.read_bytes()
-    if not raw.startswith(b"NRRD"):
-        raise DataError(f"{path}: not an NRRD file")
-    head, _, body = raw.partition(b"\n\n")
-    fields = {}
-    for line in head.decode("latin-1").splitlines()[1:]:
-        if ":" in line and not line.startswith("#"):
-            key, value = line.split(":", 1)
-            fields[key.strip().lower()] = value.strip().lstrip("=").strip()
-    if fields.get("encoding", "raw") != "raw" or fields.get("dimension") != "3":
-        raise DataError(f"{path}: only 3D raw-encoded NRRD is supported, got {fields}")
-    dtype = _HEADER_TYPES.get(fields.get("type", "").lower())
-    if dtype is None:
-        raise DataError(f"{path}: unsupported NRRD type {fields.get('type')!r}")
-    dims = tuple(int(v) for v in fields["sizes"].split())
-    spacing = tuple(float(v) for v in fields.get("spacings", "1 1 1").split())
-    order = "big" if fields.get("endian") == "big" else "little"
-    if "datafile" in fields or "data file" in fields:
-        data_path = path.parent / (fields.get("datafile") or fields["data file"])
-        return load_raw(data_path, dims, dtype, order), spacing
-    tmp = np.frombuffer(body, np.dtype(dtype).newbyteorder("<" if order == "little" else ">"))
-    if tmp.size != int(np.prod(dims)):
-        raise DataError(f"{path}: {tmp.size} values, dims {dims} need {int(np.prod(dims))}")
-    return tmp.reshape(dims[::-1]).astype(dtype), spacing
-
-
-def load_dat(path: str | Path) -> np.ndarray:
-    """A volvis/inviwo ``.dat`` header (``ObjectFileName``, ``Resolution``, ``Format``) and the
-    raw file it names."""
-    path = Path(path)
-    fields = {}
-    for line in path.read_text(errors="replace").splitlines():
-        if ":" in line:
-            key, value = line.split(":", 1)
-            fields[key.strip().lower()] = value.strip()
-    try:
-        dims = tuple(int(v) for v in fields["resolution"].split())
-        dtype = _HEADER_TYPES[fields.get("format", "uchar").lower()]
-        return load_raw(path.parent / fields["objectfilename"], dims, dtype)
-    except (KeyError, ValueError) as e:
-        raise DataError(f"{path}: not a readable .dat header ({e})") from None
-
 
 def load_slc(path: str | Path) -> tuple[np.ndarray, tuple[float, float, float]]:
     """A VolVis SLC volume (8-bit, raw or RLE-compressed slices, after its RGB icon)."""

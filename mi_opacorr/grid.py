@@ -41,6 +41,11 @@ def volume_to_local(volume) -> np.ndarray:
     bbox = volume.bbox()
     lo = np.array([float(bbox.min[i]) for i in range(3)])
     hi = np.array([float(bbox.max[i]) for i in range(3)])
+    flat = [axis for axis, size in zip("xyz", hi - lo, strict=True) if not size > 0.0]
+    if flat:
+        raise ValueError(
+            f"opacorr: parameter 'volume': its to_world maps the grid to a box of zero size "
+            f"along {', '.join(flat)} (a zero scale); give every axis a positive extent")
     match = _MATRIX_RE.search(str(volume))
     if match is None:
         warnings.warn("opacorr: could not read the volume's to_world; assuming it is "

@@ -10,22 +10,76 @@ from pathlib import Path
 import mitsuba as mi
 
 from .parameters import convert
-from .scenes import DEFAULT_SCENE_PARAMETERS, default_scene
+from .scenes import (
+    DEFAULT_SCENE_PARAMETERS,
+    GENERATED_DIR,
+    SCENES_DIR,
+    default_scene,
+    ensure_generated,
+)
+from .volume_io import VolumeError, load_volume
 
 
 class SceneError(ValueError):
     """A scene that cannot be loaded as asked: reported as one line, no traceback."""
 
 
-def declared_parameters(path: Path) -> list[str]:
-    """Names of the ``<default name="..." value="..."/>`` parameters a scene file declares."""
+def declared_defaults(path: Path) -> dict[str, str]:
+    """The ``<default name="..." value="..."/>`` parameters a scene file declares."""
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as e:
         raise SceneError(f"{path}: not a valid XML scene ({e})") from None
     except OSError as e:
         raise SceneError(f"cannot read scene file {path}: {e.strerror}") from None
-    return [d.get("name") for d in root.iter("default") if d.get("name")]
+    return {d.get("name"): d.get("value", "") for d in root.iter("default") if d.get("name")}
+
+
+def declared_parameters(path: Path) -> list[str]:
+    """Names of the ``<default>`` parameters a scene file declares."""
+    return list(declared_defaults(path))
+
+
+#: Overrides that size the image or its sampling: integers >= 1.
+COUNT_KEYS = ("resolution", "width", "height", "spp", "grid")
+
+
+def check_counts(overrides: dict, prefix: str = "") -> None:
+    """Image sizes and sample counts must be integers >= 1 (Mitsuba fails obscurely)."""
+    for key in COUNT_KEYS:
+        if key in overrides:
+            value = str(overrides[key])
+            if not value.isdigit() or int(value) < 1:
+                raise SceneError(f"{prefix}parameter {key!r} must be an integer >= 1, got "
+                                 f"{overrides[key]!r}")
+
+
+def check_volume_file(path: Path, overrides: dict) -> None:
+    """The scene's ``volume`` default names a Mitsuba ``.vol`` that exists (the repository's
+    generated volumes are made on first use) and is whole."""
+    defaults = declared_defaults(path)
+    if "volume" not in defaults:
+        return
+    name = str(overrides.get("volume", defaults["volume"]))
+    file = Path(name) if Path(name).is_absolute() else path.parent / name
+    if not file.exists() and file.parent == GENERATED_DIR and path.parent == SCENES_DIR:
+        try:
+            ensure_generated(file.stem)
+        except VolumeError as e:
+            raise SceneError(f"{path.name} reads {name}, which is generated from the data: {e}"
+                             ) from None
+    if not file.is_file():
+        raise SceneError(f"{path.name}: volume file {file} does not exist (set -D volume=...)")
+    with open(file, "rb") as f:
+        head = f.read(4)
+    if head[:3] != b"VOL":
+        raise SceneError(f"{path.name}: {file} is not a Mitsuba .vol file; for other formats "
+                         "use mi-opacorr render VOLUME, mi-opacorr scene VOLUME -o scene.xml, "
+                         "or mi_opacorr.load_volume(...).plugin_dict()")
+    try:
+        load_volume(file, format="vol")  # checks the size against the header
+    except VolumeError as e:
+        raise SceneError(f"{path.name}: {e}") from None
 
 
 def check_declared(path: Path, names, extra: tuple[str, ...] = ()) -> None:
@@ -51,6 +105,7 @@ def load_scene(path: Path | None, overrides: dict, where: str = ""):
         if unknown:
             raise SceneError(f"{prefix}the default scene has no parameter {unknown[0]!r}; "
                              f"parameters: {', '.join(sorted(DEFAULT_SCENE_PARAMETERS))}")
+        check_counts(overrides, prefix)
         typed = {k: convert(v) if isinstance(v, str) else v for k, v in overrides.items()}
         loader = lambda: mi.load_dict(default_scene(**typed))  # noqa: E731
     else:
@@ -58,6 +113,8 @@ def load_scene(path: Path | None, overrides: dict, where: str = ""):
         if not path.is_file():
             raise SceneError(f"{prefix}scene file not found: {path}")
         check_declared(path, overrides)
+        check_counts(overrides, prefix)
+        check_volume_file(path, overrides)
         loader = lambda: mi.load_file(str(path), **as_strings(overrides))  # noqa: E731
     try:
         return loader()

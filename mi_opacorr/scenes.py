@@ -8,11 +8,13 @@ deterministic pixel centres. The package generates its volume itself (no data fi
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import mitsuba as mi
 import numpy as np
 
+from . import datasets
 from .parameters import DEFAULT_CORRECTION, SCENE_KEYS
 from .volumes import EIGHT_BIT_MAX, marschner_lobb_grid, write_vol
 
@@ -64,6 +66,29 @@ def ensure_marschner_lobb(n: int = DEFAULT_GRID, quantize: bool = True) -> Path:
         tmp = path.with_suffix(f".tmp{os.getpid()}")
         write_vol(tmp, marschner_lobb_grid(n, quantize))
         tmp.replace(path)  # atomic: concurrent writers cannot leave a half-written file
+    return path
+
+
+def ensure_generated(name: str, folder: str | Path | None = None, force: bool = False) -> Path:
+    """``scenes/generated/<name>.vol``, made if missing: ``marschner_lobb_<n>`` from the
+    analytic function, a dataset of :data:`mi_opacorr.datasets.DATASETS` from the data folder
+    (``folder``, ``$MI_OPACORR_DATA`` or ../shared/data; a clear error if it is not there)."""
+    match = re.fullmatch(r"marschner_lobb_(\d+)(_f32)?", name)
+    if match:
+        path = generated_dir() / f"{name}.vol"
+        if force:
+            path.unlink(missing_ok=True)
+        return ensure_marschner_lobb(int(match.group(1)), quantize=not match.group(2))
+    if name not in datasets.DATASETS:
+        raise datasets.DataError(f"no recipe for generated volume {name!r}; known: "
+                                 "marschner_lobb_<n>, " + ", ".join(datasets.DATASETS))
+    path = generated_dir() / f"{name}.vol"
+    if force or not path.exists():
+        data, _ = datasets.load_dataset(name, folder)  # raises before touching the old file
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        write_vol(tmp, data.astype(np.float32))
+        tmp.replace(path)
     return path
 
 

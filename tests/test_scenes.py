@@ -21,6 +21,7 @@ from mi_opacorr.scenes import (
     ensure_marschner_lobb,
     scene_path,
 )
+from mi_opacorr.volume_io import VolumeError, load_volume
 from mi_opacorr.volumes import marschner_lobb_grid, read_vol
 
 ML_RESOLUTION = 48  # small images keep the suite fast; the figures use 256
@@ -137,7 +138,8 @@ def test_load_raw_roundtrip(tmp_path, rng, dtype, order):
 def test_load_raw_wrong_shape(tmp_path):
     path = tmp_path / "v.raw"
     np.zeros(59, np.uint8).tofile(path)
-    with pytest.raises(datasets.DataError, match=r"59 bytes, but dims \(5, 4, 3\).*wrong shape"):
+    with pytest.raises(VolumeError, match=r"truncated: it holds 59 bytes of data, dims "
+                       r"\(5, 4, 3\) x uint8 \(1 bytes\) need 60 bytes; check dims and dtype"):
         datasets.load_raw(path, (5, 4, 3))
 
 
@@ -169,9 +171,9 @@ def test_other_formats_match_their_raw_twins(shared_data, llvm):
     it (SOURCES.md): NRRD, .dat, SLC (RLE), KVS.js and the engine's PNG stack."""
     raw = {name: datasets.load_dataset(name)[0] for name in ("nucleon", "hydrogen", "neghip",
                                                             "lobster_small", "engine")}
-    np.testing.assert_array_equal(datasets.load_nrrd(shared_data / "nucleon/nucleon.nrrd")[0],
-                                  raw["nucleon"])
-    np.testing.assert_array_equal(datasets.load_dat(shared_data / "hydrogen/hydrogenatom.dat"),
+    for header in ("nucleon/nucleon.nrrd", "nucleon/nucleon.vvd"):
+        np.testing.assert_array_equal(load_volume(shared_data / header).data, raw["nucleon"])
+    np.testing.assert_array_equal(load_volume(shared_data / "hydrogen/hydrogenatom.dat").data,
                                   raw["hydrogen"])
     slc, spacing = datasets.load_slc(shared_data / "neghip/neghip.slc")
     np.testing.assert_array_equal(slc, raw["neghip"])
