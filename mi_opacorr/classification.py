@@ -28,13 +28,17 @@ from .grid import Grid, device_array, gather
 @dataclasses.dataclass
 class Constants:
     """Transfer-function constants of one trace: Python floats (literals in the primal
-    kernel) or the traversed Dr.Jit values (attached in the differential passes)."""
+    kernel) or the traversed Dr.Jit values (attached in the differential passes).
+    ``opacity_values``/``color_values``: the control values of a piecewise-linear transfer
+    function (a list of floats / of RGB triples), or None for Eq 7."""
 
     inv_max: object
     ambient: object
     diffuse: object
     specular: object
     base_color: object
+    opacity_values: list | None = None
+    color_values: list | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,9 +53,44 @@ class Model:
     two_sided: bool
     # |grad D|^2 below which a normal has no direction (shading.ZERO_GRADIENT per unit step)
     min_gradient_sq: float
+    # data values of the transfer function's control points (None: Eq 7's ramp)
+    opacity_x: tuple | None = None
+    color_x: tuple | None = None
+
+    @property
+    def colored(self) -> bool:
+        """RGB samples: shaded, or a colour transfer function."""
+        return self.shaded or self.color_x is not None
 
 
-Classify = Callable[[mi.Point3f, mi.Float], tuple]
+def piecewise_linear(xs: tuple, ys: list, s):
+    """The piecewise-linear function through ``(xs[i], ys[i])`` at ``s``, constant beyond the
+    end points: ``ys[0] + sum_i (ys[i+1] - ys[i]) clip((s - xs[i]) / (xs[i+1] - xs[i]), 0, 1)``,
+    one clipped ramp per segment (the number of points is fixed at trace time). ``ys`` holds
+    floats, RGB colours or Dr.Jit values (differentiable control values)."""
+    value = ys[0] + 0.0 * s  # broadcast to the samples' width and type
+    for i in range(len(xs) - 1):
+        w = dr.clip((s - xs[i]) * (1.0 / (xs[i + 1] - xs[i])), 0.0, 1.0)
+        value = dr.fma(w, ys[i + 1] - ys[i], value)
+    return value
+
+
+def transfer(model: Model, constants: Constants, value, a_max: float) -> tuple:
+    """``(a, C)`` of a data value: the transfer function's opacity and colour where it has
+    control points, Eq 7's ``clip(D / M, 0, 1)`` for whichever it lacks."""
+    ramp = dr.clip(value * constants.inv_max, 0.0, a_max)
+    a = ramp
+    if model.opacity_x is not None:
+        a = dr.clip(piecewise_linear(model.opacity_x, constants.opacity_values, value), 0.0,
+                    a_max)
+    color = ramp if model.opacity_x is None else dr.clip(value * constants.inv_max, 0.0, 1.0)
+    if model.color_x is not None:
+        color = piecewise_linear(model.color_x, constants.color_values, value)
+    return a, color
+
+
+#: ``classify(g, t) -> (a, C)``: grid point and ray parameter -> opacity and colour.
+Classify = Callable[..., tuple]
 
 
 def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=None, ray=None,
@@ -59,12 +98,16 @@ def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=No
     """``classify(g, t) -> (a, C)`` for this trace: opacity ``clip(D / M, 0, a_max)``
     (``a_max < 1`` only in the differential passes) and colour ``a`` (gray) or the shaded
     colour (``packed``: the ``grid`` scheme's ``[D, gradient]`` table)."""
+    plain = model.opacity_x is None and model.color_x is None  # Eq 7: today's kernel
     if not model.shaded:
         def classify_gray(g, t):
             a = dr.clip(grid.trilinear(data, g) * constants.inv_max, 0.0, a_max)
             return a, a
 
-        return classify_gray
+        def classify_transfer(g, t):
+            return transfer(model, constants, grid.trilinear(data, g), a_max)
+
+        return classify_gray if plain else classify_transfer
     directional, positional = scene_lights(scene)
     if not directional and not positional:
         if on_no_lights is not None:
@@ -73,8 +116,14 @@ def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=No
         def classify_ambient(g, t):
             # the product is formed here, not once per ray, so that in forward mode it lies
             # inside the loop's AD scope (in the primal it folds to a literal)
-            a = dr.clip(grid.trilinear(data, g) * constants.inv_max, 0.0, a_max)
-            return a, constants.base_color * constants.ambient
+            value = grid.trilinear(data, g)
+            if plain:
+                a = dr.clip(value * constants.inv_max, 0.0, a_max)
+                return a, constants.base_color * constants.ambient
+            a, color = transfer(model, constants, value, a_max)
+            base = constants.base_color * color if model.color_x is not None \
+                else constants.base_color
+            return a, base * constants.ambient
 
         return classify_ambient
     return _shaded(model, grid, data, constants, ray, packed, a_max, directional, positional)
@@ -93,7 +142,13 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
     def classify_shaded(g, t):
         value, world_gradient = grid.value_and_gradient(data, g, model.gradient, packed,
                                                         model.gradient_step)
-        a = dr.clip(value * constants.inv_max, 0.0, a_max)
+        base = constants.base_color
+        if model.opacity_x is None and model.color_x is None:
+            a = dr.clip(value * constants.inv_max, 0.0, a_max)
+        else:  # the transfer function's colour is the Blinn–Phong base colour
+            a, color = transfer(model, constants, value, a_max)
+            if model.color_x is not None:
+                base = base * color
         normal = shading.outward_normal(world_gradient, model.min_gradient_sq)
         lights = list(fixed_lights)
         if positional:
@@ -101,9 +156,9 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
             at.p = ray(t)
             at.time = ray.time
             lights += [light_at(emitter, at) for emitter in positional]
-        color = shading.blinn_phong(normal, view, lights, constants.base_color,
-                                    constants.ambient, constants.diffuse, constants.specular,
-                                    model.shininess, model.two_sided)
+        color = shading.blinn_phong(normal, view, lights, base, constants.ambient,
+                                    constants.diffuse, constants.specular, model.shininess,
+                                    model.two_sided)
         return a, color
 
     return classify_shaded

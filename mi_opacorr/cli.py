@@ -46,8 +46,9 @@ class UserError(Exception):
     """An error in what the user asked for: reported as one line, exit status 2."""
 
 
-def _parse_defines(defines: list[str]) -> dict[str, str]:
-    out = {}
+def _parse_defines(defines: list[str], tf: str | None = None) -> dict[str, str]:
+    """``-D name=value`` pairs (``--tf`` is ``-D transfer_function=...``)."""
+    out = {} if tf is None else {"transfer_function": tf}
     for item in defines:
         name, sep, value = item.partition("=")
         if not sep or not name:
@@ -118,7 +119,7 @@ def _load_target(args: argparse.Namespace, defines: dict):
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    defines = _parse_defines(args.define)
+    defines = _parse_defines(args.define, args.tf)
     for out in (args.output, args.png):
         if out is not None and not Path(out).resolve().parent.is_dir():
             raise UserError(f"cannot write {out}: directory does not exist")
@@ -163,7 +164,7 @@ def _triple(values) -> str:
 
 
 def cmd_scene(args: argparse.Namespace) -> int:
-    defines = _parse_defines(args.define)
+    defines = _parse_defines(args.define, args.tf)
     args.view = args.view or DEFAULT_VIEW
     args.resolution = args.resolution or "x".join(map(str, DEFAULT_RESOLUTION))
     view, resolution, fov = _camera(args)
@@ -227,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_framing(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tf", default=None, metavar="FILE|PRESET",
+                        help="transfer function: a ParaView .json file or a preset (ramp, "
+                             "window, bone, soft_tissue)")
     parser.add_argument("--view", default=None, help="+x|-x|+y|-y|+z|-z|iso|AZIMUTH,ELEVATION "
                         f"(direction the camera looks; default {DEFAULT_VIEW})")
     parser.add_argument("--resolution", default=None, metavar="W[xH]",

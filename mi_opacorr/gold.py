@@ -45,6 +45,12 @@ GOLD_SUBSTEPS = 32
 CHUNK_RAYS = 4096
 
 Density = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+Classify = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def _density_is_opacity(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's optical model: opacity per unit step and colour both equal the density."""
+    return rho, rho
 
 
 def emission_absorption(
@@ -56,12 +62,16 @@ def emission_absorption(
     substeps: int,
     box: tuple[float, float] = (-1.0, 1.0),
     eps: float = 0.0,
+    classify: Classify | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Segment quadrature of the emission–absorption integral with ``substeps`` segments per
     unit step, over the part of each ray inside the cube ``box^3``.
 
-    ``density(x, y, z)`` must lie in [0, 1]. Returns ``(intensity, opacity)`` per ray.
+    ``density(x, y, z)`` must lie in [0, 1]; ``classify(rho) -> (a, C)`` maps it to opacity
+    per unit step and (gray) colour, a transfer function integrated exactly as the density is
+    (default ``a = C = rho``). Returns ``(intensity, opacity)`` per ray.
     """
+    classify = classify or _density_is_opacity
     origins = np.asarray(origins, np.float64)
     directions = np.asarray(directions, np.float64)
     directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
@@ -81,9 +91,9 @@ def emission_absorption(
         for m in range(n_segments):
             t = t0[sl] + (m + 0.5) * h
             p = origins[sl] + t[:, None] * directions[sl]
-            rho = np.clip(density(p[:, 0], p[:, 1], p[:, 2]), 0.0, 1.0 - eps)
-            seg_T = (1.0 - rho) ** (h / unit_step)
-            I += T * rho * (1.0 - seg_T)
+            a, C = classify(np.clip(density(p[:, 0], p[:, 1], p[:, 2]), 0.0, 1.0))
+            seg_T = (1.0 - np.clip(a, 0.0, 1.0 - eps)) ** (h / unit_step)
+            I += T * C * (1.0 - seg_T)
             T *= seg_T
         intensity[sl] = I
         transmittance[sl] = T
@@ -98,13 +108,14 @@ def gold_intensity(
     substeps: int = GOLD_SUBSTEPS,
     density: Density = marschner_lobb,
     eps: float = 0.0,
+    classify: Classify | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Richardson-extrapolated gold intensity and its per-ray error estimate.
 
     Runs :func:`emission_absorption` at ``substeps // 2`` and ``substeps`` segments per unit
     step; the estimate is ``|I_fine - I_coarse| / 3``, the size of the correction applied.
     """
-    kw = dict(unit_step=unit_step, eps=eps)
+    kw = dict(unit_step=unit_step, eps=eps, classify=classify)
     coarse, _ = emission_absorption(density, origins, directions, substeps=substeps // 2, **kw)
     fine, _ = emission_absorption(density, origins, directions, substeps=substeps, **kw)
     correction = (fine - coarse) / (SECOND_ORDER_GAIN - 1.0)
@@ -115,9 +126,11 @@ def point_sampled(
     density: Density,
     origins: np.ndarray,
     directions: np.ndarray,
+    classify: Classify | None = None,
     **march_options,
 ) -> np.ndarray:
-    """The integrator's sampling and compositing (:func:`mi_opacorr.twin.march`)
+    """The integrator's sampling and compositing (:func:`mi_opacorr.twin.march`), through
+    ``classify`` as :func:`emission_absorption` (default ``a = C = rho``),
     applied to the *analytic* density on [-1, 1]^3: no grid, no reconstruction, so its
     difference from :func:`gold_intensity` is the error of the sampling scheme alone.
 
@@ -130,8 +143,18 @@ def point_sampled(
     directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
     t0, t1 = unit_box_interval((origins + 1.0) / 2.0, directions / 2.0)
 
-    def opacity_at(t):
+    def classified(t):
         p = origins[None] + t[..., None] * directions[None]
-        return np.clip(density(p[..., 0], p[..., 1], p[..., 2]), 0.0, 1.0)
+        return (classify or _density_is_opacity)(
+            np.clip(density(p[..., 0], p[..., 1], p[..., 2]), 0.0, 1.0))
 
-    return march(opacity_at, t0, t1, **march_options)[0]
+    def opacity_at(t):
+        return classified(t)[0]
+
+    if classify is None:  # C = a: the march's gray path (and preintegrated's exact emission)
+        return march(opacity_at, t0, t1, **march_options)[0]
+
+    def color_at(t):
+        return classified(t)[1][..., None]
+
+    return march(opacity_at, t0, t1, color_at=color_at, **march_options)[0][..., 0]

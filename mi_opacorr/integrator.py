@@ -14,7 +14,7 @@ import mitsuba as mi
 import numpy as np
 from mitsuba.python.ad.integrators.common import ADIntegrator
 
-from . import march, parameters, shading
+from . import march, parameters, shading, transfer
 from .classification import Constants, Model, PreintegrationTable, classifier
 from .corrections import correction_for
 from .grid import Grid
@@ -115,11 +115,19 @@ PARAMETER_TABLE
         values = parameters.read(props.get, {
             "unit_step": lambda: min(self.grid.spacing()),
             "max_value": lambda: data_max if data_max > 0.0 else 1.0,
+            "window_low": lambda: None, "window_high": lambda: None,  # from the histogram
         })
         for name, value in values.items():
             setattr(self, name, value)
         self._preintegrated = self.correction == PREINTEGRATED
         self._shaded = self.transfer == "shaded"
+        self._tf = transfer.from_properties(self.opacity_points, self.color_points,
+                                            self.transfer_function, grid_values[..., 0],
+                                            (self.window_low, self.window_high))
+        if self._preintegrated and not self._tf.empty:
+            raise ValueError("opacorr: correction 'preintegrated' does not take a transfer "
+                             "function's points yet (its table is Eq 7's); use lacroute")
+        self._colored = self._shaded or self._tf.color is not None
         self._packed = None  # the grid scheme's [D, gradient] table
         if self._shaded and self.gradient == "grid":
             self._packed = self.grid.pack_value_gradient(grid_values)
@@ -129,6 +137,12 @@ PARAMETER_TABLE
         self._parameters = {} if IS_SCALAR else {
             name: mi.Color3f(*self.base_color) if name == "base_color"
             else mi.Float(getattr(self, name)) for name in parameters.DIFFERENTIABLE}
+        if not IS_SCALAR:  # the transfer function's control values
+            if self._tf.opacity is not None:
+                self._parameters["opacity_values"] = mi.Float([a for _, a in self._tf.opacity])
+            if self._tf.color is not None:
+                self._parameters["color_values"] = mi.Float(
+                    [c for row in self._tf.color for c in row[1:]])
         table = (PreintegrationTable(self.oversampling, self.preintegration_resolution)
                  if self._preintegrated else None)
         # Correction code is only traced where it changes something (none, N = 1).
@@ -136,7 +150,7 @@ PARAMETER_TABLE
                                                                    self.oversampling)
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
-                                self._shaded, correct, table)
+                                self._colored, correct, table)
 
     # ------------------------------------------------------------------ Mitsuba API
 
@@ -152,6 +166,9 @@ PARAMETER_TABLE
         # the primal kernel's constants follow the traversed values (validated as in __init__)
         for name, value in self._parameters.items():
             current = [float(c) for c in np.ravel(np.asarray(dr.detach(value)))]
+            if name in ("opacity_values", "color_values"):
+                self._tf = self._tf_with(name, current)
+                continue
             check = parameters.BY_NAME[name].check
             setattr(self, name, check(name, current if name == "base_color" else current[0]))
         self.grid.refresh()
@@ -169,6 +186,10 @@ PARAMETER_TABLE
         if name in ("gradient", "gradient_step", "ambient", "diffuse", "specular",
                     "shininess", "base_color", "two_sided"):
             return self._shaded
+        if name in ("opacity_points", "color_points", "transfer_function"):
+            return bool(getattr(self, name))
+        if name in ("window_low", "window_high"):
+            return getattr(self, name) is not None
         return name != "preintegration_resolution" or self._preintegrated
 
     # ------------------------------------------------------------------ the primal render
@@ -190,20 +211,46 @@ PARAMETER_TABLE
         L, T = march.primal(self._plan, classify, opacity, sampler, ray, active)
         return mi.Spectrum(L), mi.Bool(True), [1.0 - T]
 
+    def _tf_with(self, name: str, values: list[float]) -> transfer.TransferFunction:
+        """The transfer function with traversed control values (checked like the points)."""
+        if name == "opacity_values":
+            xs = [x for x, _ in self._tf.opacity]
+            rows = transfer.parse_points(name, [v for pair in zip(xs, values, strict=True)
+                                                for v in pair], 2)
+            return transfer.TransferFunction(rows, self._tf.color)
+        xs = [row[0] for row in self._tf.color]
+        flat = [v for k, x in enumerate(xs) for v in (x, *values[3 * k:3 * k + 3])]
+        return transfer.TransferFunction(self._tf.opacity, transfer.parse_points(name, flat, 4))
+
     def _constants(self, attached: bool) -> Constants:
+        tf = self._tf
         if not attached:
+            opacity = None if tf.opacity is None else [a for _, a in tf.opacity]
+            color = None if tf.color is None else [mi.Color3f(*row[1:]) for row in tf.color]
             return Constants(1.0 / self.max_value, self.ambient, self.diffuse, self.specular,
-                             mi.Color3f(*self.base_color))
+                             mi.Color3f(*self.base_color), opacity, color)
         p = self._parameters
+
+        def value(name, i):
+            return dr.gather(mi.Float, p[name], mi.UInt32(i))
+
+        opacity = None if tf.opacity is None else [value("opacity_values", i)
+                                                   for i in range(len(tf.opacity))]
+        color = None if tf.color is None else [
+            mi.Color3f(*(value("color_values", 3 * i + c) for c in range(3)))
+            for i in range(len(tf.color))]
         return Constants(dr.rcp(p["max_value"]), p["ambient"], p["diffuse"], p["specular"],
-                         p["base_color"])
+                         p["base_color"], opacity, color)
 
     def _model(self) -> Model:
         # a gradient whose normalized data change by less than ZERO_GRADIENT per unit step
         # has no direction
         min_gradient = shading.ZERO_GRADIENT * self.max_value / self.unit_step
+        tf = self._tf
         return Model(self._shaded, self.gradient, self.gradient_step, self.shininess,
-                     self.two_sided, min_gradient**2)
+                     self.two_sided, min_gradient**2,
+                     None if tf.opacity is None else tuple(x for x, _ in tf.opacity),
+                     None if tf.color is None else tuple(row[0] for row in tf.color))
 
     def _classifier(self, scene, ray, constants: Constants, data, packed,
                     a_max: float = 1.0):
@@ -298,8 +345,10 @@ PARAMETER_TABLE
             if forward:
                 # derivatives of what is computed outside the loop must exist before it:
                 # forward propagation may not cross into the loop's isolated AD scope
+                tf_values = [*(constants.opacity_values or []),
+                             *(constants.color_values or [])]
                 dr.forward_to(constants.inv_max, *([] if packed is None else [packed]),
-                              flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+                              *tf_values, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         return march.adjoint(self._plan, forward, classify, opacity, sampler, ray, L,
                              opacity_aov, δL, δA, mi.Bool(True))
 

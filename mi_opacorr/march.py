@@ -38,7 +38,7 @@ class Plan:
     and would write their fields back."""
 
     def __init__(self, grid: Grid, unit_step: float, oversampling: int, sample_offset: float,
-                 jitter: bool, termination_threshold: float, shaded: bool,
+                 jitter: bool, termination_threshold: float, colored: bool,
                  correct: Callable | None, table: PreintegrationTable | None) -> None:
         self.grid = grid
         self.unit_step = unit_step
@@ -46,7 +46,7 @@ class Plan:
         self.sample_offset = sample_offset
         self.jitter = jitter
         self.termination_threshold = termination_threshold
-        self.shaded = shaded
+        self.colored = colored  # RGB samples (shaded, or a colour transfer function)
         self.correct = correct  # one voxel's opacities -> corrected (None: preintegrated)
         self.table = table  # preintegrated: the segment table
 
@@ -127,7 +127,7 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
     for s_back, color in samples:
         alpha, emission = plan.table.segment(s_front, s_back)
         # gray: the table's exact emission; shaded: the back sample's colour
-        parts.append((alpha, None, alpha * color if plan.shaded else emission))
+        parts.append((alpha, None, alpha * color if plan.colored else emission))
         s_front = s_back
     return parts, s_front
 
@@ -148,7 +148,7 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
     seg = clip_ray(plan, sampler, ray, active)
 
     # ------------------------- Loop state ------------------------------
-    L = mi.Spectrum(0.0) if plan.shaded else mi.Float(0.0)  # composited intensity
+    L = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)  # composited intensity
     T = mi.Float(1.0)                           # transmittance in front of the sample
     k = mi.UInt32(0)                            # index of the current unit step (voxel)
     active = mi.Bool(active) & (seg.n_voxels > 0)  # rays still marching
@@ -178,12 +178,12 @@ def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, r
     parameters and returns zeros). ``classify``/``opacity`` must read attached values."""
     seg = clip_ray(plan, sampler, ray, active)
 
-    L_rem = mi.Spectrum(dr.detach(L)) if plan.shaded else mi.Float(dr.detach(L).x)
+    L_rem = mi.Spectrum(dr.detach(L)) if plan.colored else mi.Float(dr.detach(L).x)
     A_rem = mi.Float(dr.detach(opacity_aov))       # what lies behind the current voxel
-    dL = mi.Spectrum(0.0) if plan.shaded else mi.Float(0.0)
+    dL = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)
     dA = mi.Float(0.0)
     weight_L = mi.Spectrum(0.0) if forward else mi.Spectrum(δL)
-    if not plan.shaded:
+    if not plan.colored:
         weight_L = dr.sum(weight_L)  # gray: R = G = B
     weight_A = mi.Float(0.0) if forward else mi.Float(δA)
     T = mi.Float(1.0)
@@ -193,7 +193,7 @@ def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, r
     while dr.hint(active, label="opacorr_adjoint"):
         with dr.resume_grad():
             parts, _ = voxel(plan, classify, opacity, seg, k)
-            E = mi.Spectrum(0.0) if plan.shaded else mi.Float(0.0)
+            E = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)
             transparency = mi.Float(1.0)
             for part in parts:
                 E += contribution(transparency, part, weight_first=False)
@@ -211,7 +211,7 @@ def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, r
                 dA += dA_voxel
             else:
                 adjoint_L = weight_L * L_voxel
-                dr.backward_from((dr.sum(adjoint_L) if plan.shaded else adjoint_L)
+                dr.backward_from((dr.sum(adjoint_L) if plan.colored else adjoint_L)
                                  + weight_A * A_voxel,
                                  flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         for part in parts:  # the primal's transmittance, factor by factor

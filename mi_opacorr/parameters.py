@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import preintegration, shading
+from . import preintegration, shading, transfer
 from .corrections import CORRECTIONS, correction_names
 
 #: Not a per-voxel correction: each segment between consecutive samples is integrated exactly
@@ -128,6 +128,40 @@ def in_interval(low: float, high: float, closed_low: bool, closed_high: bool,
     return check
 
 
+def optional_number(name: str, value) -> float | None:
+    """A finite number, or None (the default is then derived where it is used)."""
+    if value is None:
+        return None
+    if not _is_number(value) or not math.isfinite(value):
+        raise ValueError(f"{PREFIX} {name!r} must be a finite number (data units), got "
+                         f"{value!r}")
+    return float(value)
+
+
+def points(stride: int) -> Callable[[str, object], str]:
+    """Transfer-function control points as a string (validated: see mi_opacorr.transfer)."""
+
+    def check(name: str, value) -> str:
+        if not isinstance(value, str):
+            raise ValueError(f"{PREFIX} {name!r} must be a string of numbers, got {value!r}")
+        transfer.parse_points(name, value, stride)
+        return value
+
+    return check
+
+
+def transfer_source(name: str, value) -> str:
+    """A preset name or the path of a ParaView JSON file ("" for none)."""
+    if not isinstance(value, str):
+        raise ValueError(f"{PREFIX} {name!r} must be a preset name or a file path, got "
+                         f"{value!r}")
+    if value and value not in transfer.PRESETS and not Path(value).suffix.lower() == ".json":
+        raise ValueError(f"opacorr: unknown transfer function preset {value!r}; presets: "
+                         + ", ".join(transfer.PRESETS) + " (or the path of a ParaView .json "
+                         "file)")
+    return value
+
+
 def boolean(name: str, value) -> bool:
     if not isinstance(value, bool):
         raise ValueError(f"{PREFIX} {name!r} must be a boolean, got {value!r}")
@@ -213,6 +247,33 @@ PARAMETERS: tuple[Parameter, ...] = (
         summary=(
         '`gray`: `C = a = clip(D/M, 0, 1)` (paper Eq. 7); `shaded`: same opacity, '
         "Blinn–Phong colour lit by the scene's emitters (Eq. 8)")),
+    Parameter(
+        "opacity_points", "string", "", points(2),
+        "Piecewise-linear opacity transfer function: ``\"v0 a0 v1 a1 ...\"``, data values "
+        "ascending in the data's own units, opacity per unit step in [0, 1], constant beyond "
+        "the end points. Empty: Eq 7's ``clip(D / M, 0, 1)``. Its values are traversed as "
+        "``opacity_values`` (differentiable).",
+        summary="`\"v0 a0 v1 a1 ...\"`: opacity per unit step over the data value"),
+    Parameter(
+        "color_points", "string", "", points(4),
+        "Piecewise-linear colour transfer function: ``\"v0 r0 g0 b0 v1 ...\"``, linear RGB "
+        "in [0, 1]: the emitted colour (gray) or the Blinn–Phong base colour (shaded). Empty: "
+        "Eq 7's gray ``clip(D / M, 0, 1)``. Traversed as ``color_values``.",
+        summary="`\"v0 r0 g0 b0 v1 ...\"`: linear RGB over the data value"),
+    Parameter(
+        "transfer_function", "string", "", transfer_source,
+        "A preset (``ramp`` = Eq 7, ``window``, ``bone``, ``soft_tissue``; see "
+        "``mi_opacorr.transfer``) or the path of a ParaView colour-map JSON file; "
+        "``opacity_points``/``color_points`` override its opacity/colour.",
+        summary="preset (`ramp`, `window`, `bone`, `soft_tissue`) or ParaView `.json`"),
+    Parameter(
+        "window_low", "float", Derived("Otsu's threshold of the data, between air and object"),
+        optional_number, "Lower end of the presets' window, in data units.",
+        summary="presets' window start (data units)"),
+    Parameter(
+        "window_high", "float", Derived("the 99.5th percentile of the data"),
+        optional_number, "Upper end of the presets' window, in data units.",
+        summary="presets' window end (data units)"),
     Parameter(
         "gradient", "string", shading.DEFAULT_GRADIENT, one_of(lambda: shading.GRADIENT_SCHEMES),
         "Gradient of the ``shaded`` transfer function: ``grid`` (the paper's scheme 1: central "
@@ -306,6 +367,8 @@ def format_default(p: Parameter, style: str = "rst") -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
+        if not value:
+            return "empty"
         return f"``{value}``" if style == "rst" else f"`{value}`"
     if isinstance(value, tuple):
         return "1, white" if value == (1.0, 1.0, 1.0) else ", ".join(f"{v:g}" for v in value)

@@ -18,7 +18,7 @@ from xml.sax.saxutils import quoteattr
 import mitsuba as mi
 import numpy as np
 
-from .parameters import BY_NAME, PARAMETERS, SCENE_KEYS, convert
+from .parameters import BY_NAME, PARAMETERS, SCENE_KEYS, Derived, convert
 from .volume_io import Volume, VolumeError
 from .volumes import write_vol
 
@@ -173,6 +173,8 @@ def scene_xml(volume: Volume, volume_file: str, view: str = DEFAULT_VIEW,
     values["unit_step"] = min(volume.spacing)
     values["max_value"] = float(volume.data.max()) if volume.data.max() > 0 else 1.0
     values.update(integrator_parameters(integrator))
+    # defaults derived from the histogram (the presets' window) stay with the integrator
+    values = {k: v for k, v in values.items() if not isinstance(v, Derived)}
     frame = camera_frame(volume, view)
     width, height = resolution
     distance = ORTHOGRAPHIC_DISTANCE * frame["radius"]
@@ -188,7 +190,7 @@ def scene_xml(volume: Volume, volume_file: str, view: str = DEFAULT_VIEW,
               for k, v in defaults.items()]
     lines += ['', '    <integrator type="opacorr" id="integrator">']
     lines += [f'        <{_XML_TYPES[p.kind]} name="{p.name}" value="${p.name}"/>'
-              for p in PARAMETERS]
+              for p in PARAMETERS if p.name in values]
     matrix = " ".join(f"{v:.12g}" for v in volume.to_world().ravel())
     lines += ['        <volume type="gridvolume" name="volume">',
               '            <string name="filename" value="$volume"/>',

@@ -25,7 +25,9 @@ NON_DEFAULTS = {
     "oversampling": 3, "unit_step": 0.25, "sample_offset": 0.25, "max_value": 7.0,
     "transfer": "shaded", "gradient": "sample", "gradient_step": 0.5, "ambient": 0.3,
     "diffuse": 0.4, "specular": 0.6, "shininess": 7.0, "base_color": (0.5, 0.25, 1.0),
-    "two_sided": False, "termination_threshold": 0.5,
+    "two_sided": False, "termination_threshold": 0.5, "opacity_points": "0 0 3 0.5",
+    "color_points": "0 1 0 0 3 0 0 1", "transfer_function": "window", "window_low": 0.5,
+    "window_high": 2.5,
 }
 
 
@@ -74,6 +76,10 @@ def test_traversed_parameters_are_the_differentiable_ones(llvm, write_grid):
     scene = mi.load_dict(scene_dict(volume_dict(write_grid(np.ones((4, 4, 4))))))
     keys = {k.split(".", 1)[1] for k in mi.traverse(scene).keys() if k.startswith("integrator")}
     assert keys == {"volume.data"} | set(parameters.DIFFERENTIABLE)
+    with_tf = mi.load_dict(scene_dict(volume_dict(write_grid(np.ones((4, 4, 4)))),
+                                      opacity_points="0 0 1 1", color_points="0 1 1 1"))
+    keys = {k.split(".", 1)[1] for k in mi.traverse(with_tf).keys() if "integrator" in k}
+    assert {"opacity_values", "color_values"} <= keys
 
 
 def test_readme_table_is_generated_from_the_table():

@@ -5,6 +5,8 @@ grid along world rays with the gray or shaded transfer function."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .. import preintegration
@@ -17,6 +19,7 @@ from .grid import (
     world_gradient,
 )
 from .shading import Shading, blinn_phong, lights_at, outward_normal
+from .transfer import classify
 
 
 def composite(colors: np.ndarray, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,14 +120,18 @@ def render_rays(
     *,
     max_value: float,
     shading: Shading | None = None,
+    opacity_points=None,
+    color_points=None,
     **march_options,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ray casting of ``grid`` along world-space rays (the float64 twin of the integrator):
     ``a = clip(D / max_value, 0, 1)`` with trilinear ``D``, colour ``C = a`` (gray) or, with
     ``shading``, the Blinn–Phong colour of :func:`blinn_phong`; sampled and composited by
     :func:`march` (``unit_step``, ``correction``, ``oversampling``, ``sample_offset``,
-    ``termination_threshold``). Returns ``(intensity, opacity)``; intensity is ``[rays, 3]``
-    with shading.
+    ``termination_threshold``). ``opacity_points``/``color_points``: a piecewise-linear
+    transfer function (:func:`mi_opacorr.twin.transfer.classify`; with shading the colour is
+    the Blinn–Phong base colour). Returns ``(intensity, opacity)``; intensity is ``[rays, 3]``
+    with shading or colour points.
     """
     origins = np.asarray(origins, np.float64)
     directions = np.asarray(directions, np.float64)
@@ -134,12 +141,20 @@ def render_rays(
     d = directions @ M[:3, :3].T
     t0, t1 = unit_box_interval(o, d)
 
-    def opacity_at(t):
+    def classified(t):
         p = o[None] + t[..., None] * d[None]
-        return np.clip(grid.trilinear(p) / max_value, 0.0, 1.0)
+        return classify(grid.trilinear(p), max_value, opacity_points, color_points)
+
+    def opacity_at(t):
+        return classified(t)[0]
 
     if shading is None:
-        return march(opacity_at, t0, t1, **march_options)
+        if color_points is None and opacity_points is None:
+            return march(opacity_at, t0, t1, **march_options)
+        color = (lambda t: classified(t)[1]) if color_points is not None else (
+            lambda t: classified(t)[1][..., None])
+        intensity, opacity = march(opacity_at, t0, t1, color_at=color, **march_options)
+        return (intensity if color_points is not None else intensity[..., 0]), opacity
 
     def color_at(t):
         p = o[None] + t[..., None] * d[None]
@@ -150,7 +165,11 @@ def render_rays(
         # zero test on the normalized data's change per unit step, as the integrator does
         min_length = shading.zero_gradient * max_value / march_options["unit_step"]
         normal = outward_normal(world_gradient(grid, index_gradient), min_length)
-        return blinn_phong(normal, -directions[None], lights_at(origins + t[..., None] *
-                                                                directions, shading), shading)
+        lights = lights_at(origins + t[..., None] * directions, shading)
+        per_sample = shading
+        if color_points is not None:  # the transfer function's colour times the base colour
+            base = classified(t)[1] * np.asarray(shading.base_color, np.float64)
+            per_sample = replace(shading, base_color=base)
+        return blinn_phong(normal, -directions[None], lights, per_sample)
 
     return march(opacity_at, t0, t1, color_at=color_at, **march_options)
