@@ -56,6 +56,9 @@ class Model:
     # data values of the transfer function's control points (None: Eq 7's ramp)
     opacity_x: tuple | None = None
     color_x: tuple | None = None
+    # preintegrated through a transfer function: (x0, 1 / (x1 - x0)), the domain of its
+    # table; samples then carry the normalized value s instead of an opacity
+    segment_domain: tuple | None = None
 
     @property
     def colored(self) -> bool:
@@ -80,7 +83,10 @@ def transfer(model: Model, constants: Constants, value, a_max: float) -> tuple:
     control points, Eq 7's ``clip(D / M, 0, 1)`` for whichever it lacks."""
     ramp = dr.clip(value * constants.inv_max, 0.0, a_max)
     a = ramp
-    if model.opacity_x is not None:
+    if model.segment_domain is not None:  # the table's coordinate, not an opacity
+        x0, inverse_range = model.segment_domain
+        a = dr.clip((value - x0) * inverse_range, 0.0, 1.0)
+    elif model.opacity_x is not None:
         a = dr.clip(piecewise_linear(model.opacity_x, constants.opacity_values, value), 0.0,
                     a_max)
     color = ramp if model.opacity_x is None else dr.clip(value * constants.inv_max, 0.0, 1.0)
@@ -186,6 +192,42 @@ def light_at(emitter: mi.Emitter, it: mi.Interaction3f) -> tuple:
     """(direction towards the light, irradiance) of a delta emitter seen from ``it``."""
     ds, irradiance = emitter.sample_direction(it, mi.Point2f(0.5), True)
     return ds.d, irradiance
+
+
+class TransferTable:
+    """The pre-integration table through a transfer function: ``(alpha, mean colour)`` of
+    segments ``unit_step / N`` long over front x back values normalized to the function's
+    domain ``[x0, x1]`` (uniform grid, bilinear lookup), built in float64 by
+    :func:`mi_opacorr.preintegration.transfer_table` (rebuilt when the function changes)."""
+
+    def __init__(self, classify_np, domain: tuple[float, float], oversampling: int,
+                 resolution: int, gray: bool) -> None:
+        self.resolution = resolution
+        self.domain = domain
+        self.gray = gray  # one emission channel (no colour transfer function)
+        table = preintegration.transfer_table(classify_np, 1.0 / oversampling, resolution)
+        self.table = device_array(table.reshape(-1, 4))
+
+    def segment(self, s_front: mi.Float, s_back: mi.Float) -> tuple:
+        """``(alpha, I)`` of the segment between normalized values (``I`` RGB unless
+        gray)."""
+        resolution, table = self.resolution, self.table
+        last = resolution - 1.0
+        index = mi.UInt32(0)
+        frac = []
+        for value, stride in ((s_front, resolution), (s_back, 1)):
+            x = value * last
+            x0 = dr.minimum(dr.floor(x), last - 1.0)
+            frac.append(x - x0)
+            index += mi.UInt32(x0) * stride
+        f_front, f_back = frac
+        v0 = dr.lerp(gather(table, index, 4), gather(table, index + 1, 4), f_back)
+        v1 = dr.lerp(gather(table, index + resolution, 4),
+                     gather(table, index + resolution + 1, 4), f_back)
+        v = dr.lerp(v0, v1, f_front)
+        if self.gray:
+            return v[0], v[0] * v[1]
+        return v[0], v[0] * mi.Color3f(v[1], v[2], v[3])
 
 
 class PreintegrationTable:

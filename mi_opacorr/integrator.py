@@ -9,16 +9,19 @@ volume) and :mod:`mi_opacorr.classification` (the transfer function).
 
 from __future__ import annotations
 
+import dataclasses
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 from mitsuba.python.ad.integrators.common import ADIntegrator
 
 from . import march, parameters, shading, transfer
-from .classification import Constants, Model, PreintegrationTable, classifier
+from .classification import Constants, Model, PreintegrationTable, TransferTable, classifier
 from .corrections import correction_for
 from .grid import Grid
 from .parameters import PREINTEGRATED
+from .twin import transfer as twin_transfer
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
 VARIANT = mi.variant()
@@ -124,9 +127,6 @@ PARAMETER_TABLE
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, grid_values[..., 0],
                                             (self.window_low, self.window_high))
-        if self._preintegrated and not self._tf.empty:
-            raise ValueError("opacorr: correction 'preintegrated' does not take a transfer "
-                             "function's points yet (its table is Eq 7's); use lacroute")
         self._colored = self._shaded or self._tf.color is not None
         self._packed = None  # the grid scheme's [D, gradient] table
         if self._shaded and self.gradient == "grid":
@@ -143,14 +143,35 @@ PARAMETER_TABLE
             if self._tf.color is not None:
                 self._parameters["color_values"] = mi.Float(
                     [c for row in self._tf.color for c in row[1:]])
-        table = (PreintegrationTable(self.oversampling, self.preintegration_resolution)
-                 if self._preintegrated else None)
+        table = self._segment_table() if self._preintegrated else None
         # Correction code is only traced where it changes something (none, N = 1).
         correct = None if self._preintegrated else correction_for(self.correction,
                                                                    self.oversampling)
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
-                                self._colored, correct, table)
+                                self._colored, correct, table, self._shaded)
+
+    def _segment_table(self):
+        """``preintegrated``: Eq 7's analytic table, or the table through the transfer
+        function over its domain (its points' data values, and [0, M] where Eq 7 fills in)."""
+        if self._tf.empty:
+            return PreintegrationTable(self.oversampling, self.preintegration_resolution)
+        tf = self._tf
+        xs = [x for rows in (tf.opacity, tf.color) if rows for x, *_ in rows]
+        if tf.opacity is None or tf.color is None:  # Eq 7 varies over [0, M]
+            xs += [0.0, self.max_value]
+        low, high = min(xs), max(xs)
+        high = high if high > low else low + 1.0
+        opacity = None if tf.opacity is None else np.array(tf.opacity)
+        color = None if tf.color is None else np.array(tf.color)
+
+        def classify(s):
+            a, c = twin_transfer.classify(low + s * (high - low), self.max_value, opacity,
+                                          color)
+            return a, (c if color is not None else np.repeat(c[..., None], 3, axis=-1))
+
+        return TransferTable(classify, (low, high), self.oversampling,
+                             self.preintegration_resolution, gray=tf.color is None)
 
     # ------------------------------------------------------------------ Mitsuba API
 
@@ -167,7 +188,11 @@ PARAMETER_TABLE
         for name, value in self._parameters.items():
             current = [float(c) for c in np.ravel(np.asarray(dr.detach(value)))]
             if name in ("opacity_values", "color_values"):
-                self._tf = self._tf_with(name, current)
+                changed = self._tf_with(name, current)
+                if changed != self._tf and self._preintegrated:
+                    self._tf = changed
+                    self._plan.table = self._segment_table()  # the table follows the TF
+                self._tf = changed
                 continue
             check = parameters.BY_NAME[name].check
             setattr(self, name, check(name, current if name == "base_color" else current[0]))
@@ -247,10 +272,14 @@ PARAMETER_TABLE
         # has no direction
         min_gradient = shading.ZERO_GRADIENT * self.max_value / self.unit_step
         tf = self._tf
+        domain = None
+        if self._preintegrated and not tf.empty:
+            low, high = self._plan.table.domain
+            domain = (low, 1.0 / (high - low))
         return Model(self._shaded, self.gradient, self.gradient_step, self.shininess,
                      self.two_sided, min_gradient**2,
                      None if tf.opacity is None else tuple(x for x, _ in tf.opacity),
-                     None if tf.color is None else tuple(row[0] for row in tf.color))
+                     None if tf.color is None else tuple(row[0] for row in tf.color), domain)
 
     def _classifier(self, scene, ray, constants: Constants, data, packed,
                     a_max: float = 1.0):
@@ -258,9 +287,12 @@ PARAMETER_TABLE
                           packed=packed, a_max=a_max, on_no_lights=self._warn_no_lights)
 
     def _opacity(self, constants: Constants, data, a_max: float = 1.0):
-        """Opacity alone (the pre-integrated segments' front values): Eq 7's ramp."""
-        gray = classifier(Model(False, "", 1.0, 1.0, True, 0.0), self.grid, data, constants,
-                          a_max=a_max)
+        """The pre-integrated segments' front values: Eq 7's ramp, or the value normalized
+        to the transfer function's table."""
+        model = Model(False, "", 1.0, 1.0, True, 0.0)
+        if self._preintegrated and not self._tf.empty:
+            model = dataclasses.replace(self._model(), shaded=False)
+        gray = classifier(model, self.grid, data, constants, a_max=a_max)
         return lambda g: gray(g, None)[0]
 
     def _warn_no_lights(self) -> None:

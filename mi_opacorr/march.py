@@ -39,7 +39,8 @@ class Plan:
 
     def __init__(self, grid: Grid, unit_step: float, oversampling: int, sample_offset: float,
                  jitter: bool, termination_threshold: float, colored: bool,
-                 correct: Callable | None, table: PreintegrationTable | None) -> None:
+                 correct: Callable | None, table: PreintegrationTable | None,
+                 shaded: bool = False) -> None:
         self.grid = grid
         self.unit_step = unit_step
         self.oversampling = oversampling
@@ -49,6 +50,8 @@ class Plan:
         self.colored = colored  # RGB samples (shaded, or a colour transfer function)
         self.correct = correct  # one voxel's opacities -> corrected (None: preintegrated)
         self.table = table  # preintegrated: the segment table
+        # preintegrated gray: the table's emission; shaded: the back sample's colour
+        self.table_emission = not shaded
 
     @property
     def preintegrated(self) -> bool:
@@ -127,7 +130,7 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
     for s_back, color in samples:
         alpha, emission = plan.table.segment(s_front, s_back)
         # gray: the table's exact emission; shaded: the back sample's colour
-        parts.append((alpha, None, alpha * color if plan.colored else emission))
+        parts.append((alpha, None, emission if plan.table_emission else alpha * color))
         s_front = s_back
     return parts, s_front
 

@@ -134,3 +134,51 @@ def lookup(tab: np.ndarray, s_f: np.ndarray, s_b: np.ndarray) -> tuple[np.ndarra
     v = ((1 - fx) * (1 - fy) * tab[i, j] + fx * (1 - fy) * tab[i + 1, j]
          + (1 - fx) * fy * tab[i, j + 1] + fx * fy * tab[i + 1, j + 1])
     return v[..., 0], v[..., 0] * v[..., 1]
+
+
+#: Points of the fine grid on which a transfer function's cumulative extinction is tabulated
+#: (its domain, normalized to [0, 1]); trapezoids between them.
+TF_CUMULATIVE_POINTS = 8192
+
+#: Sub-intervals of a segment in its emission sum: the colour at each sub-interval's middle
+#: times the exact increase of the segment's opacity across it (robust for sharp peaks).
+TF_EMISSION_NODES = 256
+
+#: Opacities are clamped below 1 when tabulating -ln(1 - a): an opaque stretch still stops
+#: light within 1e-6 of a unit step (sigma = 27.6 per unit step).
+TF_OPACITY_MAX = 1.0 - 1e-12
+
+
+def transfer_table(classify, length: float, resolution: int = DEFAULT_RESOLUTION
+                   ) -> np.ndarray:
+    """``[R, R, 4]`` table of ``(alpha, mean colour r, g, b)`` for segments of ``length``
+    unit steps whose normalized domain value varies linearly from ``s_f`` (axis 0) to ``s_b``
+    (axis 1), both on a uniform grid over [0, 1]. ``classify(s) -> (a, C[..., 3])`` is the
+    transfer function over the normalized domain. The optical depth is exact for the
+    tabulated cumulative extinction; the emission sums the colour against the exact
+    increase of the opacity over :data:`TF_EMISSION_NODES` sub-intervals."""
+    fine = np.linspace(0.0, 1.0, TF_CUMULATIVE_POINTS)
+    sigma = -np.log1p(-np.clip(classify(fine)[0], 0.0, TF_OPACITY_MAX))
+    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (sigma[1:] + sigma[:-1])
+                                                  * np.diff(fine))])
+    s = np.linspace(0.0, 1.0, resolution)
+    edges = np.linspace(0.0, 1.0, TF_EMISSION_NODES + 1)
+    middles = 0.5 * (edges[1:] + edges[:-1])
+    out = np.zeros((resolution, resolution, 4))
+    for i, s_f in enumerate(s):
+        delta = s - s_f  # per back value
+        flat = np.abs(delta) < 1.0 / TF_CUMULATIVE_POINTS
+        # optical depth from the front to the sub-interval edges u, [R, nodes + 1]
+        rise = np.interp(s_f + delta[:, None] * edges[None], fine, cumulative) \
+            - np.interp(s_f, fine, cumulative)
+        depth = length * np.where(flat[:, None], np.interp(s_f, fine, sigma) * edges[None],
+                                  rise / np.where(flat, 1.0, delta)[:, None])
+        opacity = -np.expm1(-depth)  # A(u) at the sub-interval edges
+        colour = classify(s_f + delta[:, None] * middles[None])[1]  # [R, nodes, 3]
+        emission = np.sum(colour * np.diff(opacity, axis=1)[..., None], axis=1)
+        alpha = opacity[:, -1]
+        mean = np.where(alpha[:, None] > 0.0, emission / np.where(alpha > 0.0, alpha, 1.0)
+                        [:, None], colour[:, TF_EMISSION_NODES // 2])
+        out[i, :, 0] = alpha
+        out[i, :, 1:] = np.clip(mean, 0.0, 1.0)
+    return out

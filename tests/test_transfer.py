@@ -223,8 +223,6 @@ def test_control_values_gradients_match_finite_differences(llvm, grid_file, key,
                                             r"exist"),
     ({"transfer_function": "window", "window_low": 9.0, "window_high": 2.0},
      r"window_low 9.0 must be below window_high 2.0"),
-    ({"correction": "preintegrated", "opacity_points": "0 0 9 1"},
-     r"'preintegrated' does not take a transfer function's points yet"),
 ])
 def test_bad_transfer_functions(llvm, write_grid, params, message):
     path = write_grid(np.ones((3, 3, 3)))
@@ -250,3 +248,88 @@ def test_eight_bit_ramp_points_equal_eq7(llvm, grid_file):
                                             correction="lacroute", oversampling=2,
                                             opacity_points="0 0 255 1")))
     np.testing.assert_allclose(points, eq7, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- pre-integration
+
+#: The TF table against Eq 7's analytic one, away from full opacity: its quadrature and
+#: bilinear errors (preintegration.TABLE_ERROR and the 8192-point cumulative extinction).
+TF_TABLE_ATOL = 2e-5
+
+
+def cube_volume(path):
+    return volume_dict(path, mi.ScalarTransform4f().translate([-1.0, -1.0, -1.0]).scale(2.0))
+
+
+@pytest.mark.parametrize("transfer_kind", ["gray", "shaded"])
+@pytest.mark.parametrize("n", [1, 3])
+def test_preintegrated_table_through_an_eq7_tf_is_the_analytic_table(llvm, write_grid, rng,
+                                                                      transfer_kind, n):
+    """Points reproducing Eq 7 (opacity 0 -> 1 over [0, M], gray colour alike) through the
+    TF table render as Eq 7's analytic table does."""
+    path = write_grid((rng.random((8, 6, 6)) * 200.0).astype(np.float32))  # a < 0.8
+    points = {"opacity_points": "0 0 255 1"}
+    if transfer_kind == "gray":
+        points["color_points"] = "0 0 0 0 255 1 1 1"
+    images = []
+    for extra in ({}, points):
+        spec = scene_dict(cube_volume(path), width=8, height=8, correction="preintegrated",
+                          oversampling=n, max_value=255.0, transfer=transfer_kind, **extra)
+        spec["light"] = {"type": "directional", "direction": LIGHT}
+        images.append(render(mi.load_dict(spec)))
+    assert images[0].max() > 0.3
+    np.testing.assert_allclose(images[1], images[0], atol=TF_TABLE_ATOL)
+
+
+def test_transfer_table_entries_against_brute_force():
+    """A narrow opacity peak: table entries against a 200000-step march of the segment."""
+    from mi_opacorr import preintegration as P
+
+    xs, ys = [0.0, 0.45, 0.5, 0.55, 1.0], [0.0, 0.0, 0.9, 0.0, 0.0]
+
+    def classify(s):
+        s = np.asarray(s)
+        return np.interp(s, xs, ys), np.stack([s, 1.0 - s, 0.5 + 0 * s], axis=-1)
+
+    table = P.transfer_table(classify, 0.5, 64)
+    s = np.linspace(0.0, 1.0, 64)
+    for i, j in ((19, 44), (44, 19), (30, 31), (0, 63), (32, 32)):
+        u = (np.arange(200000) + 0.5) / 200000
+        a, c = classify(s[i] + (s[j] - s[i]) * u)
+        dtau = -np.log1p(-a) * 0.5 / u.size
+        tau = np.cumsum(dtau)
+        weight = np.exp(-(tau - dtau)) * -np.expm1(-dtau)  # this step's share of the light
+        alpha = -np.expm1(-tau[-1])
+        emission = (c * weight[:, None]).sum(0)
+        assert table[i, j, 0] == pytest.approx(alpha, abs=1e-5), (i, j)  # 8192-point sigma
+        np.testing.assert_allclose(table[i, j, 0] * table[i, j, 1:], emission, atol=2e-5)
+
+
+def test_preintegrated_through_a_tf_is_exact_on_aligned_segments(llvm, write_grid, rng):
+    """On axis rays through voxel centres the data are linear between centres, so segments
+    that end on them (even N, tiling from the box entry half a voxel before the first
+    centre) are integrated exactly: the error is the reference's own (lacroute N = 512,
+    ~1.5e-4), while N = 1 segments straddle the kinks."""
+    path = write_grid((rng.random((8, 6, 6)) * 255.0).astype(np.float32))
+
+    def image(mode, n):
+        return render(mi.load_dict(scene_dict(
+            cube_volume(path), width=6, height=6, correction=mode, oversampling=n,
+            termination_threshold=1.0, sample_offset=0.0, opacity_points=OPACITY,
+            color_points=COLOR)))[..., :3]
+
+    reference = image("lacroute", 512)
+    errors = [np.abs(image("preintegrated", n) - reference).max() for n in (1, 2, 4)]
+    assert max(errors[1:]) < 3e-4 and errors[0] > 30 * max(errors[1:]), errors
+
+
+def test_preintegrated_table_follows_the_traversed_tf(llvm, write_grid, rng):
+    path = write_grid((rng.random((5, 6, 7)) * 255.0).astype(np.float32))
+    kw = dict(correction="preintegrated", oversampling=2, color_points=COLOR)
+    scene = mi.load_dict(scene_dict(volume_dict(path), opacity_points=OPACITY, **kw))
+    params = mi.traverse(scene)
+    params["integrator.opacity_values"] = mi.Float([0.2, 0.4, 0.6, 0.1])
+    params.update()
+    fresh = mi.load_dict(scene_dict(volume_dict(path), opacity_points="20 0.2 100 0.4 140 0.6 "
+                                    "255 0.1", **kw))
+    np.testing.assert_allclose(render(scene), render(fresh), atol=1e-6)
