@@ -78,6 +78,49 @@ def piecewise_linear(xs: tuple, ys: list, s):
     return value
 
 
+#: Transfer functions with more control points than this are evaluated from a table of
+#: TF_TABLE_SIZE entries (one gather pair per sample) instead of one ramp per segment:
+#: measured by scripts/bench_transfer.py (engine 256^2, lacroute N = 2, termination off),
+#: 4 points cost 0.97x Eq 7, 16 points 1.13x, 64 points 2.07x per render.
+TF_DIRECT_MAX_POINTS = 16
+
+#: Entries of the table of a long transfer function over its domain (the lookup's error on a
+#: peak 2 % of the range wide: 0.011 max, 2.6e-6 mean; bench_transfer.csv).
+TF_TABLE_SIZE = 4096
+
+
+def tabulate(xs: tuple, ys: list, size: int = TF_TABLE_SIZE):
+    """The piecewise-linear function sampled at ``size`` points over ``[xs[0], xs[-1]]``, as a
+    Dr.Jit array (differentiable in ``ys``): the table :func:`lookup` reads."""
+    grid = xs[0] + dr.arange(mi.Float, size) * ((xs[-1] - xs[0]) / (size - 1))
+    table = piecewise_linear(xs, ys, grid)
+    if isinstance(table, mi.Color3f):  # flat r, g, b per entry, for one packet gather
+        flat = dr.zeros(mi.Float, 3 * size)
+        index = dr.arange(mi.UInt32, size)
+        for c in range(3):
+            dr.scatter(flat, table[c], 3 * index + c)
+        table = flat
+    return table
+
+
+def lookup(xs: tuple, table, value, rgb: bool):
+    """Linear interpolation in a :func:`tabulate` table (constant beyond the ends)."""
+    size = dr.width(table) // (3 if rgb else 1)
+    x = dr.clip((value - xs[0]) * ((size - 1) / (xs[-1] - xs[0])), 0.0, size - 1.0)
+    i = dr.minimum(mi.UInt32(x), size - 2)
+    f = x - mi.Float(i)
+    kind = mi.Color3f if rgb else mi.Float
+    return dr.lerp(dr.gather(kind, table, i), dr.gather(kind, table, i + 1), f)
+
+
+def evaluate(xs: tuple, values, value, rgb: bool = False):
+    """A transfer function at ``value``: direct ramps from the list of control values, or a
+    lookup where ``values`` is a :func:`tabulate` table (see :data:`TF_DIRECT_MAX_POINTS`)."""
+    if isinstance(values, list):
+        return piecewise_linear(xs, values, value)
+    return lookup(xs, values, value, rgb)
+
+
 def transfer(model: Model, constants: Constants, value, a_max: float) -> tuple:
     """``(a, C)`` of a data value: the transfer function's opacity and colour where it has
     control points, Eq 7's ``clip(D / M, 0, 1)`` for whichever it lacks."""
@@ -87,11 +130,10 @@ def transfer(model: Model, constants: Constants, value, a_max: float) -> tuple:
         x0, inverse_range = model.segment_domain
         a = dr.clip((value - x0) * inverse_range, 0.0, 1.0)
     elif model.opacity_x is not None:
-        a = dr.clip(piecewise_linear(model.opacity_x, constants.opacity_values, value), 0.0,
-                    a_max)
+        a = dr.clip(evaluate(model.opacity_x, constants.opacity_values, value), 0.0, a_max)
     color = ramp if model.opacity_x is None else dr.clip(value * constants.inv_max, 0.0, 1.0)
     if model.color_x is not None:
-        color = piecewise_linear(model.color_x, constants.color_values, value)
+        color = evaluate(model.color_x, constants.color_values, value, rgb=True)
     return a, color
 
 

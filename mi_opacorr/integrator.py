@@ -17,7 +17,15 @@ import numpy as np
 from mitsuba.python.ad.integrators.common import ADIntegrator
 
 from . import march, parameters, shading, transfer
-from .classification import Constants, Model, PreintegrationTable, TransferTable, classifier
+from .classification import (
+    TF_DIRECT_MAX_POINTS,
+    Constants,
+    Model,
+    PreintegrationTable,
+    TransferTable,
+    classifier,
+    tabulate,
+)
 from .corrections import correction_for
 from .grid import Grid
 from .parameters import PREINTEGRATED
@@ -253,7 +261,7 @@ PARAMETER_TABLE
             opacity = None if tf.opacity is None else [a for _, a in tf.opacity]
             color = None if tf.color is None else [mi.Color3f(*row[1:]) for row in tf.color]
             return Constants(1.0 / self.max_value, self.ambient, self.diffuse, self.specular,
-                             mi.Color3f(*self.base_color), opacity, color)
+                             mi.Color3f(*self.base_color), *self._tabulated(opacity, color))
         p = self._parameters
 
         def value(name, i):
@@ -265,7 +273,21 @@ PARAMETER_TABLE
             mi.Color3f(*(value("color_values", 3 * i + c) for c in range(3)))
             for i in range(len(tf.color))]
         return Constants(dr.rcp(p["max_value"]), p["ambient"], p["diffuse"], p["specular"],
-                         p["base_color"], opacity, color)
+                         p["base_color"], *self._tabulated(opacity, color))
+
+    def _tabulated(self, opacity, color) -> tuple:
+        """Long transfer functions as tables (classification.TF_DIRECT_MAX_POINTS); scalar
+        variants keep the direct code (no arrays to tabulate into)."""
+        tf = self._tf
+        if IS_SCALAR:
+            return opacity, color
+        if opacity is not None and len(opacity) > TF_DIRECT_MAX_POINTS:
+            opacity = tabulate(tuple(x for x, _ in tf.opacity), opacity)
+            dr.make_opaque(opacity)  # a kernel input, not code
+        if color is not None and len(color) > TF_DIRECT_MAX_POINTS:
+            color = tabulate(tuple(row[0] for row in tf.color), color)
+            dr.make_opaque(color)
+        return opacity, color
 
     def _model(self) -> Model:
         # a gradient whose normalized data change by less than ZERO_GRADIENT per unit step
@@ -377,8 +399,9 @@ PARAMETER_TABLE
             if forward:
                 # derivatives of what is computed outside the loop must exist before it:
                 # forward propagation may not cross into the loop's isolated AD scope
-                tf_values = [*(constants.opacity_values or []),
-                             *(constants.color_values or [])]
+                tf_values = [v for values in (constants.opacity_values, constants.color_values)
+                             if values is not None
+                             for v in (values if isinstance(values, list) else [values])]
                 dr.forward_to(constants.inv_max, *([] if packed is None else [packed]),
                               *tf_values, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         return march.adjoint(self._plan, forward, classify, opacity, sampler, ray, L,

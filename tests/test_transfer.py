@@ -333,3 +333,49 @@ def test_preintegrated_table_follows_the_traversed_tf(llvm, write_grid, rng):
     fresh = mi.load_dict(scene_dict(volume_dict(path), opacity_points="20 0.2 100 0.4 140 0.6 "
                                     "255 0.1", **kw))
     np.testing.assert_allclose(render(scene), render(fresh), atol=1e-6)
+
+
+def long_tf(k: int = 40) -> tuple[str, str]:
+    """A smooth TF of k points (beyond TF_DIRECT_MAX_POINTS: evaluated from a table)."""
+    xs = np.linspace(0.0, 255.0, k)
+    opacity = 0.5 + 0.4 * np.sin(xs / 20.0)
+    colour = np.stack([0.5 + 0.5 * np.sin(xs / 30.0 + c) for c in range(3)], axis=-1)
+    return (" ".join(f"{x:.6g} {y:.6g}" for x, y in zip(xs, opacity, strict=True)),
+            " ".join(f"{x:.6g} " + " ".join(f"{c:.6g}" for c in row)
+                     for x, row in zip(xs, colour, strict=True)))
+
+
+def test_long_transfer_function_from_its_table_matches_the_twin(llvm, grid_file):
+    from mi_opacorr.classification import TF_DIRECT_MAX_POINTS
+
+    opacity, colour = long_tf()
+    assert len(opacity.split()) // 2 > TF_DIRECT_MAX_POINTS
+    data, path = grid_file
+    scene = mi.load_dict(scene_dict(volume_dict(path), correction="lacroute", oversampling=2,
+                                    opacity_points=opacity, color_points=colour))
+    img = render(scene)
+    origins, directions, _ = camera_rays(scene)
+    it = scene.integrator()
+    want, _ = R.render_rays(R.Grid(data.astype(np.float64), volume_to_local(it.volume)),
+                            origins, directions, max_value=it.max_value,
+                            unit_step=it.unit_step, correction="lacroute", oversampling=2,
+                            termination_threshold=it.termination_threshold,
+                            opacity_points=rows(opacity, 2), color_points=rows(colour, 4))
+    # a 4096-entry table of a smooth function: interpolation error ~(1/4096)^2 of its range
+    np.testing.assert_allclose(img[..., :3].reshape(-1, 3), want, atol=5e-6)
+    params = mi.traverse(scene)
+    name = "integrator.opacity_values"
+    base = np.array(params[name])
+    dr.enable_grad(params[name])
+    params.update()
+    dr.backward(dr.sum(mi.render(scene, params), axis=None))
+    reverse = np.array(dr.grad(params[name]))
+    dr.disable_grad(params[name])
+    step = np.zeros_like(base)
+    step[20] = FD_STEP
+    totals = []
+    for sign in (1.0, -1.0):
+        params[name] = mi.Float(base + sign * step)
+        params.update()
+        totals.append(float(np.sum(render(scene))))
+    assert reverse[20] == pytest.approx((totals[0] - totals[1]) / (2 * FD_STEP), rel=FD_RTOL)
