@@ -13,6 +13,10 @@
     <default name="gradient" value="grid"/>
     <default name="jitter" value="false"/>
     <default name="preintegration_resolution" value="256"/>
+    <!-- transfer function: empty = Eq 7; "v0 a0 v1 a1 ..." / "v0 r0 g0 b0 ..." or a preset -->
+    <default name="opacity_points" value=""/>
+    <default name="color_points" value=""/>
+    <default name="transfer_function" value=""/>
     <default name="volume" value="generated/engine.vol"/>
 
     <integrator type="opacorr" id="integrator">
@@ -25,6 +29,9 @@
         <string name="gradient" value="$gradient"/>
         <boolean name="jitter" value="$jitter"/>
         <integer name="preintegration_resolution" value="$preintegration_resolution"/>
+        <string name="opacity_points" value="$opacity_points"/>
+        <string name="color_points" value="$color_points"/>
+        <string name="transfer_function" value="$transfer_function"/>
         <volume type="gridvolume" name="volume">
             <string name="filename" value="$volume"/>
             <transform name="to_world">

@@ -7,7 +7,7 @@ opacity + RGB; warm, interleaved, median of ``--repeats``. (2) The table's error
 exact function for a sharp TF (an opacity peak 2 % of the range wide) at R = 256, 1024, 4096.
 (3) Whole renders (engine, 256^2, lacroute N = 2, termination off) with TFs of k points, as the
 integrator evaluates them (direct up to TF_DIRECT_MAX_POINTS = 16 points, a table beyond),
-against Eq 7 (k = 64 was 2.07x Eq 7 with direct ramps, before the table).
+against Eq 7.
 
 Outputs: figures/bench_transfer.{csv,json}.
 
@@ -37,7 +37,7 @@ TABLE_SIZE = 1024
 ERROR_TABLE_SIZES = (256, 1024, 4096)
 #: The sharp TF of the error measurement: opacity 0 -> 0.9 -> 0 over 2 % of [0, 255].
 PEAK = ((0.0, 0.0), (125.0, 0.0), (127.5, 0.9), (130.0, 0.0), (255.0, 0.0))
-RENDER_POINTS = (4, 16, 17, 64, 256)
+RENDER_POINTS = (4, 16, 17, 64, 200)
 
 
 def random_tf(k: int, rng) -> tuple[tuple, list, list]:

@@ -157,3 +157,20 @@ def test_scene_file_refuses_a_non_vol_volume(llvm, tmp_path):
     result = cli("render", str(scene_path("marschner_lobb")), "-D", f"volume={raw}")
     assert result.returncode == 2
     assert "is not a Mitsuba .vol file" in result.stderr and "load_volume" in result.stderr
+
+
+def test_cli_tf_preset_on_a_volume(llvm, nrrd_file, tmp_path):
+    exr = tmp_path / "tf.exr"
+    result = cli("render", str(nrrd_file), "--tf", "window", "--resolution", "20x16",
+                 "-o", str(exr))
+    assert result.returncode == 0, result.stderr
+    import OpenEXR
+
+    with OpenEXR.File(str(exr), separate_channels=True) as f:
+        got = np.array(f.channels()["G"].pixels)
+    scene = mi.load_dict(volume_scene(load_volume(nrrd_file), "-z", RESOLUTION,
+                                      transfer_function="window"))
+    np.testing.assert_allclose(got, np.asarray(mi.render(scene))[..., 1], atol=1e-6)
+    bad = cli("render", str(nrrd_file), "--tf", "rainbow")
+    assert bad.returncode == 2 and "unknown transfer function preset 'rainbow'" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
