@@ -379,3 +379,46 @@ def test_long_transfer_function_from_its_table_matches_the_twin(llvm, grid_file)
         params.update()
         totals.append(float(np.sum(render(scene))))
     assert reverse[20] == pytest.approx((totals[0] - totals[1]) / (2 * FD_STEP), rel=FD_RTOL)
+
+
+#: The TF table (256^2, uniform, bilinear) against exact segments on a smooth TF.
+TF_TABLE_RENDER_ATOL = 5e-5  # measured 8e-6
+
+
+@pytest.mark.parametrize("transfer_kind", ["gray", "shaded"])
+@pytest.mark.parametrize("n", [1, 2])
+def test_preintegrated_through_a_tf_matches_the_twins_exact_segments(llvm, grid_file,
+                                                                     transfer_kind, n):
+    data, path = grid_file
+    opacity, colour = "0 0.05 128 0.4 255 0.2", "0 0.9 0.2 0.1 255 0.1 0.4 0.9"
+    spec = scene_dict(volume_dict(path), correction="preintegrated", oversampling=n,
+                      transfer=transfer_kind, opacity_points=opacity, color_points=colour,
+                      termination_threshold=1.0)
+    shading = None
+    if transfer_kind == "shaded":
+        spec["light"] = {"type": "directional", "direction": LIGHT}
+        shading = R.Shading(lights=[(LIGHT, [1.0, 1.0, 1.0])])
+    scene = mi.load_dict(spec)
+    img = render(scene)[..., :3].reshape(-1, 3)
+    origins, directions, _ = camera_rays(scene)
+    it = scene.integrator()
+    want, _ = R.render_rays(R.Grid(data.astype(np.float64), volume_to_local(it.volume)),
+                            origins, directions, max_value=it.max_value,
+                            unit_step=it.unit_step, correction="preintegrated",
+                            oversampling=n, shading=shading, opacity_points=rows(opacity, 2),
+                            color_points=rows(colour, 4))
+    assert img.max() > 0.1
+    np.testing.assert_allclose(img, want, atol=TF_TABLE_RENDER_ATOL)
+
+
+def test_registered_corrections_apply_through_the_tf(llvm, grid_file):
+    """A registered twin of lacroute renders bit-identically to lacroute through a TF."""
+    from mi_opacorr import corrections
+
+    corrections.register_correction("lacroute_twin_tf", corrections.correct_lacroute)
+    _, path = grid_file
+    images = [render(mi.load_dict(scene_dict(volume_dict(path), correction=mode,
+                                             oversampling=3, opacity_points=OPACITY,
+                                             color_points=COLOR)))
+              for mode in ("lacroute", "lacroute_twin_tf")]
+    np.testing.assert_array_equal(images[0], images[1])

@@ -46,6 +46,7 @@ def march(
     on_voxel=None,
     color_at=None,
     jittered: bool = False,
+    segment=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The integrator's sampling and compositing along rays, for any opacity field.
 
@@ -92,7 +93,8 @@ def march(
         if preintegrated:
             segments = []
             for s_back in alphas:
-                segments.append(preintegration.segment(s_front, s_back, 1.0 / oversampling))
+                segments.append((segment or preintegration.segment)(s_front, s_back,
+                                                                    1.0 / oversampling))
                 s_front = s_back
             weights = [alpha for alpha, _ in segments]
             emissions = [emission for _, emission in segments]
@@ -100,15 +102,16 @@ def march(
             weights = list(correct(correction, alphas))
             emissions = [None] * oversampling
         for c, a_c, emission in zip(colors, weights, emissions, strict=True):
-            if emission is not None and color_at is None:  # gray: the exact segment emission
-                contribution = np.where(alive, transmittance * emission, 0.0)[:, None]
+            if emission is not None and color_at is None:  # the exact segment emission
+                e = emission if np.ndim(emission) == 2 else emission[:, None]
+                contribution = np.where(alive[:, None], transmittance[:, None] * e, 0.0)
             else:
                 contribution = np.where(alive, transmittance * a_c, 0.0)[:, None] * c
             intensity = intensity + contribution
             transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)
         k += 1
         alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)
-    if color_at is None:
+    if color_at is None and intensity.shape[-1] == 1:
         intensity = intensity[..., 0]
     return intensity, 1.0 - transmittance
 
@@ -145,6 +148,20 @@ def render_rays(
         p = o[None] + t[..., None] * d[None]
         return classify(grid.trilinear(p), max_value, opacity_points, color_points)
 
+    shaded_at = None if shading is None else shaded_colours(
+        grid, o, d, origins, directions, shading, max_value, march_options["unit_step"],
+        classified, color_points)
+    if march_options.get("correction") == "preintegrated" and (
+            opacity_points is not None or color_points is not None):
+        # segments between data values, integrated exactly through the TF
+        tf_segment = segment_through(max_value, opacity_points, color_points)
+
+        def data_at(t):
+            return grid.trilinear(o[None] + t[..., None] * d[None])
+
+        return march(data_at, t0, t1, segment=tf_segment,
+                     color_at=None if shading is None else shaded_at, **march_options)
+
     def opacity_at(t):
         return classified(t)[0]
 
@@ -156,6 +173,14 @@ def render_rays(
         intensity, opacity = march(opacity_at, t0, t1, color_at=color, **march_options)
         return (intensity if color_points is not None else intensity[..., 0]), opacity
 
+    return march(opacity_at, t0, t1, color_at=shaded_at, **march_options)
+
+
+def shaded_colours(grid: Grid, o, d, origins, directions, shading: Shading, max_value: float,
+                   unit_step: float, classified, color_points):
+    """``color_at(t)`` of the shaded transfer function along the rays (grid coordinates
+    ``o + t d``; the TF's colour, if any, times the base colour)."""
+
     def color_at(t):
         p = o[None] + t[..., None] * d[None]
         if shading.gradient == "grid":
@@ -163,7 +188,7 @@ def render_rays(
         else:
             index_gradient = index_gradient_sample(grid, p, shading.gradient_step)
         # zero test on the normalized data's change per unit step, as the integrator does
-        min_length = shading.zero_gradient * max_value / march_options["unit_step"]
+        min_length = shading.zero_gradient * max_value / unit_step
         normal = outward_normal(world_gradient(grid, index_gradient), min_length)
         lights = lights_at(origins + t[..., None] * directions, shading)
         per_sample = shading
@@ -172,4 +197,28 @@ def render_rays(
             per_sample = replace(shading, base_color=base)
         return blinn_phong(normal, -directions[None], lights, per_sample)
 
-    return march(opacity_at, t0, t1, color_at=color_at, **march_options)
+    return color_at
+
+
+#: Steps of the twin's brute-force integration of one segment through a transfer function.
+SEGMENT_STEPS = 2000
+
+
+def segment_through(max_value: float, opacity_points, color_points):
+    """``segment(D_f, D_b, length) -> (alpha, emission)`` of segments whose data value varies
+    linearly from ``D_f`` to ``D_b``, integrated through the TF by :data:`SEGMENT_STEPS`
+    exact steps of constant opacity and colour (emission ``[rays, 3]`` with colour points)."""
+
+    def segment(front, back, length):
+        u = (np.arange(SEGMENT_STEPS) + 0.5) / SEGMENT_STEPS
+        values = front[:, None] + (back - front)[:, None] * u[None]
+        a, colour = classify(values, max_value, opacity_points, color_points)
+        step_depth = -np.log1p(-np.clip(a, 0.0, 1.0 - 1e-12)) * length / SEGMENT_STEPS
+        depth = np.cumsum(step_depth, axis=1)
+        weight = np.exp(-(depth - step_depth)) * -np.expm1(-step_depth)
+        alpha = -np.expm1(-depth[:, -1])
+        if np.ndim(colour) == 3:
+            return alpha, np.sum(colour * weight[..., None], axis=1)
+        return alpha, np.sum(colour * weight, axis=1)
+
+    return segment
