@@ -253,20 +253,8 @@ class TransferTable:
     def segment(self, s_front: mi.Float, s_back: mi.Float) -> tuple:
         """``(alpha, I)`` of the segment between normalized values (``I`` RGB unless
         gray)."""
-        resolution, table = self.resolution, self.table
-        last = resolution - 1.0
-        index = mi.UInt32(0)
-        frac = []
-        for value, stride in ((s_front, resolution), (s_back, 1)):
-            x = value * last
-            x0 = dr.minimum(dr.floor(x), last - 1.0)
-            frac.append(x - x0)
-            index += mi.UInt32(x0) * stride
-        f_front, f_back = frac
-        v0 = dr.lerp(gather(table, index, 4), gather(table, index + 1, 4), f_back)
-        v1 = dr.lerp(gather(table, index + resolution, 4),
-                     gather(table, index + resolution + 1, 4), f_back)
-        v = dr.lerp(v0, v1, f_front)
+        last = self.resolution - 1.0
+        v = bilinear(self.table, self.resolution, s_front * last, s_back * last, 4)
         if self.gray:
             return v[0], v[0] * v[1]
         return v[0], v[0] * mi.Color3f(v[1], v[2], v[3])
@@ -284,18 +272,24 @@ class PreintegrationTable:
     def segment(self, s_front: mi.Float, s_back: mi.Float) -> tuple[mi.Float, mi.Float]:
         """``(alpha, I)`` of the segment from ``s_front`` to ``s_back`` (normalized
         values)."""
-        resolution, table = self.resolution, self.table
-        last = resolution - 1.0
-        index = mi.UInt32(0)
-        frac = []
-        for value, stride in ((s_front, resolution), (s_back, 1)):
-            x = (1.0 - dr.cbrt(1.0 - value)) * last
-            x0 = dr.minimum(dr.floor(x), last - 1.0)
-            frac.append(x - x0)
-            index += mi.UInt32(x0) * stride
-        f_front, f_back = frac
-        v0 = dr.lerp(gather(table, index, 2), gather(table, index + 1, 2), f_back)
-        v1 = dr.lerp(gather(table, index + resolution, 2),
-                     gather(table, index + resolution + 1, 2), f_back)
-        v = dr.lerp(v0, v1, f_front)
+        last = self.resolution - 1.0
+        x_front, x_back = ((1.0 - dr.cbrt(1.0 - s)) * last for s in (s_front, s_back))
+        v = bilinear(self.table, self.resolution, x_front, x_back, 2)
         return v[0], v[0] * v[1]  # the table holds (alpha, mean colour I / alpha)
+
+
+def bilinear(table, resolution: int, x_front, x_back, width: int):
+    """Bilinear lookup in a square ``resolution^2`` table of ``width`` floats per entry at
+    table coordinates ``x_front`` (rows) and ``x_back`` (columns), in [0, resolution - 1]."""
+    last = resolution - 1.0
+    index = mi.UInt32(0)
+    frac = []
+    for x, stride in ((x_front, resolution), (x_back, 1)):
+        x0 = dr.minimum(dr.floor(x), last - 1.0)
+        frac.append(x - x0)
+        index += mi.UInt32(x0) * stride
+    f_front, f_back = frac
+    v0 = dr.lerp(gather(table, index, width), gather(table, index + 1, width), f_back)
+    v1 = dr.lerp(gather(table, index + resolution, width),
+                 gather(table, index + resolution + 1, width), f_back)
+    return dr.lerp(v0, v1, f_front)

@@ -110,6 +110,21 @@ def orthographic_sensor(resolution: int, distance: float = CAMERA_DISTANCE) -> d
     }
 
 
+def orthographic_views(resolution: int, origins, ups) -> dict:
+    """Orthographic cameras ``view0``, ``view1``, ... looking at the origin from ``origins``
+    (one ray per pixel centre): the sensors of the inverse-rendering examples."""
+    views = {}
+    for i, (origin, up) in enumerate(zip(origins, ups, strict=True)):
+        views[f"view{i}"] = {
+            "type": "orthographic",
+            "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=[0, 0, 0],
+                                                       up=list(up)),
+            "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+            "film": {"type": "hdrfilm", "width": resolution, "height": resolution,
+                     "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
+    return views
+
+
 def default_scene(
     resolution: int = DEFAULT_RESOLUTION,
     correction: str = DEFAULT_CORRECTION,

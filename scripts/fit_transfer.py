@@ -28,7 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
-from mi_opacorr.scenes import ensure_marschner_lobb
+from mi_opacorr.scenes import ensure_marschner_lobb, orthographic_views
 from mi_opacorr.transfer import points_text
 
 matplotlib.use("Agg")
@@ -58,15 +58,7 @@ def scene_dict(resolution: int, opacity, color) -> dict:
         "color_points": points_text((x, *c) for x, c in zip(XS, color, strict=True)),
         "volume": {"type": "gridvolume", "filename": str(ensure_marschner_lobb(GRID)),
                    "to_world": mi.ScalarTransform4f().scale(2.0).translate([-0.5] * 3)}}}
-    for i, (origin, up) in enumerate(zip(VIEWS, UPS, strict=True)):
-        scene[f"view{i}"] = {
-            "type": "orthographic",
-            "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=[0, 0, 0],
-                                                       up=list(up)),
-            "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
-            "film": {"type": "hdrfilm", "width": resolution, "height": resolution,
-                     "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
-    return scene
+    return {**scene, **orthographic_views(resolution, VIEWS, UPS)}
 
 
 def renders(scene) -> list[np.ndarray]:

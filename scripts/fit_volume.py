@@ -27,7 +27,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
-from mi_opacorr.scenes import generated_dir
+from mi_opacorr.scenes import generated_dir, orthographic_views
 from mi_opacorr.volumes import marschner_lobb_grid, write_vol
 
 matplotlib.use("Agg")
@@ -51,15 +51,7 @@ def scene_dict(path: str, resolution: int, correction: str, n: int) -> dict:
         "termination_threshold": 1.0,
         "volume": {"type": "gridvolume", "filename": path,
                    "to_world": mi.ScalarTransform4f().scale(2.0).translate([-0.5] * 3)}}}
-    for i, (origin, up) in enumerate(zip(VIEWS, UPS, strict=True)):
-        scene[f"view{i}"] = {
-            "type": "orthographic",
-            "to_world": mi.ScalarTransform4f().look_at(origin=list(origin), target=[0, 0, 0],
-                                                       up=list(up)),
-            "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
-            "film": {"type": "hdrfilm", "width": resolution, "height": resolution,
-                     "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
-    return scene
+    return {**scene, **orthographic_views(resolution, VIEWS, UPS)}
 
 
 def fit(truth_path: str, initial_path: str, resolution: int, iterations: int,

@@ -187,25 +187,36 @@ def test_control_values_gradients_match_finite_differences(llvm, grid_file, key,
     if transfer_kind == "shaded":
         spec["light"] = {"type": "directional", "direction": LIGHT}
     scene = mi.load_dict(spec)
+    reverse, central = reverse_and_central(scene, f"integrator.{key}", None)
+    for i, (got, want) in enumerate(zip(reverse, central, strict=True)):
+        assert got == pytest.approx(want, rel=FD_RTOL, abs=1e-3), (i, reverse, central)
+
+
+def reverse_and_central(scene, name: str, indices) -> tuple[np.ndarray, list[float]]:
+    """The reverse-mode gradient of the summed image w.r.t. the traversed ``name``, and its
+    central finite differences at ``indices`` (None: all)."""
     params = mi.traverse(scene)
-    name = f"integrator.{key}"
     base = np.array(params[name])
     dr.enable_grad(params[name])
     params.update()
     dr.backward(dr.sum(mi.render(scene, params), axis=None))
     reverse = np.array(dr.grad(params[name]))
     dr.disable_grad(params[name])
+    indices = range(len(base)) if indices is None else indices
 
     def total(values):
         params[name] = mi.Float(values)
         params.update()
         return float(np.sum(render(scene)))
 
-    for i in range(len(base)):
+    central = []
+    for i in indices:
         step = np.zeros_like(base)
         step[i] = FD_STEP
-        fd = (total(base + step) - total(base - step)) / (2 * FD_STEP)
-        assert reverse[i] == pytest.approx(fd, rel=FD_RTOL, abs=1e-3), (i, reverse, fd)
+        central.append((total(base + step) - total(base - step)) / (2 * FD_STEP))
+    params[name] = mi.Float(base)
+    params.update()
+    return reverse[list(indices)], central
 
 
 @pytest.mark.parametrize(("params", "message"), [
@@ -363,22 +374,8 @@ def test_long_transfer_function_from_its_table_matches_the_twin(llvm, grid_file)
                             opacity_points=rows(opacity, 2), color_points=rows(colour, 4))
     # a 4096-entry table of a smooth function: interpolation error ~(1/4096)^2 of its range
     np.testing.assert_allclose(img[..., :3].reshape(-1, 3), want, atol=5e-6)
-    params = mi.traverse(scene)
-    name = "integrator.opacity_values"
-    base = np.array(params[name])
-    dr.enable_grad(params[name])
-    params.update()
-    dr.backward(dr.sum(mi.render(scene, params), axis=None))
-    reverse = np.array(dr.grad(params[name]))
-    dr.disable_grad(params[name])
-    step = np.zeros_like(base)
-    step[20] = FD_STEP
-    totals = []
-    for sign in (1.0, -1.0):
-        params[name] = mi.Float(base + sign * step)
-        params.update()
-        totals.append(float(np.sum(render(scene))))
-    assert reverse[20] == pytest.approx((totals[0] - totals[1]) / (2 * FD_STEP), rel=FD_RTOL)
+    reverse, central = reverse_and_central(scene, "integrator.opacity_values", [20])
+    assert reverse[0] == pytest.approx(central[0], rel=FD_RTOL)
 
 
 #: The TF table (256^2, uniform, bilinear) against exact segments on a smooth TF.
