@@ -302,3 +302,71 @@ class Grid:
         for c, column in enumerate(columns):
             dr.scatter(packed, column, 4 * index + c)
         return packed
+
+
+# --------------------------------------------------------------------------- macro cells
+
+#: Voxels per axis of an empty-space-skipping macro cell.
+MACRO_CELL = 8
+
+#: Voxels a macro cell's value range covers beyond its faces: a trilinear lookup inside it
+#: reads one voxel past them, and one more keeps the float rounding of sample positions safe.
+MACRO_APRON = 2
+
+
+def macro_ranges(values: np.ndarray, cell: int = MACRO_CELL, apron: int = MACRO_APRON
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``(min, max)`` per macro cell ``[cz, cy, cx]`` of a grid ``values[z, y, x]``: cell
+    ``I`` covers voxels ``I cell - apron .. (I + 1) cell - 1 + apron`` (clamped) on each
+    axis, so every sample taken inside the cell interpolates values within its range."""
+    lo = hi = np.asarray(values)
+    for axis in range(3):
+        n = lo.shape[axis]
+        cells = -(-n // cell)
+        pad = [(0, 0)] * 3
+        pad[axis] = (apron, cells * cell - n + apron)
+        window = cell + 2 * apron
+        views = []
+        for array, reduce in ((lo, np.min), (hi, np.max)):
+            padded = np.pad(array, pad, mode="edge")
+            view = np.lib.stride_tricks.sliding_window_view(padded, window, axis=axis)
+            index = [slice(None)] * 3
+            index[axis] = slice(None, None, cell)
+            views.append(reduce(view[tuple(index)], axis=-1))
+        lo, hi = views
+    return lo, hi
+
+
+class MacroGrid:
+    """The empty macro cells of a grid under the current transfer function, on the device:
+    flags ``[cz, cy, cx]`` (1: every sample in the cell has opacity 0), for the march to
+    step over whole unit steps whose samples all lie in an empty cell."""
+
+    def __init__(self, empty: np.ndarray, cell: int = MACRO_CELL) -> None:
+        self.cell = cell
+        self.dims = tuple(int(n) for n in empty.shape[::-1])  # (cx, cy, cz)
+        self.fraction = float(np.mean(empty))
+        flags = np.ascontiguousarray(empty, np.uint32).ravel()
+        self.flags = flags if is_scalar_variant() else mi.UInt32(flags)
+
+    def empty_steps(self, o: mi.Point3f, d: mi.Vector3f, t_first, t_last, step: float):
+        """Whole unit steps, from the one whose first sample is at ``t_first`` (its last at
+        ``t_last``), whose samples all lie in the empty cell holding ``t_first``'s sample:
+        0 where that cell is not empty or the step leaves it."""
+        g = o + t_first * d
+        index = mi.UInt32(0)
+        t_exit = mi.Float(INF)
+        stride = 1
+        for axis, n in enumerate(self.dims):
+            c = dr.clip(dr.floor((g[axis] + 0.5) * (1.0 / self.cell)), 0.0, n - 1.0)
+            index += mi.UInt32(c) * stride
+            stride *= n
+            # the cell's face the ray leaves through, in grid coordinates
+            face = dr.select(d[axis] > 0.0, (c + 1.0) * self.cell - 0.5, c * self.cell - 0.5)
+            along = d[axis] != 0.0
+            t_axis = (face - o[axis]) / dr.select(along, d[axis], 1.0)
+            t_exit = dr.minimum(t_exit, dr.select(along, t_axis, INF))
+        empty = dr.gather(mi.UInt32, self.flags, index) != 0
+        inside = t_last <= t_exit
+        steps = dr.floor((t_exit - t_last) * (1.0 / step)) + 1.0
+        return dr.select(empty & inside, mi.UInt32(dr.minimum(steps, 2.0**31)), 0)

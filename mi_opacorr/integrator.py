@@ -26,8 +26,8 @@ from .classification import (
     classifier,
     tabulate,
 )
-from .corrections import correction_for
-from .grid import Grid
+from .corrections import CORRECTIONS, correction_for
+from .grid import Grid, MacroGrid, macro_ranges
 from .parameters import PREINTEGRATED
 from .twin import transfer as twin_transfer
 
@@ -36,6 +36,10 @@ VARIANT = mi.variant()
 
 #: ``sample()`` runs per pixel on plain Python floats in ``scalar_*`` variants.
 IS_SCALAR = VARIANT.startswith("scalar")
+
+#: Empty-space skipping is turned off where fewer macro cells than this are empty: its
+#: per-step cell lookup would cost more than it saves (Marschner-Lobb has none).
+MIN_EMPTY_FRACTION = 0.05
 
 #: Name of the accumulated-opacity AOV (an extra film channel after R, G, B).
 OPACITY_AOV = "opacity"
@@ -158,6 +162,19 @@ PARAMETER_TABLE
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
+        self._plan.skip = self._macro_grid(grid_values[..., 0])
+
+    def _macro_grid(self, values: np.ndarray) -> MacroGrid | None:
+        """The empty macro cells under the current transfer function, or None where
+        skipping is off, not lossless (preintegrated segments, registered corrections) or
+        cannot pay (fewer than MIN_EMPTY_FRACTION of the cells empty)."""
+        built_in = self.correction in CORRECTIONS
+        if (not self.empty_space_skipping or self._preintegrated or not built_in
+                or IS_SCALAR):  # scalar variants: no gathers of the cell flags
+            return None
+        lo, hi = macro_ranges(values)
+        macro = MacroGrid(transfer.zero_opacity(self._tf, self.max_value, lo, hi))
+        return macro if macro.fraction >= MIN_EMPTY_FRACTION else None
 
     def _segment_table(self):
         """``preintegrated``: Eq 7's analytic table, or the table through the transfer
@@ -205,8 +222,10 @@ PARAMETER_TABLE
             check = parameters.BY_NAME[name].check
             setattr(self, name, check(name, current if name == "base_color" else current[0]))
         self.grid.refresh()
+        values = self.grid.numpy()
         if self._packed is not None:  # the precomputed gradients follow the data
-            self._packed = self.grid.pack_value_gradient(self.grid.numpy())
+            self._packed = self.grid.pack_value_gradient(values)
+        self._plan.skip = self._macro_grid(values[..., 0])  # the data or the TF changed
 
     def to_string(self) -> str:
         shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]

@@ -52,6 +52,7 @@ class Plan:
         self.table = table  # preintegrated: the segment table
         # preintegrated gray: the table's emission; shaded: the back sample's colour
         self.table_emission = not shaded
+        self.skip = None  # a grid.MacroGrid: the primal steps over empty macro cells
 
     @property
     def preintegrated(self) -> bool:
@@ -161,16 +162,34 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
 
     while dr.hint(active, label="opacorr"):
         parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
-        for part in parts:
-            L += contribution(T, part)
-            T *= 1.0 - part[0]
+        if dr.hint(plan.skip is not None, mode="scalar"):
+            # empty-space skipping: where this unit step and the next ones lie in an empty
+            # macro cell, every sample has opacity 0 and adds exactly nothing: keep L and T
+            # as they are and step over all of them at once
+            steps = skippable_steps(plan, seg, k)
+            keep = steps == 0
+            for part in parts:
+                L = dr.select(keep, L + contribution(T, part), L)
+                T = dr.select(keep, T * (1.0 - part[0]), T)
+            k += dr.select(keep, 1, steps)
+        else:
+            for part in parts:
+                L += contribution(T, part)
+                T *= 1.0 - part[0]
+            k += 1
         if dr.hint(plan.preintegrated, mode="scalar"):
             s_front = s_back
-        k += 1
         active &= k < seg.n_voxels
         if dr.hint(plan.terminates, mode="scalar"):
             active &= T > 1.0 - plan.termination_threshold
     return L, T
+
+
+def skippable_steps(plan: Plan, seg: Segment, k: mi.UInt32) -> mi.UInt32:
+    """Unit steps from ``k`` on whose samples all lie in one empty macro cell (0: none)."""
+    t_first = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
+    t_last = t_first + (plan.oversampling - 1) * plan.sub_step
+    return plan.skip.empty_steps(seg.o, seg.d, t_first, t_last, plan.unit_step)
 
 
 @dr.syntax

@@ -327,6 +327,16 @@ PARAMETERS: tuple[Parameter, ...] = (
         'jittered ray starts: unit sample k at `t_enter + (k + ξ) unit_step`, ξ from the '
         'sampler per ray (replaces `sample_offset`)')),
     Parameter(
+        "empty_space_skipping", "boolean", True, boolean,
+        "Lossless empty-space skipping in the primal render: the ray steps over whole unit "
+        "steps whose samples all lie in a macro cell of 8^3 voxels (plus a 2-voxel apron) "
+        "where the transfer function's opacity is 0 for the cell's whole value range, so "
+        "every sample that is taken sits where it sits without skipping (the same image). "
+        "Rebuilt when the data or the transfer function change; off by itself where fewer "
+        "than 5 % of the cells are empty, for ``preintegrated`` and registered corrections; "
+        "the differential passes march plainly.",
+        summary="step over empty 8^3 macro cells (lossless; auto-off where it cannot pay)"),
+    Parameter(
         "termination_threshold", "float", DEFAULT_TERMINATION_THRESHOLD,
         in_interval(0.0, 1.0, False, True, "1 disables early ray termination"),
         "Early ray termination: a ray stops after the voxel at which its accumulated opacity "

@@ -214,3 +214,20 @@ def resolve_preset(name: str, data: np.ndarray, low: float | None = None,
 def points_text(points) -> str:
     """Control points as the property string (for scene files and ``to_string``)."""
     return " ".join(f"{v:.9g}" for row in points for v in row)
+
+
+def zero_opacity(tf: TransferFunction, max_value: float, lo: np.ndarray, hi: np.ndarray
+                 ) -> np.ndarray:
+    """True where every data value in ``[lo, hi]`` has opacity 0: Eq 7 (no opacity points)
+    where ``hi <= 0``; piecewise-linear points where the function is 0 at both ends and no
+    control point with a positive opacity lies in between (a piecewise-linear function is 0
+    on an interval exactly then)."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    if tf.opacity is None:
+        return hi <= 0.0 * max_value
+    xs, ys = np.array(tf.opacity).T
+    empty = (np.interp(lo, xs, ys) == 0.0) & (np.interp(hi, xs, ys) == 0.0)
+    for x, y in zip(xs, ys, strict=True):
+        if y > 0.0:
+            empty &= ~((lo <= x) & (x <= hi))
+    return empty
