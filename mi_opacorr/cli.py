@@ -189,7 +189,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mi-opacorr", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="mi-opacorr", description="Opacity-corrected volume ray casting (Mitsuba 3): render "
+        "volume and scene files, inspect volumes, write scene files, run sweeps.")
     sub = parser.add_subparsers(dest="command", required=True)
     render = sub.add_parser("render", help="render a scene file, a volume file or the "
                             "default scene")

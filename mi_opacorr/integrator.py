@@ -142,7 +142,7 @@ PARAMETER_TABLE
         self._colored = self._shaded or self._tf.color is not None
         self._packed = None  # the grid scheme's [D, gradient] table
         if self._shaded and self.gradient == "grid":
-            self._packed = self.grid.pack_value_gradient(grid_values)
+            self._packed = self._gradient_table(grid_values)
         self._warned_no_lights = False
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
         # kernel bakes the Python floats in, the differential passes read these.
@@ -163,6 +163,17 @@ PARAMETER_TABLE
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
         self._plan.skip = self._macro_grid(grid_values[..., 0])
+
+    def _gradient_table(self, values: np.ndarray):
+        """The ``grid`` scheme's ``[D, gradient]`` table, built by Dr.Jit from the grid's own
+        array (float32 central differences: exact for integer data, and a fraction of numpy's
+        float64 time and memory at load); numpy in scalar variants."""
+        if IS_SCALAR:
+            return self.grid.pack_value_gradient(values)
+        with dr.suspend_grad():
+            packed = self.grid.pack_value_gradient_jit(self.grid.data())
+        dr.eval(packed)
+        return packed
 
     def _macro_grid(self, values: np.ndarray) -> MacroGrid | None:
         """The empty macro cells under the current transfer function, or None where
@@ -224,7 +235,7 @@ PARAMETER_TABLE
         self.grid.refresh()
         values = self.grid.numpy()
         if self._packed is not None:  # the precomputed gradients follow the data
-            self._packed = self.grid.pack_value_gradient(values)
+            self._packed = self._gradient_table(values)
         self._plan.skip = self._macro_grid(values[..., 0])  # the data or the TF changed
 
     def to_string(self) -> str:
@@ -347,7 +358,7 @@ PARAMETER_TABLE
         ``gradient`` scheme: what the shaded transfer function uses (for inspection)."""
         g = self.grid.world_to_grid(p)
         if self.gradient == "grid" and self._packed is None:  # e.g. a gray integrator
-            self._packed = self.grid.pack_value_gradient(self.grid.numpy())
+            self._packed = self._gradient_table(self.grid.numpy())
         # a NaN coordinate would become an out-of-bounds gather index: NaN in, NaN out
         finite = dr.isfinite(g.x) & dr.isfinite(g.y) & dr.isfinite(g.z)
         value, gradient = self.grid.value_and_gradient(

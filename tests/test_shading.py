@@ -356,3 +356,17 @@ def test_unsupported_emitter_is_named(llvm, write_grid, rng):
         error = error.__cause__ or error.__context__
     assert any("directional, point and spot emitters; the scene has a "
                "ConstantBackgroundEmitter" in message for message in chain), chain
+
+
+def test_gradient_table_built_by_drjit_matches_numpy(llvm, write_grid, rng):
+    """The grid scheme's [D, gradient] table is built by Dr.Jit at load: equal to the float64
+    numpy build for integer data, within float32 rounding for float data."""
+    for data in ((rng.random((5, 6, 7)) * 255.0).round(), rng.random((5, 6, 7)) * 3.0):
+        integrator = mi.load_dict(scene_dict(volume_dict(write_grid(data)),
+                                             transfer="shaded")).integrator()
+        want = np.array(integrator.grid.pack_value_gradient(integrator.grid.numpy()))
+        got = np.array(integrator._packed)
+        if np.all(data == data.round()):
+            np.testing.assert_array_equal(got, want)
+        else:
+            np.testing.assert_allclose(got, want, rtol=2e-7, atol=1e-6)
