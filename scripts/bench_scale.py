@@ -55,29 +55,33 @@ def make_volume(kind: str, size: int, path: Path) -> None:
     write_vol(path, data)
 
 
-def child(path: str, transfer: str, resolution: int, repeats: int) -> dict:
-    """One process: load, then render every view and N; peak RSS at the end."""
+def child(path: str, transfer: str, n: int, resolution: int, repeats: int) -> dict:
+    """One process, one scene (the volume loaded once, one camera per view): its load time,
+    every view's render time, and the process's peak RSS at the end."""
     import drjit as dr
     import mitsuba as mi
 
     from mi_opacorr.volume_io import load_volume
-    from mi_opacorr.volume_scenes import volume_scene
+    from mi_opacorr.volume_scenes import key_light, sensor
 
     start = time.perf_counter()
     volume = load_volume(path)
-    options = {"correction": "lacroute", "termination_threshold": 1.0,
-               "max_value": 255.0 / OPACITY_SCALE, "transfer": transfer}
-    scenes = {(view, n): mi.load_dict(volume_scene(volume, view, (resolution, resolution),
-                                                   oversampling=n, **options))
-              for view in VIEWS for n in OVERSAMPLINGS}
+    scene = {"type": "scene", "integrator": {
+        "type": "opacorr", "volume": volume.plugin_dict(), "correction": "lacroute",
+        "oversampling": n, "termination_threshold": 1.0, "max_value": 255.0 / OPACITY_SCALE,
+        "transfer": transfer}, "light": key_light(volume, VIEWS[-1])}
+    for i, view in enumerate(VIEWS):
+        scene[f"view{i}"] = sensor(volume, view, (resolution, resolution))
+    del volume  # the scene holds what it needs
+    scene = mi.load_dict(scene)
     load_s = time.perf_counter() - start
-    size = volume.dims[0]
+    size = scene.integrator().resolution[0]
     out = {"load_s": load_s, "renders": []}
-    for (view, n), scene in scenes.items():
+    for i, view in enumerate(VIEWS):
         times = []
         for _ in range(repeats + 1):
             t0 = time.perf_counter()
-            dr.eval(mi.render(scene))
+            dr.eval(mi.render(scene, sensor=i))
             dr.sync_thread()
             times.append(time.perf_counter() - t0)
         median = statistics.median(times[1:])  # the first render compiles
@@ -94,7 +98,7 @@ def configure(parser) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--kinds", default=",".join(KINDS))
     parser.add_argument("--transfers", default=",".join(TRANSFERS))
-    parser.add_argument("--child", nargs=2, metavar=("VOL", "TRANSFER"),
+    parser.add_argument("--child", nargs=3, metavar=("VOL", "TRANSFER", "N"),
                         help="internal: one measuring process")
 
 
@@ -102,7 +106,8 @@ def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     args = run.args
     if args.child:
-        print(json.dumps(child(args.child[0], args.child[1], args.resolution, args.repeats)))
+        print(json.dumps(child(args.child[0], args.child[1], int(args.child[2]),
+                               args.resolution, args.repeats)))
         return
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
@@ -110,14 +115,15 @@ def main() -> None:
             for kind in args.kinds.split(","):
                 path = Path(tmp) / f"{kind}_{size}.vol"
                 make_volume(kind, size, path)
-                for transfer in args.transfers.split(","):
+                for transfer, n in ((t, n) for t in args.transfers.split(",")
+                                    for n in OVERSAMPLINGS):
                     result = subprocess.run(
-                        [sys.executable, __file__, "--child", str(path), transfer,
+                        [sys.executable, __file__, "--child", str(path), transfer, str(n),
                          "--resolution", str(args.resolution), "--repeats", str(args.repeats),
                          "--variant", args.variant], capture_output=True, text=True)
                     if result.returncode:
                         rows.append({"size": size, "kind": kind, "transfer": transfer,
-                                     "view": "", "oversampling": "",
+                                     "view": "", "oversampling": n,
                                      "error": result.stderr.strip().splitlines()[-1][:200]})
                         print(rows[-1], flush=True)
                         continue
