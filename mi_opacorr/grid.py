@@ -320,21 +320,22 @@ def macro_ranges(values: np.ndarray, cell: int = MACRO_CELL, apron: int = MACRO_
     ``I`` covers voxels ``I cell - apron .. (I + 1) cell - 1 + apron`` (clamped) on each
     axis, so every sample taken inside the cell interpolates values within its range."""
     lo = hi = np.asarray(values)
-    for axis in range(3):
-        n = lo.shape[axis]
-        cells = -(-n // cell)
-        pad = [(0, 0)] * 3
-        pad[axis] = (apron, cells * cell - n + apron)
-        window = cell + 2 * apron
-        views = []
-        for array, reduce in ((lo, np.min), (hi, np.max)):
-            padded = np.pad(array, pad, mode="edge")
-            view = np.lib.stride_tricks.sliding_window_view(padded, window, axis=axis)
-            index = [slice(None)] * 3
-            index[axis] = slice(None, None, cell)
-            views.append(reduce(view[tuple(index)], axis=-1))
-        lo, hi = views
+    for axis in range(3):  # separable: a box's min is the min of its per-axis mins
+        lo = _cell_reduce(lo, axis, cell, apron, np.min)
+        hi = _cell_reduce(hi, axis, cell, apron, np.max)
     return lo, hi
+
+
+def _cell_reduce(values: np.ndarray, axis: int, cell: int, apron: int, reduce) -> np.ndarray:
+    """``reduce`` over each cell's slab (with its apron) along ``axis``: slices of the input,
+    never a padded copy of it (the first pass reads the full grid; its output is 1/cell)."""
+    n = values.shape[axis]
+    parts = []
+    for c in range(-(-n // cell)):
+        index = [slice(None)] * values.ndim
+        index[axis] = slice(max(c * cell - apron, 0), min((c + 1) * cell + apron, n))
+        parts.append(reduce(values[tuple(index)], axis=axis))
+    return np.stack(parts, axis=axis)
 
 
 class MacroGrid:
