@@ -29,7 +29,6 @@ from .classification import (
 from .corrections import CORRECTIONS, correction_for
 from .grid import Grid, MacroGrid, macro_ranges
 from .parameters import PREINTEGRATED
-from .twin import transfer as twin_transfer
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
 VARIANT = mi.variant()
@@ -198,13 +197,9 @@ PARAMETER_TABLE
             xs += [0.0, self.max_value]
         low, high = min(xs), max(xs)
         high = high if high > low else low + 1.0
-        opacity = None if tf.opacity is None else np.array(tf.opacity)
-        color = None if tf.color is None else np.array(tf.color)
 
-        def classify(s):
-            a, c = twin_transfer.classify(low + s * (high - low), self.max_value, opacity,
-                                          color)
-            return a, (c if color is not None else np.repeat(c[..., None], 3, axis=-1))
+        def classify(s):  # over the table's normalized domain
+            return transfer.evaluate(tf, low + s * (high - low), self.max_value)
 
         return TransferTable(classify, (low, high), self.oversampling,
                              self.preintegration_resolution, gray=tf.color is None)

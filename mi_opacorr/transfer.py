@@ -231,3 +231,23 @@ def zero_opacity(tf: TransferFunction, max_value: float, lo: np.ndarray, hi: np.
         if y > 0.0:
             empty &= ~((lo <= x) & (x <= hi))
     return empty
+
+
+def evaluate(tf: TransferFunction, values: np.ndarray, max_value: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """``(a, RGB)`` of data values in float64, as the integrator classifies them: the
+    points where given, Eq 7's ``clip(D / M, 0, 1)`` (gray) otherwise (the pre-integration
+    table through a TF is built from this)."""
+    values = np.asarray(values, np.float64)
+    ramp = np.clip(values / max_value, 0.0, 1.0)
+    if tf.opacity is None:
+        a = ramp
+    else:
+        xs, ys = np.array(tf.opacity).T
+        a = np.interp(values, xs, ys)
+    if tf.color is None:
+        rgb = np.repeat(ramp[..., None], 3, axis=-1)
+    else:
+        rows = np.array(tf.color)
+        rgb = np.stack([np.interp(values, rows[:, 0], rows[:, c]) for c in (1, 2, 3)], -1)
+    return a, rgb
