@@ -1,0 +1,77 @@
+"""Run every figure and table script in the order of the README's reproduction table.
+
+Each script runs as its own process with the flags given here (the README's), its output
+going to ``--out`` (default ``figures/``); a failing script is reported and the rest go on.
+``--only`` and ``--skip`` take comma-separated script names; ``--list`` prints the plan.
+Optional peers (VTK) are skipped unless installed.
+
+Usage: python scripts/run_all.py [--out figures] [--only fig7_marschner_lobb,...] [--skip ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SCRIPTS = Path(__file__).resolve().parent
+
+#: (script, extra flags), in the README's order: volumes first, then the figures and tables.
+PLAN = [
+    ("make_volumes", []), ("gold_convergence", []), ("fig7_marschner_lobb", []),
+    ("render_ct", []), ("bench_shading", []), ("fig3_voxel_surfaces", []),
+    ("fig4_example_voxel", []), ("fit_error", []), ("bench_render", ["--repeats", "5"]),
+    ("table1_speedup", ["--repeats", "5"]), ("oversampling_drift", []),
+    ("error_vs_time", ["--repeats", "3"]), ("per_voxel_study", []), ("jitter_banding", []),
+    ("bench_adjoint", []), ("bench_optimizations", []), ("bench_vtk", []),
+    ("fit_volume", []), ("throughput", []), ("kernel_sizes", []), ("bench_transfer", []),
+    ("fit_transfer", []), ("error_vs_time_tf", []), ("bench_skipping", []),
+    ("bench_scale", []),
+]
+
+#: Scripts whose optional peer must be importable.
+NEEDS = {"bench_vtk": "vtk"}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=None, help="output folder (default: figures/)")
+    parser.add_argument("--only", default="", help="comma-separated scripts to run")
+    parser.add_argument("--skip", default="", help="comma-separated scripts to leave out")
+    parser.add_argument("--list", action="store_true", help="print the plan and stop")
+    args = parser.parse_args(argv)
+    only = {s for s in args.only.split(",") if s}
+    skip = {s for s in args.skip.split(",") if s}
+    unknown = (only | skip) - {name for name, _ in PLAN}
+    if unknown:
+        print(f"run_all: unknown script {sorted(unknown)[0]!r}; scripts: "
+              + ", ".join(name for name, _ in PLAN), file=sys.stderr)
+        return 2
+    plan = [(n, f) for n, f in PLAN if (not only or n in only) and n not in skip]
+    failed = []
+    for name, flags in plan:
+        if name in NEEDS and importlib.util.find_spec(NEEDS[name]) is None:
+            print(f"skip {name}: needs {NEEDS[name]} (pip install -e .[bench])")
+            continue
+        command = [sys.executable, str(SCRIPTS / f"{name}.py"), *flags]
+        if args.out and name != "make_volumes":
+            command += ["--out", args.out]
+        if args.list:
+            print(" ".join(command))
+            continue
+        start = time.perf_counter()
+        code = subprocess.run(command).returncode
+        print(f"{'ok' if code == 0 else 'FAILED'} {name} ({time.perf_counter() - start:.0f} s)",
+              flush=True)
+        if code:
+            failed.append(name)
+    if failed:
+        print("run_all: failed: " + ", ".join(failed), file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
