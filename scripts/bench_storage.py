@@ -1,0 +1,94 @@
+"""Storage type of the grid: float32 gathers against uint8 and float16 gathers, measured.
+
+Issue 18 asks for storage in the data's own type. This measures what the gathers themselves
+cost before that is built: random 8-bit data at 256^3 and 512^3, lacroute N = 2, 512^2,
+termination off, views -z and -x; the integrator's trilinear gathers read its float32 grid,
+or (swapped in for this benchmark, as bench_optimizations swaps in volume.eval_1) a uint8 or
+float16 copy of the same values, converted to float32 after the gather. Warm, round-robin,
+median of ``--repeats``; the images must be identical (8-bit values are exact in both).
+
+Outputs: figures/bench_storage.{csv,json}.
+
+Usage: python scripts/bench_storage.py [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+import mi_opacorr.grid as grid_module
+from mi_opacorr import harness
+from mi_opacorr.volume_io import Volume
+from mi_opacorr.volume_scenes import volume_scene
+
+NAME = "bench_storage"
+SIZES = (256, 512)
+VIEWS = ("-z", "-x")
+BYTES = {"float32": 4, "uint8": 1, "float16": 2}
+
+
+def copies(data: np.ndarray) -> dict:
+    flat = data.ravel()
+    out = {"uint8": mi.UInt8(flat), "float16": mi.Float16(flat.astype(np.float16))}
+    dr.eval(*out.values())
+    return out
+
+
+def measure(size: int, view: str, repeats: int) -> list[dict]:
+    data = np.random.default_rng(size).integers(0, 256, (size,) * 3).astype(np.uint8)
+    scene = mi.load_dict(volume_scene(Volume(data), view, (512, 512), correction="lacroute",
+                                      oversampling=2, termination_threshold=1.0,
+                                      max_value=255.0 / 0.02))
+    grid = scene.integrator().grid
+    tables = {"float32": grid.data(), **copies(data)}
+    plain = grid_module.gather
+
+    def gather(table, index, width=1):
+        if table is tables["uint8"]:
+            return mi.Float(dr.gather(mi.UInt8, table, index))
+        if table is tables["float16"]:
+            return mi.Float(dr.gather(mi.Float16, table, index))
+        return plain(table, index, width)
+
+    times = {kind: [] for kind in tables}
+    images = {}
+    grid_module.gather = gather
+    try:
+        for _ in range(repeats + 1):  # the first round compiles
+            for kind, table in tables.items():
+                grid.data = lambda table=table: table
+                start = time.perf_counter()
+                image = mi.render(scene)
+                dr.eval(image)
+                dr.sync_thread()
+                times[kind].append(time.perf_counter() - start)
+                images[kind] = np.asarray(image)
+    finally:
+        grid_module.gather = plain
+    base = statistics.median(times["float32"][1:])
+    return [{"size": size, "view": view, "storage": kind, "bytes_per_voxel": BYTES[kind],
+             "median_ms": f"{1e3 * statistics.median(t[1:]):.1f}",
+             "over_float32": f"{statistics.median(t[1:]) / base:.2f}",
+             "same_image": bool(np.array_equal(images[kind], images["float32"]))}
+            for kind, t in times.items()]
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, lambda p: p.add_argument("--repeats", type=int,
+                                                                default=5))
+    rows = []
+    for size in SIZES:
+        for view in VIEWS:
+            rows += measure(size, view, run.args.repeats)
+            for r in rows[-3:]:
+                print(r, flush=True)
+    run.finish(rows, repeats=run.args.repeats)
+
+
+if __name__ == "__main__":
+    main()
