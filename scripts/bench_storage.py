@@ -4,8 +4,11 @@ Issue 18 asks for storage in the data's own type. This measures what the gathers
 cost before that is built: random 8-bit data at 256^3 and 512^3, lacroute N = 2, 512^2,
 termination off, views -z and -x; the integrator's trilinear gathers read its float32 grid,
 or (swapped in for this benchmark, as bench_optimizations swaps in volume.eval_1) a uint8 or
-float16 copy of the same values, converted to float32 after the gather. Warm, round-robin,
-median of ``--repeats``; the images must be identical (8-bit values are exact in both).
+float16 copy of the same values, converted to float32 after the gather, or ``packed_u32``:
+one 32-bit word per voxel holding the 8-bit values of its xy-face corners (x, y), (x+1, y),
+(x, y+1), (x+1, y+1), so a trilinear lookup takes 2 gathers instead of 8 (4 bytes a voxel).
+Warm, round-robin, median of ``--repeats``; the images must be identical (8-bit values are
+exact in all of them).
 
 Outputs: figures/bench_storage.{csv,json}.
 
@@ -29,14 +32,51 @@ from mi_opacorr.volume_scenes import volume_scene
 NAME = "bench_storage"
 SIZES = (256, 512)
 VIEWS = ("-z", "-x")
-BYTES = {"float32": 4, "uint8": 1, "float16": 2}
+BYTES = {"float32": 4, "uint8": 1, "float16": 2, "packed_u32": 4}
+
+
+def packed_faces(data: np.ndarray) -> np.ndarray:
+    """Per voxel, the 8-bit values of its xy-face corners packed in one uint32 (clamped at
+    the +x and +y borders, as the trilinear lookup clamps)."""
+    x1 = np.concatenate([data[:, :, 1:], data[:, :, -1:]], axis=2)
+    y1 = np.concatenate([data[:, 1:, :], data[:, -1:, :]], axis=1)
+    xy1 = np.concatenate([x1[:, 1:, :], x1[:, -1:, :]], axis=1)
+    corners = (data, x1, y1, xy1)
+    return sum(c.astype(np.uint32) << (8 * k) for k, c in enumerate(corners)).ravel()
 
 
 def copies(data: np.ndarray) -> dict:
     flat = data.ravel()
-    out = {"uint8": mi.UInt8(flat), "float16": mi.Float16(flat.astype(np.float16))}
+    out = {"uint8": mi.UInt8(flat), "float16": mi.Float16(flat.astype(np.float16)),
+           "packed_u32": mi.UInt32(packed_faces(data))}
     dr.eval(*out.values())
     return out
+
+
+def packed_trilinear(grid, table, plain):
+    """A Grid.trilinear that reads ``table`` (packed_u32) with 2 gathers, else ``plain``."""
+
+    def trilinear(data, g, width=1):
+        if data is not table:
+            return plain(data, g, width)
+        index = mi.UInt32(0)
+        frac = []
+        for axis, (n, stride) in enumerate(zip(grid.resolution, grid.axis_strides,
+                                               strict=True)):
+            x = dr.clip(g[axis], 0.0, n - 1.0)
+            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
+            frac.append(x - x0)
+            index += mi.UInt32(x0) * stride
+        fx, fy, fz = frac
+
+        def face(i):
+            word = dr.gather(mi.UInt32, table, i)
+            c = [mi.Float((word >> (8 * k)) & 0xFF) for k in range(4)]
+            return dr.lerp(dr.lerp(c[0], c[1], fx), dr.lerp(c[2], c[3], fx), fy)
+
+        return dr.lerp(face(index), face(index + grid.corner_strides[2]), fz)
+
+    return trilinear
 
 
 def measure(size: int, view: str, repeats: int) -> list[dict]:
@@ -47,6 +87,8 @@ def measure(size: int, view: str, repeats: int) -> list[dict]:
     grid = scene.integrator().grid
     tables = {"float32": grid.data(), **copies(data)}
     plain = grid_module.gather
+    plain_trilinear = grid.trilinear
+    packed = packed_trilinear(grid, tables["packed_u32"], plain_trilinear)
 
     def gather(table, index, width=1):
         if table is tables["uint8"]:
@@ -62,6 +104,7 @@ def measure(size: int, view: str, repeats: int) -> list[dict]:
         for _ in range(repeats + 1):  # the first round compiles
             for kind, table in tables.items():
                 grid.data = lambda table=table: table
+                grid.trilinear = packed if kind == "packed_u32" else plain_trilinear
                 start = time.perf_counter()
                 image = mi.render(scene)
                 dr.eval(image)
@@ -70,6 +113,7 @@ def measure(size: int, view: str, repeats: int) -> list[dict]:
                 images[kind] = np.asarray(image)
     finally:
         grid_module.gather = plain
+        grid.trilinear = plain_trilinear
     base = statistics.median(times["float32"][1:])
     return [{"size": size, "view": view, "storage": kind, "bytes_per_voxel": BYTES[kind],
              "median_ms": f"{1e3 * statistics.median(t[1:]):.1f}",
@@ -85,7 +129,7 @@ def main() -> None:
     for size in SIZES:
         for view in VIEWS:
             rows += measure(size, view, run.args.repeats)
-            for r in rows[-3:]:
+            for r in rows[-4:]:
                 print(r, flush=True)
     run.finish(rows, repeats=run.args.repeats)
 
