@@ -60,11 +60,6 @@ class Model:
     # table; samples then carry the normalized value s instead of an opacity
     segment_domain: tuple | None = None
 
-    @property
-    def colored(self) -> bool:
-        """RGB samples: shaded, or a colour transfer function."""
-        return self.shaded or self.color_x is not None
-
 
 def piecewise_linear(xs: tuple, ys: list, s):
     """The piecewise-linear function through ``(xs[i], ys[i])`` at ``s``, constant beyond the
@@ -81,7 +76,8 @@ def piecewise_linear(xs: tuple, ys: list, s):
 #: Transfer functions with more control points than this are evaluated from a table of
 #: TF_TABLE_SIZE entries (one gather pair per sample) instead of one ramp per segment:
 #: measured by scripts/bench_transfer.py (engine 256^2, lacroute N = 2, termination off),
-#: 4 points cost 0.97x Eq 7, 16 points 1.13x, 64 points 2.07x per render.
+#: direct ramps for 4 and 16 points cost 1.04x and 1.16x an Eq 7 render, the table for 17, 64
+#: and 200 points 1.11x, 1.17x and 1.22x (figures/bench_transfer.csv).
 TF_DIRECT_MAX_POINTS = 16
 
 #: Entries of the table of a long transfer function over its domain (the lookup's error on a
@@ -124,14 +120,13 @@ def evaluate(xs: tuple, values, value, rgb: bool = False):
 def transfer(model: Model, constants: Constants, value, a_max: float) -> tuple:
     """``(a, C)`` of a data value: the transfer function's opacity and colour where it has
     control points, Eq 7's ``clip(D / M, 0, 1)`` for whichever it lacks."""
-    ramp = dr.clip(value * constants.inv_max, 0.0, a_max)
-    a = ramp
+    ramp = dr.clip(value * constants.inv_max, 0.0, a_max)  # Eq 7: a = C = clip(D / M)
+    a, color = ramp, ramp
     if model.segment_domain is not None:  # the table's coordinate, not an opacity
         x0, inverse_range = model.segment_domain
         a = dr.clip((value - x0) * inverse_range, 0.0, 1.0)
     elif model.opacity_x is not None:
         a = dr.clip(evaluate(model.opacity_x, constants.opacity_values, value), 0.0, a_max)
-    color = ramp if model.opacity_x is None else dr.clip(value * constants.inv_max, 0.0, 1.0)
     if model.color_x is not None:
         color = evaluate(model.color_x, constants.color_values, value, rgb=True)
     return a, color

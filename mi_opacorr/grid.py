@@ -218,15 +218,7 @@ class Grid:
         at grid coordinates ``g`` (own gathers: as fast as ``volume.eval_1``, the same
         convention, clamped at outer centres). ``g`` must not be NaN: the clip does not catch
         it and the gather would be unchecked."""
-        index = mi.UInt32(0)
-        frac = []
-        for axis, (n, stride) in enumerate(zip(self.resolution, self.axis_strides,
-                                               strict=True)):
-            x = dr.clip(g[axis], 0.0, n - 1.0)
-            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
-            frac.append(x - x0)
-            index += mi.UInt32(x0) * stride
-        fx, fy, fz = frac
+        index, (fx, fy, fz) = self.cell(g)
         sx, sy, sz = self.corner_strides
 
         def lerp_x(i):
@@ -235,6 +227,18 @@ class Grid:
         c0 = dr.lerp(lerp_x(index), lerp_x(index + sy), fy)
         c1 = dr.lerp(lerp_x(index + sz), lerp_x(index + sz + sy), fy)
         return dr.lerp(c0, c1, fz)
+
+    def cell(self, g: mi.Point3f) -> tuple[mi.UInt32, list]:
+        """The flat index of the lower corner of the cell holding ``g`` (clamped to the outer
+        voxel centres) and the fractions ``(fx, fy, fz)`` within it."""
+        index = mi.UInt32(0)
+        frac = []
+        for n, stride, x in zip(self.resolution, self.axis_strides, g, strict=True):
+            x = dr.clip(x, 0.0, n - 1.0)
+            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
+            frac.append(x - x0)
+            index += mi.UInt32(x0) * stride
+        return index, frac
 
     def sample_gradient(self, data, g: mi.Point3f, step: float) -> list:
         """Scheme 2: central differences of the interpolated field at ``g`` with a step of

@@ -216,17 +216,16 @@ PARAMETER_TABLE
 
     def parameters_changed(self, keys: list[str] | None = None) -> None:
         # the primal kernel's constants follow the traversed values (validated as in __init__)
+        before = (self._tf, self.max_value)
         for name, value in self._parameters.items():
             current = [float(c) for c in np.ravel(np.asarray(dr.detach(value)))]
             if name in ("opacity_values", "color_values"):
-                changed = self._tf_with(name, current)
-                if changed != self._tf and self._preintegrated:
-                    self._tf = changed
-                    self._plan.table = self._segment_table()  # the table follows the TF
-                self._tf = changed
+                self._tf = self._tf_with(name, current)
                 continue
             check = parameters.BY_NAME[name].check
             setattr(self, name, check(name, current if name == "base_color" else current[0]))
+        if self._preintegrated and not self._tf.empty and (self._tf, self.max_value) != before:
+            self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
         self.grid.refresh()
         values = self.grid.numpy()
         if self._packed is not None:  # the precomputed gradients follow the data

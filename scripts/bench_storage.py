@@ -59,15 +59,7 @@ def packed_trilinear(grid, table, plain):
     def trilinear(data, g, width=1):
         if data is not table:
             return plain(data, g, width)
-        index = mi.UInt32(0)
-        frac = []
-        for axis, (n, stride) in enumerate(zip(grid.resolution, grid.axis_strides,
-                                               strict=True)):
-            x = dr.clip(g[axis], 0.0, n - 1.0)
-            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
-            frac.append(x - x0)
-            index += mi.UInt32(x0) * stride
-        fx, fy, fz = frac
+        index, (fx, fy, fz) = grid.cell(g)
 
         def face(i):
             word = dr.gather(mi.UInt32, table, i)

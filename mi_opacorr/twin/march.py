@@ -63,11 +63,8 @@ def march(
     the box). Returns ``(I, opacity)``.
     """
     t_enter = np.maximum(t_enter, 0.0)
-    n_voxels = np.where(t_exit > t_enter, np.floor((t_exit - t_enter) / unit_step + 0.5), 0)
-    if jittered and correction != "preintegrated":  # every unit sample inside the box
-        n_voxels = np.where(t_exit > t_enter, np.maximum(
-            np.ceil((t_exit - t_enter) / unit_step - sample_offset), 0), 0)
-    n_voxels = n_voxels.astype(np.int64)
+    n_voxels = unit_step_count(t_enter, t_exit, unit_step, sample_offset,
+                               jittered and correction != "preintegrated")
     t_enter = np.where(n_voxels > 0, t_enter, 0.0)  # missed rays: keep their samples finite
     intensity = np.zeros(t_enter.shape + (1,))  # channels broadcast in at the first sample
     transmittance = np.ones(t_enter.shape)
@@ -91,13 +88,8 @@ def march(
         if on_voxel is not None:
             on_voxel(alphas, alive)
         if preintegrated:
-            segments = []
-            for s_back in alphas:
-                segments.append((segment or preintegration.segment)(s_front, s_back,
-                                                                    1.0 / oversampling))
-                s_front = s_back
-            weights = [alpha for alpha, _ in segments]
-            emissions = [emission for _, emission in segments]
+            weights, emissions, s_front = segments_of(alphas, s_front, 1.0 / oversampling,
+                                                      segment or preintegration.segment)
         else:
             weights = list(correct(correction, alphas))
             emissions = [None] * oversampling
@@ -114,6 +106,29 @@ def march(
     if color_at is None and intensity.shape[-1] == 1:
         intensity = intensity[..., 0]
     return intensity, 1.0 - transmittance
+
+
+def unit_step_count(t_enter, t_exit, unit_step: float, sample_offset, jittered: bool
+                    ) -> np.ndarray:
+    """Unit steps of each clipped ray: ``round(length / unit_step)``, or with jittered starts
+    every ``k`` whose unit sample ``(k + offset) unit_step`` lies inside the box."""
+    if jittered:
+        count = np.maximum(np.ceil((t_exit - t_enter) / unit_step - sample_offset), 0)
+    else:
+        count = np.floor((t_exit - t_enter) / unit_step + 0.5)
+    return np.where(t_exit > t_enter, count, 0).astype(np.int64)
+
+
+def segments_of(values, s_front, length: float, segment) -> tuple[list, list, np.ndarray]:
+    """``(alphas, emissions, last back value)`` of one voxel's pre-integrated segments, each
+    from the previous sample's value to the next one's."""
+    alphas, emissions = [], []
+    for s_back in values:
+        alpha, emission = segment(s_front, s_back, length)
+        alphas.append(alpha)
+        emissions.append(emission)
+        s_front = s_back
+    return alphas, emissions, s_front
 
 
 def render_rays(
