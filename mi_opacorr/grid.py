@@ -17,6 +17,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .storage import Words
+
 #: Relative tolerance when checking the transform parsed from the volume against its bbox
 #: (Mitsuba prints matrices with 6 significant digits).
 TRANSFORM_CHECK_RTOL = 1e-4
@@ -74,6 +76,19 @@ def volume_to_local(volume) -> np.ndarray:
             "non-unit axis does this: normalize the axis"
         )
     return to_local
+
+
+def compact_to_local(to_world: np.ndarray) -> np.ndarray:
+    """The world-to-local matrix of an exact ``to_world`` (an ``opacorr_grid``'s)."""
+    linear = np.asarray(to_world, np.float64)[:3, :3]
+    flat = [axis for axis, column in zip("xyz", linear.T, strict=True)
+            if not np.linalg.norm(column) > 0.0]
+    if flat or not abs(np.linalg.det(linear)) > 0.0:
+        raise ValueError(
+            "opacorr: parameter 'volume': its to_world maps the grid to a box of zero size"
+            + (f" along {', '.join(flat)}" if flat else "") + "; give every axis a positive "
+            "extent")
+    return np.linalg.inv(to_world)
 
 
 def voxel_spacing(to_local: np.ndarray, resolution) -> tuple[float, float, float]:
@@ -135,13 +150,24 @@ def affine_row(row: np.ndarray, v: tuple, offset: float):
     return out
 
 
-class Grid:
-    """One single-channel gridvolume: where it sits and how it is read."""
+def reader(data, width: int = 1):
+    """``index -> value`` of a table: packed words fetch and unpack, float tables gather."""
+    if isinstance(data, Words):
+        return data.fetch
+    return lambda index: gather(data, index, width)
 
-    def __init__(self, volume: mi.Volume, resolution: tuple[int, int, int]) -> None:
+
+class Grid:
+    """One single-channel grid (a ``gridvolume``, or an ``opacorr_grid`` holding packed
+    words): where it sits and how it is read."""
+
+    def __init__(self, volume, resolution: tuple[int, int, int]) -> None:
         self.volume = volume
         self.resolution = resolution  # (nx, ny, nz)
-        self.to_local = volume_to_local(volume)
+        # an opacorr_grid carries its to_world exactly; a gridvolume's is read back
+        self.compact = bool(getattr(volume, "is_opacorr_grid", False))
+        self.to_local = (compact_to_local(volume.to_world) if self.compact
+                         else volume_to_local(volume))
         self.scalar = is_scalar_variant()
         nx, ny, nz = resolution
         # Flat-index strides of the x, y, z axes, and the offsets of the +x, +y, +z cell
@@ -156,18 +182,25 @@ class Grid:
 
     def refresh(self) -> None:
         """Follow the volume's data after ``mi.traverse`` updated it (scalar variants copy)."""
-        if self.scalar:
+        if self.scalar and not self.compact:
             self._scalar_data = mi.traverse(self.volume)["data"].array
 
     def data(self):
-        """The grid values as a flat array, read at render time so updates apply."""
+        """The grid values as a flat array (a gridvolume's read at render time, so updates
+        apply) or the packed :class:`~mi_opacorr.storage.Words` of an ``opacorr_grid``."""
+        if self.compact:
+            return self.volume.words
         if self.scalar:
             return self._scalar_data
         return mi.traverse(self.volume)["data"].array
 
-    def numpy(self) -> np.ndarray:
-        """The grid values as float32 ``[z, y, x, 1]``."""
-        return np.asarray(mi.traverse(self.volume)["data"], np.float32)
+    def values(self) -> np.ndarray:
+        """The grid values ``[z, y, x]`` on the host, in their narrowest exact type (a view
+        where it can be: float32 for a gridvolume, the stored type for packed words)."""
+        nx, ny, nz = self.resolution
+        if self.compact:
+            return self.volume.words.values().reshape(nz, ny, nx)
+        return np.asarray(mi.traverse(self.volume)["data"], np.float32)[..., 0]
 
     def spacing(self) -> tuple[float, float, float]:
         return voxel_spacing(self.to_local, self.resolution)
@@ -220,9 +253,10 @@ class Grid:
         it and the gather would be unchecked."""
         index, (fx, fy, fz) = self.cell(g)
         sx, sy, sz = self.corner_strides
+        read = reader(data, width)
 
         def lerp_x(i):
-            return dr.lerp(gather(data, i, width), gather(data, i + sx, width), fx)
+            return dr.lerp(read(i), read(i + sx), fx)
 
         c0 = dr.lerp(lerp_x(index), lerp_x(index + sy), fy)
         c1 = dr.lerp(lerp_x(index + sz), lerp_x(index + sz + sy), fy)
@@ -231,14 +265,65 @@ class Grid:
     def cell(self, g: mi.Point3f) -> tuple[mi.UInt32, list]:
         """The flat index of the lower corner of the cell holding ``g`` (clamped to the outer
         voxel centres) and the fractions ``(fx, fy, fz)`` within it."""
+        index, frac, _ = self.cell_corner(g)
+        return index, frac
+
+    def cell_corner(self, g: mi.Point3f) -> tuple[mi.UInt32, list, list]:
+        """:meth:`cell` and the lower corner's grid coordinates ``(x0, y0, z0)``."""
         index = mi.UInt32(0)
-        frac = []
+        frac, lower = [], []
         for n, stride, x in zip(self.resolution, self.axis_strides, g, strict=True):
             x = dr.clip(x, 0.0, n - 1.0)
             x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
             frac.append(x - x0)
+            lower.append(x0)
             index += mi.UInt32(x0) * stride
-        return index, frac
+        return index, frac, lower
+
+    def corner_gradients(self, data, g: mi.Point3f) -> list:
+        """Scheme 1 without a table: ``[D, dD/dx, dD/dy, dD/dz]`` (index units) trilinearly
+        interpolated from the 8 cell corners, their central differences (one-sided at the
+        border, 0 along an axis of one voxel) taken from 32 reads of ``data``: the same float
+        operations as :meth:`pack_value_gradient_jit`'s table, so the same values."""
+        read = reader(data)
+        index, frac, lower = self.cell_corner(g)
+        offsets = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
+        corner_index = {e: index + sum(k * s for k, s in zip(e, self.corner_strides,
+                                                                 strict=True))
+                        for e in offsets}
+        value = {e: read(i) for e, i in corner_index.items()}
+        columns = [value]
+        for axis, (n, stride) in enumerate(zip(self.resolution, self.axis_strides,
+                                               strict=True)):
+            if n == 1:
+                columns.append({e: 0.0 for e in offsets})
+                continue
+            has_before = lower[axis] > 0.0  # a voxel before the lower corner
+            has_after = lower[axis] < n - 2.0  # a voxel after the upper corner
+            column = {}
+            for e, i in corner_index.items():
+                other = list(e)
+                other[axis] = 1 - e[axis]
+                neighbour = value[tuple(other)]  # the cell's other corner on this axis
+                if e[axis] == 0:
+                    outer = read(dr.select(has_before, i - stride, i))
+                    span = mi.Float(mi.UInt32(has_before) + 1)
+                    column[e] = (neighbour - outer) / span
+                else:
+                    outer = read(dr.select(has_after, i + stride, i))
+                    span = mi.Float(mi.UInt32(has_after) + 1)
+                    column[e] = (outer - neighbour) / span
+            columns.append(column)
+        fx, fy, fz = frac
+
+        def interpolate(c):
+            def lerp_x(ey, ez):
+                return dr.lerp(c[(0, ey, ez)], c[(1, ey, ez)], fx)
+            c0 = dr.lerp(lerp_x(0, 0), lerp_x(1, 0), fy)
+            c1 = dr.lerp(lerp_x(0, 1), lerp_x(1, 1), fy)
+            return dr.lerp(c0, c1, fz)
+
+        return [interpolate(c) for c in columns]
 
     def sample_gradient(self, data, g: mi.Point3f, step: float) -> list:
         """Scheme 2: central differences of the interpolated field at ``g`` with a step of
@@ -261,9 +346,12 @@ class Grid:
     def value_and_gradient(self, data, g: mi.Point3f, scheme: str, packed=None,
                            step: float = 1.0) -> tuple[mi.Float, mi.Vector3f]:
         """Data value and world-space gradient at grid coordinates ``g``: scheme ``grid``
-        interpolates the ``packed`` ``[D, gradient]`` table, ``sample`` differences ``data``
+        interpolates the ``packed`` ``[D, gradient]`` table (or, without one, the same values
+        from ``data``: :meth:`corner_gradients`), ``sample`` differences ``data``
         with ``step`` voxels."""
-        if scheme == "grid":
+        if scheme == "grid" and packed is None:  # packed words: no table
+            value, *index_gradient = self.corner_gradients(data, g)
+        elif scheme == "grid":
             value_gradient = self.trilinear(packed, g, 4)
             value = value_gradient[0]
             index_gradient = (value_gradient[1], value_gradient[2], value_gradient[3])
@@ -278,10 +366,10 @@ class Grid:
 
     # ------------------------------------------------------------------ gradient tables
 
-    def pack_value_gradient(self, grid: np.ndarray):
+    def pack_value_gradient(self, grid: np.ndarray):  # grid: [z, y, x]
         """``[D, dD/dx, dD/dy, dD/dz]`` per voxel (index units), flat: a corner's value and
         gradient share one cache line (the ``grid`` scheme's table, built at load)."""
-        values = np.asarray(grid, np.float64)[..., 0]
+        values = np.asarray(grid, np.float64)
         packed = np.concatenate([values[..., None], central_differences(values)], -1)
         return device_array(packed.reshape(-1, 4))
 

@@ -123,7 +123,7 @@ PARAMETER_TABLE
     def __init__(self, props: mi.Properties) -> None:
         super().__init__(props)
         self.volume, grid_values = _read_volume(props)
-        self.resolution = tuple(int(n) for n in grid_values.shape[2::-1])  # (nx, ny, nz)
+        self.resolution = tuple(int(n) for n in grid_values.shape[::-1])  # (nx, ny, nz)
         self.grid = Grid(self.volume, self.resolution)
         data_max = float(grid_values.max())
         values = parameters.read(props.get, {
@@ -136,12 +136,12 @@ PARAMETER_TABLE
         self._preintegrated = self.correction == PREINTEGRATED
         self._shaded = self.transfer == "shaded"
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
-                                            self.transfer_function, grid_values[..., 0],
+                                            self.transfer_function, grid_values,
                                             (self.window_low, self.window_high))
         self._colored = self._shaded or self._tf.color is not None
         self._packed = None  # the grid scheme's [D, gradient] table
-        if self._shaded and self.gradient == "grid":
-            self._packed = self._gradient_table(grid_values)
+        if self._shaded and self.gradient == "grid" and not self.grid.compact:
+            self._packed = self._gradient_table(grid_values)  # packed words: on the fly
         self._warned_no_lights = False
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
         # kernel bakes the Python floats in, the differential passes read these.
@@ -161,7 +161,7 @@ PARAMETER_TABLE
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
-        self._plan.skip = self._macro_grid(grid_values[..., 0])
+        self._plan.skip = self._macro_grid(grid_values)
 
     def _gradient_table(self, values: np.ndarray):
         """The ``grid`` scheme's ``[D, gradient]`` table, built by Dr.Jit from the grid's own
@@ -227,10 +227,10 @@ PARAMETER_TABLE
         if self._preintegrated and not self._tf.empty and (self._tf, self.max_value) != before:
             self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
         self.grid.refresh()
-        values = self.grid.numpy()
+        values = self.grid.values()
         if self._packed is not None:  # the precomputed gradients follow the data
             self._packed = self._gradient_table(values)
-        self._plan.skip = self._macro_grid(values[..., 0])  # the data or the TF changed
+        self._plan.skip = self._macro_grid(values)  # the data or the TF changed
 
     def to_string(self) -> str:
         shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]
@@ -351,8 +351,8 @@ PARAMETER_TABLE
         """Data value and its world-space gradient at world points ``p``, by the configured
         ``gradient`` scheme: what the shaded transfer function uses (for inspection)."""
         g = self.grid.world_to_grid(p)
-        if self.gradient == "grid" and self._packed is None:  # e.g. a gray integrator
-            self._packed = self._gradient_table(self.grid.numpy())
+        if self.gradient == "grid" and self._packed is None and not self.grid.compact:
+            self._packed = self._gradient_table(self.grid.values())  # e.g. a gray one
         # a NaN coordinate would become an out-of-bounds gather index: NaN in, NaN out
         finite = dr.isfinite(g.x) & dr.isfinite(g.y) & dr.isfinite(g.z)
         value, gradient = self.grid.value_and_gradient(
@@ -415,7 +415,7 @@ PARAMETER_TABLE
         with dr.resume_grad():  # the constants and the grid scheme's table carry AD
             constants = self._constants(attached=True)
             packed = None
-            if self._shaded and self.gradient == "grid":
+            if self._shaded and self.gradient == "grid" and not self.grid.compact:
                 packed = self.grid.pack_value_gradient_jit(data)
             classify = self._classifier(scene, ray, constants, data, packed,
                                         DIFFERENTIAL_A_MAX)
@@ -437,15 +437,21 @@ OpacorrIntegrator.__doc__ = OpacorrIntegrator.__doc__.replace(
 
 
 def _read_volume(props: mi.Properties) -> tuple[mi.Volume, np.ndarray]:
-    """The nested gridvolume and its values ``[z, y, x, 1]``, checked once at load."""
+    """The nested gridvolume or opacorr_grid and its values ``[z, y, x]`` (float32 for a
+    gridvolume, the stored type for packed words), checked once at load."""
     volume = props.get("volume", None)
     if volume is None:
         raise ValueError(
             "opacorr: parameter 'volume' is required: nest a <volume type=\"gridvolume\" "
-            "name=\"volume\"> (dict key 'volume') in the integrator"
+            "name=\"volume\"> or a <texture type=\"opacorr_grid\" name=\"volume\"> (dict "
+            "key 'volume', e.g. mi_opacorr.load_volume(path).plugin_dict()) in the integrator"
         )
+    if getattr(volume, "is_opacorr_grid", False):
+        nx, ny, nz = volume.resolution
+        return volume, volume.words.values().reshape(nz, ny, nx)  # finite: checked at load
     if not isinstance(volume, mi.Volume) or "data" not in mi.traverse(volume):
-        raise ValueError(f"opacorr: parameter 'volume' must be a gridvolume, got {volume!r}")
+        raise ValueError(f"opacorr: parameter 'volume' must be a gridvolume or an "
+                         f"opacorr_grid, got {volume!r}")
     values = np.asarray(mi.traverse(volume)["data"], np.float32)
     if values.ndim != 4 or values.shape[-1] != 1:
         raise ValueError(
@@ -459,7 +465,7 @@ def _read_volume(props: mi.Properties) -> tuple[mi.Volume, np.ndarray]:
             f"opacorr: parameter 'volume' holds {int(bad.sum())} NaN/Inf values "
             f"(first at z={z}, y={y}, x={x}); the data must be finite"
         )
-    return volume, values
+    return volume, values[..., 0]
 
 
 def _show(value) -> str:

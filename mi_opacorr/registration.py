@@ -17,6 +17,7 @@ from .backend import check_variant_backend
 PLUGIN_NAME = "opacorr"
 
 _INTEGRATOR_MODULE = "mi_opacorr.integrator"
+_GRID_MODULE = "mi_opacorr.compact_grid"
 
 
 def register() -> None:
@@ -30,14 +31,20 @@ def register() -> None:
         raise RuntimeError("mi_opacorr.register(): set a Mitsuba variant first, "
                            "e.g. mi_opacorr.set_variant('llvm_ad_rgb')")
     check_variant_backend(variant)
-    # the integrator module defines its class for the variant active when it is imported:
-    # imported here, at registration, and reloaded after a switch (not a module-level import)
-    module = sys.modules.get(_INTEGRATOR_MODULE)
-    if module is None:
-        module = importlib.import_module(_INTEGRATOR_MODULE)
-    elif module.VARIANT != variant:
-        module = importlib.reload(module)
+    # the plugin modules define their classes for the variant active when they are imported:
+    # imported here, at registration, and reloaded after a switch (not module-level imports)
+    grid = _module_for(_GRID_MODULE, variant)
+    mi.register_texture(grid.PLUGIN_NAME, lambda props: grid.OpacorrGrid(props))
+    module = _module_for(_INTEGRATOR_MODULE, variant)
     mi.register_integrator(PLUGIN_NAME, lambda props: module.OpacorrIntegrator(props))
+
+
+def _module_for(name: str, variant: str):
+    """The plugin module ``name`` with its classes defined for ``variant``."""
+    module = sys.modules.get(name)
+    if module is None:
+        return importlib.import_module(name)
+    return module if module.VARIANT == variant else importlib.reload(module)
 
 
 def set_variant(variant: str) -> None:

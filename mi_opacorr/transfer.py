@@ -153,10 +153,12 @@ def from_properties(opacity_points: str, color_points: str, transfer_function: s
 def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
     """Otsu's threshold of a histogram: the value that best splits it into two classes (in a
     CT scan: air and the object)."""
-    values = np.asarray(values, np.float64).ravel()
+    values = np.asarray(values).reshape(-1)  # histogrammed in float64 blocks, not copied
     if not values.max() > values.min():
         return float(values.min())  # one value: nothing to split
-    counts, edges = np.histogram(values, bins=bins)
+    # float64 edges whatever the data's type (numpy would take float32 ones for float32 data)
+    span = (np.float64(values.min()), np.float64(values.max()))
+    counts, edges = np.histogram(values, bins=bins, range=span)
     centres = 0.5 * (edges[:-1] + edges[1:])
     weight = np.cumsum(counts)
     total = weight[-1]
@@ -169,11 +171,23 @@ def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
     return float(0.5 * (edges[1 + best[0]] + edges[1 + best[-1]]))
 
 
+def percentile(data: np.ndarray, q: float) -> float:
+    """numpy's linear percentile, interpolated in float64 whatever the data's type (so a
+    grid gives the same window stored as uint8, int16 or float32), without a float copy."""
+    flat = np.asarray(data).reshape(-1)
+    position = q / 100.0 * (flat.size - 1)
+    below = int(np.floor(position))
+    above = min(below + 1, flat.size - 1)
+    part = np.partition(flat, [below, above])
+    low, high = float(part[below]), float(part[above])
+    return low + (position - below) * (high - low)
+
+
 def window_defaults(data: np.ndarray) -> tuple[float, float]:
     """Default ``window_low`` (Otsu's air/object threshold) and ``window_high`` (the 99.5th
     percentile), ordered and distinct."""
     low = otsu_threshold(data)
-    high = float(np.percentile(data, WINDOW_HIGH_PERCENTILE))
+    high = percentile(data, WINDOW_HIGH_PERCENTILE)
     if not high > low:
         high = float(np.max(data))
     if not high > low:

@@ -25,6 +25,8 @@ import nrrd
 import numpy as np
 import tifffile
 
+from . import storage
+
 #: Formats and the extensions that select them (``format=`` names one explicitly).
 EXTENSIONS = {
     ".nrrd": "nrrd", ".nhdr": "nrrd", ".mhd": "metaimage", ".mha": "metaimage",
@@ -108,9 +110,13 @@ class Volume:
         unit = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
         return (unit @ self.to_world().T)[:, :3]
 
-    def plugin_dict(self, **overrides) -> dict:
-        """The ``gridvolume`` dictionary that nests as ``opacorr``'s ``volume`` in
-        ``mi.load_dict`` (a variant must be set), placed by :meth:`to_world`."""
+    def plugin_dict(self, compact: bool = True, **overrides) -> dict:
+        """The dictionary that nests as ``opacorr``'s ``volume`` in ``mi.load_dict`` (a
+        variant must be set), placed by :meth:`to_world`: an ``opacorr_grid`` holding the
+        data in its own type (1 byte a voxel for 8-bit data), or with ``compact=False`` a
+        float32 ``gridvolume`` (differentiable, readable by any Mitsuba plugin)."""
+        if compact:
+            return {**storage.plugin_properties(self.data, self.to_world()), **overrides}
         grid = mi.VolumeGrid(np.ascontiguousarray(self.data, np.float32)[..., None])
         return {"type": "gridvolume", "grid": grid,
                 "to_world": mi.ScalarTransform4f(self.to_world().tolist()), **overrides}

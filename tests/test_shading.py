@@ -364,7 +364,7 @@ def test_gradient_table_built_by_drjit_matches_numpy(llvm, write_grid, rng):
     for data in ((rng.random((5, 6, 7)) * 255.0).round(), rng.random((5, 6, 7)) * 3.0):
         integrator = mi.load_dict(scene_dict(volume_dict(write_grid(data)),
                                              transfer="shaded")).integrator()
-        want = np.array(integrator.grid.pack_value_gradient(integrator.grid.numpy()))
+        want = np.array(integrator.grid.pack_value_gradient(integrator.grid.values()))
         got = np.array(integrator._packed)
         if np.all(data == data.round()):
             np.testing.assert_array_equal(got, want)

@@ -186,13 +186,33 @@ def test_plugin_dict_puts_voxel_centres_where_the_file_says(llvm, data, directio
     """Mitsuba's own gridvolume, evaluated at origin + direction @ (spacing * ijk), returns
     voxel ijk's value: the placement is the file's, whatever the axes' order and sign."""
     volume = Volume(data, SPACING, ORIGIN, direction)
-    grid = mi.load_dict(volume.plugin_dict())
+    grid = mi.load_dict(volume.plugin_dict(compact=False))
+    k, j, i, world = voxel_centres(data, direction)
+    got = np.asarray(grid.eval_1(dr_interaction(world)))
+    np.testing.assert_allclose(got, data[k, j, i], atol=CENTRE_LOOKUP_RTOL * data.max())
+
+
+@pytest.mark.parametrize("direction", [np.eye(3), np.diag([-1.0, 1.0, -1.0]),
+                                       np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0],
+                                                 [0.0, 1.0, 0.0]])])
+def test_compact_plugin_dict_reads_voxel_centres_where_the_file_says(llvm, data, direction):
+    """The packed opacorr_grid (the default plugin_dict) as the integrator reads it: its
+    value at origin + direction @ (spacing * ijk) is voxel ijk's value, exactly."""
+    volume = Volume(data, SPACING, ORIGIN, direction)
+    integrator = mi.load_dict({"type": "opacorr", "volume": volume.plugin_dict()})
+    assert integrator.grid.compact
+    k, j, i, world = voxel_centres(data, direction)
+    value, _ = integrator.eval_gradient(mi.Point3f(*(mi.Float(np.float32(c)) for c in world)))
+    np.testing.assert_allclose(np.asarray(value), data[k, j, i],
+                               atol=CENTRE_LOOKUP_RTOL * data.max())
+
+
+def voxel_centres(data: np.ndarray, direction: np.ndarray) -> tuple:
+    """Every voxel's (k, j, i) and its centre's world position (3, n) under the placement."""
     k, j, i = (a.ravel() for a in np.meshgrid(*map(np.arange, data.shape), indexing="ij"))
     world = np.array(ORIGIN)[:, None] + direction @ (np.array(SPACING)[:, None]
                                                      * np.stack([i, j, k]))
-    it = dr_interaction(world)
-    got = np.asarray(grid.eval_1(it))
-    np.testing.assert_allclose(got, data[k, j, i], atol=CENTRE_LOOKUP_RTOL * data.max())
+    return k, j, i, world
 
 
 def dr_interaction(points: np.ndarray):

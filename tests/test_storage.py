@@ -1,0 +1,164 @@
+"""Storage in the data's own type (issue 18): packed words, the opacorr_grid plugin, gradients
+on the fly. References: the values themselves (storage is lossless), and the float32
+gridvolume path rendering the same scene (images must be bit-identical)."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import nrrd
+import numpy as np
+import pytest
+
+from mi_opacorr import storage
+from mi_opacorr.scenefiles import SceneError, load_scene
+from mi_opacorr.volume_io import Volume
+from mi_opacorr.volume_scenes import scene_xml, volume_scene
+from mi_opacorr.volumes import write_vol
+
+SHAPE = (9, 10, 13)  # z, y, x: 1170 voxels, not a multiple of 4 (a partly filled last word)
+
+
+def grids(rng) -> dict:
+    """One grid per layout the storage picks, with the layout it must pick."""
+    return {
+        "uint8": (rng.integers(0, 256, SHAPE).astype(np.uint8), storage.Layout(8)),
+        "int16 CT": (rng.integers(-1024, 3072, SHAPE).astype(np.int16),
+                     storage.Layout(16, -1024.0)),
+        "uint16": (rng.integers(0, 65536, SHAPE).astype(np.uint16), storage.Layout(16)),
+        "int16 narrow": (rng.integers(-100, 100, SHAPE).astype(np.int16),
+                         storage.Layout(8, -100.0)),
+        "integral float": (rng.integers(0, 256, SHAPE).astype(np.float32), storage.Layout(8)),
+        "float": (rng.random(SHAPE).astype(np.float32), storage.Layout(32)),
+        "int32 wide": (rng.integers(-2**20, 2**20, SHAPE).astype(np.int32),
+                       storage.Layout(32)),
+    }
+
+
+def with_extremes(values: np.ndarray, layout: storage.Layout) -> np.ndarray:
+    """Pin the minimum and maximum the layouts above are chosen by (random draws may miss)."""
+    values = values.copy()
+    if layout.bits < 32 and values.dtype.kind in "iu":
+        info = np.iinfo(values.dtype)
+        low = layout.offset if layout.offset else 0
+        high = min(low + 2**layout.bits - 1, info.max)
+        values.flat[0], values.flat[-1] = low, high
+    return values
+
+
+def test_layout_is_the_smallest_lossless_one(rng):
+    for name, (values, want) in grids(rng).items():
+        assert storage.layout_for(with_extremes(values, want)) == want, name
+
+
+def test_pack_and_unpack_are_lossless(rng):
+    for name, (values, _) in grids(rng).items():
+        layout = storage.layout_for(values)
+        words = storage.pack(values, layout)
+        assert words.dtype == np.uint32 and words.size == -(-values.size // layout.per_word)
+        got = storage.unpack(words, layout, values.size)
+        np.testing.assert_array_equal(got, values.astype(np.float32).ravel(), err_msg=name)
+        np.testing.assert_array_equal(storage.stored_values(words, layout, values.size),
+                                      values.astype(np.float32).ravel(), err_msg=name)
+
+
+def test_device_fetch_reads_every_voxel(llvm, rng):
+    for name, (values, _) in grids(rng).items():
+        layout = storage.layout_for(values)
+        words = storage.Words(storage.pack(values, layout), layout, values.size)
+        got = np.asarray(words.fetch(dr.arange(mi.UInt32, values.size)))
+        np.testing.assert_array_equal(got, values.astype(np.float32).ravel(), err_msg=name)
+
+
+def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng):
+    data = rng.integers(0, 256, (16, 16, 16)).astype(np.uint8)
+    integrator = mi.load_dict({"type": "opacorr", "volume": Volume(data).plugin_dict(),
+                               "transfer": "shaded"})
+    assert integrator.grid.compact
+    assert integrator.volume.words.nbytes == data.size
+    assert integrator._packed is None  # no 16-byte gradient table: gradients on the fly
+
+
+CONFIGS = [
+    {"correction": "lacroute", "oversampling": 3},
+    {"correction": "newman", "oversampling": 2, "transfer": "shaded"},
+    {"correction": "exact", "oversampling": 2, "transfer": "shaded", "gradient": "sample"},
+    {"correction": "geometric", "oversampling": 4, "transfer_function": "window"},
+    {"correction": "preintegrated", "oversampling": 1},
+]
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=lambda c: "-".join(map(str, c.values())))
+def test_packed_grid_renders_the_float32_image_bit_for_bit(llvm, rng, config):
+    for name, (values, _) in grids(rng).items():
+        volume = Volume(values, spacing=(1.0, 1.5, 0.75))
+        images = []
+        for compact in (False, True):
+            scene = volume_scene(volume, "30,20", (24, 24), **config)
+            scene["integrator"]["volume"] = volume.plugin_dict(compact=compact)
+            images.append(np.asarray(mi.render(mi.load_dict(scene))))
+        assert images[0].max() > 0.0, name
+        np.testing.assert_array_equal(images[1], images[0], err_msg=name)
+
+
+def test_gradients_on_the_fly_equal_the_table(llvm, rng):
+    """The grid scheme's value and world gradient from packed words (32 reads) against the
+    float32 gridvolume's precomputed [D, gradient] table, at random points (borders too)."""
+    values = rng.integers(0, 256, SHAPE).astype(np.uint8)
+    volume = Volume(values, spacing=(1.0, 2.0, 0.5))
+    props = {"type": "opacorr", "transfer": "shaded"}
+    packed = mi.load_dict({**props, "volume": volume.plugin_dict()})
+    table = mi.load_dict({**props, "volume": volume.plugin_dict(compact=False)})
+    lo, hi = volume.world_corners().min(0), volume.world_corners().max(0)
+    p = mi.Point3f(*(mi.Float(rng.uniform(a - 0.5, b + 0.5, 4000).astype(np.float32))
+                     for a, b in zip(lo, hi, strict=True)))
+    for got, want in zip(packed.eval_gradient(p), table.eval_gradient(p), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_scene_file_reads_a_volume_file_in_its_own_type(llvm, rng, tmp_path):
+    """An opacorr_grid reading a signed 16-bit NRRD (placed by its header) renders what the
+    float32 gridvolume of the same values (placed by to_world) renders."""
+    values = rng.integers(-1024, 2000, SHAPE).astype(np.int16)
+    spacing = (0.5, 0.5, 1.0)
+    nrrd.write(str(tmp_path / "ct.nrrd"), np.ascontiguousarray(values.transpose(2, 1, 0)),
+               {"spacings": list(spacing)})
+    volume = Volume(values, spacing=spacing)
+    write_vol(tmp_path / "ct.vol", values.astype(np.float32))
+    text = scene_xml(volume, "ct.vol", "-y", (16, 16), correction="lacroute", oversampling=2)
+    (tmp_path / "float32.xml").write_text(text)
+    start = text.index('<volume type="gridvolume"')
+    end = text.index("</volume>", start) + len("</volume>")
+    (tmp_path / "packed.xml").write_text(
+        text[:start] + '<texture type="opacorr_grid" name="volume"><string name="filename" '
+        'value="ct.nrrd"/></texture>' + text[end:])
+    want = np.asarray(mi.render(load_scene(tmp_path / "float32.xml", {})))
+    packed = load_scene(tmp_path / "packed.xml", {})
+    assert packed.integrator().volume.words.layout == storage.Layout(16, float(values.min()))
+    assert want.max() > 0.0
+    np.testing.assert_array_equal(np.asarray(mi.render(packed)), want)
+
+
+@pytest.mark.parametrize("body, message", [
+    ('<string name="filename" value="missing.nrrd"/>', "missing.nrrd: no such file"),
+    ('<string name="filename" value="ct.nrrd"/><float name="colour" value="1"/>',
+     "unknown property colour"),
+    ('<integer name="bits" value="8"/>', "missing words"),
+    ('<string name="filename" value="ct.raw"/><string name="dims" value="2 2"/>',
+     "dims must be three numbers"),
+])
+def test_bad_grid_properties_are_one_line(llvm, tmp_path, body, message):
+    (tmp_path / "ct.raw").write_bytes(bytes(8))
+    xml = tmp_path / "scene.xml"
+    xml.write_text('<scene version="3.0.0"><integrator type="opacorr"><texture '
+                   f'type="opacorr_grid" name="volume">{body}</texture></integrator></scene>')
+    with pytest.raises(SceneError) as error:
+        load_scene(xml, {})
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_non_finite_data_is_refused_before_packing(llvm):
+    values = np.zeros(SHAPE, np.float32)
+    values[1, 2, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN/Inf values .first at z=1, y=2, x=3"):
+        Volume(values).plugin_dict()
