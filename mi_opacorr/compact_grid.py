@@ -36,9 +36,11 @@ VARIANT = mi.variant()
 
 PLUGIN_NAME = storage.GRID_PLUGIN
 
-#: Properties of a grid read from a file, and of one handed over in memory.
+#: Properties of a grid read from a file, and of one handed over in memory (bricked words
+#: come with their summary: the histogram and the macro-cell ranges).
 FILE_KEYS = ("filename", "format", "dims", "dtype", "byte_order", "spacing", "to_world")
-MEMORY_KEYS = ("words", "bits", "offset", "nx", "ny", "nz", "to_world")
+MEMORY_KEYS = ("words", "bits", "offset", "nx", "ny", "nz", "bricked", "to_world")
+SUMMARY_KEYS = ("counts", "range_low", "range_high")
 
 
 class OpacorrGrid(mi.Texture):
@@ -48,22 +50,27 @@ class OpacorrGrid(mi.Texture):
 
     def __init__(self, props: mi.Properties) -> None:
         super().__init__(props)
+        given = props
         keys = set(props.keys())
-        allowed = FILE_KEYS if "filename" in keys else MEMORY_KEYS
+        allowed = FILE_KEYS if "filename" in keys else MEMORY_KEYS + SUMMARY_KEYS
         unknown = sorted(keys - set(allowed))
         if unknown:
             raise ValueError(f"opacorr_grid: unknown propert{'ies' if len(unknown) > 1 else 'y'}"
                              f" {', '.join(unknown)}; it takes {', '.join(allowed)}")
         if "filename" in keys:
-            self._from_file(props)
+            name = props.get("filename")
+            props = _FileProperties(self._load(props, name))
+            self.source = str(name)
         else:
-            self._from_memory(props)
-        if "to_world" in props:
-            self.to_world = np.array(props.get("to_world").matrix, np.float64)
+            self.source = "memory"
+        self._from_memory(props)
+        if "to_world" in keys:  # given: it maps the unit cube, as for gridvolume
+            self.to_world = np.array(given.get("to_world").matrix, np.float64)
 
-    def _from_file(self, props: mi.Properties) -> None:
-        name = props.get("filename")
-        path = Path(str(mi.Thread.thread().file_resolver().resolve(name)))
+    @staticmethod
+    def _load(props: mi.Properties, name: str) -> dict:
+        """The memory properties of the file ``name`` (resolved like Mitsuba's paths)."""
+        path = Path(str(mi.file_resolver().resolve(name)))
         options = {key: props.get(key) for key in ("format", "dtype", "byte_order")
                    if key in props}
         for key, kind in (("dims", int), ("spacing", float)):
@@ -71,18 +78,12 @@ class OpacorrGrid(mi.Texture):
                 options[key] = tuple(kind(v) for v in _three_numbers(path, key,
                                                                      props.get(key)))
         try:
-            volume = load_volume(path, **options)
+            volume = load_volume(path, mapped=True, **options)  # packed in slabs
         except VolumeError as error:
             raise ValueError(f"opacorr_grid: {error}") from None
-        memory = storage.plugin_properties(volume.data, volume.to_world())
-        self.words = storage.Words(memory["words"], storage.Layout(memory["bits"],
-                                                                   memory["offset"]),
-                                   volume.data.size)
-        self.resolution = volume.dims
-        self.to_world = volume.to_world()
-        self.source = str(path)
+        return volume.plugin_dict()
 
-    def _from_memory(self, props: mi.Properties) -> None:
+    def _from_memory(self, props) -> None:
         missing = [k for k in MEMORY_KEYS[:-1] if k not in props]
         if missing:
             raise ValueError(f"opacorr_grid: missing {', '.join(missing)}: give a 'filename', "
@@ -91,17 +92,27 @@ class OpacorrGrid(mi.Texture):
         if min(self.resolution) < 1:
             raise ValueError(f"opacorr_grid: resolution {self.resolution} must be >= 1")
         layout = storage.Layout(int(props.get("bits")), float(props.get("offset")))
-        self.words = storage.Words(props.get("words"), layout, int(np.prod(self.resolution)))
-        self.to_world = np.eye(4)
-        self.source = "memory"
+        bricked = bool(props.get("bricked"))
+        summary = storage.summary_from(props.get, layout, self.resolution) if bricked else None
+        self.words = storage.Words(props.get("words"), layout, self.resolution, bricked,
+                                   summary)
+        self.to_world = np.array(props.get("to_world").matrix, np.float64)
 
     def traverse(self, callback: mi.TraversalCallback) -> None:
         pass  # packed words are not differentiable (plugin_dict(compact=False) is)
 
     def to_string(self) -> str:
         layout = self.words.layout
+        order = "bricks" if self.words.bricks else "linear"
         return (f"OpacorrGrid[resolution = {list(self.resolution)}, bits = {layout.bits}, "
-                f"offset = {layout.offset:g}, source = {self.source}]")
+                f"offset = {layout.offset:g}, order = {order}, source = {self.source}]")
+
+
+class _FileProperties(dict):
+    """A file's memory properties, read like ``mi.Properties``."""
+
+    def get(self, key, default=None):
+        return super().get(key, default)
 
 
 def _three_numbers(path: Path, key: str, text) -> tuple[float, ...]:

@@ -17,7 +17,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .storage import Words
+from .storage import MACRO_APRON, MACRO_CELL, Words, macro_ranges  # noqa: F401 (re-exported)
 
 #: Relative tolerance when checking the transform parsed from the volume against its bbox
 #: (Mitsuba prints matrices with 6 significant digits).
@@ -195,12 +195,22 @@ class Grid:
         return mi.traverse(self.volume)["data"].array
 
     def values(self) -> np.ndarray:
-        """The grid values ``[z, y, x]`` on the host, in their narrowest exact type (a view
-        where it can be: float32 for a gridvolume, the stored type for packed words)."""
-        nx, ny, nz = self.resolution
+        """The grid values ``[z, y, x]`` on the host: a gridvolume's as float32, linear packed
+        words' in their stored type (a view). Bricked words have none: see :meth:`summary`."""
         if self.compact:
-            return self.volume.words.values().reshape(nz, ny, nx)
+            return self.volume.words.values()
         return np.asarray(mi.traverse(self.volume)["data"], np.float32)[..., 0]
+
+    def summary(self) -> tuple[float, np.ndarray, np.ndarray | None, tuple]:
+        """``(max, values, counts, macro ranges)`` for the transfer function's defaults and
+        empty-space skipping: the values themselves (``counts`` None), or for bricked words
+        the distinct values and their exact counts, and the ranges taken when packing."""
+        packed = self.volume.words.summary if self.compact else None
+        if packed is None:
+            values = self.values()
+            return float(values.max()), values, None, macro_ranges(values)
+        present = np.flatnonzero(packed.counts)
+        return packed.high, present + packed.offset, packed.counts[present], packed.ranges
 
     def spacing(self) -> tuple[float, float, float]:
         return voxel_spacing(self.to_local, self.resolution)
@@ -251,6 +261,8 @@ class Grid:
         at grid coordinates ``g`` (own gathers: as fast as ``volume.eval_1``, the same
         convention, clamped at outer centres). ``g`` must not be NaN: the clip does not catch
         it and the gather would be unchecked."""
+        if isinstance(data, Words):
+            return self._trilinear_words(data, g)
         index, (fx, fy, fz) = self.cell(g)
         sx, sy, sz = self.corner_strides
         read = reader(data, width)
@@ -280,41 +292,67 @@ class Grid:
             index += mi.UInt32(x0) * stride
         return index, frac, lower
 
-    def corner_gradients(self, data, g: mi.Point3f) -> list:
+    def corner_terms(self, words: Words, g: mi.Point3f) -> tuple[list, list, list]:
+        """Per axis, the storage-index terms of the cell's two corner coordinates (a voxel's
+        index is the sum of its three terms: linear or bricked), the fractions within the
+        cell and the lower corner's integer coordinates (clamped as :meth:`cell`)."""
+        terms, frac, lower = [], [], []
+        for axis, (n, x) in enumerate(zip(self.resolution, g, strict=True)):
+            x = dr.clip(x, 0.0, n - 1.0)
+            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
+            frac.append(x - x0)
+            c0 = mi.UInt32(x0)
+            lower.append(c0)
+            terms.append((words.address(axis, c0), words.address(axis, c0 + int(n > 1))))
+        return terms, frac, lower
+
+    def _trilinear_words(self, words: Words, g: mi.Point3f):
+        """:meth:`trilinear` of packed words (the same float operations, so the same value)."""
+        (X, Y, Z), (fx, fy, fz), _ = self.corner_terms(words, g)
+
+        def lerp_x(y, z):
+            return dr.lerp(words.fetch(X[0] + y + z), words.fetch(X[1] + y + z), fx)
+
+        c0 = dr.lerp(lerp_x(Y[0], Z[0]), lerp_x(Y[1], Z[0]), fy)
+        c1 = dr.lerp(lerp_x(Y[0], Z[1]), lerp_x(Y[1], Z[1]), fy)
+        return dr.lerp(c0, c1, fz)
+
+    def corner_gradients(self, words: Words, g: mi.Point3f) -> list:
         """Scheme 1 without a table: ``[D, dD/dx, dD/dy, dD/dz]`` (index units) trilinearly
         interpolated from the 8 cell corners, their central differences (one-sided at the
-        border, 0 along an axis of one voxel) taken from 32 reads of ``data``: the same float
-        operations as :meth:`pack_value_gradient_jit`'s table, so the same values."""
-        read = reader(data)
-        index, frac, lower = self.cell_corner(g)
-        offsets = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
-        corner_index = {e: index + sum(k * s for k, s in zip(e, self.corner_strides,
-                                                                 strict=True))
-                        for e in offsets}
-        value = {e: read(i) for e, i in corner_index.items()}
+        border, 0 along an axis of one voxel) taken from 32 reads of the packed words: the
+        same float operations as :meth:`pack_value_gradient_jit`'s table, so the same values."""
+        terms, (fx, fy, fz), lower = self.corner_terms(words, g)
+        corners = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
+
+        def index(e, replace=None):  # a corner's storage index, one axis term replaced
+            parts = [terms[a][e[a]] for a in range(3)]
+            if replace is not None:
+                parts[replace[0]] = replace[1]
+            return parts[0] + parts[1] + parts[2]
+
+        value = {e: words.fetch(index(e)) for e in corners}
         columns = [value]
-        for axis, (n, stride) in enumerate(zip(self.resolution, self.axis_strides,
-                                               strict=True)):
+        for axis, n in enumerate(self.resolution):
             if n == 1:
-                columns.append({e: 0.0 for e in offsets})
+                columns.append({e: 0.0 for e in corners})
                 continue
-            has_before = lower[axis] > 0.0  # a voxel before the lower corner
-            has_after = lower[axis] < n - 2.0  # a voxel after the upper corner
+            c0 = lower[axis]
+            has_before, has_after = c0 > 0, c0 < n - 2  # voxels beyond the cell's corners
+            before = words.address(axis, dr.select(has_before, c0 - 1, c0))
+            after = words.address(axis, dr.select(has_after, c0 + 2, c0 + 1))
             column = {}
-            for e, i in corner_index.items():
+            for e in corners:
                 other = list(e)
                 other[axis] = 1 - e[axis]
                 neighbour = value[tuple(other)]  # the cell's other corner on this axis
                 if e[axis] == 0:
-                    outer = read(dr.select(has_before, i - stride, i))
                     span = mi.Float(mi.UInt32(has_before) + 1)
-                    column[e] = (neighbour - outer) / span
+                    column[e] = (neighbour - words.fetch(index(e, (axis, before)))) / span
                 else:
-                    outer = read(dr.select(has_after, i + stride, i))
                     span = mi.Float(mi.UInt32(has_after) + 1)
-                    column[e] = (outer - neighbour) / span
+                    column[e] = (words.fetch(index(e, (axis, after))) - neighbour) / span
             columns.append(column)
-        fx, fy, fz = frac
 
         def interpolate(c):
             def lerp_x(ey, ez):
@@ -397,38 +435,6 @@ class Grid:
 
 
 # --------------------------------------------------------------------------- macro cells
-
-#: Voxels per axis of an empty-space-skipping macro cell.
-MACRO_CELL = 8
-
-#: Voxels a macro cell's value range covers beyond its faces: a trilinear lookup inside it
-#: reads one voxel past them, and one more keeps the float rounding of sample positions safe.
-MACRO_APRON = 2
-
-
-def macro_ranges(values: np.ndarray, cell: int = MACRO_CELL, apron: int = MACRO_APRON
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(min, max)`` per macro cell ``[cz, cy, cx]`` of a grid ``values[z, y, x]``: cell
-    ``I`` covers voxels ``I cell - apron .. (I + 1) cell - 1 + apron`` (clamped) on each
-    axis, so every sample taken inside the cell interpolates values within its range."""
-    lo = hi = np.asarray(values)
-    for axis in range(3):  # separable: a box's min is the min of its per-axis mins
-        lo = _cell_reduce(lo, axis, cell, apron, np.min)
-        hi = _cell_reduce(hi, axis, cell, apron, np.max)
-    return lo, hi
-
-
-def _cell_reduce(values: np.ndarray, axis: int, cell: int, apron: int, reduce) -> np.ndarray:
-    """``reduce`` over each cell's slab (with its apron) along ``axis``: slices of the input,
-    never a padded copy of it (the first pass reads the full grid; its output is 1/cell)."""
-    n = values.shape[axis]
-    parts = []
-    for c in range(-(-n // cell)):
-        index = [slice(None)] * values.ndim
-        index[axis] = slice(max(c * cell - apron, 0), min((c + 1) * cell + apron, n))
-        parts.append(reduce(values[tuple(index)], axis=axis))
-    return np.stack(parts, axis=axis)
-
 
 class MacroGrid:
     """The empty macro cells of a grid under the current transfer function, on the device:

@@ -27,7 +27,7 @@ from .classification import (
     tabulate,
 )
 from .corrections import CORRECTIONS, correction_for
-from .grid import Grid, MacroGrid, macro_ranges
+from .grid import Grid, MacroGrid
 from .parameters import PREINTEGRATED
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
@@ -122,10 +122,9 @@ PARAMETER_TABLE
 
     def __init__(self, props: mi.Properties) -> None:
         super().__init__(props)
-        self.volume, grid_values = _read_volume(props)
-        self.resolution = tuple(int(n) for n in grid_values.shape[::-1])  # (nx, ny, nz)
+        self.volume, self.resolution = _read_volume(props)
         self.grid = Grid(self.volume, self.resolution)
-        data_max = float(grid_values.max())
+        data_max, grid_values, counts, ranges = self.grid.summary()
         values = parameters.read(props.get, {
             "unit_step": lambda: min(self.grid.spacing()),
             "max_value": lambda: data_max if data_max > 0.0 else 1.0,
@@ -137,7 +136,7 @@ PARAMETER_TABLE
         self._shaded = self.transfer == "shaded"
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, grid_values,
-                                            (self.window_low, self.window_high))
+                                            (self.window_low, self.window_high), counts)
         self._colored = self._shaded or self._tf.color is not None
         self._packed = None  # the grid scheme's [D, gradient] table
         if self._shaded and self.gradient == "grid" and not self.grid.compact:
@@ -161,7 +160,7 @@ PARAMETER_TABLE
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
-        self._plan.skip = self._macro_grid(grid_values)
+        self._plan.skip = self._macro_grid(ranges)
 
     def _gradient_table(self, values: np.ndarray):
         """The ``grid`` scheme's ``[D, gradient]`` table, built by Dr.Jit from the grid's own
@@ -174,7 +173,7 @@ PARAMETER_TABLE
         dr.eval(packed)
         return packed
 
-    def _macro_grid(self, values: np.ndarray) -> MacroGrid | None:
+    def _macro_grid(self, ranges: tuple) -> MacroGrid | None:
         """The empty macro cells under the current transfer function, or None where
         skipping is off, not lossless (preintegrated segments, registered corrections) or
         cannot pay (fewer than MIN_EMPTY_FRACTION of the cells empty)."""
@@ -182,7 +181,7 @@ PARAMETER_TABLE
         if (not self.empty_space_skipping or self._preintegrated or not built_in
                 or IS_SCALAR):  # scalar variants: no gathers of the cell flags
             return None
-        lo, hi = macro_ranges(values)
+        lo, hi = ranges  # per macro cell
         macro = MacroGrid(transfer.zero_opacity(self._tf, self.max_value, lo, hi))
         return macro if macro.fraction >= MIN_EMPTY_FRACTION else None
 
@@ -227,10 +226,10 @@ PARAMETER_TABLE
         if self._preintegrated and not self._tf.empty and (self._tf, self.max_value) != before:
             self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
         self.grid.refresh()
-        values = self.grid.values()
+        _, values, _, ranges = self.grid.summary()
         if self._packed is not None:  # the precomputed gradients follow the data
             self._packed = self._gradient_table(values)
-        self._plan.skip = self._macro_grid(values)  # the data or the TF changed
+        self._plan.skip = self._macro_grid(ranges)  # the data or the TF changed
 
     def to_string(self) -> str:
         shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]
@@ -436,9 +435,9 @@ OpacorrIntegrator.__doc__ = OpacorrIntegrator.__doc__.replace(
     "PARAMETER_TABLE", parameters.rst_table())
 
 
-def _read_volume(props: mi.Properties) -> tuple[mi.Volume, np.ndarray]:
-    """The nested gridvolume or opacorr_grid and its values ``[z, y, x]`` (float32 for a
-    gridvolume, the stored type for packed words), checked once at load."""
+def _read_volume(props: mi.Properties) -> tuple[mi.Volume, tuple[int, int, int]]:
+    """The nested gridvolume or opacorr_grid and its resolution ``(nx, ny, nz)``, checked
+    once at load (an opacorr_grid checked its data when it was packed)."""
     volume = props.get("volume", None)
     if volume is None:
         raise ValueError(
@@ -447,8 +446,7 @@ def _read_volume(props: mi.Properties) -> tuple[mi.Volume, np.ndarray]:
             "key 'volume', e.g. mi_opacorr.load_volume(path).plugin_dict()) in the integrator"
         )
     if getattr(volume, "is_opacorr_grid", False):
-        nx, ny, nz = volume.resolution
-        return volume, volume.words.values().reshape(nz, ny, nx)  # finite: checked at load
+        return volume, tuple(volume.resolution)
     if not isinstance(volume, mi.Volume) or "data" not in mi.traverse(volume):
         raise ValueError(f"opacorr: parameter 'volume' must be a gridvolume or an "
                          f"opacorr_grid, got {volume!r}")
@@ -465,7 +463,7 @@ def _read_volume(props: mi.Properties) -> tuple[mi.Volume, np.ndarray]:
             f"opacorr: parameter 'volume' holds {int(bad.sum())} NaN/Inf values "
             f"(first at z={z}, y={y}, x={x}); the data must be finite"
         )
-    return volume, values[..., 0]
+    return volume, tuple(int(n) for n in values.shape[2::-1])
 
 
 def _show(value) -> str:

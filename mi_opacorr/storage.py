@@ -9,6 +9,15 @@ integral floats) whose range spans fewer than 2^8 or 2^16 values are stored as
 ``value - offset`` with ``offset`` their minimum (signed 16-bit CT data included), so every
 fetched value equals the float32 value exactly. Little-endian words: element ``4 w + k`` of an
 8-bit grid is byte ``k`` of word ``w``.
+
+Bricks: 8- and 16-bit grids are stored in bricks of ``BRICK^3`` voxels (x fastest inside a
+brick, bricks x fastest), so a ray's consecutive samples stay in few cache lines whatever its
+direction; the grid is padded to whole bricks by repeating its last voxels. Float32 grids stay
+in linear order (their values array is then the data itself, for histograms). Packing reads
+the grid in slabs of ``BRICK`` slices (a ``np.memmap`` from the readers is read with file reads,
+so its pages never join the process) and writes the words straight into the array the device
+reads; the histogram (exact, of the stored integers) and the empty-space-skipping macro-cell
+ranges are taken in the same pass.
 """
 
 from __future__ import annotations
@@ -29,8 +38,45 @@ STORAGE_BITS = (8, 16, 32)
 #: Voxels per slab when a grid is checked or packed (bounds the temporaries to a few MiB).
 CHUNK_VOXELS = 1 << 22
 
+#: Voxels per axis of a storage brick (8^3 bytes for 8-bit data: 8 cache lines).
+BRICK = 8
+
+#: Voxels per axis of an empty-space-skipping macro cell.
+MACRO_CELL = 8
+
+#: Voxels a macro cell's value range covers beyond its faces: a trilinear lookup inside it
+#: reads one voxel past them, and one more keeps the float rounding of sample positions safe.
+MACRO_APRON = 2
+
+
+def macro_ranges(values: np.ndarray, cell: int = MACRO_CELL, apron: int = MACRO_APRON
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``(min, max)`` per macro cell ``[cz, cy, cx]`` of a grid ``values[z, y, x]``: cell
+    ``I`` covers voxels ``I cell - apron .. (I + 1) cell - 1 + apron`` (clamped) on each
+    axis, so every sample taken inside the cell interpolates values within its range."""
+    lo = hi = np.asarray(values)
+    for axis in range(3):  # separable: a box's min is the min of its per-axis mins
+        lo = _cell_reduce(lo, axis, cell, apron, np.min)
+        hi = _cell_reduce(hi, axis, cell, apron, np.max)
+    return lo, hi
+
+
+def _cell_reduce(values: np.ndarray, axis: int, cell: int, apron: int, reduce) -> np.ndarray:
+    """``reduce`` over each cell's slab (with its apron) along ``axis``: slices of the input,
+    never a padded copy of it (the first pass reads the full grid; its output is 1/cell)."""
+    n = values.shape[axis]
+    parts = []
+    for c in range(-(-n // cell)):
+        index = [slice(None)] * values.ndim
+        index[axis] = slice(max(c * cell - apron, 0), min((c + 1) * cell + apron, n))
+        parts.append(reduce(values[tuple(index)], axis=axis))
+    return np.stack(parts, axis=axis)
+
+
+
 if sys.byteorder != "little":  # the packed words are read as little-endian bytes
     raise ImportError("mi_opacorr.storage: packed grids need a little-endian machine")
+assert BRICK == MACRO_CELL, "a brick row is read with its macro-cell row"
 
 
 @dataclass(frozen=True)
@@ -45,16 +91,55 @@ class Layout:
     def per_word(self) -> int:
         return 32 // self.bits
 
+    @property
+    def lane_type(self):
+        return {8: np.uint8, 16: np.uint16, 32: np.float32}[self.bits]
+
+
+@dataclass
+class Summary:
+    """What the integrator reads of a packed grid besides its voxels: the value range, the
+    exact histogram of an integer grid (``counts[v]``: voxels of value ``v + offset``) and
+    the macro-cell ranges ``[cz, cy, cx]``."""
+
+    low: float
+    high: float
+    counts: np.ndarray | None
+    ranges: tuple[np.ndarray, np.ndarray]
+    offset: float = 0.0
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def slab(values: np.ndarray, z0: int, z1: int) -> np.ndarray:
+    """Slices ``z0:z1`` of a grid ``[z, y, x]``: a ``np.memmap`` is read with a file read
+    (its mapped pages would stay resident and count towards the process's memory)."""
+    z0, z1 = max(z0, 0), min(z1, values.shape[0])
+    if isinstance(values, np.memmap) and values.filename and values.flags.c_contiguous:
+        plane = values.shape[1] * values.shape[2]
+        return np.fromfile(values.filename, values.dtype, (z1 - z0) * plane,
+                           offset=values.offset + z0 * plane * values.itemsize
+                           ).reshape(z1 - z0, *values.shape[1:])
+    return np.asarray(values[z0:z1])
+
+
+def slabs(values: np.ndarray, depth: int = BRICK):
+    """``(z0, slab)`` over the grid, ``depth`` slices at a time."""
+    for z0 in range(0, values.shape[0], depth):
+        yield z0, slab(values, z0, z0 + depth)
+
 
 def layout_for(values: np.ndarray) -> Layout:
     """The smallest lossless layout of ``values``: 8 or 16 bits for integers (or integral
     floats) spanning fewer than 2^8 or 2^16 values, float32 otherwise."""
-    values = np.asarray(values)
     if values.dtype.kind not in "uifb" or values.size == 0:
         raise ValueError(f"grid values must be numbers, got dtype {values.dtype}")
-    low, high = float(values.min()), float(values.max())
-    if values.dtype.kind == "f" and not _integral(values):
-        return Layout(32)
+    low, high = np.inf, -np.inf
+    for _, part in slabs(values, _slab_depth(values)):
+        if values.dtype.kind == "f" and not _integral(part):
+            return Layout(32)
+        low, high = min(low, float(part.min())), max(high, float(part.max()))
     for bits in (8, 16):
         if low >= 0.0 and high < 2**bits:
             return Layout(bits)
@@ -63,25 +148,44 @@ def layout_for(values: np.ndarray) -> Layout:
     return Layout(32)
 
 
+def _slab_depth(values: np.ndarray) -> int:
+    """Slices per slab of about CHUNK_VOXELS voxels."""
+    return max(1, CHUNK_VOXELS // max(1, values.shape[1] * values.shape[2]))
+
+
 def _integral(values: np.ndarray) -> bool:
     """Every value finite, a whole number and below 2^24 (so float32 holds it exactly)."""
-    flat = values.reshape(-1)
-    for start in range(0, flat.size, CHUNK_VOXELS):
-        part = flat[start:start + CHUNK_VOXELS]
-        if not (np.all(np.isfinite(part)) and np.all(np.abs(part) < 2**24)
-                and np.all(part == np.round(part))):
-            return False
-    return True
+    return bool(np.all(np.isfinite(values)) and np.all(np.abs(values) < 2**24)
+                and np.all(values == np.round(values)))
+
+
+def check_finite(where: str, values: np.ndarray) -> None:
+    """One line naming the first NaN/Inf voxel of a float grid."""
+    if values.dtype.kind != "f":
+        return
+    for z0, part in slabs(values, _slab_depth(values)):
+        bad = ~np.isfinite(part)
+        if bad.any():
+            z, y, x = np.unravel_index(int(np.argmax(bad)), part.shape)
+            raise ValueError(f"{where} holds NaN/Inf values (first at z={z0 + z}, y={y}, "
+                             f"x={x}); the data must be finite")
+
+
+# --------------------------------------------------------------------------- packing
 
 
 def pack(values: np.ndarray, layout: Layout) -> np.ndarray:
-    """``values`` (any shape, flattened in C order) as little-endian ``uint32`` words."""
+    """``values`` (any shape, flattened in C order) as little-endian ``uint32`` words, in
+    linear order (float32 grids, scalar variants)."""
     flat = np.asarray(values).reshape(-1)
     if layout.bits == 32:
         return np.ascontiguousarray(flat, np.float32).view(np.uint32)
     per_word = layout.per_word
+    if (flat.dtype == layout.lane_type and not layout.offset and flat.size % per_word == 0
+            and flat.flags.c_contiguous):
+        return flat.view(np.uint32)  # already packed: no copy (1 byte a voxel stays 1)
     words = np.zeros(-(-flat.size // per_word), np.uint32)
-    lanes = words.view(np.uint8 if layout.bits == 8 else np.uint16)
+    lanes = words.view(layout.lane_type)
     for start in range(0, flat.size, CHUNK_VOXELS):  # no full-size temporary
         part = flat[start:start + CHUNK_VOXELS]
         lanes[start:start + part.size] = part - layout.offset if layout.offset else part
@@ -89,26 +193,72 @@ def pack(values: np.ndarray, layout: Layout) -> np.ndarray:
 
 
 def unpack(words: np.ndarray, layout: Layout, count: int) -> np.ndarray:
-    """The stored values as they are read back, float64 (the float64 twin of :func:`fetch`)."""
-    words = np.asarray(words, np.uint32)
-    if layout.bits == 32:
-        return words[:count].view(np.float32).astype(np.float64)
-    lanes = words.view(np.uint8 if layout.bits == 8 else np.uint16)[:count]
-    return lanes.astype(np.float64) + layout.offset
+    """Linear words' values as they are read back, float64 (the twin of :func:`fetch`)."""
+    lanes = np.asarray(words, np.uint32).view(layout.lane_type)[:count]
+    return lanes.astype(np.float64) + (layout.offset if layout.bits < 32 else 0.0)
 
 
 def stored_values(words: np.ndarray, layout: Layout, count: int) -> np.ndarray:
-    """The values in their narrowest exact numpy type (a view of ``words`` where the offset
-    is 0): what histograms and macro cells read without a float copy of the grid."""
-    if layout.bits == 32:
-        return words[:count].view(np.float32)
-    lanes = words.view(np.uint8 if layout.bits == 8 else np.uint16)[:count]
-    return lanes if layout.offset == 0.0 else lanes.astype(np.int32) + int(layout.offset)
+    """Linear words' values in their narrowest exact numpy type (a view where the offset is
+    0): what histograms and macro cells read without a float copy of the grid."""
+    lanes = words.view(layout.lane_type)[:count]
+    if layout.bits == 32 or layout.offset == 0.0:
+        return lanes
+    return lanes.astype(np.int32) + int(layout.offset)
+
+
+def brick_counts(resolution: tuple[int, int, int]) -> tuple[int, int, int]:
+    """Bricks along x, y, z."""
+    return tuple(-(-n // BRICK) for n in resolution)
+
+
+def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray) -> Summary:
+    """Write ``values[z, y, x]`` (8 or 16 bits) into ``lanes`` (the words viewed as bytes or
+    shorts, one brick after another), taking its :class:`Summary` in the same pass."""
+    nz, ny, nx = values.shape
+    bx, by, bz = brick_counts((nx, ny, nz))
+    brick_row = by * bx * BRICK**3
+    counts = np.zeros(2**layout.bits, np.int64)
+    lo_rows, hi_rows = [], []
+    for cz in range(bz):
+        z0 = cz * BRICK
+        # the row's slices with the macro cells' apron around them, read once
+        around = slab(values, z0 - MACRO_APRON, z0 + BRICK + MACRO_APRON)
+        start = z0 - max(z0 - MACRO_APRON, 0)
+        core = around[start:start + BRICK]
+        stored = (core - layout.offset if layout.offset else core).astype(layout.lane_type)
+        counts += np.bincount(stored.reshape(-1), minlength=counts.size)
+        padded = np.pad(stored, ((0, BRICK - core.shape[0]), (0, by * BRICK - ny),
+                                 (0, bx * BRICK - nx)), mode="edge")
+        bricks = padded.reshape(BRICK, by, BRICK, bx, BRICK).transpose(1, 3, 0, 2, 4)
+        lanes[cz * brick_row:(cz + 1) * brick_row] = bricks.reshape(-1)
+        lo, hi = (reduce(around, axis=0, keepdims=True) for reduce in (np.min, np.max))
+        for axis in (1, 2):
+            lo = _cell_reduce(lo, axis, MACRO_CELL, MACRO_APRON, np.min)
+            hi = _cell_reduce(hi, axis, MACRO_CELL, MACRO_APRON, np.max)
+        lo_rows.append(lo)
+        hi_rows.append(hi)
+    present = np.flatnonzero(counts)
+    return Summary(float(present[0] + layout.offset), float(present[-1] + layout.offset),
+                   counts, (np.concatenate(lo_rows), np.concatenate(hi_rows)), layout.offset)
+
+
+def unbrick(lanes: np.ndarray, layout: Layout, resolution) -> np.ndarray:
+    """Bricked lanes back to ``[z, y, x]`` float64 values (the twin of the bricked reads)."""
+    nx, ny, nz = resolution
+    bx, by, bz = brick_counts(resolution)
+    bricks = np.asarray(lanes)[:bx * by * bz * BRICK**3].reshape(bz, by, bx, BRICK, BRICK,
+                                                                 BRICK)
+    grid = bricks.transpose(0, 3, 1, 4, 2, 5).reshape(bz * BRICK, by * BRICK, bx * BRICK)
+    return grid[:nz, :ny, :nx].astype(np.float64) + layout.offset
+
+
+# --------------------------------------------------------------------------- device reads
 
 
 def fetch(words, layout: Layout, index) -> mi.Float:
-    """The value of voxel ``index`` (flat) from the device words: one 32-bit gather, then a
-    shift and a mask (8/16 bits) or a bit cast (float32); the offset added where nonzero."""
+    """The value of stored element ``index`` from the device words: one 32-bit gather, then
+    a shift and a mask (8/16 bits) or a bit cast (float32); the offset added where nonzero."""
     if layout.bits == 32:
         return dr.reinterpret_array(mi.Float, dr.gather(mi.UInt32, words, index))
     lane_bits = layout.bits.bit_length() - 1  # log2(bits): 3 or 4
@@ -120,27 +270,52 @@ def fetch(words, layout: Layout, index) -> mi.Float:
 
 
 class Words:
-    """A grid's device words and their layout: the table the trilinear lookups read."""
+    """A grid's device words, their layout and order (linear, or bricks): the table the
+    trilinear lookups read through :meth:`address` and :meth:`fetch`."""
 
-    def __init__(self, words: np.ndarray, layout: Layout, count: int) -> None:
+    def __init__(self, words, layout: Layout, resolution: tuple[int, int, int],
+                 bricked: bool = False, summary: Summary | None = None) -> None:
         if layout.bits not in STORAGE_BITS:
             raise ValueError(f"storage bits must be one of {STORAGE_BITS}, got {layout.bits}")
-        need = -(-count // layout.per_word)
-        if np.size(words) < need:
-            raise ValueError(f"{count} voxels at {layout.bits} bits need {need} words, "
-                             f"got {np.size(words)}")
-        self.layout = layout
-        self.count = count
+        if bricked and layout.bits == 32:
+            raise ValueError("float32 grids are stored in linear order, not in bricks")
+        self.layout, self.resolution, self.summary = layout, tuple(resolution), summary
+        self.bricks = brick_counts(resolution) if bricked else None
+        lanes = (int(np.prod(self.bricks)) * BRICK**3 if bricked
+                 else int(np.prod(resolution)))
+        need, width = -(-lanes // layout.per_word), len(words)
+        if width < need:
+            raise ValueError(f"{lanes} voxels at {layout.bits} bits need {need} words, "
+                             f"got {width}")
         self.scalar = mi.variant().startswith("scalar")
-        if self.scalar:  # scalar variants read plain floats
-            self.words = unpack(np.asarray(words), layout, count).astype(np.float32)
+        if self.scalar:  # scalar variants read plain floats, in linear order
+            host = np.asarray(words, np.uint32)
+            values = (unbrick(host.view(layout.lane_type), layout, resolution).ravel()
+                      if bricked else unpack(host, layout, lanes))
+            self.words = values.astype(np.float32)
+            self.bricks = None
         else:
             self.words = words if isinstance(words, mi.UInt32) else mi.UInt32(words)
             dr.eval(self.words)
+        nx, ny, _ = resolution
+        b3 = BRICK**3
+        self._brick_strides = (b3, b3 * (self.bricks or (1,))[0],
+                               b3 * (self.bricks[0] * self.bricks[1] if self.bricks else 1))
+        self._linear_strides = (1, nx, nx * ny)
 
     @property
     def nbytes(self) -> int:
-        return 4 * dr.width(self.words) if not self.scalar else 4 * self.count
+        return 4 * (dr.width(self.words) if not self.scalar else len(self.words))
+
+    def address(self, axis: int, coordinate):
+        """The part of a voxel's storage index that its integer ``coordinate`` on ``axis``
+        contributes (storage index = the sum over the three axes)."""
+        if self.bricks is None:
+            return coordinate * self._linear_strides[axis]
+        inner = (1, BRICK, BRICK * BRICK)[axis]
+        shift = BRICK.bit_length() - 1
+        return ((coordinate >> shift) * self._brick_strides[axis]
+                + (coordinate & (BRICK - 1)) * inner)
 
     def fetch(self, index) -> mi.Float:
         if self.scalar:
@@ -148,29 +323,63 @@ class Words:
         return fetch(self.words, self.layout, index)
 
     def values(self) -> np.ndarray:
-        """The values, flat, in their narrowest exact numpy type (no copy where possible)."""
+        """A linear grid's values ``[z, y, x]`` in their narrowest exact numpy type."""
+        if self.bricks is not None:
+            raise ValueError("a bricked grid has no linear values array (use its summary)")
+        nx, ny, nz = self.resolution
         if self.scalar:
-            return self.words
-        return stored_values(np.asarray(self.words), self.layout, self.count)
+            return self.words.reshape(nz, ny, nx)
+        return stored_values(np.asarray(self.words), self.layout,
+                             nx * ny * nz).reshape(nz, ny, nx)
+
+
+# --------------------------------------------------------------------------- the plugin's input
 
 
 def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
     """The ``opacorr_grid`` dictionary of ``values[z, y, x]`` placed by ``to_world``
-    (the unit cube -> world, as for ``gridvolume``): the path of ``Volume.plugin_dict``."""
+    (the unit cube -> world, as for ``gridvolume``): 8/16-bit grids in bricks with their
+    summary, others in linear float32 words. The words are written where the device reads
+    them (LLVM) and ``values`` is read in slabs: memory is the packed grid plus a slab."""
+    check_finite("opacorr_grid: volume", values)
     layout = layout_for(values)
-    _check_finite("volume", values, layout)
     nz, ny, nx = values.shape
-    return {"type": GRID_PLUGIN, "words": mi.UInt32(pack(values, layout)),
-            "bits": layout.bits, "offset": layout.offset, "nx": nx, "ny": ny, "nz": nz,
-            "to_world": mi.ScalarTransform4f(np.asarray(to_world, np.float64).tolist())}
+    out = {"type": GRID_PLUGIN, "bits": layout.bits, "offset": layout.offset,
+           "nx": nx, "ny": ny, "nz": nz,
+           "to_world": mi.ScalarTransform4f(np.asarray(to_world, np.float64).tolist())}
+    if layout.bits == 32 or mi.variant().startswith("scalar"):
+        host = values if not isinstance(values, np.memmap) else np.asarray(values)
+        return {**out, "words": mi.UInt32(pack(host, layout)), "bricked": False}
+    lane_count = int(np.prod(brick_counts((nx, ny, nz)))) * BRICK**3
+    words, host = _device_words(-(-lane_count // layout.per_word))
+    summary = pack_bricks(values, layout, host.view(layout.lane_type))
+    if words is None:  # not LLVM: the host words go over once
+        words = mi.UInt32(host)
+    lo, hi = summary.ranges
+    return {**out, "words": words, "bricked": True,
+            "counts": mi.UInt32(summary.counts.astype(np.uint32)),
+            "range_low": mi.Float(lo.ravel().astype(np.float32)),
+            "range_high": mi.Float(hi.ravel().astype(np.float32))}
 
 
-def _check_finite(where: str, values: np.ndarray, layout: Layout) -> None:
-    if layout.bits == 32 and values.dtype.kind == "f":
-        flat = values.reshape(-1)
-        for start in range(0, flat.size, CHUNK_VOXELS):
-            bad = ~np.isfinite(flat[start:start + CHUNK_VOXELS])
-            if bad.any():
-                z, y, x = np.unravel_index(start + int(np.argmax(bad)), values.shape)
-                raise ValueError(f"opacorr_grid: {where} holds NaN/Inf values (first at "
-                                 f"z={z}, y={y}, x={x}); the data must be finite")
+def summary_from(props_get, layout: Layout, resolution) -> Summary:
+    """The :class:`Summary` handed over with bricked words (the inverse of the above)."""
+    counts = np.asarray(props_get("counts"), np.int64)
+    present = np.flatnonzero(counts)
+    if counts.size != 2**layout.bits or present.size == 0:
+        raise ValueError(f"opacorr_grid: counts must hold {2**layout.bits} entries, not all 0")
+    shape = tuple(reversed(brick_counts(resolution)))  # macro cells = bricks
+    ranges = tuple(np.asarray(props_get(k), np.float64).reshape(shape)
+                   for k in ("range_low", "range_high"))
+    return Summary(float(present[0] + layout.offset), float(present[-1] + layout.offset),
+                   counts, ranges, layout.offset)
+
+
+def _device_words(count: int):
+    """``(device array or None, a host view to fill)``: on LLVM the device array's own
+    memory (no second copy); elsewhere a host buffer to send once filled."""
+    if mi.variant().startswith("llvm"):
+        words = dr.empty(mi.UInt32, count)  # every lane is written (bricks fill whole words)
+        dr.eval(words)
+        return words, np.asarray(words)
+    return None, np.zeros(count, np.uint32)

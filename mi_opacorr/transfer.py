@@ -134,14 +134,14 @@ def _opacity_quads(path: Path, points) -> list[float]:
 
 
 def from_properties(opacity_points: str, color_points: str, transfer_function: str,
-                    data: np.ndarray, window: tuple[float | None, float | None]
-                    ) -> TransferFunction:
+                    data: np.ndarray, window: tuple[float | None, float | None],
+                    counts: np.ndarray | None = None) -> TransferFunction:
     """The transfer function the integrator's properties describe (points override a preset's
-    or a file's)."""
+    or a file's); ``data`` the grid's values, or its distinct values with their ``counts``."""
     base = TransferFunction()
     if transfer_function:
         if transfer_function in PRESETS:
-            base = resolve_preset(transfer_function, data, *window)
+            base = resolve_preset(transfer_function, data, *window, counts=counts)
         else:
             base = load_paraview(transfer_function)
     opacity = parse_points("opacity_points", opacity_points, 2)
@@ -150,15 +150,16 @@ def from_properties(opacity_points: str, color_points: str, transfer_function: s
                             color if color is not None else base.color)
 
 
-def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
+def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS,
+                   counts: np.ndarray | None = None) -> float:
     """Otsu's threshold of a histogram: the value that best splits it into two classes (in a
-    CT scan: air and the object)."""
+    CT scan: air and the object); ``counts`` weighs distinct ``values`` (the same histogram)."""
     values = np.asarray(values).reshape(-1)  # histogrammed in float64 blocks, not copied
     if not values.max() > values.min():
         return float(values.min())  # one value: nothing to split
     # float64 edges whatever the data's type (numpy would take float32 ones for float32 data)
     span = (np.float64(values.min()), np.float64(values.max()))
-    counts, edges = np.histogram(values, bins=bins, range=span)
+    counts, edges = np.histogram(values, bins=bins, range=span, weights=counts)
     centres = 0.5 * (edges[:-1] + edges[1:])
     weight = np.cumsum(counts)
     total = weight[-1]
@@ -171,23 +172,30 @@ def otsu_threshold(values: np.ndarray, bins: int = OTSU_BINS) -> float:
     return float(0.5 * (edges[1 + best[0]] + edges[1 + best[-1]]))
 
 
-def percentile(data: np.ndarray, q: float) -> float:
+def percentile(data: np.ndarray, q: float, counts: np.ndarray | None = None) -> float:
     """numpy's linear percentile, interpolated in float64 whatever the data's type (so a
-    grid gives the same window stored as uint8, int16 or float32), without a float copy."""
+    grid gives the same window stored as uint8, int16 or float32), without a float copy;
+    ``counts`` weighs distinct sorted ``data`` (then the order statistics are counted)."""
     flat = np.asarray(data).reshape(-1)
-    position = q / 100.0 * (flat.size - 1)
+    total = flat.size if counts is None else int(np.sum(counts))
+    position = q / 100.0 * (total - 1)
     below = int(np.floor(position))
-    above = min(below + 1, flat.size - 1)
-    part = np.partition(flat, [below, above])
-    low, high = float(part[below]), float(part[above])
+    ranks = [below, min(below + 1, total - 1)]
+    if counts is None:
+        part = np.partition(flat, ranks)
+        low, high = (float(part[r]) for r in ranks)
+    else:  # the value of rank r: the first whose cumulative count exceeds r
+        low, high = (float(flat[np.searchsorted(np.cumsum(counts), r, side="right")])
+                     for r in ranks)
     return low + (position - below) * (high - low)
 
 
-def window_defaults(data: np.ndarray) -> tuple[float, float]:
+def window_defaults(data: np.ndarray, counts: np.ndarray | None = None
+                    ) -> tuple[float, float]:
     """Default ``window_low`` (Otsu's air/object threshold) and ``window_high`` (the 99.5th
     percentile), ordered and distinct."""
-    low = otsu_threshold(data)
-    high = percentile(data, WINDOW_HIGH_PERCENTILE)
+    low = otsu_threshold(data, counts=counts)
+    high = percentile(data, WINDOW_HIGH_PERCENTILE, counts)
     if not high > low:
         high = float(np.max(data))
     if not high > low:
@@ -196,7 +204,8 @@ def window_defaults(data: np.ndarray) -> tuple[float, float]:
 
 
 def resolve_preset(name: str, data: np.ndarray, low: float | None = None,
-                   high: float | None = None) -> TransferFunction:
+                   high: float | None = None, counts: np.ndarray | None = None
+                   ) -> TransferFunction:
     """A named preset in the data's units: ``ramp`` is Eq 7 (no points); ``window`` ramps
     opacity and gray colour from ``low`` to ``high``; ``bone`` ramps opacity 0 -> 1 over the
     upper half of the window in an ivory colour; ``soft_tissue`` is a low opacity hat
@@ -207,7 +216,7 @@ def resolve_preset(name: str, data: np.ndarray, low: float | None = None,
     if name == "ramp":
         return TransferFunction()
     if low is None or high is None:
-        default_low, default_high = window_defaults(data)
+        default_low, default_high = window_defaults(data, counts)
         low = default_low if low is None else float(low)
         high = default_high if high is None else float(high)
     if not (math.isfinite(low) and math.isfinite(high) and high > low):

@@ -15,6 +15,7 @@ the identity direction and the given spacing (default 1). Every bad file is one
 
 from __future__ import annotations
 
+import contextvars
 import struct
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -51,6 +52,9 @@ VOL_HEADER_BYTES = 48
 
 BYTE_ORDERS = {"little": "<", "big": ">", None: "<"}
 
+#: Set by load_volume(mapped=True) while it reads.
+_MAPPED: contextvars.ContextVar[bool] = contextvars.ContextVar("mapped", default=False)
+
 
 class VolumeError(ValueError):
     """A volume file that cannot be read as asked: one line, the file, the field, the fix."""
@@ -72,7 +76,7 @@ class Volume:
 
     def __post_init__(self) -> None:
         where = str(self.path) if self.path else "volume"
-        self.data = np.asarray(self.data)
+        self.data = np.asanyarray(self.data)  # a np.memmap stays one
         if self.data.ndim != 3 or 0 in self.data.shape:
             raise VolumeError(f"{where}: data must be a non-empty 3D array [z, y, x], got shape "
                               f"{self.data.shape}")
@@ -158,10 +162,21 @@ def detect_format(path: Path) -> str:
 
 
 def load_volume(path, *, format: str | None = None, dims=None, dtype=None, spacing=None,
-                byte_order: str | None = None) -> Volume:
+                byte_order: str | None = None, mapped: bool = False) -> Volume:
     """Read a volume file (see the module docstring); ``format`` overrides the extension.
     ``dims`` (x, y, z), ``dtype`` and ``byte_order`` (``little``/``big``) describe raw files;
-    ``spacing`` (x, y, z) overrides or supplies the voxel size."""
+    ``spacing`` (x, y, z) overrides or supplies the voxel size. ``mapped``: the data of
+    uncompressed native-order files (``.vol``, raw, ``.dat``, ``.vvd``) as a read-only
+    ``np.memmap``, read only when used (``opacorr_grid`` packs it in slabs: memory stays the
+    packed grid); the file must then not change while the volume is in use."""
+    token = _MAPPED.set(mapped)
+    try:
+        return _load_volume(path, format, dims, dtype, spacing, byte_order)
+    finally:
+        _MAPPED.reset(token)
+
+
+def _load_volume(path, format, dims, dtype, spacing, byte_order) -> Volume:
     path = Path(path)
     if not path.exists():
         raise VolumeError(f"{path}: no such file or folder")
@@ -220,8 +235,16 @@ def read_raw(path: Path, dims, dtype, byte_order: str | None = None, offset: int
         raise VolumeError(f"{path}: {what}: it holds {size} bytes of data, dims {(nx, ny, nz)} x "
                           f"{kind.name} ({kind.itemsize} bytes) need {need} bytes; check dims "
                           "and dtype")
-    data = np.fromfile(path, kind, count=nx * ny * nz, offset=offset)
-    return data.reshape(nz, ny, nx).astype(kind.newbyteorder("="), copy=False)
+    return _array_from_file(path, kind, offset, (nz, ny, nx))
+
+
+def _array_from_file(path: Path, kind: np.dtype, offset: int, shape: tuple) -> np.ndarray:
+    """The file's data from ``offset``: read whole, or (inside :func:`load_volume` with
+    ``mapped``) a read-only ``np.memmap`` that the packer reads in slabs."""
+    if _MAPPED.get() and kind.isnative:
+        return np.memmap(path, kind, "r", offset=offset, shape=shape)
+    data = np.fromfile(path, kind, count=int(np.prod(shape)), offset=offset)
+    return data.reshape(shape).astype(kind.newbyteorder("="), copy=False)
 
 
 def _read_raw(path: Path, dims=None, dtype=None, byte_order=None) -> Volume:
@@ -335,7 +358,8 @@ def _numbers(path: Path, key: str, value: str, count: int) -> list[float]:
 def _read_dat(path: Path) -> Volume:
     """A volvis/QVis or inviwo text ``.dat`` header, or the binary volvis ``.dat`` (three
     little-endian uint16 dims, then uint16 data)."""
-    head = path.read_bytes()[:4096]
+    with open(path, "rb") as f:
+        head = f.read(4096)
     if b":" not in head or b"\0" in head:
         return _read_binary_dat(path)
     fields = _header_fields(path)
@@ -363,10 +387,11 @@ def _read_dat(path: Path) -> Volume:
 
 
 def _read_binary_dat(path: Path) -> Volume:
-    raw = path.read_bytes()
+    with open(path, "rb") as f:
+        raw = f.read(6)
     if len(raw) < 6:
         raise VolumeError(f"{path}: neither a text .dat header nor a binary volvis .dat")
-    dims = struct.unpack("<3H", raw[:6])
+    dims = struct.unpack("<3H", raw)
     return Volume(read_raw(path, dims, "<u2", "little", offset=6), path=path)
 
 
@@ -400,7 +425,9 @@ def _read_vvd(path: Path) -> Volume:
 def _read_vol(path: Path) -> Volume:
     """Mitsuba's binary ``.vol`` (version 3): float32 or uint8, one channel; placed by the
     bounding box stored in the file."""
-    raw = path.read_bytes()
+    with open(path, "rb") as f:  # the header, then the data straight into one array
+        raw = f.read(VOL_HEADER_BYTES)
+    size = path.stat().st_size
     if raw[:3] != b"VOL" or len(raw) < VOL_HEADER_BYTES or raw[3] != 3:
         raise VolumeError(f"{path}: not a Mitsuba .vol file (version 3); for other formats use "
                           "mi_opacorr.load_volume with its extension or format=...")
@@ -410,18 +437,17 @@ def _read_vol(path: Path) -> Volume:
                           "single-channel float32 (1) or uint8 (3) grid is needed")
     kind = np.dtype(VOL_ENCODINGS[encoding])
     need = nx * ny * nz * kind.itemsize
-    if len(raw) - VOL_HEADER_BYTES != need:
-        raise VolumeError(f"{path}: truncated .vol: {len(raw) - VOL_HEADER_BYTES} bytes of "
+    if size - VOL_HEADER_BYTES != need:
+        raise VolumeError(f"{path}: truncated .vol: {size - VOL_HEADER_BYTES} bytes of "
                           f"data, the header's {nx}x{ny}x{nz} {kind.name} grid needs {need}")
     lo = np.array(struct.unpack_from("<3f", raw, 24), np.float64)
     hi = np.array(struct.unpack_from("<3f", raw, 36), np.float64)
-    data = np.frombuffer(raw, kind, offset=VOL_HEADER_BYTES).reshape(nz, ny, nx)
+    data = _array_from_file(path, kind, VOL_HEADER_BYTES, (nz, ny, nx))
     extent = hi - lo
     if not np.all(extent > 0):
         lo, extent = np.zeros(3), np.array([nx, ny, nz], np.float64)  # no box: unit voxels
     spacing = extent / np.array([nx, ny, nz])
-    return Volume(data.astype(kind.newbyteorder("=")), tuple(spacing), tuple(lo + spacing / 2),
-                  np.eye(3), path)
+    return Volume(data, tuple(spacing), tuple(lo + spacing / 2), np.eye(3), path)
 
 
 READERS = {

@@ -49,8 +49,10 @@ def marschner_lobb_grid(n: int = 64, quantize: bool = True) -> np.ndarray:
 
 
 def write_vol(path: str | Path, data_zyx: np.ndarray, bbox_min=(0.0, 0.0, 0.0),
-              bbox_max=(1.0, 1.0, 1.0)) -> Path:
-    """Write a single-channel float32 Mitsuba ``.vol`` grid (format version 3, type 1).
+              bbox_max=(1.0, 1.0, 1.0), uint8: bool = False) -> Path:
+    """Write a single-channel Mitsuba ``.vol`` grid (format version 3): float32 (type 1,
+    what Mitsuba's gridvolume reads) or, with ``uint8``, bytes (type 3: 1 byte a voxel, read
+    by :func:`mi_opacorr.load_volume` and ``opacorr_grid``).
 
     The bounding box stored in the file is informational: Mitsuba's gridvolume places the
     grid on the unit cube and uses the scene's ``to_world``.
@@ -58,16 +60,18 @@ def write_vol(path: str | Path, data_zyx: np.ndarray, bbox_min=(0.0, 0.0, 0.0),
     data = np.asarray(data_zyx)
     if data.ndim != 3:
         raise ValueError(f"write_vol: data must be a 3D array [z, y, x], got shape {data.shape}")
-    if not np.all(np.isfinite(data)):
+    if uint8 and data.dtype != np.uint8:
+        raise ValueError(f"write_vol: uint8=True needs uint8 data, got {data.dtype}")
+    if not uint8 and not np.all(np.isfinite(data)):
         raise ValueError("write_vol: data contains NaN/Inf")
     nz, ny, nx = data.shape
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as f:
         f.write(b"VOL" + bytes([3]))
-        f.write(struct.pack("<iiiii", 1, nx, ny, nz, 1))
+        f.write(struct.pack("<iiiii", 3 if uint8 else 1, nx, ny, nz, 1))
         f.write(struct.pack("<6f", *bbox_min, *bbox_max))
-        f.write(np.ascontiguousarray(data, "<f4").tobytes())
+        np.ascontiguousarray(data, "u1" if uint8 else "<f4").tofile(f)
     return path
 
 

@@ -2,7 +2,9 @@
 
 For each grid size (``--sizes``, default 128, 256, 512; 1024 on request), kind of data
 (``random`` 8-bit noise, ``structured``: the engine resampled to the size) and lighting
-(``gray``, ``shaded``), one fresh process loads the volume from a float32 ``.vol`` file,
+(``gray``, ``shaded``), one fresh process loads the volume from an 8-bit ``.vol`` file (into
+the packed 1-byte-a-voxel ``opacorr_grid``; ``--float32`` for a float32 ``.vol`` and Mitsuba's
+``gridvolume``, as before issue 18),
 renders it along +x, -x, +y, -y, +z, -z and an oblique view at N = 1 and 5 (lacroute,
 ``--resolution``^2, termination off, thin opacity ``max_value = 255 / 0.02`` so every ray
 crosses the box), and reports per view and N the warm median render time and the samples per
@@ -40,22 +42,23 @@ KINDS = ("random", "structured")
 TRANSFERS = ("gray", "shaded")
 
 
-def make_volume(kind: str, size: int, path: Path) -> None:
-    """An 8-bit grid of ``size^3`` as a float32 .vol (random noise, or the engine resampled
-    by nearest neighbour)."""
+def make_volume(kind: str, size: int, path: Path, float32: bool) -> None:
+    """An 8-bit grid of ``size^3`` as a .vol (random noise, or the engine resampled by nearest
+    neighbour), uint8 or float32."""
     from mi_opacorr import datasets
     from mi_opacorr.volumes import write_vol
 
     if kind == "random":
-        data = np.random.default_rng(size).integers(0, 256, (size,) * 3).astype(np.float32)
+        data = np.random.default_rng(size).integers(0, 256, (size,) * 3, dtype=np.uint8)
     else:
         engine, _ = datasets.load_dataset("engine")
         index = [np.minimum((np.arange(size) * n) // size, n - 1) for n in engine.shape]
-        data = engine[np.ix_(*index)].astype(np.float32)
-    write_vol(path, data)
+        data = engine[np.ix_(*index)].astype(np.uint8)
+    write_vol(path, data.astype(np.float32) if float32 else data, uint8=not float32)
 
 
-def child(path: str, transfer: str, n: int, resolution: int, repeats: int) -> dict:
+def child(path: str, transfer: str, n: int, resolution: int, repeats: int,
+          float32: bool) -> dict:
     """One process, one scene (the volume loaded once, one camera per view): its load time,
     every view's render time, and the process's peak RSS at the end."""
     import drjit as dr
@@ -65,9 +68,10 @@ def child(path: str, transfer: str, n: int, resolution: int, repeats: int) -> di
     from mi_opacorr.volume_scenes import key_light, sensor
 
     start = time.perf_counter()
-    volume = load_volume(path)
+    volume = load_volume(path, mapped=not float32)  # packed in slabs from the file
     scene = {"type": "scene", "integrator": {
-        "type": "opacorr", "volume": volume.plugin_dict(), "correction": "lacroute",
+        "type": "opacorr", "volume": volume.plugin_dict(compact=not float32),
+        "correction": "lacroute",
         "oversampling": n, "termination_threshold": 1.0, "max_value": 255.0 / OPACITY_SCALE,
         "transfer": transfer}, "light": key_light(volume, VIEWS[-1])}
     for i, view in enumerate(VIEWS):
@@ -98,6 +102,8 @@ def configure(parser) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--kinds", default=",".join(KINDS))
     parser.add_argument("--transfers", default=",".join(TRANSFERS))
+    parser.add_argument("--float32", action="store_true",
+                        help="float32 .vol and gridvolume (the storage before issue 18)")
     parser.add_argument("--child", nargs=3, metavar=("VOL", "TRANSFER", "N"),
                         help="internal: one measuring process")
 
@@ -107,20 +113,21 @@ def main() -> None:
     args = run.args
     if args.child:
         print(json.dumps(child(args.child[0], args.child[1], int(args.child[2]),
-                               args.resolution, args.repeats)))
+                               args.resolution, args.repeats, args.float32)))
         return
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         for size in (int(s) for s in args.sizes.split(",")):
             for kind in args.kinds.split(","):
                 path = Path(tmp) / f"{kind}_{size}.vol"
-                make_volume(kind, size, path)
+                make_volume(kind, size, path, args.float32)
                 for transfer, n in ((t, n) for t in args.transfers.split(",")
                                     for n in OVERSAMPLINGS):
                     result = subprocess.run(
                         [sys.executable, __file__, "--child", str(path), transfer, str(n),
                          "--resolution", str(args.resolution), "--repeats", str(args.repeats),
-                         "--variant", args.variant], capture_output=True, text=True)
+                         "--variant", args.variant] + ["--float32"] * args.float32,
+                        capture_output=True, text=True)
                     if result.returncode:
                         rows.append({"size": size, "kind": kind, "transfer": transfer,
                                      "view": "", "oversampling": n,
@@ -138,7 +145,7 @@ def main() -> None:
                                      "load_s": f"{r['load_s']:.2f}", "error": ""})
                     print(rows[-len(r["renders"])], flush=True)
                 path.unlink()
-    run.finish(rows, resolution=args.resolution, repeats=args.repeats,
+    run.finish(rows, resolution=args.resolution, repeats=args.repeats, float32=args.float32,
                opacity_scale=OPACITY_SCALE, targets={
                    "rss_1024_gray_gib": 2.0, "rss_1024_shaded_gib": 4.0,
                    "throughput_1024_over_128": 0.7, "views_within": 1.3,

@@ -12,7 +12,7 @@ import pytest
 
 from mi_opacorr import storage
 from mi_opacorr.scenefiles import SceneError, load_scene
-from mi_opacorr.volume_io import Volume
+from mi_opacorr.volume_io import Volume, load_volume
 from mi_opacorr.volume_scenes import scene_xml, volume_scene
 from mi_opacorr.volumes import write_vol
 
@@ -65,9 +65,53 @@ def test_pack_and_unpack_are_lossless(rng):
 def test_device_fetch_reads_every_voxel(llvm, rng):
     for name, (values, _) in grids(rng).items():
         layout = storage.layout_for(values)
-        words = storage.Words(storage.pack(values, layout), layout, values.size)
+        words = storage.Words(storage.pack(values, layout), layout, values.shape[::-1])
         got = np.asarray(words.fetch(dr.arange(mi.UInt32, values.size)))
         np.testing.assert_array_equal(got, values.astype(np.float32).ravel(), err_msg=name)
+
+
+def test_bricks_round_trip_with_their_summary(rng):
+    """Bricked lanes hold every voxel (padding aside); the histogram and the macro-cell
+    ranges taken while packing equal numpy's of the plain grid."""
+    for name, (values, layout) in grids(rng).items():
+        if layout.bits == 32:
+            continue
+        values = with_extremes(values, layout)
+        bx, by, bz = storage.brick_counts(values.shape[::-1])
+        lanes = np.zeros(bx * by * bz * storage.BRICK**3, layout.lane_type)
+        summary = storage.pack_bricks(values, layout, lanes)
+        np.testing.assert_array_equal(storage.unbrick(lanes, layout, values.shape[::-1]),
+                                      values, err_msg=name)
+        stored = (values.astype(np.int64) - int(layout.offset)).ravel()
+        np.testing.assert_array_equal(summary.counts, np.bincount(stored,
+                                                                  minlength=2**layout.bits))
+        for got, want in zip(summary.ranges, storage.macro_ranges(values), strict=True):
+            np.testing.assert_array_equal(got, want, err_msg=name)
+        assert (summary.low, summary.high) == (values.min(), values.max())
+
+
+def test_bricked_reads_return_every_voxel(llvm, rng):
+    values = rng.integers(0, 256, SHAPE).astype(np.uint8)
+    grid = mi.load_dict(Volume(values).plugin_dict())
+    words = grid.words
+    assert words.bricks == storage.brick_counts(values.shape[::-1])
+    k, j, i = (mi.UInt32(a.ravel().astype(np.uint32))
+               for a in np.meshgrid(*map(np.arange, values.shape), indexing="ij"))
+    index = words.address(0, i) + words.address(1, j) + words.address(2, k)
+    np.testing.assert_array_equal(np.asarray(words.fetch(index)), values.ravel())
+
+
+def test_mapped_files_pack_like_arrays(llvm, rng, tmp_path):
+    """load_volume(mapped=True) keeps a .vol on disk (np.memmap) and packs it slab by slab
+    into the same words as the array in memory."""
+    values = rng.integers(0, 256, (20, 11, 13)).astype(np.uint8)
+    write_vol(tmp_path / "a.vol", values, uint8=True)
+    mapped = load_volume(tmp_path / "a.vol", mapped=True)
+    assert isinstance(mapped.data, np.memmap)
+    assert not isinstance(load_volume(tmp_path / "a.vol").data, np.memmap)
+    got, want = mapped.plugin_dict(), Volume(values).plugin_dict()
+    for key in ("words", "counts", "range_low", "range_high"):
+        np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(want[key]), key)
 
 
 def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng):
@@ -75,7 +119,7 @@ def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng):
     integrator = mi.load_dict({"type": "opacorr", "volume": Volume(data).plugin_dict(),
                                "transfer": "shaded"})
     assert integrator.grid.compact
-    assert integrator.volume.words.nbytes == data.size
+    assert integrator.volume.words.nbytes == data.size  # 16^3: whole bricks, no padding
     assert integrator._packed is None  # no 16-byte gradient table: gradients on the fly
 
 
