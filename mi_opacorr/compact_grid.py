@@ -37,10 +37,10 @@ VARIANT = mi.variant()
 PLUGIN_NAME = storage.GRID_PLUGIN
 
 #: Properties of a grid read from a file, and of one handed over in memory (bricked words
-#: come with their summary: the histogram and the macro-cell ranges).
+#: come with their macro-cell ranges).
 FILE_KEYS = ("filename", "format", "dims", "dtype", "byte_order", "spacing", "to_world")
 MEMORY_KEYS = ("words", "bits", "offset", "nx", "ny", "nz", "bricked", "to_world")
-SUMMARY_KEYS = ("counts", "range_low", "range_high")
+SUMMARY_KEYS = ("range_low", "range_high")
 
 
 class OpacorrGrid(mi.Texture):
@@ -93,9 +93,9 @@ class OpacorrGrid(mi.Texture):
             raise ValueError(f"opacorr_grid: resolution {self.resolution} must be >= 1")
         layout = storage.Layout(int(props.get("bits")), float(props.get("offset")))
         bricked = bool(props.get("bricked"))
-        summary = storage.summary_from(props.get, layout, self.resolution) if bricked else None
+        ranges = storage.ranges_from(props.get, self.resolution) if bricked else None
         self.words = storage.Words(props.get("words"), layout, self.resolution, bricked,
-                                   summary)
+                                   ranges)
         self.to_world = np.array(props.get("to_world").matrix, np.float64)
 
     def traverse(self, callback: mi.TraversalCallback) -> None:

@@ -201,16 +201,24 @@ class Grid:
             return self.volume.words.values()
         return np.asarray(mi.traverse(self.volume)["data"], np.float32)[..., 0]
 
-    def summary(self) -> tuple[float, np.ndarray, np.ndarray | None, tuple]:
-        """``(max, values, counts, macro ranges)`` for the transfer function's defaults and
-        empty-space skipping: the values themselves (``counts`` None), or for bricked words
-        the distinct values and their exact counts, and the ranges taken when packing."""
-        packed = self.volume.words.summary if self.compact else None
-        if packed is None:
-            values = self.values()
-            return float(values.max()), values, None, macro_ranges(values)
-        present = np.flatnonzero(packed.counts)
-        return packed.high, present + packed.offset, packed.counts[present], packed.ranges
+    def value_max(self) -> float:
+        """The largest value (bricked words: the largest macro-cell maximum, the same)."""
+        if self.compact and self.volume.words.ranges is not None:
+            return float(self.volume.words.ranges[1].max())
+        return float(self.values().max())
+
+    def histogram(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(values, counts)`` for the transfer-function presets' window: the values
+        themselves (``counts`` None), or a bricked grid's distinct values and counts."""
+        if self.compact and self.volume.words.bricks is not None:
+            return self.volume.words.histogram()
+        return self.values(), None
+
+    def macro_ranges(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(min, max)`` per empty-space-skipping macro cell (bricked: taken when packed)."""
+        if self.compact and self.volume.words.ranges is not None:
+            return self.volume.words.ranges
+        return macro_ranges(self.values())
 
     def spacing(self) -> tuple[float, float, float]:
         return voxel_spacing(self.to_local, self.resolution)

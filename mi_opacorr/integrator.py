@@ -124,7 +124,7 @@ PARAMETER_TABLE
         super().__init__(props)
         self.volume, self.resolution = _read_volume(props)
         self.grid = Grid(self.volume, self.resolution)
-        data_max, grid_values, counts, ranges = self.grid.summary()
+        data_max = self.grid.value_max()
         values = parameters.read(props.get, {
             "unit_step": lambda: min(self.grid.spacing()),
             "max_value": lambda: data_max if data_max > 0.0 else 1.0,
@@ -134,13 +134,17 @@ PARAMETER_TABLE
             setattr(self, name, value)
         self._preintegrated = self.correction == PREINTEGRATED
         self._shaded = self.transfer == "shaded"
+        window = (self.window_low, self.window_high)
+        # the data's histogram only where a preset's window comes from it
+        values, counts = (self.grid.histogram()
+                          if transfer.needs_histogram(self.transfer_function, window)
+                          else (None, None))
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
-                                            self.transfer_function, grid_values,
-                                            (self.window_low, self.window_high), counts)
+                                            self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
         self._packed = None  # the grid scheme's [D, gradient] table
         if self._shaded and self.gradient == "grid" and not self.grid.compact:
-            self._packed = self._gradient_table(grid_values)  # packed words: on the fly
+            self._packed = self._gradient_table()  # packed words: on the fly
         self._warned_no_lights = False
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
         # kernel bakes the Python floats in, the differential passes read these.
@@ -160,14 +164,14 @@ PARAMETER_TABLE
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
-        self._plan.skip = self._macro_grid(ranges)
+        self._plan.skip = self._macro_grid(self.grid.macro_ranges())
 
-    def _gradient_table(self, values: np.ndarray):
+    def _gradient_table(self):
         """The ``grid`` scheme's ``[D, gradient]`` table, built by Dr.Jit from the grid's own
         array (float32 central differences: exact for integer data, and a fraction of numpy's
         float64 time and memory at load); numpy in scalar variants."""
         if IS_SCALAR:
-            return self.grid.pack_value_gradient(values)
+            return self.grid.pack_value_gradient(self.grid.values())
         with dr.suspend_grad():
             packed = self.grid.pack_value_gradient_jit(self.grid.data())
         dr.eval(packed)
@@ -226,10 +230,9 @@ PARAMETER_TABLE
         if self._preintegrated and not self._tf.empty and (self._tf, self.max_value) != before:
             self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
         self.grid.refresh()
-        _, values, _, ranges = self.grid.summary()
         if self._packed is not None:  # the precomputed gradients follow the data
-            self._packed = self._gradient_table(values)
-        self._plan.skip = self._macro_grid(ranges)  # the data or the TF changed
+            self._packed = self._gradient_table()
+        self._plan.skip = self._macro_grid(self.grid.macro_ranges())  # data or TF changed
 
     def to_string(self) -> str:
         shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]
@@ -351,7 +354,7 @@ PARAMETER_TABLE
         ``gradient`` scheme: what the shaded transfer function uses (for inspection)."""
         g = self.grid.world_to_grid(p)
         if self.gradient == "grid" and self._packed is None and not self.grid.compact:
-            self._packed = self._gradient_table(self.grid.values())  # e.g. a gray one
+            self._packed = self._gradient_table()  # e.g. a gray integrator
         # a NaN coordinate would become an out-of-bounds gather index: NaN in, NaN out
         finite = dr.isfinite(g.x) & dr.isfinite(g.y) & dr.isfinite(g.z)
         value, gradient = self.grid.value_and_gradient(

@@ -96,19 +96,6 @@ class Layout:
         return {8: np.uint8, 16: np.uint16, 32: np.float32}[self.bits]
 
 
-@dataclass
-class Summary:
-    """What the integrator reads of a packed grid besides its voxels: the value range, the
-    exact histogram of an integer grid (``counts[v]``: voxels of value ``v + offset``) and
-    the macro-cell ranges ``[cz, cy, cx]``."""
-
-    low: float
-    high: float
-    counts: np.ndarray | None
-    ranges: tuple[np.ndarray, np.ndarray]
-    offset: float = 0.0
-
-
 # --------------------------------------------------------------------------- reading
 
 
@@ -212,13 +199,16 @@ def brick_counts(resolution: tuple[int, int, int]) -> tuple[int, int, int]:
     return tuple(-(-n // BRICK) for n in resolution)
 
 
-def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray) -> Summary:
+def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Write ``values[z, y, x]`` (8 or 16 bits) into ``lanes`` (the words viewed as bytes or
-    shorts, one brick after another), taking its :class:`Summary` in the same pass."""
+    shorts, one brick after another) and return the macro-cell ranges ``(lo, hi)``
+    ``[cz, cy, cx]``, taken in the same pass (the macro cells are the bricks)."""
     nz, ny, nx = values.shape
     bx, by, bz = brick_counts((nx, ny, nz))
     brick_row = by * bx * BRICK**3
-    counts = np.zeros(2**layout.bits, np.int64)
+    # a brick's x row (BRICK lanes) moves as one wide element: the transpose copies 8x fewer
+    wide = {8: (np.uint64, 1), 16: (np.uint64, 2)}[layout.bits]
     lo_rows, hi_rows = [], []
     for cz in range(bz):
         z0 = cz * BRICK
@@ -227,20 +217,34 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray) -> Summar
         start = z0 - max(z0 - MACRO_APRON, 0)
         core = around[start:start + BRICK]
         stored = (core - layout.offset if layout.offset else core).astype(layout.lane_type)
-        counts += np.bincount(stored.reshape(-1), minlength=counts.size)
         padded = np.pad(stored, ((0, BRICK - core.shape[0]), (0, by * BRICK - ny),
                                  (0, bx * BRICK - nx)), mode="edge")
-        bricks = padded.reshape(BRICK, by, BRICK, bx, BRICK).transpose(1, 3, 0, 2, 4)
-        lanes[cz * brick_row:(cz + 1) * brick_row] = bricks.reshape(-1)
+        rows = padded.view(wide[0]).reshape(BRICK, by, BRICK, bx, wide[1])
+        lanes[cz * brick_row:(cz + 1) * brick_row] = (
+            rows.transpose(1, 3, 0, 2, 4).reshape(-1).view(layout.lane_type))
         lo, hi = (reduce(around, axis=0, keepdims=True) for reduce in (np.min, np.max))
         for axis in (1, 2):
             lo = _cell_reduce(lo, axis, MACRO_CELL, MACRO_APRON, np.min)
             hi = _cell_reduce(hi, axis, MACRO_CELL, MACRO_APRON, np.max)
         lo_rows.append(lo)
         hi_rows.append(hi)
-    present = np.flatnonzero(counts)
-    return Summary(float(present[0] + layout.offset), float(present[-1] + layout.offset),
-                   counts, (np.concatenate(lo_rows), np.concatenate(hi_rows)), layout.offset)
+    return np.concatenate(lo_rows), np.concatenate(hi_rows)
+
+
+def brick_histogram(lanes: np.ndarray, layout: Layout, resolution) -> np.ndarray:
+    """Exact counts of every stored value (``counts[v]``: voxels of value ``v + offset``),
+    padding excluded, one brick row at a time."""
+    nx, ny, nz = resolution
+    bx, by, bz = brick_counts(resolution)
+    brick_row = by * bx * BRICK**3
+    counts = np.zeros(2**layout.bits, np.int64)
+    for cz in range(bz):
+        bricks = lanes[cz * brick_row:(cz + 1) * brick_row].reshape(by, bx, BRICK, BRICK,
+                                                                     BRICK)
+        rows = bricks.transpose(2, 0, 3, 1, 4).reshape(BRICK, by * BRICK, bx * BRICK)
+        depth = min(BRICK, nz - cz * BRICK)
+        counts += np.bincount(rows[:depth, :ny, :nx].reshape(-1), minlength=counts.size)
+    return counts
 
 
 def unbrick(lanes: np.ndarray, layout: Layout, resolution) -> np.ndarray:
@@ -274,12 +278,14 @@ class Words:
     trilinear lookups read through :meth:`address` and :meth:`fetch`."""
 
     def __init__(self, words, layout: Layout, resolution: tuple[int, int, int],
-                 bricked: bool = False, summary: Summary | None = None) -> None:
+                 bricked: bool = False, ranges: tuple | None = None) -> None:
         if layout.bits not in STORAGE_BITS:
             raise ValueError(f"storage bits must be one of {STORAGE_BITS}, got {layout.bits}")
         if bricked and layout.bits == 32:
             raise ValueError("float32 grids are stored in linear order, not in bricks")
-        self.layout, self.resolution, self.summary = layout, tuple(resolution), summary
+        if bricked and ranges is None:
+            raise ValueError("bricked words come with their macro-cell ranges")
+        self.layout, self.resolution, self.ranges = layout, tuple(resolution), ranges
         self.bricks = brick_counts(resolution) if bricked else None
         lanes = (int(np.prod(self.bricks)) * BRICK**3 if bricked
                  else int(np.prod(resolution)))
@@ -322,10 +328,18 @@ class Words:
             return float(self.words[index])
         return fetch(self.words, self.layout, index)
 
+    def histogram(self) -> tuple[np.ndarray, np.ndarray]:
+        """A bricked grid's distinct values and their exact counts (computed when asked:
+        about 9 s a GiB of 8-bit data, for the transfer-function presets' window)."""
+        lanes = np.asarray(self.words).view(self.layout.lane_type)
+        counts = brick_histogram(lanes, self.layout, self.resolution)
+        present = np.flatnonzero(counts)
+        return present + self.layout.offset, counts[present]
+
     def values(self) -> np.ndarray:
         """A linear grid's values ``[z, y, x]`` in their narrowest exact numpy type."""
         if self.bricks is not None:
-            raise ValueError("a bricked grid has no linear values array (use its summary)")
+            raise ValueError("a bricked grid has no linear values array (see histogram())")
         nx, ny, nz = self.resolution
         if self.scalar:
             return self.words.reshape(nz, ny, nx)
@@ -352,27 +366,25 @@ def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
         return {**out, "words": mi.UInt32(pack(host, layout)), "bricked": False}
     lane_count = int(np.prod(brick_counts((nx, ny, nz)))) * BRICK**3
     words, host = _device_words(-(-lane_count // layout.per_word))
-    summary = pack_bricks(values, layout, host.view(layout.lane_type))
+    lo, hi = pack_bricks(values, layout, host.view(layout.lane_type))
     if words is None:  # not LLVM: the host words go over once
         words = mi.UInt32(host)
-    lo, hi = summary.ranges
     return {**out, "words": words, "bricked": True,
-            "counts": mi.UInt32(summary.counts.astype(np.uint32)),
             "range_low": mi.Float(lo.ravel().astype(np.float32)),
             "range_high": mi.Float(hi.ravel().astype(np.float32))}
 
 
-def summary_from(props_get, layout: Layout, resolution) -> Summary:
-    """The :class:`Summary` handed over with bricked words (the inverse of the above)."""
-    counts = np.asarray(props_get("counts"), np.int64)
-    present = np.flatnonzero(counts)
-    if counts.size != 2**layout.bits or present.size == 0:
-        raise ValueError(f"opacorr_grid: counts must hold {2**layout.bits} entries, not all 0")
+def ranges_from(props_get, resolution) -> tuple[np.ndarray, np.ndarray]:
+    """The macro-cell ranges handed over with bricked words (the inverse of the above)."""
     shape = tuple(reversed(brick_counts(resolution)))  # macro cells = bricks
-    ranges = tuple(np.asarray(props_get(k), np.float64).reshape(shape)
-                   for k in ("range_low", "range_high"))
-    return Summary(float(present[0] + layout.offset), float(present[-1] + layout.offset),
-                   counts, ranges, layout.offset)
+    out = []
+    for key in ("range_low", "range_high"):
+        values = np.asarray(props_get(key), np.float64)
+        if values.size != np.prod(shape):
+            raise ValueError(f"opacorr_grid: {key} must hold one value per 8^3 brick "
+                             f"({int(np.prod(shape))}), got {values.size}")
+        out.append(values.reshape(shape))
+    return tuple(out)
 
 
 def _device_words(count: int):

@@ -133,6 +133,14 @@ def _opacity_quads(path: Path, points) -> list[float]:
     return numbers
 
 
+def needs_histogram(transfer_function: str,
+                    window: tuple[float | None, float | None]) -> bool:
+    """Whether :func:`from_properties` reads the data: a windowed preset without both
+    window bounds given (their defaults come from the histogram)."""
+    return (transfer_function in PRESETS and transfer_function != "ramp"
+            and (window[0] is None or window[1] is None))
+
+
 def from_properties(opacity_points: str, color_points: str, transfer_function: str,
                     data: np.ndarray, window: tuple[float | None, float | None],
                     counts: np.ndarray | None = None) -> TransferFunction:

@@ -70,24 +70,24 @@ def test_device_fetch_reads_every_voxel(llvm, rng):
         np.testing.assert_array_equal(got, values.astype(np.float32).ravel(), err_msg=name)
 
 
-def test_bricks_round_trip_with_their_summary(rng):
-    """Bricked lanes hold every voxel (padding aside); the histogram and the macro-cell
-    ranges taken while packing equal numpy's of the plain grid."""
+def test_bricks_round_trip_with_their_ranges_and_histogram(rng):
+    """Bricked lanes hold every voxel (padding aside); the macro-cell ranges taken while
+    packing and the histogram counted from the bricks equal numpy's of the plain grid."""
     for name, (values, layout) in grids(rng).items():
         if layout.bits == 32:
             continue
         values = with_extremes(values, layout)
-        bx, by, bz = storage.brick_counts(values.shape[::-1])
+        resolution = values.shape[::-1]
+        bx, by, bz = storage.brick_counts(resolution)
         lanes = np.zeros(bx * by * bz * storage.BRICK**3, layout.lane_type)
-        summary = storage.pack_bricks(values, layout, lanes)
-        np.testing.assert_array_equal(storage.unbrick(lanes, layout, values.shape[::-1]),
-                                      values, err_msg=name)
-        stored = (values.astype(np.int64) - int(layout.offset)).ravel()
-        np.testing.assert_array_equal(summary.counts, np.bincount(stored,
-                                                                  minlength=2**layout.bits))
-        for got, want in zip(summary.ranges, storage.macro_ranges(values), strict=True):
+        ranges = storage.pack_bricks(values, layout, lanes)
+        np.testing.assert_array_equal(storage.unbrick(lanes, layout, resolution), values,
+                                      err_msg=name)
+        for got, want in zip(ranges, storage.macro_ranges(values), strict=True):
             np.testing.assert_array_equal(got, want, err_msg=name)
-        assert (summary.low, summary.high) == (values.min(), values.max())
+        stored = (values.astype(np.int64) - int(layout.offset)).ravel()
+        np.testing.assert_array_equal(storage.brick_histogram(lanes, layout, resolution),
+                                      np.bincount(stored, minlength=2**layout.bits))
 
 
 def test_bricked_reads_return_every_voxel(llvm, rng):
@@ -110,7 +110,7 @@ def test_mapped_files_pack_like_arrays(llvm, rng, tmp_path):
     assert isinstance(mapped.data, np.memmap)
     assert not isinstance(load_volume(tmp_path / "a.vol").data, np.memmap)
     got, want = mapped.plugin_dict(), Volume(values).plugin_dict()
-    for key in ("words", "counts", "range_low", "range_high"):
+    for key in ("words", "range_low", "range_high"):
         np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(want[key]), key)
 
 
