@@ -16,6 +16,9 @@ in the JSON sidecar.
 
 Outputs: figures/bench_scale.{csv,json}.
 
+Above 512^3 each view is rendered warm ``LARGE_REPEATS`` times. ``--float32`` measures the
+storage before issue 18 (float32 .vol, Mitsuba's gridvolume, the 16-byte gradient table).
+
 Usage: python scripts/bench_scale.py [--sizes 128,256,512] [--resolution 512] [--repeats 3]
 """
 
@@ -40,6 +43,8 @@ OVERSAMPLINGS = (1, 5)
 OPACITY_SCALE = 0.02
 KINDS = ("random", "structured")
 TRANSFERS = ("gray", "shaded")
+#: Warm renders per view above 512^3 (a shaded N = 5 render of 1024^3 takes seconds).
+LARGE_REPEATS = 1
 
 
 def make_volume(kind: str, size: int, path: Path, float32: bool) -> None:
@@ -125,7 +130,8 @@ def main() -> None:
                                     for n in OVERSAMPLINGS):
                     result = subprocess.run(
                         [sys.executable, __file__, "--child", str(path), transfer, str(n),
-                         "--resolution", str(args.resolution), "--repeats", str(args.repeats),
+                         "--resolution", str(args.resolution),
+                         "--repeats", str(args.repeats if size <= 512 else LARGE_REPEATS),
                          "--variant", args.variant] + ["--float32"] * args.float32,
                         capture_output=True, text=True)
                     if result.returncode:
