@@ -1,7 +1,8 @@
 """Everything written to disk: EXR and PNG images, CSV tables, JSON sidecars with machine
 facts, and image panels for figures.
 
-EXR keeps the linear float32 channels (R, G, B, opacity); PNG is 8-bit, clamped to [0, 1].
+EXR keeps the linear float32 channels (R, G, B, opacity); PNG is 8-bit, clamped to [0, 1] and
+sRGB-encoded (so a linear render looks as it should on a screen).
 """
 
 from __future__ import annotations
@@ -67,13 +68,21 @@ def write_sidecar(path: Path, wall_time: float, **info) -> Path:
     return path
 
 
-def write_png(path: Path, image: np.ndarray) -> Path:
-    """8-bit PNG of a gray or RGB image in [0, 1], linear (no sRGB curve), clamped."""
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """Linear intensities in [0, 1] (clamped) -> sRGB-encoded values in [0, 1] (IEC 61966-2-1:
+    linear below 0.0031308, a 1/2.4 power above)."""
+    x = np.clip(np.asarray(linear, np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1.0 / 2.4) - 0.055)
+
+
+def write_png(path: Path, image: np.ndarray, srgb: bool = True) -> Path:
+    """8-bit PNG of a gray or RGB image in [0, 1], clamped; sRGB-encoded (``srgb=False``:
+    the linear values, e.g. for error maps that are read as numbers)."""
     image = np.clip(np.asarray(image, np.float32), 0.0, 1.0)
     if image.ndim == 2:
         image = np.repeat(image[..., None], 3, axis=-1)
     bitmap = mi.Bitmap(np.ascontiguousarray(image[..., :3]), mi.Bitmap.PixelFormat.RGB)
-    bitmap.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=False).write(
+    bitmap.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=srgb).write(
         str(path))
     return path
 
@@ -97,23 +106,11 @@ def read_exr_channel(path: Path, name: str) -> np.ndarray:
 
 
 def write_render(image, exr: Path | None, png: Path | None = None) -> None:
-    """A render as an EXR with R, G, B, opacity (float32) and optionally a PNG of the
-    intensity (linear, clamped: pixel values are the composited intensity the paper
-    compares)."""
+    """A render as an EXR with R, G, B, opacity (float32, linear: the composited intensity
+    the paper compares) and optionally an sRGB-encoded PNG of its colour."""
     array = np.asarray(image, np.float32)
     if exr is not None:
         names = RENDER_CHANNELS[: array.shape[-1]]
         write_exr(exr, {n: array[..., i] for i, n in enumerate(names)})
     if png is not None:
         write_png(png, array[..., :3])
-
-
-def panel(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
-    """Images side by side with a white gap."""
-    h = max(im.shape[0] for im in images)
-    parts = []
-    for k, im in enumerate(images):
-        if k:
-            parts.append(np.ones((h, gap) + im.shape[2:], np.float32))
-        parts.append(np.asarray(im, np.float32))
-    return np.concatenate(parts, axis=1)

@@ -43,6 +43,9 @@ OVERSAMPLINGS = (1, 5)
 OPACITY_SCALE = 0.02
 KINDS = ("random", "structured")
 TRANSFERS = ("gray", "shaded")
+#: Issue 18's targets on this machine.
+TARGETS = {"rss_1024_gray_gib": 2.0, "rss_1024_shaded_gib": 4.0,
+           "throughput_1024_over_128": 0.7, "views_within": 1.3, "load_s_per_gib": 2.0}
 #: Warm renders per view above 512^3 (a shaded N = 5 render of 1024^3 takes seconds).
 LARGE_REPEATS = 1
 
@@ -60,6 +63,15 @@ def make_volume(kind: str, size: int, path: Path, float32: bool) -> None:
         index = [np.minimum((np.arange(size) * n) // size, n - 1) for n in engine.shape]
         data = engine[np.ix_(*index)].astype(np.uint8)
     write_vol(path, data.astype(np.float32) if float32 else data, uint8=not float32)
+
+
+def peak_rss_gib() -> float:
+    """This process's own peak RSS (VmHWM). ``ru_maxrss`` is not it: a child created by fork
+    + exec inherits the parent's high-water mark (the parent built a GiB-sized volume)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 2**20  # kB -> GiB
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def child(path: str, transfer: str, n: int, resolution: int, repeats: int,
@@ -97,8 +109,52 @@ def child(path: str, transfer: str, n: int, resolution: int, repeats: int,
         samples = resolution * resolution * size * n  # nominal: one box depth per ray
         out["renders"].append({"view": view, "oversampling": n, "median_s": median,
                                "msamples_per_s": samples / median / 1e6})
-    out["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    out["peak_rss_gib"] = peak_rss_gib()
     return out
+
+
+def plot(rows: list[dict], path) -> None:
+    """Median samples/s over the views (bars: slowest to fastest view), the view spread and
+    the peak RSS against the grid size, with the issue's targets as dashed lines."""
+    # here, not at the top: the measuring child processes should not load matplotlib
+    import matplotlib.pyplot as plt
+
+    from mi_opacorr.plots import goal_line
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True)
+    done = [r for r in rows if not r["error"]]
+    keys = sorted({(r["kind"], r["transfer"], r["oversampling"]) for r in done})
+    for k, key in enumerate(keys):
+        sizes = sorted({r["size"] for r in done})
+        per = [[float(r["msamples_per_s"]) for r in done
+                if (r["kind"], r["transfer"], r["oversampling"]) == key and r["size"] == n]
+               for n in sizes]
+        median = [statistics.median(v) for v in per]
+        label = f"{key[0]} {key[1]} N={key[2]}"
+        axes[0].errorbar(sizes, median, [[m - min(v) for m, v in zip(median, per, strict=True)],
+                                         [max(v) - m for m, v in zip(median, per, strict=True)]],
+                         marker="o", capsize=3, color=f"C{k}", label=label)
+        axes[1].plot(sizes, [max(v) / min(v) for v in per], marker="o", color=f"C{k}",
+                     label=label)
+        rss = [next(float(r["peak_rss_gib"]) for r in done
+                    if (r["kind"], r["transfer"], r["oversampling"]) == key and r["size"] == n)
+               for n in sizes]
+        axes[2].plot(sizes, rss, marker="o", color=f"C{k}", label=label)
+    goal_line(axes[1], TARGETS["views_within"], "target: views within 1.3x")
+    goal_line(axes[2], TARGETS["rss_1024_gray_gib"], "target at 1024^3, gray")
+    goal_line(axes[2], TARGETS["rss_1024_shaded_gib"], "target at 1024^3, shaded")
+    for ax, label in zip(axes, ("M samples/s (median over 7 views)",
+                                "fastest / slowest view", "peak RSS [GiB]"), strict=True):
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(sorted({r["size"] for r in done}),
+                      [f"{n}^3" for n in sorted({r["size"] for r in done})])
+        ax.minorticks_off()
+        ax.set_xlabel("grid")
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=7)
+    axes[2].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def configure(parser) -> None:
@@ -151,11 +207,9 @@ def main() -> None:
                                      "load_s": f"{r['load_s']:.2f}", "error": ""})
                     print(rows[-len(r["renders"])], flush=True)
                 path.unlink()
-    run.finish(rows, resolution=args.resolution, repeats=args.repeats, float32=args.float32,
-               opacity_scale=OPACITY_SCALE, targets={
-                   "rss_1024_gray_gib": 2.0, "rss_1024_shaded_gib": 4.0,
-                   "throughput_1024_over_128": 0.7, "views_within": 1.3,
-                   "load_s_per_gib": 2.0})
+    run.finish(rows, plot=lambda path: plot(rows, path), resolution=args.resolution,
+               repeats=args.repeats, float32=args.float32, opacity_scale=OPACITY_SCALE,
+               targets=TARGETS)
 
 
 if __name__ == "__main__":

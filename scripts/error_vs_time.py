@@ -26,6 +26,7 @@ import matplotlib
 
 from mi_opacorr import harness
 from mi_opacorr.corrections import CORRECTIONS
+from mi_opacorr.plots import log_axis
 from mi_opacorr.scenes import ensure_marschner_lobb, scene_path
 from mi_opacorr.sweep import read_metrics, run
 
@@ -114,7 +115,9 @@ def plot(rows: list[dict], path) -> None:
             ax.loglog([1e3 * float(r["median_s"]) for r in pts],
                       [float(r["mean_abs_error"]) for r in pts], marker, ms=5, label=mode,
                       alpha=0.85)
-            for r in pts:
+            for r in pts:  # only the front's points are labelled (the rest overlap)
+                if r["pareto"] not in (True, "True"):
+                    continue
                 spp = int(r["spp"])
                 ax.annotate(f"{r['oversampling']}" + (f"x{spp}spp" if spp > 1 else ""),
                             (1e3 * float(r["median_s"]),
@@ -126,6 +129,8 @@ def plot(rows: list[dict], path) -> None:
                   [float(r["mean_abs_error"]) for r in front], "k--", lw=0.8,
                   label="Pareto front")
         ax.set_title(panel, fontsize=9)
+        log_axis(ax, "x")
+        log_axis(ax, "y")
         ax.set_xlabel("median render time [ms]")
         ax.set_ylabel("mean |error|")
         ax.legend(fontsize=7)

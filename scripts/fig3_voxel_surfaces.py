@@ -52,28 +52,34 @@ def plot(data: dict[str, np.ndarray], path) -> None:
 
 
     columns = ("unit", *MODES)
-    fig, axes = plt.subplots(3, len(columns), figsize=(3.0 * len(columns), 8.4),
+    fig, axes = plt.subplots(3, len(columns), figsize=(3.0 * len(columns) + 1.0, 8.4),
                              constrained_layout=True)
-    for j, mode in enumerate(columns):
-        for i, (key, title, cmap, lim) in enumerate([
-            ("opacity", "opacity", "viridis", (0, 1)),
-            ("intensity", "intensity", "magma", (0, 1)),
-        ]):
+    # the opacity differences reach -1 .. 1 (lacroute and none): a symmetric full scale
+    limit = max(float(np.abs(data[f"{m}_opacity"] - data["unit_opacity"]).max())
+                for m in columns) or 1.0
+    for i, (key, title, cmap, lim) in enumerate([
+        ("opacity", "opacity", "viridis", (0, 1)),
+        ("intensity", "intensity", "magma", (0, 1)),
+    ]):
+        for j, mode in enumerate(columns):
             ax = axes[i, j]
             im = ax.imshow(data[f"{mode}_{key}"], origin="lower", cmap=cmap, vmin=lim[0],
                            vmax=lim[1], extent=(0, 255, 0, 255))
             ax.contour(data[f"{mode}_{key}"], levels=8, colors="w", linewidths=0.4,
                        extent=(0, 255, 0, 255))
             ax.set_title(f"{mode}: {title}", fontsize=9)
+        fig.colorbar(im, ax=axes[i, :].tolist(), shrink=0.8, label=title)
+    for j, mode in enumerate(columns):
         diff = data[f"{mode}_opacity"] - data["unit_opacity"]
-        im = axes[2, j].imshow(diff, origin="lower", cmap="RdBu_r", vmin=-0.5, vmax=0.5,
+        im = axes[2, j].imshow(diff, origin="lower", cmap="RdBu_r", vmin=-limit, vmax=limit,
                                extent=(0, 255, 0, 255))
-        axes[2, j].set_title(f"{mode}: opacity - unit", fontsize=9)
+        axes[2, j].set_title(f"{mode}: opacity - unit (max |.| {np.abs(diff).max():.2f})",
+                             fontsize=9)
         for ax in axes[:, j]:
             ax.set_xlabel("v2 (second sample)", fontsize=7)
             ax.set_ylabel("v1 (unit sample)", fontsize=7)
             ax.tick_params(labelsize=6)
-    fig.colorbar(im, ax=axes[2, :].tolist(), shrink=0.8)
+    fig.colorbar(im, ax=axes[2, :].tolist(), shrink=0.8, label="opacity - unit")
     fig.suptitle("N = 2 voxel over all 8-bit sample pairs (gray transfer function)")
     fig.savefig(path, dpi=110)
 

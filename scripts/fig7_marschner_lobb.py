@@ -12,7 +12,8 @@ two views:
 along -z (the scene's default, rings facing the camera; the figure) and the side view (+y).
 
 Outputs: figures/fig7_marschner_lobb.{png,csv,json,exr}
-(png: gold | unit | none | lacroute | newman at 5x, top; |error| x 10 below).
+(png: per view, gold | unit | every correction at 5x with its mean error, and the |error| maps
+below them on one colour scale; the EXR holds every image shown).
 
 Usage: python scripts/fig7_marschner_lobb.py [--variant llvm_ad_rgb] [--resolution 256]
 """
@@ -29,12 +30,8 @@ import numpy as np
 from mi_opacorr import harness
 from mi_opacorr.corrections import CORRECTIONS
 from mi_opacorr.gold import GOLD_SUBSTEPS, gold_intensity, point_sampled
-from mi_opacorr.outputs import (
-    panel,
-    read_exr_channel,
-    write_exr,
-    write_png,
-)
+from mi_opacorr.outputs import read_exr_channel, write_exr
+from mi_opacorr.plots import Panel, image_rows
 from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
 from mi_opacorr.sweep import read_metrics, run
 from mi_opacorr.volumes import marschner_lobb
@@ -54,8 +51,6 @@ SAMPLE_OFFSETS = (0.5, 0.0)
 VIEWS = {"z": ("0, 0, 3", "0, 1, 0"), "side": ("0, -3, 0", "0, 0, 1")}
 PAPER = {"none": 0.1200, "lacroute": 0.0895, "newman": 0.0894}  # mean error at 5x (Fig. 7)
 
-#: Error maps are scaled by this factor in the figure.
-ERROR_GAIN = 10.0
 
 
 def compute(resolution: int, out: Path) -> tuple[list[dict], dict[str, np.ndarray], dict]:
@@ -90,8 +85,7 @@ def compute(resolution: int, out: Path) -> tuple[list[dict], dict[str, np.ndarra
         gold = gold.reshape(shape)
         info[f"gold_{view}_error_estimate_max"] = float(gold_err.max())
         info[f"gold_{view}_time_s"] = time.perf_counter() - start
-        if view == "z":
-            images["gold"] = gold
+        images[f"{view}_gold"] = gold
         # The sampling scheme alone (analytic density, no grid): its error against gold.
         for offset in SAMPLE_OFFSETS:
             for n in SCHEME_OVERSAMPLINGS:
@@ -118,18 +112,31 @@ def compute(resolution: int, out: Path) -> tuple[list[dict], dict[str, np.ndarra
             mode = "unit" if (r["correction"], n) == ("none", 1) else r["correction"]
             intensity = read_exr_channel(folder / f"{r['cell']}.exr", "R")
             rows.append(row(view, volume, mode, n, offset, intensity, gold))
-            if (view, volume, offset) == ("z", "u8", 0.5) and (mode == "unit"
-                                                                or n == FIGURE_N):
-                images[mode] = intensity
+            if (volume, offset) == ("u8", 0.5) and (mode == "unit" or n == FIGURE_N):
+                images[f"{view}_{mode}"] = intensity
     return rows, images, info
 
 
-def plot(images: dict[str, np.ndarray], path) -> None:
-
-    order = ["gold", "unit", *MODES]
-    top = panel([images[k] for k in order])
-    bottom = panel([np.abs(images[k] - images["gold"]) * ERROR_GAIN for k in order])
-    write_png(path, np.concatenate([top, np.ones((4, top.shape[1]), np.float32), bottom]))
+def plot(images: dict[str, np.ndarray], rows: list[dict], path) -> None:
+    """Per view: gold | unit | none | lacroute | newman | exact | geometric at 5x, each
+    labelled with its mean error, and below them the |error| maps on one colour scale."""
+    order = ["unit", *MODES]
+    errors = {(r["view"], r["mode"]): float(r["mean_abs_error"]) for r in rows
+              if (r["volume"], r["sample_offset"]) == ("u8", 0.5)
+              and r["oversampling"] in (1, FIGURE_N)}
+    figure_rows = []
+    for view, name in (("z", "view along -z"), ("side", "side view (+y)")):
+        renders = [Panel(images[f"{view}_gold"], f"gold ({name})")]
+        maps = [Panel(np.zeros_like(images[f"{view}_gold"]), "gold - gold", error=True)]
+        for mode in order:
+            n = 1 if mode == "unit" else FIGURE_N
+            label = f"{mode}, N = {n}\nmean |err| {errors[(view, mode)]:.5f}"
+            renders.append(Panel(images[f"{view}_{mode}"], label))
+            maps.append(Panel(np.abs(images[f"{view}_{mode}"] - images[f"{view}_gold"]),
+                              f"|{mode} - gold|", error=True))
+        figure_rows += [renders, maps]
+    image_rows(path, figure_rows, "Marschner-Lobb 64^3 (8-bit), 256^2, termination off, "
+               "sample offset 0.5", error_label="|intensity - gold|")
 
 
 def main() -> None:
@@ -139,7 +146,7 @@ def main() -> None:
         rows, images, info = compute(run_.args.resolution, Path(scratch))
     run_.out.mkdir(parents=True, exist_ok=True)
     write_exr(run_.path(ext="exr"), images)
-    run_.finish(rows, plot=lambda path: plot(images, path), **info)
+    run_.finish(rows, plot=lambda path: plot(images, rows, path), **info)
     for row in rows:
         if (row["volume"], row["sample_offset"]) == ("u8", 0.5) and row["oversampling"] in (
                 1, FIGURE_N):

@@ -1,5 +1,6 @@
 """Lee & Newman, Sec. 4.4: the error of the quadratic fit, |p_fit - p_exact|, over the voxels
-visited when ray casting, at 5x on lobster and as a function of N on lobster, engine and
+visited when ray casting, at 5x on the paper's 120x120x34 lobster (``lobster_small``, its
+setting) and as a function of N = 2..20 on it, the full 301x324x56 lobster, the engine and
 Marschner–Lobb.
 
 Visited voxels are the unit steps a ray composites before early termination (threshold 0.99,
@@ -24,11 +25,13 @@ import drjit as dr
 import matplotlib
 import mitsuba as mi
 import numpy as np
+from matplotlib.ticker import NullFormatter
 
 from mi_opacorr import harness
 from mi_opacorr import twin as reference
 from mi_opacorr.corrections import exact_scale, newman_scale
 from mi_opacorr.grid import volume_to_local
+from mi_opacorr.plots import log_axis
 from mi_opacorr.scenes import camera_rays, scene_path
 from mi_opacorr.volumes import read_vol
 
@@ -36,8 +39,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "fit_error"
-DATASETS = ("lobster", "engine", "marschner_lobb")
-OVERSAMPLINGS = (2, 3, 5, 8, 10, 16, 32, 64)
+#: The paper's Sec. 4.4 data first (its 120x120x34 lobster), then the full lobster.
+DATASETS = ("lobster_small", "lobster", "engine", "marschner_lobb")
+OVERSAMPLINGS = (2, 3, 4, 5, 6, 8, 10, 12, 16, 20)
 PAPER_LOBSTER_5X = {"mean": 0.0031, "std": 0.012, "fraction_above_0.1": 0.0009}
 LARGE_ERROR = 0.1
 
@@ -88,10 +92,14 @@ def plot(rows: list[dict], path) -> None:
         axes[0].loglog(n, [float(r["mean"]) for r in sub], "o-", label=name)
         axes[1].semilogx(n, [100 * float(r["fraction_above_0.1"]) for r in sub], "o-",
                          label=name)
-    axes[0].plot([5], [PAPER_LOBSTER_5X["mean"]], "k*", ms=10, label="paper (lobster, 5x)")
+    axes[0].plot([5], [PAPER_LOBSTER_5X["mean"]], "k*", ms=10, label="paper (lobster 120x120x34, 5x)")
     axes[0].set_ylabel("mean |p_fit - p_exact|")
     axes[1].set_ylabel("% of voxels with error > 0.1")
+    log_axis(axes[0], "y")
+    shown = sorted({int(r["oversampling"]) for r in rows})
     for ax in axes:
+        ax.set_xticks(shown, [str(n) for n in shown])
+        ax.minorticks_off() if ax is axes[1] else ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("oversampling N")
         ax.legend(fontsize=7)
     fig.savefig(path, dpi=120)

@@ -27,6 +27,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
+from mi_opacorr.plots import Panel, show
 from mi_opacorr.scenes import generated_dir, orthographic_views
 from mi_opacorr.volumes import marschner_lobb_grid, write_vol
 
@@ -93,15 +94,13 @@ def plot(results: dict, targets: list, initial_images: list, path) -> None:
     fig = plt.figure(figsize=(2.2 * columns + 4.5, 4.8))
     grid = fig.add_gridspec(2, columns + 1, width_ratios=[1] * columns + [2.2])
     shown = [("target (lacroute N=16)", targets), ("initial", initial_images)] + [
-        (f"{c} N={n}", r["images"]) for (c, n), r in results.items()]
+        (f"fitted with {c} N={n}\nimage MSE {r['losses'][-1]:.1e}", r["images"])
+        for (c, n), r in results.items()]
     for col, (title, images) in enumerate(shown):
         for row in range(2):  # views along -z and -x
             ax = fig.add_subplot(grid[row, col])
-            ax.imshow(np.clip(images[row], 0.0, 1.0), cmap="gray", vmin=0.0, vmax=1.0)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if row == 0:
-                ax.set_title(title, fontsize=8)
+            show(ax, Panel(images[row], title if row == 0 else ("view along -x" if col == 0
+                                                                   else "")))
     ax = fig.add_subplot(grid[:, columns])
     for (c, n), r in results.items():
         ax.semilogy(r["losses"], label=f"{c} N={n}")

@@ -19,6 +19,7 @@ import numpy as np
 
 from mi_opacorr import harness
 from mi_opacorr.gold import GOLD_SUBSTEPS, emission_absorption, gold_intensity
+from mi_opacorr.plots import log_axis
 from mi_opacorr.scenes import camera_rays, ensure_marschner_lobb, scene_path
 from mi_opacorr.volumes import marschner_lobb
 
@@ -70,9 +71,13 @@ def plot(rows: list[dict], path) -> None:
         sub = [r for r in rows if r["view"] == view]
         m = np.array([int(r["substeps"]) for r in sub])
         ax.loglog(m, [float(r["mean_change"]) for r in sub], "o-", label=f"{view}: |I_2h - I_h|")
-        ax.loglog(m, [float(r["richardson_mean_error"]) for r in sub], "s--",
+        # the Richardson error is measured against the finest level: not shown against itself
+        ax.loglog(m[:-1], [float(r["richardson_mean_error"]) for r in sub[:-1]], "s--",
                   label=f"{view}: Richardson error")
     ax.loglog(m, 1e-4 * (m / m[0]) ** -2.0, "k:", label="h^2")
+    log_axis(ax, "y")
+    ax.set_xticks(m, [str(v) for v in m])
+    ax.minorticks_off()
     ax.set_xlabel("segments per unit step")
     ax.set_ylabel("mean |change| of gold intensity")
     ax.legend(fontsize=7)

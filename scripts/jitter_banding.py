@@ -30,6 +30,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
+from mi_opacorr.plots import Panel, show
 from mi_opacorr.scenes import scene_path
 
 matplotlib.use("Agg")
@@ -38,7 +39,6 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 NAME = "jitter_banding"
 REFERENCE_N = 32
 BLUR = 5
-ERROR_GAIN = 30.0
 SPPS = (1, 4, 16)
 
 
@@ -88,22 +88,24 @@ SHOWN_REFERENCE = ("reference_1spp", "reference_16spp", "reference_16spp", "refe
 
 
 def plot(rows: list[dict], images: dict, figure_scene: str, path) -> None:
-    """Top: the figure scene's renders; bottom: their |error| x ERROR_GAIN; right: the
+    """Top: the figure scene's renders; bottom: their |error| on one colour scale; right: the
     high-pass error (the bands) against spp, fixed vs jittered, for every scene."""
 
 
     fig = plt.figure(figsize=(15, 6.4))
     grid = fig.add_gridspec(2, 6, width_ratios=[1, 1, 1, 1, 0.15, 1.6])
-    for col, (key, ref) in enumerate(zip(SHOWN, SHOWN_REFERENCE, strict=True)):
-        error = np.abs(images[key] - images[ref]) * ERROR_GAIN
-        for row, (image, title) in enumerate(((images[key], key.replace("_", ", ")),
-                                              (error, f"|error| x {ERROR_GAIN:g}"))):
-            ax = fig.add_subplot(grid[row, col])
-            ax.imshow(np.clip(image, 0.0, 1.0), cmap="gray", vmin=0.0, vmax=1.0)
-            ax.set_title(title if row == 0 or key != "reference_16spp" else "(reference)",
-                         fontsize=9)
-            ax.set_xticks([])
-            ax.set_yticks([])
+    errors = {key: np.abs(images[key] - images[ref])
+              for key, ref in zip(SHOWN, SHOWN_REFERENCE, strict=True)}
+    scale = max(float(e.max()) for key, e in errors.items() if key != "reference_16spp")
+    for col, key in enumerate(SHOWN):
+        error = errors[key]
+        ax = fig.add_subplot(grid[0, col])
+        show(ax, Panel(images[key], f"{key.replace('_', ', ')}\nmean |err| {error.mean():.5f}"
+                       if key != "reference_16spp" else "reference, 16 spp"))
+        ax = fig.add_subplot(grid[1, col])
+        artist = show(ax, Panel(error, "|error|" if key != "reference_16spp"
+                                else "(reference)", error=True), scale)
+    fig.colorbar(artist, ax=fig.axes[-1], fraction=0.05, label="|intensity - reference|")
     for row, (metric, label) in enumerate((("high_pass_rms", "high-pass RMS of error"),
                                            ("mean_abs_error", "mean |error|"))):
         ax = fig.add_subplot(grid[row, 5])
@@ -145,7 +147,7 @@ def main() -> None:
                   reference=f"lacroute N={REFERENCE_N}, sample_offset 0, same spp",
                   structured_error=f"mean |{BLUR}x{BLUR} box blur of the error|",
                   high_pass_rms=f"RMS of the error minus its {BLUR}x{BLUR} box blur",
-                  panels=" | ".join(SHOWN), error_gain=ERROR_GAIN)
+                  panels=" | ".join(SHOWN))
 
 
 if __name__ == "__main__":

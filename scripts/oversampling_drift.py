@@ -54,6 +54,10 @@ def compute(resolution: int) -> list[dict]:
     return rows
 
 
+#: The peers' drift target (../shared/PEERS.md): image mean within 0.2 % of N = 1.
+DRIFT_GOAL_PERCENT = 0.2
+
+
 def plot(rows, path) -> None:
     names = list(DATA_MAX)
     fig, axes = plt.subplots(len(SAMPLE_OFFSETS), len(names), figsize=(9, 6.4),
@@ -61,11 +65,16 @@ def plot(rows, path) -> None:
     for (i, offset), (j, name) in ((a, b) for a in enumerate(SAMPLE_OFFSETS)
                                    for b in enumerate(names)):
         ax = axes[i, j]
-        for mode in MODES:
-            sub = [r for r in rows if r["dataset"] == name and r["mode"] == mode
-                   and r["sample_offset"] == offset]
+        for k, mode in enumerate(MODES):  # distinct markers and dashes: lacroute and
+            sub = [r for r in rows if r["dataset"] == name and r["mode"] == mode  # geometric
+                   and r["sample_offset"] == offset]                         # coincide
             ax.plot([r["oversampling"] for r in sub],
-                    [float(r["drift_percent"]) for r in sub], "o-", label=mode)
+                    [float(r["drift_percent"]) for r in sub], marker="os^vD"[k % 5],
+                    linestyle=("-", "--", "-.", ":", (0, (5, 1)))[k % 5], ms=7 - k,
+                    label=mode, alpha=0.85)
+        for sign in (1, -1):
+            ax.axhline(sign * DRIFT_GOAL_PERCENT, color="0.3", linestyle="--", lw=0.8,
+                       label=f"goal +/-{DRIFT_GOAL_PERCENT} %" if sign > 0 else None)
         ax.set_title(f"{name}, opacity x {OPACITY_SCALE}, sample_offset {offset}", fontsize=8)
         ax.set_xlabel("oversampling N")
         ax.set_ylabel("image mean drift from N = 1 [%]")

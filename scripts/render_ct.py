@@ -25,7 +25,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
-from mi_opacorr.outputs import panel, write_png
+from mi_opacorr.plots import Panel, image_rows
 from mi_opacorr.scenes import scene_path
 
 TRANSFERS = ("gray", "shaded")
@@ -55,7 +55,11 @@ def compute(names, resolution: int, transfer: str):
                          "mean_abs_diff_to_unit": f"{diff.mean():.6f}",
                          "max_abs_diff_to_unit": f"{diff.max():.6f}",
                          "render_time_s": f"{elapsed:.4f}"})
-        panels[name] = [images[k] for k in ("unit", *MODES)]
+        diffs = {r["mode"]: float(r["mean_abs_diff_to_unit"]) for r in rows
+                 if r["dataset"] == name}
+        panels[name] = [Panel(images["unit"], f"{name} {transfer}: unit (N = 1)")] + [
+            Panel(images[m], f"{m}, N = {OVERSAMPLING}\nmean |diff to unit| {diffs[m]:.4f}")
+            for m in MODES]
     return rows, panels
 
 
@@ -77,7 +81,7 @@ def main() -> None:
         run = harness.Run(f"ct_{transfer}", args)  # one table per transfer function
         rows, panels = compute(args.names, args.resolution, transfer)
         for name, images in panels.items():
-            write_png(run.out / f"ct_{name}_{transfer}.png", panel(images))
+            image_rows(run.out / f"ct_{name}_{transfer}.png", [images], panel_inches=3.2)
         run.finish(rows, resolution=args.resolution, oversampling=OVERSAMPLING,
                    transfer=transfer, panels="unit | none | lacroute | newman (5x)")
         for row in rows:
