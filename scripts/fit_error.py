@@ -92,7 +92,8 @@ def plot(rows: list[dict], path) -> None:
         axes[0].loglog(n, [float(r["mean"]) for r in sub], "o-", label=name)
         axes[1].semilogx(n, [100 * float(r["fraction_above_0.1"]) for r in sub], "o-",
                          label=name)
-    axes[0].plot([5], [PAPER_LOBSTER_5X["mean"]], "k*", ms=10, label="paper (lobster 120x120x34, 5x)")
+    axes[0].plot([5], [PAPER_LOBSTER_5X["mean"]], "k*", ms=10,
+                 label="paper (lobster 120x120x34, 5x)")
     axes[0].set_ylabel("mean |p_fit - p_exact|")
     axes[1].set_ylabel("% of voxels with error > 0.1")
     log_axis(axes[0], "y")
