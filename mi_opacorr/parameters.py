@@ -3,8 +3,8 @@
 Each :class:`Parameter` holds its name, type, default, validation, documentation, whether
 ``mi.traverse`` exposes it as differentiable and whether scene files and the command line
 may set it (``<default name=...>`` / ``-D name=value``). The integrator reads its properties
-through :func:`read`, its docstring's parameter table is :func:`rst_table`, the README's is
-:func:`markdown_table`, and the default scene and the CLI take their keys from
+through :func:`read`, its docstring's parameter table is :func:`rst_table`, the one of
+docs/parameters.md (through :mod:`mi_opacorr.docgen`) is :func:`markdown_table`, and the default scene and the CLI take their keys from
 :data:`SCENE_KEYS`. Nothing here imports Mitsuba: the table can be read without a variant.
 """
 
@@ -62,7 +62,7 @@ class Parameter:
     doc: str
     differentiable: bool = False
     scene_key: bool = True  # settable by <default>/-D
-    summary: str = ""  # one line for the README table
+    summary: str = ""  # one line for the table in docs/parameters.md
 
 
 # --------------------------------------------------------------------------- validators
@@ -392,9 +392,11 @@ _RST_TYPES = {"string": "|string|", "integer": "|int|", "float": "|float|",
 def rst_table(indent: str = "    ") -> str:
     """The ``.. pluginparameters::`` block of the integrator's docstring (``volume`` first)."""
     rows = [("volume", "|volume|",
-             "The grid volume to render: a nested ``gridvolume`` named ``volume`` holding one "
-             "channel of data values as stored (e.g. 0..255 for 8-bit CT), placed in the world "
-             "by its ``to_world``. Required.")]
+             "The grid to render, named ``volume``: a nested ``gridvolume`` (float32, "
+             "differentiable) or an ``opacorr_grid`` texture (the data in its own type: "
+             "``load_volume(path).plugin_dict()`` or a ``filename``), one channel of data "
+             "values as stored (e.g. 0..255 for 8-bit CT), placed in the world by its "
+             "``to_world`` (or the file's placement). Required.")]
     rows += [(p.name, _RST_TYPES[p.kind], f"{p.doc} (Default: {format_default(p)})")
              for p in PARAMETERS]
     lines = [f"{indent}.. pluginparameters::", ""]
@@ -406,29 +408,15 @@ def rst_table(indent: str = "    ") -> str:
 
 
 def markdown_table() -> str:
-    """The README's parameter table: name, type, default, meaning, differentiable."""
+    """The parameter table of docs/parameters.md: name, type, default, meaning, AD."""
     lines = ["| name | type | default | meaning | AD |", "|---|---|---|---|---|",
-             "| `volume` | gridvolume | required | one-channel grid, values as stored, placed "
-             "by its `to_world` | yes |"]
+             "| `volume` | gridvolume or opacorr_grid | required | one-channel grid, values "
+             "as stored, placed by its `to_world` (opacorr_grid: the data in its own type, "
+             "not differentiable) | gridvolume |"]
     for p in PARAMETERS:
         lines.append(f"| `{p.name}` | {p.kind} | {format_default(p, 'md')} | {p.summary} | "
                      f"{'yes' if p.differentiable else ''} |")
     return "\n".join(lines)
-
-
-README_BEGIN, README_END = "<!-- parameters:begin -->", "<!-- parameters:end -->"
-
-
-def update_readme(path) -> bool:
-    """Rewrite the README's generated parameter table; True if it changed."""
-    path = Path(path)
-    text = path.read_text()
-    head, _, rest = text.partition(README_BEGIN)
-    _, _, tail = rest.partition(README_END)
-    new = f"{head}{README_BEGIN}\n{markdown_table()}\n{README_END}{tail}"
-    if new != text:
-        path.write_text(new)
-    return new != text
 
 
 def _wrap(text: str, first: str, rest: str, width: int = 92) -> list[str]:
@@ -454,11 +442,5 @@ def convert(value: str) -> object:
     return value
 
 
-if __name__ == "__main__":  # python -m mi_opacorr.parameters --update-readme
-    import sys
-
-    if sys.argv[1:] == ["--update-readme"]:
-        readme = Path(__file__).resolve().parents[1] / "README.md"
-        print(f"{readme}: {'updated' if update_readme(readme) else 'up to date'}")
-    else:
-        print(markdown_table())
+if __name__ == "__main__":  # python -m mi_opacorr.parameters: the markdown table
+    print(markdown_table())

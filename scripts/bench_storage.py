@@ -6,7 +6,9 @@ termination off, views -z and -x; the integrator's trilinear gathers read its fl
 or (swapped in for this benchmark, as bench_optimizations swaps in volume.eval_1) a uint8 or
 float16 copy of the same values, converted to float32 after the gather, or ``packed_u32``:
 one 32-bit word per voxel holding the 8-bit values of its xy-face corners (x, y), (x+1, y),
-(x, y+1), (x+1, y+1), so a trilinear lookup takes 2 gathers instead of 8 (4 bytes a voxel).
+(x, y+1), (x+1, y+1), so a trilinear lookup takes 2 gathers instead of 8 (4 bytes a voxel);
+and ``opacorr_grid``: what was built from these measurements, the packed grid in 8^3 bricks of
+32-bit words holding 4 voxels each (1 byte a voxel), as ``Volume.plugin_dict()`` makes it.
 Warm, round-robin, median of ``--repeats``; the images must be identical (8-bit values are
 exact in all of them).
 
@@ -31,8 +33,8 @@ from mi_opacorr.volume_scenes import volume_scene
 
 NAME = "bench_storage"
 SIZES = (256, 512)
-VIEWS = ("-z", "-x")
-BYTES = {"float32": 4, "uint8": 1, "float16": 2, "packed_u32": 4}
+VIEWS = ("-z", "-x", "30,20")
+BYTES = {"float32": 4, "uint8": 1, "float16": 2, "packed_u32": 4, "opacorr_grid": 1}
 
 
 def packed_faces(data: np.ndarray) -> np.ndarray:
@@ -73,9 +75,13 @@ def packed_trilinear(grid, table, plain):
 
 def measure(size: int, view: str, repeats: int) -> list[dict]:
     data = np.random.default_rng(size).integers(0, 256, (size,) * 3).astype(np.uint8)
-    scene = mi.load_dict(volume_scene(Volume(data), view, (512, 512), correction="lacroute",
-                                      oversampling=2, termination_threshold=1.0,
-                                      max_value=255.0 / 0.02))
+    settings = {"correction": "lacroute", "oversampling": 2, "termination_threshold": 1.0,
+                "max_value": 255.0 / 0.02}
+    float32 = volume_scene(Volume(data), view, (512, 512), **settings)
+    float32["integrator"]["volume"] = Volume(data).plugin_dict(compact=False)
+    scene = mi.load_dict(float32)
+    # what was built: the packed, bricked grid (1 byte a voxel), rendered in the same rounds
+    packed_scene = mi.load_dict(volume_scene(Volume(data), view, (512, 512), **settings))
     grid = scene.integrator().grid
     tables = {"float32": grid.data(), **copies(data)}
     plain = grid_module.gather
@@ -89,7 +95,7 @@ def measure(size: int, view: str, repeats: int) -> list[dict]:
             return mi.Float(dr.gather(mi.Float16, table, index))
         return plain(table, index, width)
 
-    times = {kind: [] for kind in tables}
+    times = {kind: [] for kind in (*tables, "opacorr_grid")}
     images = {}
     grid_module.gather = gather
     try:
@@ -103,6 +109,12 @@ def measure(size: int, view: str, repeats: int) -> list[dict]:
                 dr.sync_thread()
                 times[kind].append(time.perf_counter() - start)
                 images[kind] = np.asarray(image)
+            start = time.perf_counter()
+            image = mi.render(packed_scene)
+            dr.eval(image)
+            dr.sync_thread()
+            times["opacorr_grid"].append(time.perf_counter() - start)
+            images["opacorr_grid"] = np.asarray(image)
     finally:
         grid_module.gather = plain
         grid.trilinear = plain_trilinear
@@ -121,7 +133,7 @@ def main() -> None:
     for size in SIZES:
         for view in VIEWS:
             rows += measure(size, view, run.args.repeats)
-            for r in rows[-4:]:
+            for r in rows[-5:]:
                 print(r, flush=True)
     run.finish(rows, repeats=run.args.repeats)
 

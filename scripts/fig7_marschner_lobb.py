@@ -41,8 +41,17 @@ MODES = CORRECTIONS
 OVERSAMPLINGS = (2, 3, 5, 10)
 FIGURE_N = 5
 
-#: N of the "analytic" rows: the integrator's sampling scheme on the exact density.
+#: N of the "analytic" rows: the integrator's sampling scheme on the exact density (no
+#: reconstruction error): lacroute at both offsets, the other corrections at the default.
 SCHEME_OVERSAMPLINGS = (1, 2, 5, 10, 32)
+SCHEME_MODES = ("none", "newman", "exact", "geometric")
+
+
+def scheme_configs() -> list[tuple[float, str, int]]:
+    """(sample_offset, mode, N) of the analytic rows."""
+    out = [(offset, "lacroute", n) for offset in SAMPLE_OFFSETS for n in SCHEME_OVERSAMPLINGS]
+    return out + [(SAMPLE_OFFSETS[0], mode, n) for mode in SCHEME_MODES
+                  for n in SCHEME_OVERSAMPLINGS if n > 1]
 
 #: Unit-sample positions compared: voxel centres (the default) and the step's start.
 SAMPLE_OFFSETS = (0.5, 0.0)
@@ -86,14 +95,14 @@ def compute(resolution: int, out: Path) -> tuple[list[dict], dict[str, np.ndarra
         info[f"gold_{view}_error_estimate_max"] = float(gold_err.max())
         info[f"gold_{view}_time_s"] = time.perf_counter() - start
         images[f"{view}_gold"] = gold
-        # The sampling scheme alone (analytic density, no grid): its error against gold.
-        for offset in SAMPLE_OFFSETS:
-            for n in SCHEME_OVERSAMPLINGS:
-                scheme = point_sampled(marschner_lobb, origins, directions, oversampling=n,
-                                       correction="lacroute", sample_offset=offset,
-                                       unit_step=reference_scene.integrator().unit_step)
-                rows.append(row(view, "analytic", "lacroute", n, offset,
-                                scheme.reshape(shape), gold))
+        # The sampling scheme alone (analytic density, no grid): its error against gold;
+        # every correction at the default offset, lacroute at both.
+        for offset, mode, n in scheme_configs():
+            scheme = point_sampled(marschner_lobb, origins, directions, oversampling=n,
+                                   correction=mode, sample_offset=offset,
+                                   unit_step=reference_scene.integrator().unit_step)
+            rows.append(row(view, "analytic", "unit" if n == 1 else mode, n, offset,
+                            scheme.reshape(shape), gold))
         # The grid renders: one sweep (mi_opacorr.sweep) per view against its gold.
         origin, up = VIEWS[view]
         spec = {"sweep": {"name": f"fig7_{view}", "scenes": [str(scene_path("marschner_lobb"))],

@@ -5,7 +5,7 @@ Marschner–Lobb is computed; the CT datasets are read from the data folder (``-
 Scene files in ``scenes/`` also make their volume on first use (``mi-opacorr render``,
 sweeps); this script makes them ahead of time or anew (``--force``).
 
-Usage: python scripts/make_volumes.py [marschner_lobb lobster engine foot] [--force]
+Usage: python scripts/make_volumes.py [marschner_lobb lobster lobster_small engine foot] [--force]
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 from mi_opacorr import datasets
 from mi_opacorr.scenes import DEFAULT_GRID, ensure_generated
 
-DEFAULT_NAMES = ["marschner_lobb", "lobster", "engine", "foot"]
+DEFAULT_NAMES = ["marschner_lobb", "lobster", "lobster_small", "engine", "foot"]
 
 
 def main(argv: list[str] | None = None) -> int:

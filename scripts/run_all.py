@@ -29,7 +29,8 @@ PLAN = [
     ("bench_adjoint", []), ("bench_optimizations", []), ("bench_vtk", []),
     ("fit_volume", []), ("throughput", []), ("kernel_sizes", []), ("bench_transfer", []),
     ("fit_transfer", []), ("error_vs_time_tf", []), ("bench_skipping", []),
-    ("bench_scale", []),
+    ("bench_storage", []), ("bench_memory", []),
+    ("bench_scale", ["--sizes", "128,256,512,1024"]),
 ]
 
 #: Scripts whose optional peer must be importable.

@@ -1,4 +1,4 @@
-"""The parameter table is the one source: the plugin reference (docstring), the README table,
+"""The parameter table is the one source: the plugin reference (docstring), docs/parameters.md,
 the default scene's and the CLI's keys and the integrator's properties all follow it."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from mi_opacorr import parameters
 from mi_opacorr.parameters import PARAMETERS, Derived
 from mi_opacorr.scenes import DEFAULT_SCENE_PARAMETERS, SCENES_DIR
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+PARAMETERS_DOC = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
 
 #: A value other than the default for each parameter, valid for a 4^3 test volume.
 NON_DEFAULTS = {
@@ -82,13 +82,13 @@ def test_traversed_parameters_are_the_differentiable_ones(llvm, write_grid):
     assert {"opacity_values", "color_values"} <= keys
 
 
-def test_readme_table_is_generated_from_the_table():
-    text = README.read_text()
+def test_parameter_reference_is_generated_from_the_table():
+    text = PARAMETERS_DOC.read_text()
     block = re.search(r"<!-- parameters:begin -->\n(.*?)\n<!-- parameters:end -->", text,
                       re.DOTALL)
-    assert block, "README lacks the generated parameter table markers"
+    assert block, "docs/parameters.md lacks the generated parameter table markers"
     assert block.group(1).strip() == parameters.markdown_table().strip(), (
-        "README parameter table is stale: python -m mi_opacorr.parameters --update-readme")
+        "docs/parameters.md is stale: python -m mi_opacorr.docgen")
 
 
 def test_default_scene_and_scene_files_offer_table_keys():

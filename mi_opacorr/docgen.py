@@ -1,0 +1,188 @@
+"""The README and ``docs/`` are generated: every number they quote is a tag in a template
+(``docs/src/*.md``) that reads it from a CSV or JSON in ``figures/``, so the text cannot drift
+from the data (``tests/test_docgen.py`` rebuilds them and compares).
+
+A tag is ``{{FILE : WHAT : FILTERS : FORMAT}}`` (the last two optional):
+
+- ``FILE``: a CSV or JSON file in ``figures/`` (e.g. ``fig7_marschner_lobb.csv``).
+- ``WHAT``: for a CSV a column, quoting the one row the filters select, or ``min(col)``,
+  ``max(col)``, ``mean(col)``, ``median(col)``, ``range(col)`` (``a–b``), ``list(col)``
+  (distinct values, comma-separated) or ``count`` over the selected rows; for a JSON a dotted key path (``machine.cpu``).
+- ``FILTERS``: ``column=value`` pairs separated by spaces, quoted where a value has spaces
+  (``panel="ML vs gold, offset 0.5"``); a value compares as a number when both sides are
+  numbers, as text otherwise; ``column=a|b`` takes either.
+- ``FORMAT``: a Python format spec (``.5f``, ``.2e``, ``.0f``), prefixed ``ms`` for seconds
+  shown in milliseconds or ``%`` for a fraction in percent; default: the value as stored.
+
+``{{parameters}}`` is the parameter table (:func:`mi_opacorr.parameters.markdown_table`).
+Run ``python -m mi_opacorr.docgen`` after rerunning a script; a tag that matches no row, or
+several without an aggregate, is an error naming the tag.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import shlex
+import statistics
+import sys
+from functools import cache
+from pathlib import Path
+
+from .parameters import markdown_table
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURES = ROOT / "figures"
+SOURCES = ROOT / "docs" / "src"
+
+#: Template -> generated file (relative to the repository root).
+OUTPUTS = {"README.md": "README.md"}
+
+TAG = re.compile(r"\{\{(.+?)\}\}", re.DOTALL)
+AGGREGATES = {"min": min, "max": max, "median": statistics.median, "mean": statistics.fmean}
+
+
+class DocError(ValueError):
+    """A tag that does not resolve to one value: one line, the tag and why."""
+
+
+def outputs() -> dict[Path, Path]:
+    """Every template and the file generated from it: README.md, docs/*.md."""
+    pairs = {SOURCES / src: ROOT / dst for src, dst in OUTPUTS.items()}
+    for template in sorted(SOURCES.glob("*.md")):
+        if template.name not in OUTPUTS:
+            pairs[template] = ROOT / "docs" / template.name
+    return pairs
+
+
+@cache
+def _rows(name: str) -> list[dict]:
+    with open(FIGURES / name, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@cache
+def _json(name: str):
+    return json.loads((FIGURES / name).read_text())
+
+
+def _number(text):
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def _matches(row: dict, column: str, wanted: str) -> bool:
+    if column not in row:
+        raise DocError(f"no column {column!r}")
+    value = row[column]
+    for option in wanted.split("|"):
+        a, b = _number(value), _number(option)
+        if (a is not None and b is not None and a == b) or value == option:
+            return True
+    return False
+
+
+def _format(value, spec: str) -> str:
+    if not spec:
+        return str(value)
+    number = _number(value)
+    if spec.startswith("ms") and number is not None:  # seconds shown as milliseconds
+        return format(1e3 * number, spec[2:])
+    if spec.startswith("%") and number is not None:  # a fraction shown as a percentage
+        return format(1e2 * number, spec[1:])
+    return format(number if number is not None else value, spec)
+
+
+def resolve(tag: str) -> str:
+    """The text a tag stands for."""
+    parts = [p.strip() for p in re.split(r"\s:(?=\s|$)", tag)]
+    if parts == ["parameters"]:
+        return markdown_table()
+    if len(parts) < 2:
+        raise DocError(f"{{{{{tag}}}}}: give FILE : WHAT [: FILTERS [: FORMAT]]")
+    name, what = parts[0], parts[1]
+    filters = parts[2] if len(parts) > 2 else ""
+    spec = parts[3] if len(parts) > 3 else ""
+    try:
+        if not (FIGURES / name).is_file():
+            raise DocError(f"figures/{name} does not exist (run its script)")
+        if name.endswith(".json"):
+            value = _json(name)
+            for key in what.split("."):
+                value = value[int(key)] if isinstance(value, list) else value[key]
+            return _format(value, spec)
+        rows = _rows(name)
+        for pair in shlex.split(filters):
+            column, _, wanted = pair.partition("=")
+            rows = [r for r in rows if _matches(r, column, wanted)]
+        return _aggregate(rows, what, spec)
+    except (KeyError, IndexError) as error:
+        raise DocError(f"{{{{{tag}}}}}: no {error}") from None
+    except DocError as error:
+        raise DocError(f"{{{{{tag}}}}}: {error}") from None
+
+
+def _aggregate(rows: list[dict], what: str, spec: str) -> str:
+    if what == "count":
+        return str(len(rows))
+    if not rows:
+        raise DocError("no row matches the filters")
+    call = re.fullmatch(r"(\w+)\((\w[\w.]*)\)", what)
+    if call is None:
+        if len(rows) != 1:
+            raise DocError(f"{len(rows)} rows match; narrow the filters or aggregate")
+        if what not in rows[0]:
+            raise DocError(f"no column {what!r}")
+        return _format(rows[0][what], spec)
+    function, column = call.groups()
+    if function == "list":  # the selected rows' values, in file order, distinct
+        return ", ".join(dict.fromkeys(_format(r[column], spec) for r in rows))
+    values = [_number(r[column]) for r in rows]
+    if None in values:
+        raise DocError(f"column {column!r} is not numeric in every row")
+    if function == "range":
+        return f"{_format(min(values), spec)}–{_format(max(values), spec)}"
+    if function not in AGGREGATES:
+        raise DocError(f"unknown aggregate {function!r}; use min, max, mean, median, range, "
+                       "count")
+    return _format(AGGREGATES[function](values), spec)
+
+
+def render(text: str, template: str = "") -> str:
+    """A template with every tag replaced by its value (and a first line saying so)."""
+    note = (f"<!-- generated from docs/src/{template} by python -m mi_opacorr.docgen: edit "
+            "the template, not this file -->\n" if template else "")
+    return note + TAG.sub(lambda m: resolve(m.group(1)), text)
+
+
+def build(check: bool = False) -> list[Path]:
+    """Write (or with ``check``, only compare) every generated file; the stale ones."""
+    stale = []
+    for template, target in outputs().items():
+        text = render(template.read_text(), template.name)
+        if not target.exists() or target.read_text() != text:
+            stale.append(target)
+            if not check:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_text(text)
+    return stale
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    check = "--check" in argv
+    try:
+        stale = build(check=check)
+    except DocError as error:
+        print(f"docgen: {error}", file=sys.stderr)
+        return 2
+    for path in stale:
+        print(f"{'stale' if check else 'wrote'}: {path.relative_to(ROOT)}")
+    return 1 if check and stale else 0
+
+
+if __name__ == "__main__":  # python -m mi_opacorr.docgen [--check]
+    sys.exit(main())
