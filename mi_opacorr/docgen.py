@@ -7,7 +7,8 @@ A tag is ``{{FILE : WHAT : FILTERS : FORMAT}}`` (the last two optional):
 - ``FILE``: a CSV or JSON file in ``figures/`` (e.g. ``fig7_marschner_lobb.csv``).
 - ``WHAT``: for a CSV a column, quoting the one row the filters select, or ``min(col)``,
   ``max(col)``, ``mean(col)``, ``median(col)``, ``range(col)`` (``a–b``), ``list(col)``
-  (distinct values, comma-separated) or ``count`` over the selected rows; for a JSON a dotted key path (``machine.cpu``).
+  (distinct values, comma-separated) or ``count`` over the selected rows; for a JSON a
+  dotted key path (``machine.cpu``, list items by index).
 - ``FILTERS``: ``column=value`` pairs separated by spaces, quoted where a value has spaces
   (``panel="ML vs gold, offset 0.5"``); a value compares as a number when both sides are
   numbers, as text otherwise; ``column=a|b`` takes either.
