@@ -5,7 +5,8 @@ Each :class:`Parameter` holds its name, type, default, validation, documentation
 may set it (``<default name=...>`` / ``-D name=value``). The integrator reads its properties
 through :func:`read`, its docstring's parameter table is :func:`rst_table`, the one of
 docs/parameters.md (through :mod:`mi_opacorr.docgen`) is :func:`markdown_table`, and the
-default scene and the CLI take their keys from :data:`SCENE_KEYS`. Nothing here imports Mitsuba: the table can be read without a variant.
+default scene and the CLI take their keys from :data:`SCENE_KEYS`. Nothing here imports
+Mitsuba: the table can be read without a variant.
 """
 
 from __future__ import annotations

@@ -102,7 +102,7 @@ def matches(quoted: str, values: list[float]) -> bool:
 
 def test_every_quoted_number_is_in_the_data_it_names():
     bad = []
-    for template, target in docgen.outputs().items():
+    for target in docgen.outputs().values():
         for block, prose in blocks(target.read_text()):
             if EXEMPT in block:
                 continue
