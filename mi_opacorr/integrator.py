@@ -84,10 +84,13 @@ PARAMETER_TABLE
     ``F(1) >= 0`` (e.g. ``a_1 = 1``) gives ``p = 1``. Opacities are clamped to [0, 1].
 
     Works with any sensor (orthographic, perspective, ...) and any variant; ``scalar_*``
-    variants trace per pixel and are meant for debugging. The volume's data may be updated
-    through ``mi.traverse`` (key ``...integrator.volume.data``); the NaN/Inf check runs at
-    load time only. Not supported: multi-channel grids, other volume plugins, media or
-    surfaces in the scene (they are ignored).
+    variants trace per pixel and are meant for debugging. A ``gridvolume``'s data may be
+    updated through ``mi.traverse`` (key ``...integrator.volume.data``); the NaN/Inf check
+    runs at load time only. An ``opacorr_grid`` (``mi_opacorr.compact_grid``) holds the data
+    in its own type, 8- and 16-bit values packed in 8^3 bricks (1 or 2 bytes a voxel,
+    lossless: the same images); its ``grid`` gradients are computed on the fly; it is not
+    traversed (not differentiable). Not supported: multi-channel grids, other volume
+    plugins, media or surfaces in the scene (they are ignored).
 
     Differentiable rendering (JIT variants): ``mi.render(scene, params)`` differentiates in
     reverse (``dr.backward``) and forward (``dr.forward``) mode with respect to the grid data

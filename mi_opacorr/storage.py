@@ -15,9 +15,9 @@ brick, bricks x fastest), so a ray's consecutive samples stay in few cache lines
 direction; the grid is padded to whole bricks by repeating its last voxels. Float32 grids stay
 in linear order (their values array is then the data itself, for histograms). Packing reads
 the grid in slabs of ``BRICK`` slices (a ``np.memmap`` from the readers is read with file reads,
-so its pages never join the process) and writes the words straight into the array the device
-reads; the histogram (exact, of the stored integers) and the empty-space-skipping macro-cell
-ranges are taken in the same pass.
+so its pages never join the process) and writes the words into a numpy buffer that the
+LLVM backend reads without a copy, taking the empty-space-skipping macro-cell ranges in the
+same pass; the exact histogram of the stored integers is counted from the bricks when asked.
 """
 
 from __future__ import annotations
@@ -56,8 +56,10 @@ def macro_ranges(values: np.ndarray, cell: int = MACRO_CELL, apron: int = MACRO_
     axis, so every sample taken inside the cell interpolates values within its range."""
     lo = hi = np.asarray(values)
     for axis in range(3):  # separable: a box's min is the min of its per-axis mins
-        lo = _cell_reduce(lo, axis, cell, apron, np.min)
-        hi = _cell_reduce(hi, axis, cell, apron, np.max)
+        # the first pass reads the grid in slices; the later ones, 1/cell of it, by blocks
+        reduce_axis = _cell_reduce if axis == 0 else _cell_reduce_blocks
+        lo = reduce_axis(lo, axis, cell, apron, np.min)
+        hi = reduce_axis(hi, axis, cell, apron, np.max)
     return lo, hi
 
 
@@ -71,6 +73,27 @@ def _cell_reduce(values: np.ndarray, axis: int, cell: int, apron: int, reduce) -
         index[axis] = slice(max(c * cell - apron, 0), min((c + 1) * cell + apron, n))
         parts.append(reduce(values[tuple(index)], axis=axis))
     return np.stack(parts, axis=axis)
+
+
+def _cell_reduce_blocks(values: np.ndarray, axis: int, cell: int, apron: int,
+                        reduce) -> np.ndarray:
+    """:func:`_cell_reduce` by whole blocks (a copy of the input, for small inputs): each
+    cell's reduction, combined with the last ``apron`` voxels of the cell before and the first
+    ``apron`` of the cell after; the last cell is padded with copies of the last voxel, which
+    change no min or max."""
+    v = np.moveaxis(np.asarray(values), axis, -1)
+    n = v.shape[-1]
+    cells = -(-n // cell)
+    if cells * cell > n:
+        v = np.concatenate([v, np.repeat(v[..., -1:], cells * cell - n, axis=-1)], axis=-1)
+    blocks = v.reshape(*v.shape[:-1], cells, cell)
+    out = reduce(blocks, axis=-1)
+    if apron:
+        combine = np.minimum if reduce is np.min else np.maximum
+        head, tail = reduce(blocks[..., :apron], axis=-1), reduce(blocks[..., -apron:], axis=-1)
+        out[..., 1:] = combine(out[..., 1:], tail[..., :-1])
+        out[..., :-1] = combine(out[..., :-1], head[..., 1:])
+    return np.moveaxis(out, -1, axis)
 
 
 
@@ -122,6 +145,8 @@ def layout_for(values: np.ndarray) -> Layout:
     floats) spanning fewer than 2^8 or 2^16 values, float32 otherwise."""
     if values.dtype.kind not in "uifb" or values.size == 0:
         raise ValueError(f"grid values must be numbers, got dtype {values.dtype}")
+    if values.dtype in (np.uint8, np.bool_):
+        return Layout(8)  # what the scan below finds, without reading the grid
     low, high = np.inf, -np.inf
     for _, part in slabs(values, _slab_depth(values)):
         if values.dtype.kind == "f" and not _integral(part):
@@ -210,24 +235,30 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
     # a brick's x row (BRICK lanes) moves as one wide element: the transpose copies 8x fewer
     wide = {8: (np.uint64, 1), 16: (np.uint64, 2)}[layout.bits]
     lo_rows, hi_rows = [], []
+    cores = slabs(values, BRICK)
+    _, core = next(cores)
+    before = None  # the previous row's last MACRO_APRON slices
     for cz in range(bz):
-        z0 = cz * BRICK
-        # the row's slices with the macro cells' apron around them, read once
-        around = slab(values, z0 - MACRO_APRON, z0 + BRICK + MACRO_APRON)
-        start = z0 - max(z0 - MACRO_APRON, 0)
-        core = around[start:start + BRICK]
-        stored = (core - layout.offset if layout.offset else core).astype(layout.lane_type)
-        padded = np.pad(stored, ((0, BRICK - core.shape[0]), (0, by * BRICK - ny),
-                                 (0, bx * BRICK - nx)), mode="edge")
-        rows = padded.view(wide[0]).reshape(BRICK, by, BRICK, bx, wide[1])
-        lanes[cz * brick_row:(cz + 1) * brick_row] = (
-            rows.transpose(1, 3, 0, 2, 4).reshape(-1).view(layout.lane_type))
-        lo, hi = (reduce(around, axis=0, keepdims=True) for reduce in (np.min, np.max))
+        after = next(cores, (None, None))[1]  # the next row (its first slices are the apron)
+        stored = (core - layout.offset if layout.offset else core).astype(layout.lane_type,
+                                                                           copy=False)
+        widths = ((0, BRICK - core.shape[0]), (0, by * BRICK - ny), (0, bx * BRICK - nx))
+        if any(w for _, w in widths):
+            stored = np.pad(stored, widths, mode="edge")
+        rows = stored.view(wide[0]).reshape(BRICK, by, BRICK, bx, wide[1])
+        target = lanes[cz * brick_row:(cz + 1) * brick_row].view(wide[0])
+        target.reshape(by, bx, BRICK, BRICK, wide[1])[...] = rows.transpose(1, 3, 0, 2, 4)
+        # the row's macro cells span its slices and MACRO_APRON slices on either side
+        parts = [p for p in (before, core, None if after is None else after[:MACRO_APRON])
+                 if p is not None]
+        lo = np.minimum.reduce([p.min(axis=0, keepdims=True) for p in parts])
+        hi = np.maximum.reduce([p.max(axis=0, keepdims=True) for p in parts])
         for axis in (1, 2):
-            lo = _cell_reduce(lo, axis, MACRO_CELL, MACRO_APRON, np.min)
-            hi = _cell_reduce(hi, axis, MACRO_CELL, MACRO_APRON, np.max)
+            lo = _cell_reduce_blocks(lo, axis, MACRO_CELL, MACRO_APRON, np.min)
+            hi = _cell_reduce_blocks(hi, axis, MACRO_CELL, MACRO_APRON, np.max)
         lo_rows.append(lo)
         hi_rows.append(hi)
+        before, core = core[-MACRO_APRON:], after
     return np.concatenate(lo_rows), np.concatenate(hi_rows)
 
 
@@ -304,9 +335,9 @@ class Words:
             self.words = words if isinstance(words, mi.UInt32) else mi.UInt32(words)
             dr.eval(self.words)
         nx, ny, _ = resolution
-        b3 = BRICK**3
-        self._brick_strides = (b3, b3 * (self.bricks or (1,))[0],
-                               b3 * (self.bricks[0] * self.bricks[1] if self.bricks else 1))
+        bx, by, _ = self.bricks or (1, 1, 1)
+        b3 = BRICK**3  # a brick's voxels; bricks are stored x fastest
+        self._brick_strides = (b3, b3 * bx, b3 * bx * by)
         self._linear_strides = (1, nx, nx * ny)
 
     @property
@@ -353,8 +384,8 @@ class Words:
 def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
     """The ``opacorr_grid`` dictionary of ``values[z, y, x]`` placed by ``to_world``
     (the unit cube -> world, as for ``gridvolume``): 8/16-bit grids in bricks with their
-    summary, others in linear float32 words. The words are written where the device reads
-    them (LLVM) and ``values`` is read in slabs: memory is the packed grid plus a slab."""
+    macro-cell ranges, others in linear float32 words. ``values`` is read in slabs and on LLVM
+    the device reads the words where they were written: memory is the packed grid + a slab."""
     check_finite("opacorr_grid: volume", values)
     layout = layout_for(values)
     nz, ny, nx = values.shape
@@ -365,10 +396,11 @@ def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
         host = values if not isinstance(values, np.memmap) else np.asarray(values)
         return {**out, "words": mi.UInt32(pack(host, layout)), "bricked": False}
     lane_count = int(np.prod(brick_counts((nx, ny, nz)))) * BRICK**3
-    words, host = _device_words(-(-lane_count // layout.per_word))
+    # numpy's buffer (large ones get huge pages: its first touch costs less than Dr.Jit's
+    # own allocation's); on LLVM the Dr.Jit array wraps it without a copy
+    host = np.empty(-(-lane_count // layout.per_word), np.uint32)
     lo, hi = pack_bricks(values, layout, host.view(layout.lane_type))
-    if words is None:  # not LLVM: the host words go over once
-        words = mi.UInt32(host)
+    words = mi.UInt32(host)
     return {**out, "words": words, "bricked": True,
             "range_low": mi.Float(lo.ravel().astype(np.float32)),
             "range_high": mi.Float(hi.ravel().astype(np.float32))}
@@ -385,13 +417,3 @@ def ranges_from(props_get, resolution) -> tuple[np.ndarray, np.ndarray]:
                              f"({int(np.prod(shape))}), got {values.size}")
         out.append(values.reshape(shape))
     return tuple(out)
-
-
-def _device_words(count: int):
-    """``(device array or None, a host view to fill)``: on LLVM the device array's own
-    memory (no second copy); elsewhere a host buffer to send once filled."""
-    if mi.variant().startswith("llvm"):
-        words = dr.empty(mi.UInt32, count)  # every lane is written (bricks fill whole words)
-        dr.eval(words)
-        return words, np.asarray(words)
-    return None, np.zeros(count, np.uint32)

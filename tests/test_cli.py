@@ -42,6 +42,15 @@ def test_render_default_scene_writes_exr_and_png(llvm, tmp_path):
     bitmap = np.array(mi.Bitmap(str(png)))
     assert bitmap.shape == (RESOLUTION, RESOLUTION, 3)
     assert bitmap.dtype == np.uint8
+    # the PNG is the EXR's colour sRGB-encoded (IEC 61966-2-1), to one 8-bit step
+    np.testing.assert_allclose(bitmap[..., 0], 255.0 * srgb(channels["R"]), atol=1.0)
+    assert bitmap.mean() > 255.0 * channels["R"].mean()  # brighter than the linear values
+
+
+def srgb(linear: np.ndarray) -> np.ndarray:
+    """The sRGB encoding, written out here independently of mi_opacorr.outputs."""
+    x = np.clip(linear, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
 @pytest.mark.parametrize(
