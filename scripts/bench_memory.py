@@ -1,6 +1,7 @@
 """What a GiB costs on this machine before any rendering: the floor under load times.
 
-Times, for ``--gib`` GiB: the first write to freshly allocated memory (page faults), a second
+Times, for ``--gib`` GiB: the first write to freshly allocated numpy memory (page faults;
+numpy asks for huge pages for large arrays), the same for an array Dr.Jit allocated, a second
 write to the same memory, reading a file from the page cache, and numpy's ``bincount`` of
 8-bit data (the exact histogram the transfer-function presets need). Median of
 ``--repeats``, each in fresh memory.
@@ -17,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
@@ -30,10 +33,19 @@ def timed(function) -> float:
     return time.perf_counter() - start
 
 
+def drjit_first_write(size: int) -> float:
+    """The first write to an array Dr.Jit allocated (through a numpy view of it)."""
+    words = dr.empty(mi.UInt32, size // 4)
+    dr.eval(words)
+    view = np.asarray(words)
+    return timed(lambda: view.fill(1))
+
+
 def measure(size: int) -> dict[str, float]:
     fresh = np.empty(size, np.uint8)
     out = {"first_write_s": timed(lambda: fresh.fill(1)),
            "second_write_s": timed(lambda: fresh.fill(2))}
+    out["drjit_first_write_s"] = drjit_first_write(size)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "data.raw"
         fresh.tofile(path)
