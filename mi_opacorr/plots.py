@@ -73,14 +73,19 @@ def image_rows(path: Path, rows: list[list[Panel]], title: str = "",
 
 
 def log_axis(ax, axis: str = "y") -> None:
-    """Decade ticks labelled ``1e-3`` style (and 2, 5 between them unlabelled): matplotlib's
-    default labels minor ticks on short ranges, which overlap into an unreadable row."""
+    """Decade ticks labelled ``1e-3`` style, and 2 and 5 between them (labelled on axes
+    shorter than two decades): matplotlib's default labels every minor tick on short ranges,
+    which overlap into an unreadable row. Call it after plotting (it reads the limits)."""
     target = ax.yaxis if axis == "y" else ax.xaxis
+    label = FuncFormatter(lambda v, _: f"{v:.0e}".replace("e-0", "e-").replace("e+00", "")
+                          .replace("e+0", "e"))
     target.set_major_locator(LogLocator(base=10.0, numticks=12))
-    target.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.0e}".replace("e-0", "e-")
-                                             .replace("e+00", "").replace("e+0", "e")))
+    target.set_major_formatter(label)
     target.set_minor_locator(LogLocator(base=10.0, subs=(2.0, 5.0), numticks=12))
-    target.set_minor_formatter(NullFormatter())
+    low, high = ax.get_ylim() if axis == "y" else ax.get_xlim()
+    # under two decades the decades alone leave the axis nearly unlabelled: label 2 and 5 too
+    short = low > 0 and high / low < 100.0
+    target.set_minor_formatter(label if short else NullFormatter())
 
 
 def goal_line(ax, value: float, label: str, horizontal: bool = True) -> None:
