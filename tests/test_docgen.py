@@ -1,7 +1,7 @@
 """The README and docs/ hold no number their data does not: the generated files are what the
 templates give from today's figures/ (so a rerun script or a hand edit shows up here), and
-every decimal number in a paragraph or table row that names a figures/ file is a value of
-that file (or of its JSON sidecar) at the printed precision."""
+every decimal number written into a template by hand, in a paragraph or table row that names
+a figures/ file, is a value of that file (or of its JSON sidecar) at the printed precision."""
 
 from __future__ import annotations
 
@@ -44,8 +44,10 @@ def test_tags_read_the_values_and_aggregates():
     assert docgen.resolve("kernel_sizes.csv : operations : mode=none oversampling=5 "
                           "termination_threshold=0.99") == none5[0]["operations"]
     ops = [int(r["operations"]) for r in rows]
-    assert docgen.resolve("kernel_sizes.csv : range(operations) : : d") == \
+    assert docgen.resolve("kernel_sizes.csv : range(operations) : : .0f") == \
         f"{min(ops)}–{max(ops)}"
+    assert docgen.resolve("kernel_sizes.csv : list(mode) : oversampling=1") == \
+        ", ".join(dict.fromkeys(r["mode"] for r in rows if r["oversampling"] == "1"))
     assert docgen.resolve("kernel_sizes.csv : count") == str(len(rows))
 
 
@@ -101,9 +103,12 @@ def matches(quoted: str, values: list[float]) -> bool:
 
 
 def test_every_quoted_number_is_in_the_data_it_names():
+    """Numbers written into the templates by hand (tags are read from the data by
+    construction, aggregates included) must be values of the files their block names."""
     bad = []
-    for target in docgen.outputs().values():
-        for block, prose in blocks(target.read_text()):
+    for template in docgen.outputs():
+        text = docgen.TAG.sub("(tag)", template.read_text())
+        for block, prose in blocks(text):
             if EXEMPT in block:
                 continue
             stems = {m for m in CITED.findall(block) if (docgen.FIGURES / f"{m}.csv").exists()
@@ -114,7 +119,7 @@ def test_every_quoted_number_is_in_the_data_it_names():
             for quoted in NUMBER.findall(prose):
                 if quoted.lstrip("+") in PAPER_NUMBERS or matches(quoted, values):
                     continue
-                bad.append(f"{target.relative_to(docgen.ROOT)}: {quoted} not in "
+                bad.append(f"{template.relative_to(docgen.ROOT)}: {quoted} not in "
                            f"{', '.join(sorted(stems))}: {block.strip()[:90]!r}")
     assert not bad, f"{len(bad)} quoted numbers not in their data:\n" + "\n".join(bad)
 
