@@ -396,8 +396,7 @@ def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
         host = values if not isinstance(values, np.memmap) else np.asarray(values)
         return {**out, "words": mi.UInt32(pack(host, layout)), "bricked": False}
     lane_count = int(np.prod(brick_counts((nx, ny, nz)))) * BRICK**3
-    # numpy's buffer (large ones get huge pages: its first touch costs less than Dr.Jit's
-    # own allocation's); on LLVM the Dr.Jit array wraps it without a copy
+    # filled by numpy in slabs; on LLVM the Dr.Jit array then wraps it without a copy
     host = np.empty(-(-lane_count // layout.per_word), np.uint32)
     lo, hi = pack_bricks(values, layout, host.view(layout.lane_type))
     words = mi.UInt32(host)
