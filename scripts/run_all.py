@@ -29,7 +29,7 @@ PLAN = [
     ("bench_adjoint", []), ("bench_optimizations", []), ("bench_vtk", []),
     ("fit_volume", []), ("throughput", []), ("kernel_sizes", []), ("bench_transfer", []),
     ("fit_transfer", []), ("error_vs_time_tf", []), ("bench_skipping", []),
-    ("bench_storage", []), ("bench_memory", []),
+    ("bench_storage", []), ("bench_memory", []), ("bench_ray_order", []),
     ("bench_scale", ["--sizes", "128,256,512,1024"]),
 ]
 
