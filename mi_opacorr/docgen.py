@@ -94,7 +94,8 @@ def _format(value, spec: str) -> str:
         return format(1e3 * number, spec[2:])
     if spec.startswith("%") and number is not None:  # a fraction shown as a percentage
         return format(1e2 * number, spec[1:])
-    return format(number if number is not None else value, spec)
+    text = format(number if number is not None else value, spec)
+    return text.rstrip(".") if "#" in spec else text  # "#.3g": 1.00, 0.999, 463 (not "463.")
 
 
 def resolve(tag: str) -> str:
