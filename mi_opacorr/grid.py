@@ -150,6 +150,19 @@ def affine_row(row: np.ndarray, v: tuple, offset: float):
     return out
 
 
+#: The 8 corners of a cell, (ex, ey, ez) in {0, 1}^3, x fastest.
+CORNERS = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
+
+
+def _interpolate_corners(c: dict, fx, fy, fz):
+    """Trilinear interpolation of per-corner values (the order of :meth:`Grid.trilinear`)."""
+    def lerp_x(ey, ez):
+        return dr.lerp(c[(0, ey, ez)], c[(1, ey, ez)], fx)
+    c0 = dr.lerp(lerp_x(0, 0), lerp_x(1, 0), fy)
+    c1 = dr.lerp(lerp_x(0, 1), lerp_x(1, 1), fy)
+    return dr.lerp(c0, c1, fz)
+
+
 def reader(data, width: int = 1):
     """``index -> value`` of a table: packed words fetch and unpack, float tables gather."""
     if isinstance(data, Words):
@@ -331,45 +344,40 @@ class Grid:
         border, 0 along an axis of one voxel) taken from 32 reads of the packed words: the
         same float operations as :meth:`pack_value_gradient_jit`'s table, so the same values."""
         terms, (fx, fy, fz), lower = self.corner_terms(words, g)
-        corners = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
 
-        def index(e, replace=None):  # a corner's storage index, one axis term replaced
+        def read(e, axis=None, term=None):  # a corner's value, or its neighbour on ``axis``
             parts = [terms[a][e[a]] for a in range(3)]
-            if replace is not None:
-                parts[replace[0]] = replace[1]
-            return parts[0] + parts[1] + parts[2]
+            if axis is not None:
+                parts[axis] = term
+            return words.fetch(parts[0] + parts[1] + parts[2])
 
-        value = {e: words.fetch(index(e)) for e in corners}
-        columns = [value]
-        for axis, n in enumerate(self.resolution):
-            if n == 1:
-                columns.append({e: 0.0 for e in corners})
-                continue
-            c0 = lower[axis]
-            has_before, has_after = c0 > 0, c0 < n - 2  # voxels beyond the cell's corners
-            before = words.address(axis, dr.select(has_before, c0 - 1, c0))
-            after = words.address(axis, dr.select(has_after, c0 + 2, c0 + 1))
-            column = {}
-            for e in corners:
-                other = list(e)
-                other[axis] = 1 - e[axis]
-                neighbour = value[tuple(other)]  # the cell's other corner on this axis
-                if e[axis] == 0:
-                    span = mi.Float(mi.UInt32(has_before) + 1)
-                    column[e] = (neighbour - words.fetch(index(e, (axis, before)))) / span
-                else:
-                    span = mi.Float(mi.UInt32(has_after) + 1)
-                    column[e] = (words.fetch(index(e, (axis, after))) - neighbour) / span
-            columns.append(column)
+        value = {e: read(e) for e in CORNERS}
+        columns = [value] + [self._corner_differences(words, read, value, axis, lower[axis])
+                             for axis in range(3)]
+        return [_interpolate_corners(c, fx, fy, fz) for c in columns]
 
-        def interpolate(c):
-            def lerp_x(ey, ez):
-                return dr.lerp(c[(0, ey, ez)], c[(1, ey, ez)], fx)
-            c0 = dr.lerp(lerp_x(0, 0), lerp_x(1, 0), fy)
-            c1 = dr.lerp(lerp_x(0, 1), lerp_x(1, 1), fy)
-            return dr.lerp(c0, c1, fz)
-
-        return [interpolate(c) for c in columns]
+    def _corner_differences(self, words: Words, read, value: dict, axis: int, c0) -> dict:
+        """The central differences along ``axis`` at the 8 corners of the cell whose lower
+        corner sits at coordinate ``c0``: each corner's other corner on the axis, and the
+        voxel beyond it where there is one (one-sided at the border)."""
+        n = self.resolution[axis]
+        if n == 1:
+            return {e: 0.0 for e in CORNERS}
+        has_before, has_after = c0 > 0, c0 < n - 2  # voxels beyond the cell's corners
+        before = words.address(axis, dr.select(has_before, c0 - 1, c0))
+        after = words.address(axis, dr.select(has_after, c0 + 2, c0 + 1))
+        out = {}
+        for e in CORNERS:
+            other = list(e)
+            other[axis] = 1 - e[axis]
+            neighbour = value[tuple(other)]  # the cell's other corner on this axis
+            if e[axis] == 0:
+                span = mi.Float(mi.UInt32(has_before) + 1)
+                out[e] = (neighbour - read(e, axis, before)) / span
+            else:
+                span = mi.Float(mi.UInt32(has_after) + 1)
+                out[e] = (read(e, axis, after) - neighbour) / span
+        return out
 
     def sample_gradient(self, data, g: mi.Point3f, step: float) -> list:
         """Scheme 2: central differences of the interpolated field at ``g`` with a step of
