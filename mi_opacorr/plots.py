@@ -24,13 +24,17 @@ ERROR_CMAP = "magma"
 class Panel:
     """One image of a figure: a render (linear, shown sRGB-encoded) or an error map."""
 
-    image: np.ndarray
-    title: str
+    image: np.ndarray | None
+    title: str = ""
     error: bool = False
 
 
 def show(ax, panel: Panel, error_max: float | None = None):
-    """Draw ``panel`` on ``ax`` without ticks; returns the image artist."""
+    """Draw ``panel`` on ``ax`` without ticks (an image of None leaves the place empty);
+    returns the image artist."""
+    if panel.image is None:
+        ax.axis("off")
+        return None
     image = np.asarray(panel.image, np.float64)
     if panel.error:
         gray = np.abs(image if image.ndim == 2 else image[..., :3].mean(-1))
@@ -55,12 +59,12 @@ def image_rows(path: Path, rows: list[list[Panel]], title: str = "",
                              figsize=(panel_inches * columns + 1.0,
                                       panel_inches * len(rows) + 0.6))
     for row, panels in zip(axes, rows, strict=True):
-        errors = [p for p in panels if p.error]
+        errors = [p for p in panels if p.error and p.image is not None]
         scale = max((float(np.abs(p.image).max()) for p in errors), default=0.0)
         artist = None
         for ax, panel in zip(row, panels, strict=False):
             drawn = show(ax, panel, scale if panel.error else None)
-            artist = drawn if panel.error else artist
+            artist = drawn if panel.error and drawn is not None else artist
         for ax in row[len(panels):]:
             ax.axis("off")
         if artist is not None:

@@ -136,7 +136,7 @@ def plot(images: dict[str, np.ndarray], rows: list[dict], path) -> None:
     figure_rows = []
     for view, name in (("z", "view along -z"), ("side", "side view (+y)")):
         renders = [Panel(images[f"{view}_gold"], f"gold ({name})")]
-        maps = [Panel(np.zeros_like(images[f"{view}_gold"]), "gold - gold", error=True)]
+        maps = [Panel(None)]  # no error map under the gold standard itself
         for mode in order:
             n = 1 if mode == "unit" else FIGURE_N
             label = f"{mode}, N = {n}\nmean |err| {errors[(view, mode)]:.5f}"
