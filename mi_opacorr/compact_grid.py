@@ -59,7 +59,7 @@ class OpacorrGrid(mi.Texture):
                              f" {', '.join(unknown)}; it takes {', '.join(allowed)}")
         if "filename" in keys:
             name = props.get("filename")
-            props = _FileProperties(self._load(props, name))
+            props = self._load(props, name)  # a dict: read like mi.Properties (in, get)
             self.source = str(name)
         else:
             self.source = "memory"
@@ -106,13 +106,6 @@ class OpacorrGrid(mi.Texture):
         order = "bricks" if self.words.bricks else "linear"
         return (f"OpacorrGrid[resolution = {list(self.resolution)}, bits = {layout.bits}, "
                 f"offset = {layout.offset:g}, order = {order}, source = {self.source}]")
-
-
-class _FileProperties(dict):
-    """A file's memory properties, read like ``mi.Properties``."""
-
-    def get(self, key, default=None):
-        return super().get(key, default)
 
 
 def _three_numbers(path: Path, key: str, text) -> tuple[float, ...]:

@@ -209,7 +209,8 @@ class Grid:
 
     def values(self) -> np.ndarray:
         """The grid values ``[z, y, x]`` on the host: a gridvolume's as float32, linear packed
-        words' in their stored type (a view). Bricked words have none: see :meth:`summary`."""
+        words' in their stored type (a view). Bricked words have none: see :meth:`histogram`
+        and :meth:`macro_ranges`."""
         if self.compact:
             return self.volume.words.values()
         return np.asarray(mi.traverse(self.volume)["data"], np.float32)[..., 0]
@@ -317,26 +318,17 @@ class Grid:
         """Per axis, the storage-index terms of the cell's two corner coordinates (a voxel's
         index is the sum of its three terms: linear or bricked), the fractions within the
         cell and the lower corner's integer coordinates (clamped as :meth:`cell`)."""
-        terms, frac, lower = [], [], []
-        for axis, (n, x) in enumerate(zip(self.resolution, g, strict=True)):
-            x = dr.clip(x, 0.0, n - 1.0)
-            x0 = dr.minimum(dr.floor(x), max(n - 2.0, 0.0))
-            frac.append(x - x0)
-            c0 = mi.UInt32(x0)
-            lower.append(c0)
-            terms.append((words.address(axis, c0), words.address(axis, c0 + int(n > 1))))
+        _, frac, lower = self.cell_corner(g)
+        lower = [mi.UInt32(x0) for x0 in lower]
+        terms = [(words.address(axis, c0), words.address(axis, c0 + int(n > 1)))
+                 for axis, (n, c0) in enumerate(zip(self.resolution, lower, strict=True))]
         return terms, frac, lower
 
     def _trilinear_words(self, words: Words, g: mi.Point3f):
         """:meth:`trilinear` of packed words (the same float operations, so the same value)."""
         (X, Y, Z), (fx, fy, fz), _ = self.corner_terms(words, g)
-
-        def lerp_x(y, z):
-            return dr.lerp(words.fetch(X[0] + y + z), words.fetch(X[1] + y + z), fx)
-
-        c0 = dr.lerp(lerp_x(Y[0], Z[0]), lerp_x(Y[1], Z[0]), fy)
-        c1 = dr.lerp(lerp_x(Y[0], Z[1]), lerp_x(Y[1], Z[1]), fy)
-        return dr.lerp(c0, c1, fz)
+        corners = {e: words.fetch(X[e[0]] + Y[e[1]] + Z[e[2]]) for e in CORNERS}
+        return _interpolate_corners(corners, fx, fy, fz)
 
     def corner_gradients(self, words: Words, g: mi.Point3f) -> list:
         """Scheme 1 without a table: ``[D, dD/dx, dD/dy, dD/dz]`` (index units) trilinearly

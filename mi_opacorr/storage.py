@@ -96,7 +96,6 @@ def _cell_reduce_blocks(values: np.ndarray, axis: int, cell: int, apron: int,
     return np.moveaxis(out, -1, axis)
 
 
-
 if sys.byteorder != "little":  # the packed words are read as little-endian bytes
     raise ImportError("mi_opacorr.storage: packed grids need a little-endian machine")
 assert BRICK == MACRO_CELL, "a brick row is read with its macro-cell row"
@@ -232,8 +231,9 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
     nz, ny, nx = values.shape
     bx, by, bz = brick_counts((nx, ny, nz))
     brick_row = by * bx * BRICK**3
-    # a brick's x row (BRICK lanes) moves as one wide element: the transpose copies 8x fewer
-    wide = {8: (np.uint64, 1), 16: (np.uint64, 2)}[layout.bits]
+    # a brick's x row (BRICK lanes: 8 or 16 bytes) moves as 64-bit elements: the transpose
+    # copies 8x fewer elements
+    wide = layout.bits * BRICK // 64
     lo_rows, hi_rows = [], []
     cores = slabs(values, BRICK)
     _, core = next(cores)
@@ -245,9 +245,9 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
         widths = ((0, BRICK - core.shape[0]), (0, by * BRICK - ny), (0, bx * BRICK - nx))
         if any(w for _, w in widths):
             stored = np.pad(stored, widths, mode="edge")
-        rows = stored.view(wide[0]).reshape(BRICK, by, BRICK, bx, wide[1])
-        target = lanes[cz * brick_row:(cz + 1) * brick_row].view(wide[0])
-        target.reshape(by, bx, BRICK, BRICK, wide[1])[...] = rows.transpose(1, 3, 0, 2, 4)
+        rows = stored.view(np.uint64).reshape(BRICK, by, BRICK, bx, wide)
+        target = lanes[cz * brick_row:(cz + 1) * brick_row].view(np.uint64)
+        target.reshape(by, bx, BRICK, BRICK, wide)[...] = rows.transpose(1, 3, 0, 2, 4)
         # the row's macro cells span its slices and MACRO_APRON slices on either side
         parts = [p for p in (before, core, None if after is None else after[:MACRO_APRON])
                  if p is not None]

@@ -14,7 +14,7 @@ default: the structured kind skips empty cells, and its nominal samples count th
 The targets of issue #18 are recorded
 in the JSON sidecar.
 
-Outputs: figures/bench_scale.{csv,json}.
+Outputs: figures/bench_scale.{png,csv,json} (``--float32``: bench_scale_float32.*).
 
 Above 512^3 each view is rendered warm ``LARGE_REPEATS`` times. ``--float32`` measures the
 storage before issue 18 (float32 .vol, Mitsuba's gridvolume, the 16-byte gradient table).
@@ -208,6 +208,7 @@ def main() -> None:
                     print(rows[-len(r["renders"])], flush=True)
                 path.unlink()
     run.finish(rows, plot=lambda path: plot(rows, path), resolution=args.resolution,
+               suffix="_float32" if args.float32 else "",
                repeats=args.repeats, float32=args.float32, opacity_scale=OPACITY_SCALE,
                targets=TARGETS)
 
