@@ -169,11 +169,14 @@ def cmd_scene(args: argparse.Namespace) -> int:
     args.resolution = args.resolution or "x".join(map(str, DEFAULT_RESOLUTION))
     view, resolution, fov = _camera(args)
     volume = _volume(args)
+    read_options = {"format": args.format, "dims": _numbers("--dims", args.dims, int)
+                    if args.dims else None, "dtype": args.dtype, "byte_order": args.byte_order}
     try:
-        path = write_scene(volume, Path(args.output), view, resolution, fov, **defines)
+        path, source = write_scene(volume, Path(args.output), view, resolution, fov,
+                                   read_options, **defines)
     except (VolumeError, ValueError, OSError) as e:
         raise UserError(str(e)) from None
-    print(f"wrote {path} and {path.with_suffix('.vol')}")
+    print(f"wrote {path} (it reads {source} in its own type, {volume.data.dtype})")
     return 0
 
 
@@ -210,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("target", metavar="VOLUME")
     _add_layout(info)
     info.set_defaults(func=cmd_info)
-    scene = sub.add_parser("scene", help="write a scene file (+ .vol) for a volume file")
+    scene = sub.add_parser("scene", help="write a scene file that reads a volume file")
     scene.add_argument("target", metavar="VOLUME")
     scene.add_argument("-o", "--output", required=True, help="scene file to write (.xml)")
     scene.add_argument("-D", dest="define", action="append", default=[], metavar="NAME=VALUE",

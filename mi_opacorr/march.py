@@ -97,9 +97,12 @@ def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool) ->
         n_voxels = mi.UInt32(dr.select(t_exit > t_enter, dr.maximum(
             dr.ceil((t_exit - t_enter) / step - offset), 0.0), 0.0))
     if plan.preintegrated:
-        # Segments tile the clipped ray from its entry (shifted by the jitter, if on): the
-        # front of the first at t_enter, the backs one sub-step apart.
-        offset = (offset if plan.jitter else 0.0) + 1.0 / plan.oversampling
+        # Segments run between consecutive samples of the other modes' sample grid: the N
+        # segments of unit step k start at its N samples (the first at the unit sample,
+        # t_enter + (k + offset) unit_step) and the last ends on the next step's unit
+        # sample; at N = 1 and offset 1/2 they run voxel centre to voxel centre. `offset`
+        # becomes that of the segments' backs, one sub-step behind the samples.
+        offset = offset + 1.0 / plan.oversampling
     return Segment(o, d, t_enter, n_voxels, offset)
 
 

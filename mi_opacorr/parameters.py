@@ -206,8 +206,9 @@ PARAMETERS: tuple[Parameter, ...] = (
         "the last sample fixes the transparency exactly), or ``preintegrated`` (no per-voxel "
         "correction: every segment between consecutive samples, of length ``unit_step / N``, "
         "is integrated exactly for data varying linearly along it, looked up bilinearly in a "
-        "table built at load; the segments tile the clipped ray from its entry point, so "
-        "``sample_offset`` does not apply; gray and shaded), or a name registered with "
+        "table built at load; the segments run from sample to sample on the grid of the other "
+        "modes, ``sample_offset`` included, so at N = 1 and offset 0.5 axis rays integrate "
+        "voxel centre to voxel centre; gray and shaded), or a name registered with "
         "``mi_opacorr.register_correction`` before the scene is loaded.",
         summary=(
         '`none`, `lacroute`, `newman`, `exact`, `geometric`, `preintegrated`, or a '

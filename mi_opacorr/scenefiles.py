@@ -17,6 +17,7 @@ from .scenes import (
     default_scene,
     ensure_generated,
 )
+from .storage import GRID_PLUGIN
 from .volume_io import VolumeError, load_volume
 
 
@@ -33,6 +34,11 @@ def declared_defaults(path: Path) -> dict[str, str]:
     except OSError as e:
         raise SceneError(f"cannot read scene file {path}: {e.strerror}") from None
     return {d.get("name"): d.get("value", "") for d in root.iter("default") if d.get("name")}
+
+
+def reads_through_grid(path: Path) -> bool:
+    """Whether the scene file nests an ``opacorr_grid`` (it reads any volume format)."""
+    return any(e.get("type") == GRID_PLUGIN for e in ET.parse(path).getroot().iter())
 
 
 def declared_parameters(path: Path) -> list[str]:
@@ -55,8 +61,9 @@ def check_counts(overrides: dict, prefix: str = "") -> None:
 
 
 def check_volume_file(path: Path, overrides: dict) -> None:
-    """The scene's ``volume`` default names a Mitsuba ``.vol`` that exists (the repository's
-    generated volumes are made on first use) and is whole."""
+    """The scene's ``volume`` default names a file that exists (the repository's generated
+    volumes are made on first use): a whole Mitsuba ``.vol``, or any volume file where the
+    scene reads it through an ``opacorr_grid`` (which reports its own errors, naming it)."""
     defaults = declared_defaults(path)
     if "volume" not in defaults:
         return
@@ -68,8 +75,13 @@ def check_volume_file(path: Path, overrides: dict) -> None:
         except VolumeError as e:
             raise SceneError(f"{path.name} reads {name}, which is generated from the data: {e}"
                              ) from None
-    if not file.is_file():
+    if not file.exists():
         raise SceneError(f"{path.name}: volume file {file} does not exist (set -D volume=...)")
+    if reads_through_grid(path):
+        return  # any format load_volume reads; opacorr_grid's own errors name the file
+    if not file.is_file():
+        raise SceneError(f"{path.name}: volume file {file} is a folder; read it through "
+                         f'<texture type="{GRID_PLUGIN}" name="volume">')
     with open(file, "rb") as f:
         head = f.read(4)
     if head[:3] != b"VOL":

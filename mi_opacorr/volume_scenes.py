@@ -16,11 +16,11 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import mitsuba as mi
+import nrrd
 import numpy as np
 
 from .parameters import BY_NAME, PARAMETERS, SCENE_KEYS, Derived, convert
 from .volume_io import Volume, VolumeError
-from .volumes import write_vol
 
 #: Named views: the direction the camera looks along.
 VIEWS = {"+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0),
@@ -166,9 +166,14 @@ def _xml_value(value) -> str:
 
 
 def scene_xml(volume: Volume, volume_file: str, view: str = DEFAULT_VIEW,
-              resolution=DEFAULT_RESOLUTION, fov: float | None = None, **integrator) -> str:
-    """A Mitsuba scene file for the volume (stored in ``volume_file``, relative to the scene),
-    every integrator parameter and the camera as ``<default>``s (``-D`` / sweep keys)."""
+              resolution=DEFAULT_RESOLUTION, fov: float | None = None,
+              read_options: dict | None = None, **integrator) -> str:
+    """A Mitsuba scene file for the volume, every integrator parameter and the camera as
+    ``<default>``s (``-D`` / sweep keys). The grid is an ``opacorr_grid`` reading
+    ``volume_file`` (relative to the scene, or absolute) in the data's own type, with
+    ``read_options`` (``format``, ``dims``, ``dtype``, ``byte_order`` of raw files) as its
+    properties; a ``.vol`` file that is not 8-bit may as well be Mitsuba's float32
+    ``gridvolume``, but one plugin serves every format here."""
     values = {p.name: p.default for p in PARAMETERS}
     values["unit_step"] = min(volume.spacing)
     values["max_value"] = float(volume.data.max()) if volume.data.max() > 0 else 1.0
@@ -192,16 +197,25 @@ def scene_xml(volume: Volume, volume_file: str, view: str = DEFAULT_VIEW,
     lines += [f'        <{_XML_TYPES[p.kind]} name="{p.name}" value="${p.name}"/>'
               for p in PARAMETERS if p.name in values]
     matrix = " ".join(f"{v:.12g}" for v in volume.to_world().ravel())
-    lines += ['        <volume type="gridvolume" name="volume">',
-              '            <string name="filename" value="$volume"/>',
-              f'            <transform name="to_world"><matrix value="{matrix}"/></transform>',
-              '        </volume>', '    </integrator>', '']
+    lines += ['        <texture type="opacorr_grid" name="volume">',
+              '            <string name="filename" value="$volume"/>']
+    lines += [f'            <string name="{k}" value={quoteattr(_xml_option(v))}/>'
+              for k, v in (read_options or {}).items() if v is not None]
+    lines += [f'            <transform name="to_world"><matrix value="{matrix}"/></transform>',
+              '        </texture>', '    </integrator>', '']
     light = key_light(volume, view)["direction"]
     lines += ['    <emitter type="directional">',
               f'        <vector name="direction" value="{_xml_value(light)}"/>',
               '    </emitter>', '']
     lines += _sensor_xml(frame, width, height, fov)
     return "\n".join(lines + ["</scene>", ""])
+
+
+def _xml_option(value) -> str:
+    """A read option as opacorr_grid's string property (dims "x y z")."""
+    if isinstance(value, tuple | list):
+        return " ".join(str(v) for v in value)
+    return str(value)
 
 
 def _sensor_xml(frame: dict, width: int, height: int, fov: float | None) -> list[str]:
@@ -236,22 +250,46 @@ def xml_comment(text: str) -> str:
 
 
 def write_scene(volume: Volume, path: Path, view: str = DEFAULT_VIEW,
-                resolution=DEFAULT_RESOLUTION, fov: float | None = None, **integrator) -> Path:
-    """Write ``path`` (the scene) and ``<path stem>.vol`` (the data, float32) beside it,
-    each atomically: on any error neither is left half-written."""
+                resolution=DEFAULT_RESOLUTION, fov: float | None = None,
+                read_options: dict | None = None, **integrator) -> tuple[Path, Path]:
+    """Write the scene file ``path`` that reads the volume's own file (``volume.path``, with
+    the ``read_options`` it was read with) through an ``opacorr_grid``: nothing is copied.
+    A volume built in memory (no file) is first written beside the scene as
+    ``<stem>.nrrd`` in its own type (lossless). Each file is written atomically: on any
+    error none is left half-written. Returns ``(scene, volume file)``."""
     path = Path(path)
     if not path.parent.is_dir():
         raise VolumeError(f"cannot write {path}: directory {path.parent} does not exist")
-    volume_path = path.with_suffix(".vol")
-    text = scene_xml(volume, volume_path.name, view, resolution, fov, **integrator)
-    tmp_vol = volume_path.with_name(f".{volume_path.name}.tmp{os.getpid()}")
-    tmp_xml = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    source = Path(volume.path) if volume.path is not None else None
+    written = source is None or not source.exists()
+    if written:
+        source, read_options = path.with_suffix(".nrrd"), None
+    text = scene_xml(volume, scene_relative(source, path.parent), view, resolution, fov,
+                     read_options, **integrator)
+    temporary = [path.with_name(f".{path.name}.tmp{os.getpid()}")]
+    if written:
+        temporary.append(source.with_name(f".{source.name}.tmp{os.getpid()}"))
     try:
-        write_vol(tmp_vol, np.asarray(volume.data, np.float32))
-        tmp_xml.write_text(text)
-        tmp_vol.replace(volume_path)
-        tmp_xml.replace(path)
+        temporary[0].write_text(text)
+        if written:
+            write_nrrd(temporary[1], volume)
+            temporary[1].replace(source)
+        temporary[0].replace(path)
     finally:
-        for tmp in (tmp_vol, tmp_xml):
+        for tmp in temporary:
             tmp.unlink(missing_ok=True)
-    return path
+    return path, source
+
+
+def scene_relative(file: Path, scene_dir: Path) -> str:
+    """``file`` as a scene file in ``scene_dir`` names it: relative where it lies below that
+    folder (the scene and its data move together), else absolute."""
+    file, scene_dir = Path(file).resolve(), Path(scene_dir).resolve()
+    return str(file.relative_to(scene_dir) if file.is_relative_to(scene_dir) else file)
+
+
+def write_nrrd(path: Path, volume: Volume) -> None:
+    """The volume's data in its own type as an attached-header NRRD (x fastest), with its
+    spacing; placement is in the scene's ``to_world``."""
+    nrrd.write(str(path), np.asarray(volume.data).transpose(2, 1, 0),
+               {"spacings": [float(v) for v in volume.spacing], "encoding": "raw"})

@@ -111,8 +111,11 @@ def test_cli_scene_file_renders_and_sweeps(llvm, nrrd_file, tmp_path):
     result = cli("scene", str(nrrd_file), "-o", str(xml), "--view", "-x",
                  "--resolution", "20x16", "-D", "correction=lacroute")
     assert result.returncode == 0, result.stderr
-    assert (tmp_path / "mine.vol").is_file()
-    from_file = np.asarray(mi.render(mi.load_file(str(xml), oversampling=2)))
+    # the scene reads the NRRD itself in its own type: no float32 copy beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([nrrd_file.name, xml.name])
+    scene = mi.load_file(str(xml), oversampling=2)
+    assert scene.integrator().volume.words.layout.bits <= 16  # packed, not float32
+    from_file = np.asarray(mi.render(scene))
     direct = np.asarray(mi.render(mi.load_dict(volume_scene(
         load_volume(nrrd_file), "-x", RESOLUTION, correction="lacroute", oversampling=2))))
     np.testing.assert_allclose(from_file, direct, atol=1e-6)
@@ -122,6 +125,38 @@ def test_cli_scene_file_renders_and_sweeps(llvm, nrrd_file, tmp_path):
     result = cli("sweep", str(experiment), "--out", str(tmp_path / "out"))
     assert result.returncode == 0, result.stderr
     assert "metrics:" in result.stdout
+
+
+def test_cli_scene_reads_a_big_endian_raw_file_where_it_lies(llvm, tmp_path):
+    """A raw file's layout flags become the grid's properties; a scene written in another
+    folder names the file by its absolute path."""
+    data = l_shape().astype(np.uint16)
+    raw = tmp_path / "data" / "l.raw"
+    raw.parent.mkdir()
+    data.astype(">u2").tofile(raw)
+    (tmp_path / "scenes").mkdir()
+    xml = tmp_path / "scenes" / "raw.xml"
+    layout = ["--dims", "9,8,7", "--dtype", "uint16", "--byte-order", "big",
+              "--spacing", "1,2,3"]
+    result = cli("scene", str(raw), "-o", str(xml), *layout, "--resolution", "20x16")
+    assert result.returncode == 0, result.stderr
+    assert f'value="{raw.resolve()}"' in xml.read_text() and not list(raw.parent.glob("*.vol"))
+    want = np.asarray(mi.render(mi.load_dict(volume_scene(Volume(data, (1, 2, 3)), "-z",
+                                                          RESOLUTION))))
+    assert want.max() > 0.0
+    np.testing.assert_allclose(np.asarray(mi.render(mi.load_file(str(xml)))), want, atol=1e-6)
+
+
+def test_scene_of_a_volume_in_memory_writes_it_losslessly(llvm, tmp_path):
+    from mi_opacorr.volume_scenes import write_scene
+
+    volume = Volume(l_shape().astype(np.uint16) * 200, spacing=SPACING)  # beyond 8 bits
+    path, source = write_scene(volume, tmp_path / "mem.xml", "+x", RESOLUTION)
+    assert source == tmp_path / "mem.nrrd"
+    back = load_volume(source)
+    assert back.data.dtype == np.uint16 and np.array_equal(back.data, volume.data)
+    want = np.asarray(mi.render(mi.load_dict(volume_scene(volume, "+x", RESOLUTION))))
+    np.testing.assert_allclose(np.asarray(mi.render(mi.load_file(str(path)))), want, atol=1e-6)
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -4,6 +4,8 @@ gridvolume path rendering the same scene (images must be bit-identical)."""
 
 from __future__ import annotations
 
+import re
+
 import drjit as dr
 import mitsuba as mi
 import nrrd
@@ -169,14 +171,15 @@ def test_scene_file_reads_a_volume_file_in_its_own_type(llvm, rng, tmp_path):
                {"spacings": list(spacing)})
     volume = Volume(values, spacing=spacing)
     write_vol(tmp_path / "ct.vol", values.astype(np.float32))
-    text = scene_xml(volume, "ct.vol", "-y", (16, 16), correction="lacroute", oversampling=2)
-    (tmp_path / "float32.xml").write_text(text)
-    start = text.index('<volume type="gridvolume"')
-    end = text.index("</volume>", start) + len("</volume>")
-    (tmp_path / "packed.xml").write_text(
-        text[:start] + '<texture type="opacorr_grid" name="volume"><string name="filename" '
-        'value="ct.nrrd"/></texture>' + text[end:])
-    want = np.asarray(mi.render(load_scene(tmp_path / "float32.xml", {})))
+    text = scene_xml(volume, "ct.nrrd", "-y", (16, 16), correction="lacroute", oversampling=2)
+    start = text.index('<texture type="opacorr_grid"')
+    end = text.index("</texture>", start) + len("</texture>")
+    transform = re.search(r"<transform .*?</transform>", text[start:end]).group(0)
+    (tmp_path / "float32.xml").write_text(
+        text[:start] + '<volume type="gridvolume" name="volume"><string name="filename" '
+        f'value="$volume"/>{transform}</volume>' + text[end:])
+    (tmp_path / "packed.xml").write_text(text.replace(transform, ""))  # placed by the header
+    want = np.asarray(mi.render(load_scene(tmp_path / "float32.xml", {"volume": "ct.vol"})))
     packed = load_scene(tmp_path / "packed.xml", {})
     assert packed.integrator().volume.words.layout == storage.Layout(16, float(values.min()))
     assert want.max() > 0.0

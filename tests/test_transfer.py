@@ -316,22 +316,44 @@ def test_transfer_table_entries_against_brute_force():
         np.testing.assert_allclose(table[i, j, 0] * table[i, j, 1:], emission, atol=2e-5)
 
 
+#: Lacroute's samples of the fine reference (float64 twin): a left Riemann sum of the optical
+#: depth, error O(1/N): ~4e-5 on these rays at 4096, below the table's error.
+FINE_LACROUTE_N = 4096
+#: preintegrated through the TF table against the fine reference on voxel-column rays: the
+#: table's bilinear error over 8 segments plus the reference's own (measured 3.4e-5 to 4.0e-5
+#: at N = 1..4).
+ALIGNED_SEGMENTS_ATOL = 1e-4
+
+
 def test_preintegrated_through_a_tf_is_exact_on_aligned_segments(llvm, write_grid, rng):
-    """On axis rays through voxel centres the data are linear between centres, so segments
-    that end on them (even N, tiling from the box entry half a voxel before the first
-    centre) are integrated exactly: the error is the reference's own (lacroute N = 512,
-    ~1.5e-4), while N = 1 segments straddle the kinks."""
-    path = write_grid((rng.random((8, 6, 6)) * 255.0).astype(np.float32))
+    """On axis rays through voxel centres the data are linear between centres, and the
+    segments run from sample to sample on the grid of the other modes (offset 1/2: the unit
+    samples on the centres), so at every N they are integrated exactly: the error is the
+    table's and the fine reference's own. (Segments tiled from the box entry straddled the
+    centres' kinks at odd N: error 0.086 at N = 1.)"""
+    data = (rng.random((8, 6, 6)) * 255.0).astype(np.float32)
+    path = write_grid(data)
 
-    def image(mode, n):
-        return render(mi.load_dict(scene_dict(
-            cube_volume(path), width=6, height=6, correction=mode, oversampling=n,
-            termination_threshold=1.0, sample_offset=0.0, opacity_points=OPACITY,
-            color_points=COLOR)))[..., :3]
+    def scene(n):
+        return mi.load_dict(scene_dict(
+            cube_volume(path), width=6, height=6, correction="preintegrated", oversampling=n,
+            termination_threshold=1.0, opacity_points=OPACITY, color_points=COLOR))
 
-    reference = image("lacroute", 512)
-    errors = [np.abs(image("preintegrated", n) - reference).max() for n in (1, 2, 4)]
-    assert max(errors[1:]) < 3e-4 and errors[0] > 30 * max(errors[1:]), errors
+    reference = None
+    for n in (1, 2, 3, 4):
+        s = scene(n)
+        if reference is None:
+            origins, directions, _ = camera_rays(s)
+            it = s.integrator()
+            reference, _ = R.render_rays(
+                R.Grid(data.astype(np.float64), volume_to_local(it.volume)), origins,
+                directions, max_value=it.max_value, unit_step=it.unit_step,
+                correction="lacroute", oversampling=FINE_LACROUTE_N, termination_threshold=1.0,
+                opacity_points=rows(OPACITY, 2), color_points=rows(COLOR, 4))
+            assert reference.max() > 0.1
+        got = render(s)[..., :3].reshape(-1, 3)
+        error = np.abs(got - reference).max()
+        assert error < ALIGNED_SEGMENTS_ATOL, (n, error)
 
 
 def test_preintegrated_table_follows_the_traversed_tf(llvm, write_grid, rng):

@@ -71,11 +71,11 @@ def march(
     alive = n_voxels > 0
     k = 0
     # sample_offset may be one value or one per ray (jittered starts). preintegrated: the
-    # offset of the segment grid (default 0: the segments tile the ray from its entry), the
-    # samples are the segments' back ends.
+    # segments run between consecutive samples of the same grid (the unit sample is the
+    # front of the voxel's first segment); the back ends are what is sampled below.
     preintegrated = correction == "preintegrated"
     if sample_offset is None:
-        sample_offset = 0.0 if preintegrated else DEFAULT_SAMPLE_OFFSET
+        sample_offset = DEFAULT_SAMPLE_OFFSET
     first = sample_offset + (1.0 / oversampling if preintegrated else 0.0)
     offsets = (first + np.arange(oversampling)[:, None] / oversampling) * unit_step
     offsets = np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
