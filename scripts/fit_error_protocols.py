@@ -13,7 +13,8 @@ the statistic under every combination of
 - which voxels are counted: every unit step a ray composites (empty ones included), those
   with some sample > 0, or those whose unit sample a_1 > 0 (the fit's p is 0 = exact below);
 
-with M = 255 (the data maximum of this lobster is 255 too, so M = max is the same protocol).
+with M = 255 (the data maximum of this lobster is 255 too, so M = max is the same protocol),
+and opacities below 1e-9 (float64 rounding of the sample positions) flushed to 0.
 One CSV row per protocol at N = 5, then N = 2..20 for the protocol nearest to the paper
 (distance: the largest of the three relative differences). p_fit and p_exact are the float64
 twin's (``mi_opacorr.twin.corrections``: the quadratic through p = 0, 1/2, 1 and the bisected
@@ -57,6 +58,12 @@ TERMINATIONS = {"0.99": 0.99, "0.95": 0.95, "off": 1.0}
 COUNTED = ("visited", "non-empty", "a1>0")
 OVERSAMPLINGS = (2, 3, 4, 5, 6, 8, 10, 12, 16, 20)
 MAX_VALUE = 255.0  # Eq 7's M: 8-bit data (and this lobster's maximum)
+#: Opacities below this are rounding noise, flushed to 0: float64 sample positions carry a
+#: ~1e-16 relative error that leaks ~1e-16 of a neighbour's value into a zero voxel, where
+#: the fit's F(p) cancels to nothing (p_fit - p_exact of order 0.1 at N = 2, where the fit is
+#: exact). A real non-zero sample of 8-bit data is far above it; the paper's integer data
+#: have exact zeros there.
+ROUNDING_FLOOR = 1e-9
 
 
 def voxel_errors(grid, origins, directions, unit_step: float, n: int, threshold: float
@@ -66,6 +73,7 @@ def voxel_errors(grid, origins, directions, unit_step: float, n: int, threshold:
 
     def on_voxel(alphas, visited):
         a = alphas[:, visited]
+        a = np.where(a < ROUNDING_FLOOR, 0.0, a)
         if a.size:
             errors.append(np.abs(newman_scale(a) - newman_scale_exact(a)))
             nonempty.append(a.max(axis=0) > 0.0)
