@@ -17,7 +17,15 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .storage import MACRO_APRON, MACRO_CELL, Words, macro_ranges  # noqa: F401 (re-exported)
+from .storage import (  # noqa: F401 (MACRO_* re-exported)
+    CORNERS,
+    MACRO_APRON,
+    MACRO_CELL,
+    Words,
+    cell_corners,
+    decode_difference,
+    macro_ranges,
+)
 
 #: Relative tolerance when checking the transform parsed from the volume against its bbox
 #: (Mitsuba prints matrices with 6 significant digits).
@@ -150,8 +158,6 @@ def affine_row(row: np.ndarray, v: tuple, offset: float):
     return out
 
 
-#: The 8 corners of a cell, (ex, ey, ez) in {0, 1}^3, x fastest.
-CORNERS = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
 
 
 def _interpolate_corners(c: dict, fx, fy, fz):
@@ -191,6 +197,7 @@ class Grid:
         self.to_grid = np.diag(list(resolution) + [1.0]) @ self.to_local
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
+        self.cells = None  # 8-bit packed words: their cell words (storage.lookup_tables)
         self.refresh()
 
     def refresh(self) -> None:
@@ -325,16 +332,27 @@ class Grid:
         return terms, frac, lower
 
     def _trilinear_words(self, words: Words, g: mi.Point3f):
-        """:meth:`trilinear` of packed words (the same float operations, so the same value)."""
-        (X, Y, Z), (fx, fy, fz), _ = self.corner_terms(words, g)
-        corners = {e: words.fetch(X[e[0]] + Y[e[1]] + Z[e[2]]) for e in CORNERS}
-        return _interpolate_corners(corners, fx, fy, fz)
+        """:meth:`trilinear` of packed words (the same float operations, so the same value):
+        8 reads, or 1 of the cell words."""
+        terms, (fx, fy, fz), _ = self.corner_terms(words, g)
+        return _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)
 
-    def corner_gradients(self, words: Words, g: mi.Point3f) -> list:
+    def corner_values(self, words: Words, terms) -> dict:
+        """The 8 corner values of a cell (:meth:`corner_terms`' ``terms``): from its cell
+        word where the grid has them, else 8 reads of the packed words."""
+        if self.cells is not None:
+            lower = terms[0][0] + terms[1][0] + terms[2][0]
+            return dict(zip(CORNERS, cell_corners(words, self.cells, lower), strict=True))
+        return {e: words.fetch(terms[0][e[0]] + terms[1][e[1]] + terms[2][e[2]])
+                for e in CORNERS}
+
+    def corner_gradients(self, words: Words, g: mi.Point3f, stored=None) -> list:
         """Scheme 1 without a table: ``[D, dD/dx, dD/dy, dD/dz]`` (index units) trilinearly
         interpolated from the 8 cell corners, their central differences (one-sided at the
-        border, 0 along an axis of one voxel) taken from 32 reads of the packed words: the
-        same float operations as :meth:`pack_value_gradient_jit`'s table, so the same values."""
+        border, 0 along an axis of one voxel) taken from 32 reads of the packed words, or
+        with ``stored`` (:func:`~mi_opacorr.storage.gradient_words`) from 8 values and 8
+        difference words: the same float operations as :meth:`pack_value_gradient_jit`'s
+        table, so the same values."""
         terms, (fx, fy, fz), lower = self.corner_terms(words, g)
 
         def read(e, axis=None, term=None):  # a corner's value, or its neighbour on ``axis``
@@ -343,10 +361,30 @@ class Grid:
                 parts[axis] = term
             return words.fetch(parts[0] + parts[1] + parts[2])
 
-        value = {e: read(e) for e in CORNERS}
-        columns = [value] + [self._corner_differences(words, read, value, axis, lower[axis])
-                             for axis in range(3)]
+        value = self.corner_values(words, terms)
+        if stored is not None:
+            columns = [value] + self._stored_differences(stored, terms, lower)
+        else:
+            columns = [value] + [self._corner_differences(words, read, value, axis,
+                                                          lower[axis]) for axis in range(3)]
         return [_interpolate_corners(c, fx, fy, fz) for c in columns]
+
+    def _stored_differences(self, stored, terms, lower) -> list[dict]:
+        """The corners' central differences from the gradient words (8 reads instead of
+        24): the stored difference over the span it covers, 2 inside, 1 at the border (the
+        same float division as :meth:`_corner_differences`)."""
+        words = {e: dr.gather(mi.UInt32, stored, terms[0][e[0]] + terms[1][e[1]]
+                              + terms[2][e[2]]) for e in CORNERS}
+        out = []
+        for axis, n in enumerate(self.resolution):
+            if n == 1:
+                out.append({e: 0.0 for e in CORNERS})
+                continue
+            c0 = lower[axis]
+            spans = (mi.Float(mi.UInt32(c0 > 0) + 1), mi.Float(mi.UInt32(c0 < n - 2) + 1))
+            out.append({e: decode_difference(words[e], axis) / spans[e[axis]]
+                        for e in CORNERS})
+        return out
 
     def _corner_differences(self, words: Words, read, value: dict, axis: int, c0) -> dict:
         """The central differences along ``axis`` at the 8 corners of the cell whose lower
@@ -392,11 +430,11 @@ class Grid:
     def value_and_gradient(self, data, g: mi.Point3f, scheme: str, packed=None,
                            step: float = 1.0) -> tuple[mi.Float, mi.Vector3f]:
         """Data value and world-space gradient at grid coordinates ``g``: scheme ``grid``
-        interpolates the ``packed`` ``[D, gradient]`` table (or, without one, the same values
-        from ``data``: :meth:`corner_gradients`), ``sample`` differences ``data``
-        with ``step`` voxels."""
-        if scheme == "grid" and packed is None:  # packed words: no table
-            value, *index_gradient = self.corner_gradients(data, g)
+        interpolates the ``packed`` ``[D, gradient]`` table (packed words: the same values
+        from ``data`` and, if given, their stored differences ``packed``:
+        :meth:`corner_gradients`), ``sample`` differences ``data`` with ``step`` voxels."""
+        if scheme == "grid" and self.compact:  # packed words: their stored differences
+            value, *index_gradient = self.corner_gradients(data, g, packed)
         elif scheme == "grid":
             value_gradient = self.trilinear(packed, g, 4)
             value = value_gradient[0]

@@ -29,6 +29,7 @@ from .classification import (
 from .corrections import CORRECTIONS, correction_for
 from .grid import Grid, MacroGrid
 from .parameters import PREINTEGRATED
+from .storage import lookup_tables
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
 VARIANT = mi.variant()
@@ -145,9 +146,13 @@ PARAMETER_TABLE
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
-        self._packed = None  # the grid scheme's [D, gradient] table
-        if self._shaded and self.gradient == "grid" and not self.grid.compact:
-            self._packed = self._gradient_table()  # packed words: on the fly
+        self._packed = None  # the grid scheme's [D, gradient] table (packed: differences)
+        if self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
+            grid_scheme = self._shaded and self.gradient == "grid"
+            self.grid.cells, self._packed = lookup_tables(self.grid.data(), self.lookup_memory,
+                                                          grid_scheme)
+        elif self._shaded and self.gradient == "grid":
+            self._packed = self._gradient_table()
         self._warned_no_lights = False
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
         # kernel bakes the Python floats in, the differential passes read these.

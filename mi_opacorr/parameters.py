@@ -18,6 +18,7 @@ from pathlib import Path
 
 from . import preintegration, shading, transfer
 from .corrections import CORRECTIONS, correction_names
+from .storage import DEFAULT_LOOKUP_MEMORY_GIB
 
 #: Not a per-voxel correction: each segment between consecutive samples is integrated exactly
 #: for linearly varying data, from a table (:mod:`mi_opacorr.preintegration`).
@@ -290,6 +291,16 @@ PARAMETERS: tuple[Parameter, ...] = (
         "schemes are the same function inside the volume (trilinear interpolation commutes "
         "with differencing); they differ in the outer voxel layer.",
         summary='step of the `sample` scheme in voxels'),
+    Parameter(
+        "lookup_memory", "float", DEFAULT_LOOKUP_MEMORY_GIB, non_negative,
+        "GiB the integrator may spend on lossless lookup tables of an 8-bit ``opacorr_grid`` "
+        "(same image bit for bit, faster): shaded with the ``grid`` scheme, first its "
+        "central differences (4 bytes a voxel: 9 bits an axis; 16 reads a sample instead of "
+        "32), then the cell words (8 bytes a voxel: a cell's 8 corner values in one 64-bit "
+        "read instead of 8). What does not fit is read from the packed values; 0 always "
+        "does. Other grids: none (16-bit grids read their values, float32 gridvolumes keep "
+        "their 16-byte gradient table).",
+        summary='8-bit packed grids: GiB for lossless lookup tables (gradients, cells)'),
     Parameter("ambient", "float", shading.DEFAULT_AMBIENT, non_negative,
               "Blinn–Phong ambient coefficient ``k_a >= 0``.", differentiable=True,
         summary='Blinn–Phong ambient coefficient ≥ 0'),

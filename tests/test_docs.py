@@ -23,8 +23,8 @@ PARAMETERS_DOC = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
 NON_DEFAULTS = {
     "correction": "lacroute", "preintegration_resolution": 17, "jitter": True,
     "oversampling": 3, "unit_step": 0.25, "sample_offset": 0.25, "max_value": 7.0,
-    "transfer": "shaded", "gradient": "sample", "gradient_step": 0.5, "ambient": 0.3,
-    "diffuse": 0.4, "specular": 0.6, "shininess": 7.0, "base_color": (0.5, 0.25, 1.0),
+    "transfer": "shaded", "gradient": "sample", "gradient_step": 0.5, "lookup_memory": 0.5,
+    "ambient": 0.3, "diffuse": 0.4, "specular": 0.6, "shininess": 7.0, "base_color": (0.5, 0.25, 1.0),
     "two_sided": False, "termination_threshold": 0.5, "opacity_points": "0 0 3 0.5",
     "color_points": "0 1 0 0 3 0 0 1", "transfer_function": "window", "window_low": 0.5,
     "window_high": 2.5, "empty_space_skipping": False,

@@ -122,20 +122,21 @@ def column_scene(write_grid, profile: np.ndarray, **kw):
                                    origin=(0.0, 0.0, depth + 2.0), **kw))
 
 
-@pytest.mark.parametrize("n", [2, 4])
+@pytest.mark.parametrize("n", [1, 2, 3])
 def test_linear_ramp_matches_closed_form(llvm, write_grid, n):
     """Data linear along the ray between the outer voxel centres (constant beyond, where
-    lookups clamp): with an even N the segments, which tile the ray from the box face, have
-    boundaries on the voxel centres, so every segment is exactly linear and the render is the
-    exact integral over the box. Its opacity has a closed form, 1 - exp(-tau) with
-    tau = (Sigma(s_a) - Sigma(s_b)) / slope per linear piece; its intensity is checked against
-    a dense march. (With odd N the kinks fall inside segments: a small error.)"""
+    lookups clamp): the segments run between the samples of the other modes (offset 1/2:
+    the unit samples on the voxel centres), from the first centre to one voxel past the
+    last, so at every N their ends include the centres, every segment is exactly linear and
+    the render is the exact integral over that interval. Its opacity has a closed form,
+    1 - exp(-tau) with tau = (Sigma(s_a) - Sigma(s_b)) / slope per linear piece; its
+    intensity is checked against a dense march."""
     depth = 12
     values = np.linspace(0.05, 0.9, depth)  # s at the voxel centres, front (top) first
     scene = column_scene(write_grid, (values * 255.0)[::-1], correction="preintegrated",
                          oversampling=n)
     img = render(scene)
-    start, end = 0.0, float(depth)  # the segments tile the box
+    start, end = 0.5, depth + 0.5  # from the first sample to the next after the last voxel
 
     def s_at(x):  # x in voxels from the front face; clamped beyond the outer centres
         return np.interp(x, np.arange(depth) + 0.5, values)

@@ -117,17 +117,37 @@ def test_mapped_files_pack_like_arrays(llvm, rng, tmp_path):
 
 
 def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng):
+    """1 byte a voxel, plus the lookup tables that fit lookup_memory: shaded, 4 bytes of
+    stored gradients first, then 8 of cell words; gray, the cell words; none for 16-bit
+    data or a budget of 0: never the float32 path's 16-byte table."""
     data = rng.integers(0, 256, (16, 16, 16)).astype(np.uint8)
-    integrator = mi.load_dict({"type": "opacorr", "volume": Volume(data).plugin_dict(),
-                               "transfer": "shaded"})
-    assert integrator.grid.compact
-    assert integrator.volume.words.nbytes == data.size  # 16^3: whole bricks, no padding
-    assert integrator._packed is None  # no 16-byte gradient table: gradients on the fly
+
+    def integrator(values, **props):
+        return mi.load_dict({"type": "opacorr", "volume": Volume(values).plugin_dict(),
+                             "transfer": "shaded", **props})
+
+    def tables(it) -> tuple:
+        return tuple(None if t is None else dr.width(t) for t in (it.grid.cells, it._packed))
+
+    full = integrator(data)
+    assert full.grid.compact
+    assert full.volume.words.nbytes == data.size  # 16^3: whole bricks, no padding
+    assert tables(full) == (data.size, data.size)  # a cell word and a difference word a voxel
+    gib = data.size / 2**30  # a byte a voxel
+    assert tables(integrator(data, lookup_memory=4 * gib)) == (None, data.size)
+    assert tables(integrator(data, lookup_memory=11.9 * gib)) == (None, data.size)
+    assert tables(integrator(data, lookup_memory=12 * gib)) == (data.size, data.size)
+    assert tables(integrator(data, lookup_memory=3.9 * gib)) == (None, None)
+    assert tables(integrator(data, transfer="gray", lookup_memory=8 * gib)) == (data.size, None)
+    assert tables(integrator(data, transfer="gray", lookup_memory=7.9 * gib)) == (None, None)
+    assert tables(integrator(data.astype(np.uint16) * 256)) == (None, None)  # 16-bit
 
 
 CONFIGS = [
     {"correction": "lacroute", "oversampling": 3},
     {"correction": "newman", "oversampling": 2, "transfer": "shaded"},
+    {"correction": "lacroute", "oversampling": 2, "transfer": "shaded", "lookup_memory": 0.0},
+    {"correction": "none", "oversampling": 2, "lookup_memory": 0.0},
     {"correction": "exact", "oversampling": 2, "transfer": "shaded", "gradient": "sample"},
     {"correction": "geometric", "oversampling": 4, "transfer_function": "window"},
     {"correction": "preintegrated", "oversampling": 1},
@@ -147,19 +167,71 @@ def test_packed_grid_renders_the_float32_image_bit_for_bit(llvm, rng, config):
         np.testing.assert_array_equal(images[1], images[0], err_msg=name)
 
 
-def test_gradients_on_the_fly_equal_the_table(llvm, rng):
-    """The grid scheme's value and world gradient from packed words (32 reads) against the
-    float32 gridvolume's precomputed [D, gradient] table, at random points (borders too)."""
-    values = rng.integers(0, 256, SHAPE).astype(np.uint8)
+#: lookup_memory in bytes a stored voxel: none, the gradient words alone, both tables.
+MEMORIES = {"on the fly": 0, "gradients": 4, "gradients and cells": 12}
+
+
+@pytest.mark.parametrize("memory", MEMORIES.values(), ids=MEMORIES.keys())
+@pytest.mark.parametrize("shape", [SHAPE, (1, 2, 7)], ids=["9x10x13", "flat 1x2x7"])
+def test_packed_gradients_equal_the_table(llvm, rng, memory, shape):
+    """The grid scheme's value and world gradient from packed 8-bit words (32 reads, or 8
+    values and 8 stored difference words) against the float32 gridvolume's precomputed
+    [D, gradient] table, at random points (borders, axes of one and two voxels too), the
+    extreme differences +-255 included."""
+    values = rng.integers(0, 256, shape).astype(np.uint8)
+    values.flat[:3] = (0, 255, 0)  # the 9-bit fields' ends: a difference of 255 and -255
     volume = Volume(values, spacing=(1.0, 2.0, 0.5))
-    props = {"type": "opacorr", "transfer": "shaded"}
+    lanes = np.prod(storage.brick_counts(shape[::-1])) * storage.BRICK**3
+    props = {"type": "opacorr", "transfer": "shaded", "lookup_memory": memory * lanes / 2**30}
     packed = mi.load_dict({**props, "volume": volume.plugin_dict()})
+    assert (packed._packed is None) == (memory == 0)
+    assert (packed.grid.cells is None) == (memory < 12)
     table = mi.load_dict({**props, "volume": volume.plugin_dict(compact=False)})
     lo, hi = volume.world_corners().min(0), volume.world_corners().max(0)
     p = mi.Point3f(*(mi.Float(rng.uniform(a - 0.5, b + 0.5, 4000).astype(np.float32))
                      for a, b in zip(lo, hi, strict=True)))
     for got, want in zip(packed.eval_gradient(p), table.eval_gradient(p), strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_cell_words_hold_the_cells_corner_values(llvm, rng):
+    """Each stored voxel's cell word holds the 8 values of the cell whose lower corner it is
+    (clamped at the far faces), offset data included."""
+    values = rng.integers(-100, 100, SHAPE).astype(np.int16)  # 8 bits above an offset
+    words = mi.load_dict(Volume(values).plugin_dict()).words
+    assert words.layout == storage.Layout(8, -100.0)
+    cells = storage.cell_words(words)
+    z, y, x = np.indices(values.shape)
+    for k, (ex, ey, ez) in enumerate(storage.CORNERS):
+        at = [np.minimum(c + e, n - 1) for c, e, n in zip((x, y, z), (ex, ey, ez),
+                                                          values.shape[::-1], strict=True)]
+        index = sum(words.address(a, mi.UInt32(c.ravel().astype(np.uint32)))
+                    for a, c in enumerate((x, y, z)))
+        got = storage.cell_corners(words, cells, index)[k]
+        np.testing.assert_array_equal(np.asarray(got), values[at[2], at[1], at[0]].ravel(),
+                                      err_msg=str(k))
+
+
+@pytest.mark.parametrize("order", ["bricks", "linear"])
+def test_gradient_words_hold_the_central_differences(llvm, rng, order):
+    """Each stored voxel's word decodes to numpy's D[hi] - D[lo] per axis (the table's
+    numerator: one-sided at the border), in the storage order of the values."""
+    values = rng.integers(0, 256, SHAPE).astype(np.uint8)
+    layout = storage.Layout(8)
+    words = (mi.load_dict(Volume(values).plugin_dict()).words if order == "bricks" else
+             storage.Words(storage.pack(values, layout), layout, values.shape[::-1]))
+    assert (words.bricks is not None) == (order == "bricks")
+    stored = storage.gradient_words(words)
+    z, y, x = (mi.UInt32(c.ravel().astype(np.uint32)) for c in np.indices(values.shape))
+    at = words.address(0, x) + words.address(1, y) + words.address(2, z)
+    for axis in range(3):
+        want = np.gradient(values.astype(np.float64), axis=2 - axis, edge_order=1)
+        span = np.full(values.shape, 2.0)
+        first, last = [slice(None)] * 3, [slice(None)] * 3
+        first[2 - axis], last[2 - axis] = 0, -1
+        span[tuple(first)] = span[tuple(last)] = 1.0
+        got = storage.decode_difference(dr.gather(mi.UInt32, stored, at), axis)
+        np.testing.assert_array_equal(np.asarray(got), (want * span).ravel(), err_msg=axis)
 
 
 def test_scene_file_reads_a_volume_file_in_its_own_type(llvm, rng, tmp_path):
