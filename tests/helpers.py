@@ -7,7 +7,20 @@ import numpy as np
 
 from mi_opacorr.scenes import camera_rays
 
-__all__ = ["camera_rays", "render", "scene_dict", "volume_dict"]
+__all__ = ["camera_rays", "lanes", "render", "scene_dict", "volume_dict"]
+
+
+def lanes(stack) -> list:
+    """The rows of ``stack[N, width]`` (one voxel's N samples per column) as N float32
+    device arrays gathered from one array: arrays made row by row from numpy make every
+    call trace a new kernel (measured: an in-process cache miss, ~1 s of code generation
+    per call for ``exact`` at N = 64), gathers from one array reuse it."""
+    import drjit as dr
+
+    a = np.ascontiguousarray(stack, np.float32)
+    flat, width = mi.Float(a.ravel()), a.shape[1]
+    column = dr.arange(mi.UInt32, width)
+    return [dr.gather(mi.Float, flat, column + j * width) for j in range(a.shape[0])]
 
 
 def volume_dict(path, to_world=None) -> dict:

@@ -6,6 +6,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
+from helpers import lanes
 
 from mi_opacorr import corrections as C
 from mi_opacorr import twin as R
@@ -27,7 +28,7 @@ OVERSAMPLINGS = [1, 2, 3, 5, 8]
 
 
 def as_floats(stack: np.ndarray) -> list:
-    return [mi.Float(np.asarray(row, np.float32)) for row in stack]
+    return lanes(stack)
 
 
 def to_numpy(values: list) -> np.ndarray:

@@ -10,6 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
+from helpers import lanes
 
 from mi_opacorr import corrections as C
 from mi_opacorr import twin as R
@@ -40,7 +41,7 @@ def voxels(rng, n: int) -> np.ndarray:
 
 
 def run(function, stack: np.ndarray) -> np.ndarray:
-    out = function([mi.Float(np.asarray(r, np.float32)) for r in stack])
+    out = function(lanes(stack))
     dr.eval(out)
     return np.stack([np.asarray(v, np.float64) for v in out])
 

@@ -7,7 +7,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from helpers import render, scene_dict, volume_dict
+from helpers import lanes, render, scene_dict, volume_dict
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -54,9 +54,23 @@ def special_voxels(n: int, rng) -> dict[str, np.ndarray]:
 
 
 def drjit_correct(mode: str, stack: np.ndarray) -> np.ndarray:
-    out = C.CORRECTION_FUNCTIONS[mode]([mi.Float(np.asarray(r, np.float32)) for r in stack])
+    if mode == "exact":
+        return drjit_exact(stack)[1]
+    out = C.CORRECTION_FUNCTIONS[mode](lanes(stack))
     dr.eval(out)  # one kernel for all N outputs (converting one by one recomputes p N times)
     return np.stack([np.asarray(v, np.float64) for v in out])
+
+
+def drjit_exact(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``exact``'s root p and corrected opacities, evaluated together: one kernel per N for
+    every test that asks (its 9 unrolled Newton steps over N = 64 samples take seconds to
+    compile on an empty kernel cache; Dr.Jit's value numbering traces exact_scale's chain
+    once for both outputs; :func:`helpers.lanes` lets later calls reuse it)."""
+    samples = lanes(stack)
+    p = C.exact_scale(samples)
+    out = C.CORRECTION_FUNCTIONS["exact"](samples)
+    dr.eval(p, out)
+    return np.asarray(p, np.float64), np.stack([np.asarray(v, np.float64) for v in out])
 
 
 def check_voxel_properties(stack, corrected, label):
@@ -94,14 +108,14 @@ def test_special_voxels_float64(rng, mode, n):
 @pytest.mark.parametrize("n", OVERSAMPLINGS[1:])
 def test_exact_root_and_transparency(llvm, rng, n):
     for name, stack in special_voxels(n, rng).items():
-        p = np.asarray(C.exact_scale([mi.Float(np.asarray(r, np.float32)) for r in stack]))
+        p, corrected = drjit_exact(stack)
         want = R.newman_scale_exact(stack)
         # Denormal opacities are flushed to zero by the JIT (FTZ): F vanishes to working
         # precision and p is undetermined (every p gives the same empty voxel), so only the
         # transparency below is checked for them.
         if name != "denormal":
             assert np.abs(p - want).max() <= EXACT_ROOT_ATOL, name
-        transparency = np.prod(1.0 - drjit_correct("exact", stack), axis=0)
+        transparency = np.prod(1.0 - corrected, axis=0)
         err = np.abs(transparency - (1.0 - stack[0]))
         assert err.max() <= EXACT_TRANSPARENCY_ATOL, f"{name}: {err.max():.3g}"
 
@@ -134,7 +148,7 @@ def test_exact_iteration_count_is_sufficient_and_needed(llvm):
         want = R.newman_scale_exact(stack)
         errors = {}
         for k in (C.EXACT_ITERATIONS - 2, C.EXACT_ITERATIONS):
-            p = C.exact_scale([mi.Float(np.asarray(r, np.float32)) for r in stack], k)
+            p = C.exact_scale(lanes(stack), k)
             errors[k] = np.abs(np.asarray(p, np.float64) - want).max()
         assert errors[C.EXACT_ITERATIONS] <= EXACT_COUNT_MARGIN_ATOL, (n, errors)
         short[n] = errors[C.EXACT_ITERATIONS - 2]
@@ -200,11 +214,12 @@ def test_random_voxels_property(voxel_values):
     # Two identical lanes: width-1 arrays from the host may become kernel literals (one
     # compile per example).
     stack = np.repeat(np.asarray(voxel_values, np.float64)[:, None], 2, axis=1)
+    corrected = {}
     for mode in MODES:
-        corrected = drjit_correct(mode, stack) if len(stack) > 1 else stack
-        check_voxel_properties(stack, corrected, f"{mode}: {voxel_values}")
+        corrected[mode] = drjit_correct(mode, stack) if len(stack) > 1 else stack
+        check_voxel_properties(stack, corrected[mode], f"{mode}: {voxel_values}")
     if len(stack) > 1:
-        transparency = np.prod(1.0 - drjit_correct("exact", stack), axis=0)
+        transparency = np.prod(1.0 - corrected["exact"], axis=0)
         assert abs(transparency[0] - (1.0 - stack[0, 0])) <= EXACT_TRANSPARENCY_ATOL
 
 
