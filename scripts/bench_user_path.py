@@ -23,15 +23,17 @@ are nominal (rays x voxels along the view axis x N), the same for all three. Gra
 are compared (mean absolute pixel difference to VTK, whose 8-bit output and one-voxel
 shorter box differ from ours).
 
-Outputs: figures/bench_user_path.{png,csv,json}.
+Outputs: figures/bench_user_path{suffix}.{png,csv,json} and ``_summary.csv`` (where each
+goal stands; ``--redraw`` remakes it and the figure from the CSV).
 
 Usage: python scripts/bench_user_path.py [--sizes 128,256,512] [--views ...]
        [--oversamplings 1,2,5] [--transfers gray,shaded] [--kinds random,structured]
-       [--resolution 512] [--repeats 3] [--no-vtk]
+       [--resolution 512] [--repeats 3] [--no-vtk] [--suffix _views]
 """
 
 from __future__ import annotations
 
+import csv
 import statistics
 import tempfile
 import time
@@ -43,6 +45,8 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
+from mi_opacorr.outputs import write_csv
+from mi_opacorr.peers import VTK_SHADING, VtkCaster
 from mi_opacorr.volume_io import load_volume
 from mi_opacorr.volume_scenes import camera_frame, key_light, sensor
 from mi_opacorr.volumes import write_vol
@@ -58,7 +62,8 @@ GOALS = {"gray_over_vtk": 4.0, "shaded_over_vtk": 3.0, "views_within": 1.3,
 MAX_OPACITY = 0.02  # the thin ramp of bench_vtk/bench_scale, lowered for large sizes below
 TERMINATION_FREE_DEPTH = 4.0  # s <= 4 / size: mean transmittance through the box >= e^-2
 PATHS = ("packed", "float32")
-SHADING = {"ambient": 0.1, "diffuse": 0.7, "specular": 0.2, "specular_power": 10.0}
+#: ``--plain``: the packed path without its lookup tables (lookup_memory 0), the lever alone.
+PLAIN = "plain"
 
 
 def opacity_scale(size: int) -> float:
@@ -76,87 +81,37 @@ def make_volume(kind: str, size: int) -> np.ndarray:
     return engine[np.ix_(*index)].astype(np.uint8)
 
 
-def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float) -> dict:
+def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
+               paths=PATHS) -> dict:
     """One scene per path (the grid loaded once each), every view a sensor of it."""
     out = {}
-    for path in PATHS:
+    for path in paths:
         scene = {"type": "scene", "integrator": {
-            "type": "opacorr", "volume": volume.plugin_dict(compact=path == "packed"),
+            "type": "opacorr", "volume": volume.plugin_dict(compact=path != "float32"),
             "correction": "lacroute", "oversampling": n, "termination_threshold": 1.0,
             "max_value": 255.0 / scale, "transfer": transfer},
             "light": key_light(volume, VIEWS[-1])}
+        if path == PLAIN:
+            scene["integrator"]["lookup_memory"] = 0.0
         for i, view in enumerate(VIEWS):
             scene[f"view{i}"] = sensor(volume, view, (resolution, resolution))
         out[path] = mi.load_dict(scene)
     return out
 
 
-class Vtk:
-    """VTK's CPU fixed-point ray caster on the same world placement as our volume."""
+def vtk_caster(volume, resolution: int, scale: float) -> VtkCaster:
+    """VTK's caster on the volume's own placement (axis-aligned: points on our centres)."""
+    return VtkCaster(volume.data, volume.spacing, volume.origin, scale, min(volume.spacing),
+                     resolution)
 
-    def __init__(self, data: np.ndarray, resolution: int, scale: float) -> None:
-        import vtk  # the optional peer (bench extra)
-        from vtk.util import numpy_support
 
-        self.vtk, self.numpy_support, self.resolution = vtk, numpy_support, resolution
-        image = vtk.vtkImageData()
-        image.SetDimensions(*data.shape[::-1])
-        image.SetSpacing(1.0, 1.0, 1.0)  # Volume(data): voxel i's centre at world i
-        image.GetPointData().SetScalars(numpy_support.numpy_to_vtk(
-            data.ravel(), deep=False, array_type=vtk.VTK_UNSIGNED_CHAR))
-        self.data = data  # VTK borrows the buffer
-        self.mapper = vtk.vtkFixedPointVolumeRayCastMapper()
-        self.mapper.SetInputData(image)
-        self.mapper.SetAutoAdjustSampleDistances(0)
-        self.mapper.SetLockSampleDistanceToInputSpacing(0)
-        self.mapper.SetImageSampleDistance(1.0)
-        color = vtk.vtkColorTransferFunction()
-        color.AddRGBPoint(0.0, 0.0, 0.0, 0.0)
-        color.AddRGBPoint(255.0, 1.0, 1.0, 1.0)
-        opacity = vtk.vtkPiecewiseFunction()
-        opacity.AddPoint(0.0, 0.0)
-        opacity.AddPoint(255.0, scale)
-        self.prop = vtk.vtkVolumeProperty()
-        self.prop.SetColor(color)
-        self.prop.SetScalarOpacity(opacity)
-        self.prop.SetInterpolationTypeToLinear()
-        self.prop.SetScalarOpacityUnitDistance(1.0)  # Lacroute per voxel, like ours
-        self.prop.SetAmbient(SHADING["ambient"])
-        self.prop.SetDiffuse(SHADING["diffuse"])
-        self.prop.SetSpecular(SHADING["specular"])
-        self.prop.SetSpecularPower(SHADING["specular_power"])
-        self.volume = vtk.vtkVolume()
-        self.volume.SetMapper(self.mapper)
-        self.volume.SetProperty(self.prop)
-        self.renderer = vtk.vtkRenderer()
-        self.renderer.AddVolume(self.volume)
-        self.window = vtk.vtkRenderWindow()
-        self.window.SetOffScreenRendering(1)
-        self.window.AddRenderer(self.renderer)
-        self.window.SetSize(resolution, resolution)
-
-    def setup(self, volume, view: str, n: int, shaded: bool) -> None:
-        frame = camera_frame(volume, view)
-        camera = self.renderer.GetActiveCamera()
-        camera.ParallelProjectionOn()
-        camera.SetFocalPoint(*frame["target"])
-        camera.SetPosition(*(frame["target"] - 3.0 * frame["radius"] * frame["look"]))
-        camera.SetViewUp(*frame["up"])
-        camera.SetParallelScale(frame["radius"])  # half the image height, as ours
-        self.renderer.ResetCameraClippingRange()
-        self.mapper.SetSampleDistance(1.0 / n)
-        self.prop.SetShade(int(shaded))
-
-    def render(self) -> None:
-        self.volume.Modified()  # no cached image: every call ray casts again
-        self.window.Render()
-
-    def image(self) -> np.ndarray:
-        values = self.vtk.vtkFloatArray()
-        r = self.resolution
-        self.window.GetRGBAPixelData(0, 0, r - 1, r - 1, 1, values)
-        rgba = self.numpy_support.vtk_to_numpy(values).reshape(r, r, 4)
-        return rgba[::-1, :, 0].astype(np.float64)  # VTK's rows start at the bottom
+def vtk_setup(peer: VtkCaster, volume, view: str, n: int, shaded: bool) -> None:
+    """VTK's camera as ours for ``view`` (orthographic, half the image = the sphere's radius)."""
+    frame = camera_frame(volume, view)
+    peer.look(frame["target"], frame["target"] - 3.0 * frame["radius"] * frame["look"],
+              frame["up"], frame["radius"])
+    peer.set_oversampling(n)
+    peer.set_shading(shaded)
 
 
 def timed(render) -> float:
@@ -177,9 +132,9 @@ def ours(scene, i: int):
 def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str,
             repeats: int, scale: float) -> dict:
     """One view at one N: first and warm median times of every renderer, interleaved."""
-    renderers = {path: ours(scenes[path], i) for path in PATHS}
+    renderers = {path: ours(scene, i) for path, scene in scenes.items()}
     if peer is not None:
-        peer.setup(volume, view, n, transfer == "shaded")
+        vtk_setup(peer, volume, view, n, transfer == "shaded")
         renderers["vtk"] = peer.render
     first = {k: timed(r) for k, r in renderers.items()}
     times = {k: [] for k in renderers}
@@ -190,13 +145,61 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
     row = {f"{k}_ms": f"{1e3 * v:.1f}" for k, v in median.items()}
     row.update({f"{k}_first_ms": f"{1e3 * v:.0f}" for k, v in first.items()})
     row["packed_over_float32"] = f"{median['float32'] / median['packed']:.2f}"
+    if PLAIN in median:  # what the lookup tables bought
+        row["packed_over_plain"] = f"{median[PLAIN] / median['packed']:.2f}"
     if peer is not None:
         row["packed_over_vtk"] = f"{median['vtk'] / median['packed']:.2f}"
         row["float32_over_vtk"] = f"{median['vtk'] / median['float32']:.2f}"
+        row["mean_abs_difference_vtk"] = ""  # shaded: different lights and normals
         if transfer == "gray":
             image = np.asarray(renderers["packed"]())[..., 0]
             row["mean_abs_difference_vtk"] = f"{np.abs(image - peer.image() * scale).mean():.2e}"
     return row
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Where each goal stands: per transfer and path, the smallest and median speed over
+    VTK and the share of configurations meeting the goal; the packed path over the float32
+    one at 128^3 (in cache); the spread of the views (slowest over fastest packed time) per
+    size, data, transfer and N."""
+    out = []
+    for transfer in ("gray", "shaded"):
+        sub = [r for r in rows if r["transfer"] == transfer]
+        goal = GOALS[f"{transfer}_over_vtk"]
+        for path in PATHS:
+            values = [float(r[f"{path}_over_vtk"]) for r in sub if r.get(f"{path}_over_vtk")]
+            if values:
+                out.append({"measure": f"{path}_over_vtk", "transfer": transfer,
+                            "min": f"{min(values):.2f}", "median": f"{np.median(values):.2f}",
+                            "max": f"{max(values):.2f}", "goal": f"{goal:g}",
+                            "share_meeting_goal": f"{np.mean(np.array(values) >= goal):.2f}",
+                            "configurations": len(values)})
+        levers = [float(r["packed_over_plain"]) for r in sub if r.get("packed_over_plain")]
+        if levers:
+            out.append({"measure": "packed_over_plain", "transfer": transfer,
+                        "min": f"{min(levers):.2f}", "median": f"{np.median(levers):.2f}",
+                        "max": f"{max(levers):.2f}", "goal": "",
+                        "share_meeting_goal": "", "configurations": len(levers)})
+        cached = [float(r["packed_over_float32"]) for r in sub if int(r["size"]) == 128]
+        if cached:
+            out.append({"measure": "packed_over_float32_128", "transfer": transfer,
+                        "min": f"{min(cached):.2f}", "median": f"{np.median(cached):.2f}",
+                        "max": f"{max(cached):.2f}", "goal": "1",
+                        "share_meeting_goal": f"{np.mean(np.array(cached) >= 1.0):.2f}",
+                        "configurations": len(cached)})
+        groups = {}
+        for r in sub:
+            key = (r["size"], r["kind"], r["oversampling"])
+            groups.setdefault(key, []).append(float(r["packed_ms"]))
+        spreads = [max(v) / min(v) for v in groups.values() if len(v) > 1]
+        if spreads:
+            out.append({"measure": "views_spread", "transfer": transfer,
+                        "min": f"{min(spreads):.2f}", "median": f"{np.median(spreads):.2f}",
+                        "max": f"{max(spreads):.2f}", "goal": f"{GOALS['views_within']:g}",
+                        "share_meeting_goal":
+                            f"{np.mean(np.array(spreads) <= GOALS['views_within']):.2f}",
+                        "configurations": len(spreads)})
+    return out
 
 
 def plot(rows: list[dict], path) -> None:
@@ -233,11 +236,23 @@ def configure(parser) -> None:
     parser.add_argument("--resolution", type=int, default=512)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-vtk", action="store_true", help="ours only (packed vs float32)")
+    parser.add_argument("--suffix", default="",
+                        help="write bench_user_path<suffix>.* (e.g. _views, _1024)")
+    parser.add_argument("--plain", action="store_true",
+                        help="also time the packed path without lookup tables")
+    parser.add_argument("--redraw", action="store_true",
+                        help="redraw the figure and the summary from the committed CSV")
 
 
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     args = run.args
+    if args.redraw:
+        with open(run.path(args.suffix)) as f:
+            rows = list(csv.DictReader(f))
+        write_csv(run.path(f"{args.suffix}_summary"), summarize(rows))
+        plot(rows, run.path(args.suffix, "png"))
+        return
     views = [v.replace("oblique", "30,20") for v in args.views.split(",")]
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-user-path-") as tmp:
@@ -248,10 +263,11 @@ def main() -> None:
                 file = Path(tmp) / f"{kind}_{size}.vol"
                 write_vol(file, data, uint8=True)
                 volume = load_volume(file)  # the user's path: read, then packed per scene
-                peer = None if args.no_vtk else Vtk(data, args.resolution, scale)
+                peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale)
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
-                        scenes = our_scenes(volume, transfer, n, args.resolution, scale)
+                        paths = PATHS + (PLAIN,) * args.plain
+                        scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,
                                    "view": view, "oversampling": n,
@@ -270,8 +286,10 @@ def main() -> None:
         import vtk
 
         vtk_version = vtk.vtkVersion.GetVTKVersion()
-    run.finish(rows, plot=lambda path: plot(rows, path), vtk=vtk_version, goals=GOALS,
-               resolution=args.resolution, repeats=args.repeats, shading=SHADING)
+    write_csv(run.path(f"{args.suffix}_summary"), summarize(rows))
+    run.finish(rows, plot=lambda path: plot(rows, path), suffix=args.suffix,
+               vtk=vtk_version, goals=GOALS,
+               resolution=args.resolution, repeats=args.repeats, vtk_shading=VTK_SHADING)
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import harness
+from mi_opacorr.peers import VtkCaster
 from mi_opacorr.scenes import ensure_marschner_lobb, orthographic_sensor
 from mi_opacorr.volumes import marschner_lobb_grid
 
@@ -43,76 +44,16 @@ TIMED_N = 5
 DRIFT_N = (1, 2, 5, 10, 20)
 
 
-class VtkRenderer:
-    """VTK's CPU fixed-point ray caster set up like our scene."""
+class VtkRenderer(VtkCaster):
+    """VTK's CPU fixed-point ray caster set up like our scene: the grid's points at our cell
+    centres of the box [-1, 1]^3, looked at along -z."""
 
     def __init__(self, grid: np.ndarray, resolution: int) -> None:
-        import vtk  # the optional peer (bench extra): imported only when benchmarked
-        from vtk.util import numpy_support
-
-
-        self.vtk, self.numpy_support = vtk, numpy_support
         n = grid.shape[0]
         self.spacing = 2.0 / n
-        image = vtk.vtkImageData()
-        image.SetDimensions(*grid.shape[::-1])
-        image.SetSpacing(self.spacing, self.spacing, self.spacing)
-        # points at our cell centres: the grid box [-1, 1]^3 of the Mitsuba scene
-        image.SetOrigin(*([-1.0 + self.spacing / 2.0] * 3))
-        scalars = numpy_support.numpy_to_vtk(np.ascontiguousarray(grid, np.uint8).ravel(),
-                                             deep=True, array_type=vtk.VTK_UNSIGNED_CHAR)
-        image.GetPointData().SetScalars(scalars)
-        self.mapper = vtk.vtkFixedPointVolumeRayCastMapper()
-        self.mapper.SetInputData(image)
-        self.mapper.SetAutoAdjustSampleDistances(0)
-        self.mapper.SetLockSampleDistanceToInputSpacing(0)
-        self.mapper.SetImageSampleDistance(1.0)
-        color = vtk.vtkColorTransferFunction()
-        color.AddRGBPoint(0.0, 0.0, 0.0, 0.0)
-        color.AddRGBPoint(255.0, 1.0, 1.0, 1.0)
-        opacity = vtk.vtkPiecewiseFunction()
-        opacity.AddPoint(0.0, 0.0)
-        opacity.AddPoint(255.0, OPACITY_SCALE)
-        prop = vtk.vtkVolumeProperty()
-        prop.SetColor(color)
-        prop.SetScalarOpacity(opacity)
-        prop.SetInterpolationTypeToLinear()
-        prop.ShadeOff()
-        prop.SetScalarOpacityUnitDistance(self.spacing)  # per-voxel opacity: Lacroute per voxel
-        volume = vtk.vtkVolume()
-        volume.SetMapper(self.mapper)
-        volume.SetProperty(prop)
-        renderer = vtk.vtkRenderer()
-        renderer.AddVolume(volume)
-        renderer.SetBackground(0.0, 0.0, 0.0)
-        self.window = vtk.vtkRenderWindow()
-        self.window.SetOffScreenRendering(1)
-        self.window.AddRenderer(renderer)
-        self.window.SetSize(resolution, resolution)
-        camera = renderer.GetActiveCamera()
-        camera.ParallelProjectionOn()
-        camera.SetPosition(0.0, 0.0, 4.0)
-        camera.SetFocalPoint(0.0, 0.0, 0.0)
-        camera.SetViewUp(0.0, 1.0, 0.0)
-        camera.SetParallelScale(1.0)
-        renderer.ResetCameraClippingRange()
-        self.resolution = resolution
-        self.volume = volume
-
-    def set_oversampling(self, n: int) -> None:
-        self.mapper.SetSampleDistance(self.spacing / n)
-
-    def render(self) -> None:
-        self.volume.Modified()  # no cached image: every call ray casts again
-        self.window.Render()
-
-    def image(self) -> np.ndarray:
-        """Gray image, top row first (VTK's rows start at the bottom)."""
-        values = self.vtk.vtkFloatArray()
-        r = self.resolution
-        self.window.GetRGBAPixelData(0, 0, r - 1, r - 1, 1, values)
-        rgba = self.numpy_support.vtk_to_numpy(values).reshape(r, r, 4)
-        return rgba[::-1, :, 0].astype(np.float64)
+        super().__init__(grid, (self.spacing,) * 3, (-1.0 + self.spacing / 2.0,) * 3,
+                         OPACITY_SCALE, self.spacing, resolution)
+        self.look((0.0, 0.0, 0.0), (0.0, 0.0, 4.0), (0.0, 1.0, 0.0), 1.0)
 
 
 def our_scene(volume_path: str, resolution: int, n: int):
