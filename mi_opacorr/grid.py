@@ -461,6 +461,7 @@ class Grid:
         """:meth:`pack_value_gradient` traced from the flat ``data`` (so it carries AD):
         central differences inside, one-sided at the border, 0 along an axis of one voxel."""
         n = dr.width(data)
+        check_table_size(n)
         index = dr.arange(mi.UInt32, n)
         columns = [data]
         for size, stride in zip(self.resolution, self.axis_strides, strict=True):
@@ -478,6 +479,21 @@ class Grid:
         for c, column in enumerate(columns):
             dr.scatter(packed, column, 4 * index + c)
         return packed
+
+
+#: Entries a Dr.Jit array may hold (its sizes are 32-bit).
+MAX_ARRAY_ENTRIES = 2**32 - 1
+
+
+def check_table_size(voxels: int) -> None:
+    """The ``grid`` scheme's float32 table holds 4 floats a voxel: refuse a gridvolume too
+    large for one Dr.Jit array (1024^3 and up) in one line, with the ways out."""
+    if 4 * voxels > MAX_ARRAY_ENTRIES:
+        raise ValueError(
+            f"opacorr: parameter 'gradient': the 'grid' scheme's float32 table of a gridvolume "
+            f"of {voxels} voxels needs {4 * voxels} entries, more than one Dr.Jit array holds "
+            f"({MAX_ARRAY_ENTRIES}); read the volume as an opacorr_grid "
+            "(mi_opacorr.load_volume(...).plugin_dict()), or use gradient = 'sample'")
 
 
 # --------------------------------------------------------------------------- macro cells

@@ -144,12 +144,14 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
     median = {k: statistics.median(v) for k, v in times.items()}
     row = {f"{k}_ms": f"{1e3 * v:.1f}" for k, v in median.items()}
     row.update({f"{k}_first_ms": f"{1e3 * v:.0f}" for k, v in first.items()})
-    row["packed_over_float32"] = f"{median['float32'] / median['packed']:.2f}"
+    if "float32" in median:
+        row["packed_over_float32"] = f"{median['float32'] / median['packed']:.2f}"
     if PLAIN in median:  # what the lookup tables bought
         row["packed_over_plain"] = f"{median[PLAIN] / median['packed']:.2f}"
     if peer is not None:
         row["packed_over_vtk"] = f"{median['vtk'] / median['packed']:.2f}"
-        row["float32_over_vtk"] = f"{median['vtk'] / median['float32']:.2f}"
+        if "float32" in median:
+            row["float32_over_vtk"] = f"{median['vtk'] / median['float32']:.2f}"
         row["mean_abs_difference_vtk"] = ""  # shaded: different lights and normals
         if transfer == "gray":
             image = np.asarray(renderers["packed"]())[..., 0]
@@ -180,29 +182,41 @@ def summarize(rows: list[dict]) -> list[dict]:
                         "min": f"{min(levers):.2f}", "median": f"{np.median(levers):.2f}",
                         "max": f"{max(levers):.2f}", "goal": "",
                         "share_meeting_goal": "", "configurations": len(levers)})
-        cached = [float(r["packed_over_float32"]) for r in sub if int(r["size"]) == 128]
+        cached = [float(r["packed_over_float32"]) for r in sub
+                  if int(r["size"]) == 128 and r.get("packed_over_float32")]
         if cached:
             out.append({"measure": "packed_over_float32_128", "transfer": transfer,
                         "min": f"{min(cached):.2f}", "median": f"{np.median(cached):.2f}",
                         "max": f"{max(cached):.2f}", "goal": "1",
                         "share_meeting_goal": f"{np.mean(np.array(cached) >= 1.0):.2f}",
                         "configurations": len(cached)})
-        groups = {}
-        for r in sub:
+        for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):
+            out += view_spreads(sub, transfer, measure, views)
+    return out
+
+
+def view_spreads(rows: list[dict], transfer: str, measure: str, views) -> list[dict]:
+    """Slowest over fastest packed time across the views (``views`` None: all of them) of
+    each size, data and N."""
+    groups, out = {}, []
+    for r in rows:
+        if views is None or r["view"] in views:
             key = (r["size"], r["kind"], r["oversampling"])
             groups.setdefault(key, []).append(float(r["packed_ms"]))
-        spreads = [max(v) / min(v) for v in groups.values() if len(v) > 1]
-        if spreads:
-            out.append({"measure": "views_spread", "transfer": transfer,
-                        "min": f"{min(spreads):.2f}", "median": f"{np.median(spreads):.2f}",
-                        "max": f"{max(spreads):.2f}", "goal": f"{GOALS['views_within']:g}",
-                        "share_meeting_goal":
-                            f"{np.mean(np.array(spreads) <= GOALS['views_within']):.2f}",
-                        "configurations": len(spreads)})
+    spreads = [max(v) / min(v) for v in groups.values() if len(v) > 1]
+    if spreads:
+        out.append({"measure": measure, "transfer": transfer,
+                    "min": f"{min(spreads):.2f}", "median": f"{np.median(spreads):.2f}",
+                    "max": f"{max(spreads):.2f}", "goal": f"{GOALS['views_within']:g}",
+                    "share_meeting_goal":
+                        f"{np.mean(np.array(spreads) <= GOALS['views_within']):.2f}",
+                    "configurations": len(spreads)})
     return out
 
 
 def plot(rows: list[dict], path) -> None:
+    if not any(r.get("packed_over_vtk") for r in rows):
+        return plot_views(rows, path)
     sizes = sorted({int(r["size"]) for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True, sharey=True)
     for ax, transfer in zip(axes, ("gray", "shaded"), strict=True):
@@ -226,6 +240,28 @@ def plot(rows: list[dict], path) -> None:
     fig.savefig(path, dpi=120)
 
 
+def plot_views(rows: list[dict], path) -> None:
+    """Without VTK: our render time per configuration and view (packed, and without its
+    lookup tables where timed)."""
+    keys = sorted({(r["transfer"], int(r["size"]), int(r["oversampling"])) for r in rows})
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.4),
+                             constrained_layout=True, squeeze=False)
+    for ax, (transfer, size, n) in zip(axes[0], keys, strict=True):
+        sub = [r for r in rows if (r["transfer"], int(r["size"]), int(r["oversampling"]))
+               == (transfer, size, n)]
+        x = np.arange(len(sub))
+        ax.bar(x - 0.2, [float(r["packed_ms"]) for r in sub], 0.4, label="packed")
+        if sub[0].get("plain_ms"):
+            ax.bar(x + 0.2, [float(r["plain_ms"]) for r in sub], 0.4, label="no lookup tables")
+        else:
+            ax.bar(x + 0.2, [float(r["float32_ms"]) for r in sub], 0.4, label="float32 path")
+        ax.set_xticks(x, [f"{r['view']}\n{r['kind'][:6]}" for r in sub], fontsize=6)
+        ax.set_title(f"{transfer}, {size}³, N = {n}", fontsize=8)
+        ax.set_ylabel("median render (ms)")
+    axes[0][0].legend(fontsize=6)
+    fig.savefig(path, dpi=120)
+
+
 def configure(parser) -> None:
     parser.add_argument("--sizes", default="128,256,512")
     parser.add_argument("--kinds", default="random,structured")
@@ -238,6 +274,9 @@ def configure(parser) -> None:
     parser.add_argument("--no-vtk", action="store_true", help="ours only (packed vs float32)")
     parser.add_argument("--suffix", default="",
                         help="write bench_user_path<suffix>.* (e.g. _views, _1024)")
+    parser.add_argument("--no-float32", action="store_true",
+                        help="leave the float32 path out (its shaded 16-byte table needs more "
+                        "than 2^32 floats at 1024^3)")
     parser.add_argument("--plain", action="store_true",
                         help="also time the packed path without lookup tables")
     parser.add_argument("--redraw", action="store_true",
@@ -266,7 +305,7 @@ def main() -> None:
                 peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale)
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
-                        paths = PATHS + (PLAIN,) * args.plain
+                        paths = PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
                         scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,

@@ -23,7 +23,8 @@ SCRIPTS = Path(__file__).resolve().parent
 PLAN = [
     ("make_volumes", []), ("gold_convergence", []), ("fig7_marschner_lobb", []),
     ("render_ct", []), ("bench_shading", []), ("fig3_voxel_surfaces", []),
-    ("fig4_example_voxel", []), ("fit_error", []), ("bench_render", ["--repeats", "5"]),
+    ("fig4_example_voxel", []), ("fit_error", []), ("fit_error_protocols", []),
+    ("bench_render", ["--repeats", "5"]),
     ("table1_speedup", ["--repeats", "5"]), ("oversampling_drift", []),
     ("error_vs_time", ["--repeats", "3"]), ("per_voxel_study", []), ("jitter_banding", []),
     ("bench_adjoint", []), ("bench_optimizations", []), ("bench_vtk", []),
@@ -31,10 +32,20 @@ PLAN = [
     ("fit_transfer", []), ("error_vs_time_tf", []), ("bench_skipping", []),
     ("bench_storage", []), ("bench_memory", []), ("bench_ray_order", []),
     ("bench_scale", ["--sizes", "128,256,512,1024"]),
+    ("bench_user_path", ["--views=-z,+x,oblique", "--repeats", "2"]),
+    ("bench_user_path", ["--sizes", "512", "--kinds", "random", "--oversamplings", "2",
+                         "--no-vtk", "--repeats", "3", "--suffix", "_views"]),
+    ("bench_user_path", ["--sizes", "1024", "--kinds", "random", "--oversamplings", "1",
+                         "--views=-z,+x,oblique", "--repeats", "1", "--no-float32",
+                         "--suffix", "_1024"]),
+    ("bench_user_path", ["--sizes", "128,512", "--kinds", "random", "--oversamplings", "1,5",
+                         "--views=-z,oblique", "--no-vtk", "--plain", "--repeats", "3",
+                         "--suffix", "_levers"]),
+    ("cold_test_run", ["--warm"]),
 ]
 
 #: Scripts whose optional peer must be importable.
-NEEDS = {"bench_vtk": "vtk"}
+NEEDS = {"bench_vtk": "vtk", "bench_user_path": "vtk"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -101,3 +101,13 @@ def test_opacities_above_one_are_clamped(llvm, write_grid):
                  correction="newman", oversampling=5)
     img = np.array(mi.render(scene))
     assert np.all(np.isfinite(img)) and img.max() <= 1.0 + 1e-6
+
+
+def test_a_gradient_table_beyond_one_array_is_one_line(llvm):
+    """A 1024^3 float32 gridvolume's 'grid' table (4 floats a voxel) exceeds Dr.Jit's 2^32
+    entries: one line with the ways out, not a Dr.Jit traceback (the check, not a 4 GiB grid)."""
+    from mi_opacorr.grid import check_table_size
+
+    check_table_size(2**30 - 1)  # 1023.99...^3: fits
+    with pytest.raises(ValueError, match=r"parameter 'gradient'.*opacorr_grid.*'sample'"):
+        check_table_size(2**30)
