@@ -17,15 +17,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .storage import (  # noqa: F401 (MACRO_* re-exported)
-    CORNERS,
-    MACRO_APRON,
-    MACRO_CELL,
-    Words,
-    cell_corners,
-    decode_difference,
-    macro_ranges,
-)
+from .lookup import CORNERS, cell_corners, decode_difference
+from .storage import MACRO_APRON, MACRO_CELL, Words, macro_ranges  # noqa: F401 (re-exported)
 
 #: Relative tolerance when checking the transform parsed from the volume against its bbox
 #: (Mitsuba prints matrices with 6 significant digits).

@@ -28,8 +28,8 @@ from .classification import (
 )
 from .corrections import CORRECTIONS, correction_for
 from .grid import Grid, MacroGrid
+from .lookup import lookup_tables
 from .parameters import PREINTEGRATED
-from .storage import lookup_tables
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
 VARIANT = mi.variant()

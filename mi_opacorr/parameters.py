@@ -18,7 +18,7 @@ from pathlib import Path
 
 from . import preintegration, shading, transfer
 from .corrections import CORRECTIONS, correction_names
-from .storage import DEFAULT_LOOKUP_MEMORY_GIB
+from .lookup import DEFAULT_LOOKUP_MEMORY_GIB
 
 #: Not a per-voxel correction: each segment between consecutive samples is integrated exactly
 #: for linearly varying data, from a table (:mod:`mi_opacorr.preintegration`).

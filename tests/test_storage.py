@@ -12,7 +12,7 @@ import nrrd
 import numpy as np
 import pytest
 
-from mi_opacorr import storage
+from mi_opacorr import lookup, storage
 from mi_opacorr.scenefiles import SceneError, load_scene
 from mi_opacorr.volume_io import Volume, load_volume
 from mi_opacorr.volume_scenes import scene_xml, volume_scene
@@ -200,14 +200,14 @@ def test_cell_words_hold_the_cells_corner_values(llvm, rng):
     values = rng.integers(-100, 100, SHAPE).astype(np.int16)  # 8 bits above an offset
     words = mi.load_dict(Volume(values).plugin_dict()).words
     assert words.layout == storage.Layout(8, -100.0)
-    cells = storage.cell_words(words)
+    cells = lookup.cell_words(words)
     z, y, x = np.indices(values.shape)
-    for k, (ex, ey, ez) in enumerate(storage.CORNERS):
+    for k, (ex, ey, ez) in enumerate(lookup.CORNERS):
         at = [np.minimum(c + e, n - 1) for c, e, n in zip((x, y, z), (ex, ey, ez),
                                                           values.shape[::-1], strict=True)]
         index = sum(words.address(a, mi.UInt32(c.ravel().astype(np.uint32)))
                     for a, c in enumerate((x, y, z)))
-        got = storage.cell_corners(words, cells, index)[k]
+        got = lookup.cell_corners(words, cells, index)[k]
         np.testing.assert_array_equal(np.asarray(got), values[at[2], at[1], at[0]].ravel(),
                                       err_msg=str(k))
 
@@ -221,7 +221,7 @@ def test_gradient_words_hold_the_central_differences(llvm, rng, order):
     words = (mi.load_dict(Volume(values).plugin_dict()).words if order == "bricks" else
              storage.Words(storage.pack(values, layout), layout, values.shape[::-1]))
     assert (words.bricks is not None) == (order == "bricks")
-    stored = storage.gradient_words(words)
+    stored = lookup.gradient_words(words)
     z, y, x = (mi.UInt32(c.ravel().astype(np.uint32)) for c in np.indices(values.shape))
     at = words.address(0, x) + words.address(1, y) + words.address(2, z)
     for axis in range(3):
@@ -230,7 +230,7 @@ def test_gradient_words_hold_the_central_differences(llvm, rng, order):
         first, last = [slice(None)] * 3, [slice(None)] * 3
         first[2 - axis], last[2 - axis] = 0, -1
         span[tuple(first)] = span[tuple(last)] = 1.0
-        got = storage.decode_difference(dr.gather(mi.UInt32, stored, at), axis)
+        got = lookup.decode_difference(dr.gather(mi.UInt32, stored, at), axis)
         np.testing.assert_array_equal(np.asarray(got), (want * span).ravel(), err_msg=axis)
 
 

@@ -1,0 +1,114 @@
+"""Lossless lookup tables of an 8-bit packed grid, built on the device when a scene loads
+(the integrator's ``lookup_memory`` decides which fit):
+
+- *gradient words*: each voxel's three central differences of the ``grid`` gradient scheme,
+  9 bits an axis in one 32-bit word (4 bytes a voxel); a shaded sample reads 8 values and 8
+  difference words instead of 32 values;
+- *cell words*: the 8 corner values of the cell each voxel is the lower corner of, in one
+  64-bit word (8 bytes a voxel); a trilinear lookup is one read instead of 8.
+
+Both are in the values' storage order (:class:`~mi_opacorr.storage.Words`) and give the
+float32 path's values bit for bit.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from .storage import Words
+
+#: Bits of one axis's stored difference in a gradient word: an 8-bit grid's central
+#: difference ``D[i+1] - D[i-1]`` lies in [-255, 255], stored biased (``+ 255``) in 9 bits,
+#: three axes in 27 bits of one 32-bit word.
+GRADIENT_BITS = 9
+GRADIENT_BIAS = (1 << (GRADIENT_BITS - 1)) - 1  # 255
+GRADIENT_WORD_BYTES = 4  # one word per stored voxel
+
+
+def gradient_words(words: Words) -> mi.UInt32:
+    """The ``grid`` gradient scheme's differences of an 8-bit grid, one word per stored
+    voxel in the same order: axis ``a``'s ``D[hi] - D[lo]`` (``hi = i + 1``, ``lo = i - 1``
+    inside, ``i`` itself at the border, as the table's) in bits ``9a .. 9a + 8``, biased by
+    255. Lossless: decoded and divided by the span they cover, they are the table's float32
+    values bit for bit. Built on the device (``4 x`` the 8-bit grid's bytes)."""
+    lanes = words.layout.per_word * dr.width(words.words)
+    index = dr.arange(mi.UInt32, lanes)
+    coords = words.coordinates(index)
+    out = mi.UInt32(0)
+    for axis, (n, c) in enumerate(zip(words.resolution, coords, strict=True)):
+        if n == 1:
+            continue  # decoded as 0: no difference along an axis of one voxel
+        c = dr.minimum(c, n - 1)  # the bricks' padding lanes: never read
+        others = [words.address(a, dr.minimum(coords[a], words.resolution[a] - 1))
+                  for a in range(3) if a != axis]
+        base = others[0] + others[1]
+        hi = words.address(axis, dr.select(c < n - 1, c + 1, c))
+        lo = words.address(axis, dr.select(c > 0, c - 1, c))
+        difference = words.fetch(base + hi) - words.fetch(base + lo)  # exact: integers
+        out |= mi.UInt32(mi.Int32(difference) + GRADIENT_BIAS) << (GRADIENT_BITS * axis)
+    dr.eval(out)
+    return out
+
+
+#: Default GiB an integrator may spend on the lookup tables of an 8-bit grid (on top of its
+#: 1 byte a voxel): 512^3 takes both (1.5 GiB), 1024^3 neither (12 GiB), so a 1024^3 render
+#: keeps issue 18's 2 GiB gray / 4 GiB shaded.
+DEFAULT_LOOKUP_MEMORY_GIB = 2.0
+
+#: The 8 corners of a cell, (ex, ey, ez) in {0, 1}^3, x fastest (a cell word's byte order).
+CORNERS = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
+
+#: Bytes a stored voxel takes in a cell word: its cell's 8 corner values (8 bits each).
+CELL_WORD_BYTES = 8
+
+
+def cell_words(words: Words) -> mi.UInt64:
+    """One 64-bit word per stored voxel of an 8-bit grid holding the 8 values of the cell
+    whose lower corner it is (byte ``k``: corner ``k`` of :data:`CORNERS`;
+    clamped at the far faces, as the lookups are): one read per trilinear lookup instead
+    of 8, the same values. Built on the device, in the values' storage order."""
+    lanes = words.layout.per_word * dr.width(words.words)
+    coords = words.coordinates(dr.arange(mi.UInt32, lanes))
+    terms = []
+    for axis, (n, c) in enumerate(zip(words.resolution, coords, strict=True)):
+        c = dr.minimum(c, n - 1)  # the bricks' padding lanes: never read
+        terms.append((words.address(axis, c), words.address(axis, dr.minimum(c + 1, n - 1))))
+    out = mi.UInt64(0)
+    for k, (ex, ey, ez) in enumerate(CORNERS):
+        stored = words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez]) - words.layout.offset
+        out |= mi.UInt64(mi.UInt32(stored)) << (8 * k)
+    dr.eval(out)
+    return out
+
+
+def cell_corners(words: Words, cells: mi.UInt64, index) -> list:
+    """The 8 corner values (:data:`CORNERS` order) of the cell whose lower corner is
+    stored at ``index``, from its cell word: one 64-bit read."""
+    word = dr.gather(mi.UInt64, cells, index)
+    offset = words.layout.offset
+    values = [mi.Float(mi.UInt32((word >> (8 * k)) & 0xFF)) for k in range(8)]
+    return [v + offset for v in values] if offset else values
+
+
+def lookup_tables(words: Words, budget_gib: float, shaded: bool) -> tuple:
+    """``(cells, gradients)``: the lossless lookup tables of an 8-bit grid that fit
+    ``budget_gib`` together, None for each that does not (or for other grids). Shaded
+    renders take the gradient words first (32 reads a sample become 16), then the cell
+    words (16 become 9); gray ones only the cell words (8 reads become 1)."""
+    if words.scalar or words.layout.bits != 8:
+        return None, None
+    lanes = words.layout.per_word * dr.width(words.words)
+    left = budget_gib * 2**30
+    gradients = None
+    if shaded and GRADIENT_WORD_BYTES * lanes <= left:
+        gradients = gradient_words(words)
+        left -= GRADIENT_WORD_BYTES * lanes
+    cells = cell_words(words) if CELL_WORD_BYTES * lanes <= left else None
+    return cells, gradients
+
+
+def decode_difference(word, axis: int) -> mi.Float:
+    """Axis ``axis``'s difference from a gradient word (:func:`gradient_words`)."""
+    field = (word >> (GRADIENT_BITS * axis)) & ((1 << GRADIENT_BITS) - 1)
+    return mi.Float(mi.Int32(field) - GRADIENT_BIAS)
