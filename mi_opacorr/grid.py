@@ -151,8 +151,6 @@ def affine_row(row: np.ndarray, v: tuple, offset: float):
     return out
 
 
-
-
 def _interpolate_corners(c: dict, fx, fy, fz):
     """Trilinear interpolation of per-corner values (the order of :meth:`Grid.trilinear`)."""
     def lerp_x(ey, ez):
@@ -190,7 +188,7 @@ class Grid:
         self.to_grid = np.diag(list(resolution) + [1.0]) @ self.to_local
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
-        self.cells = None  # 8-bit packed words: their cell words (storage.lookup_tables)
+        self.cells = None  # 8-bit packed words: their cell words (lookup.lookup_tables)
         self.refresh()
 
     def refresh(self) -> None:
@@ -343,7 +341,7 @@ class Grid:
         """Scheme 1 without a table: ``[D, dD/dx, dD/dy, dD/dz]`` (index units) trilinearly
         interpolated from the 8 cell corners, their central differences (one-sided at the
         border, 0 along an axis of one voxel) taken from 32 reads of the packed words, or
-        with ``stored`` (:func:`~mi_opacorr.storage.gradient_words`) from 8 values and 8
+        with ``stored`` (:func:`~mi_opacorr.lookup.gradient_words`) from 8 values and 8
         difference words: the same float operations as :meth:`pack_value_gradient_jit`'s
         table, so the same values."""
         terms, (fx, fy, fz), lower = self.corner_terms(words, g)

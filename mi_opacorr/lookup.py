@@ -26,23 +26,25 @@ GRADIENT_BIAS = (1 << (GRADIENT_BITS - 1)) - 1  # 255
 GRADIENT_WORD_BYTES = 4  # one word per stored voxel
 
 
+def clamped_coordinates(words: Words) -> list:
+    """The integer ``(x, y, z)`` of every stored element, clamped into the grid (the bricks'
+    padding lanes, never read, take their nearest voxel's)."""
+    coords = words.coordinates(dr.arange(mi.UInt32, words.lanes))
+    return [dr.minimum(c, n - 1) for c, n in zip(coords, words.resolution, strict=True)]
+
+
 def gradient_words(words: Words) -> mi.UInt32:
     """The ``grid`` gradient scheme's differences of an 8-bit grid, one word per stored
     voxel in the same order: axis ``a``'s ``D[hi] - D[lo]`` (``hi = i + 1``, ``lo = i - 1``
     inside, ``i`` itself at the border, as the table's) in bits ``9a .. 9a + 8``, biased by
     255. Lossless: decoded and divided by the span they cover, they are the table's float32
     values bit for bit. Built on the device (``4 x`` the 8-bit grid's bytes)."""
-    lanes = words.layout.per_word * dr.width(words.words)
-    index = dr.arange(mi.UInt32, lanes)
-    coords = words.coordinates(index)
+    coords = clamped_coordinates(words)
     out = mi.UInt32(0)
     for axis, (n, c) in enumerate(zip(words.resolution, coords, strict=True)):
         if n == 1:
             continue  # decoded as 0: no difference along an axis of one voxel
-        c = dr.minimum(c, n - 1)  # the bricks' padding lanes: never read
-        others = [words.address(a, dr.minimum(coords[a], words.resolution[a] - 1))
-                  for a in range(3) if a != axis]
-        base = others[0] + others[1]
+        base = sum(words.address(a, coords[a]) for a in range(3) if a != axis)
         hi = words.address(axis, dr.select(c < n - 1, c + 1, c))
         lo = words.address(axis, dr.select(c > 0, c - 1, c))
         difference = words.fetch(base + hi) - words.fetch(base + lo)  # exact: integers
@@ -68,12 +70,9 @@ def cell_words(words: Words) -> mi.UInt64:
     whose lower corner it is (byte ``k``: corner ``k`` of :data:`CORNERS`;
     clamped at the far faces, as the lookups are): one read per trilinear lookup instead
     of 8, the same values. Built on the device, in the values' storage order."""
-    lanes = words.layout.per_word * dr.width(words.words)
-    coords = words.coordinates(dr.arange(mi.UInt32, lanes))
-    terms = []
-    for axis, (n, c) in enumerate(zip(words.resolution, coords, strict=True)):
-        c = dr.minimum(c, n - 1)  # the bricks' padding lanes: never read
-        terms.append((words.address(axis, c), words.address(axis, dr.minimum(c + 1, n - 1))))
+    terms = [(words.address(axis, c), words.address(axis, dr.minimum(c + 1, n - 1)))
+             for axis, (n, c) in enumerate(zip(words.resolution, clamped_coordinates(words),
+                                               strict=True))]
     out = mi.UInt64(0)
     for k, (ex, ey, ez) in enumerate(CORNERS):
         stored = words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez]) - words.layout.offset
@@ -98,7 +97,7 @@ def lookup_tables(words: Words, budget_gib: float, shaded: bool) -> tuple:
     words (16 become 9); gray ones only the cell words (8 reads become 1)."""
     if words.scalar or words.layout.bits != 8:
         return None, None
-    lanes = words.layout.per_word * dr.width(words.words)
+    lanes = words.lanes
     left = budget_gib * 2**30
     gradients = None
     if shaded and GRADIENT_WORD_BYTES * lanes <= left:

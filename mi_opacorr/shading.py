@@ -31,7 +31,6 @@ DEFAULT_GRADIENT = "grid"
 #: Default step of the sample scheme's central differences, in voxels.
 DEFAULT_GRADIENT_STEP = 1.0
 
-
 #: Default Blinn–Phong coefficients (ambient + diffuse + specular = 1 keeps C <= 1 for one
 #: light of unit irradiance) and exponent.
 DEFAULT_AMBIENT = 0.1

@@ -341,6 +341,14 @@ class Words:
         self._linear_strides = (1, nx, nx * ny)
 
     @property
+    def lanes(self) -> int:
+        """Stored elements: the voxels, plus bricks' padding and a last word's spare lanes
+        (scalar variants hold the voxels unpacked)."""
+        if self.scalar:
+            return len(self.words)
+        return self.layout.per_word * dr.width(self.words)
+
+    @property
     def nbytes(self) -> int:
         return 4 * (dr.width(self.words) if not self.scalar else len(self.words))
 

@@ -172,8 +172,7 @@ def scene_xml(volume: Volume, volume_file: str, view: str = DEFAULT_VIEW,
     ``<default>``s (``-D`` / sweep keys). The grid is an ``opacorr_grid`` reading
     ``volume_file`` (relative to the scene, or absolute) in the data's own type, with
     ``read_options`` (``format``, ``dims``, ``dtype``, ``byte_order`` of raw files) as its
-    properties; a ``.vol`` file that is not 8-bit may as well be Mitsuba's float32
-    ``gridvolume``, but one plugin serves every format here."""
+    properties."""
     values = {p.name: p.default for p in PARAMETERS}
     values["unit_step"] = min(volume.spacing)
     values["max_value"] = float(volume.data.max()) if volume.data.max() > 0 else 1.0

@@ -50,18 +50,23 @@ TARGETS = {"rss_1024_gray_gib": 2.0, "rss_1024_shaded_gib": 4.0,
 LARGE_REPEATS = 1
 
 
-def make_volume(kind: str, size: int, path: Path, float32: bool) -> None:
-    """An 8-bit grid of ``size^3`` as a .vol (random noise, or the engine resampled by nearest
-    neighbour), uint8 or float32."""
+def benchmark_data(kind: str, size: int) -> np.ndarray:
+    """``size^3`` 8-bit data ``[z, y, x]``: ``random`` noise, or ``structured``, the engine
+    resampled by nearest neighbour."""
     from mi_opacorr import datasets
-    from mi_opacorr.volumes import write_vol
 
     if kind == "random":
-        data = np.random.default_rng(size).integers(0, 256, (size,) * 3, dtype=np.uint8)
-    else:
-        engine, _ = datasets.load_dataset("engine")
-        index = [np.minimum((np.arange(size) * n) // size, n - 1) for n in engine.shape]
-        data = engine[np.ix_(*index)].astype(np.uint8)
+        return np.random.default_rng(size).integers(0, 256, (size,) * 3, dtype=np.uint8)
+    engine, _ = datasets.load_dataset("engine")
+    index = [np.minimum((np.arange(size) * n) // size, n - 1) for n in engine.shape]
+    return engine[np.ix_(*index)].astype(np.uint8)
+
+
+def make_volume(kind: str, size: int, path: Path, float32: bool) -> None:
+    """:func:`benchmark_data` as a .vol, uint8 or float32."""
+    from mi_opacorr.volumes import write_vol
+
+    data = benchmark_data(kind, size)
     write_vol(path, data.astype(np.float32) if float32 else data, uint8=not float32)
 
 

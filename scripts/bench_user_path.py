@@ -43,6 +43,7 @@ import drjit as dr
 import matplotlib
 import mitsuba as mi
 import numpy as np
+from bench_scale import benchmark_data  # the same volumes as the real-size benchmark
 
 from mi_opacorr import harness
 from mi_opacorr.outputs import write_csv
@@ -68,17 +69,6 @@ PLAIN = "plain"
 
 def opacity_scale(size: int) -> float:
     return min(MAX_OPACITY, TERMINATION_FREE_DEPTH / size)
-
-
-def make_volume(kind: str, size: int) -> np.ndarray:
-    """``size^3`` 8-bit data [z, y, x]: random noise, or the engine resampled (nearest)."""
-    from mi_opacorr import datasets
-
-    if kind == "random":
-        return np.random.default_rng(size).integers(0, 256, (size,) * 3, dtype=np.uint8)
-    engine, _ = datasets.load_dataset("engine")
-    index = [np.minimum((np.arange(size) * n) // size, n - 1) for n in engine.shape]
-    return engine[np.ix_(*index)].astype(np.uint8)
 
 
 def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
@@ -160,58 +150,54 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Where each goal stands: per transfer and path, the smallest and median speed over
-    VTK and the share of configurations meeting the goal; the packed path over the float32
-    one at 128^3 (in cache); the spread of the views (slowest over fastest packed time) per
-    size, data, transfer and N."""
+    """Where each goal stands: per transfer and path, the speed over VTK and the share of
+    configurations meeting the goal; the lookup tables' gain (``--plain``); the packed path
+    over the float32 one at 128^3 (in cache); the spread of the views (slowest over fastest
+    packed time, all views and the six axis views) per size, data and N."""
     out = []
     for transfer in ("gray", "shaded"):
         sub = [r for r in rows if r["transfer"] == transfer]
         goal = GOALS[f"{transfer}_over_vtk"]
         for path in PATHS:
-            values = [float(r[f"{path}_over_vtk"]) for r in sub if r.get(f"{path}_over_vtk")]
-            if values:
-                out.append({"measure": f"{path}_over_vtk", "transfer": transfer,
-                            "min": f"{min(values):.2f}", "median": f"{np.median(values):.2f}",
-                            "max": f"{max(values):.2f}", "goal": f"{goal:g}",
-                            "share_meeting_goal": f"{np.mean(np.array(values) >= goal):.2f}",
-                            "configurations": len(values)})
-        levers = [float(r["packed_over_plain"]) for r in sub if r.get("packed_over_plain")]
-        if levers:
-            out.append({"measure": "packed_over_plain", "transfer": transfer,
-                        "min": f"{min(levers):.2f}", "median": f"{np.median(levers):.2f}",
-                        "max": f"{max(levers):.2f}", "goal": "",
-                        "share_meeting_goal": "", "configurations": len(levers)})
-        cached = [float(r["packed_over_float32"]) for r in sub
-                  if int(r["size"]) == 128 and r.get("packed_over_float32")]
-        if cached:
-            out.append({"measure": "packed_over_float32_128", "transfer": transfer,
-                        "min": f"{min(cached):.2f}", "median": f"{np.median(cached):.2f}",
-                        "max": f"{max(cached):.2f}", "goal": "1",
-                        "share_meeting_goal": f"{np.mean(np.array(cached) >= 1.0):.2f}",
-                        "configurations": len(cached)})
+            out += stat_row(f"{path}_over_vtk", transfer, column(sub, f"{path}_over_vtk"),
+                            goal)
+        out += stat_row("packed_over_plain", transfer, column(sub, "packed_over_plain"))
+        cached = column([r for r in sub if int(r["size"]) == 128], "packed_over_float32")
+        out += stat_row("packed_over_float32_128", transfer, cached, 1.0)
         for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):
-            out += view_spreads(sub, transfer, measure, views)
+            out += stat_row(measure, transfer, view_spreads(sub, views),
+                            GOALS["views_within"], at_most=True)
     return out
 
 
-def view_spreads(rows: list[dict], transfer: str, measure: str, views) -> list[dict]:
+def column(rows: list[dict], key: str) -> list[float]:
+    """The values of ``key`` where a row has one."""
+    return [float(r[key]) for r in rows if r.get(key)]
+
+
+def stat_row(measure: str, transfer: str, values: list[float], goal: float | None = None,
+             at_most: bool = False) -> list[dict]:
+    """One summary row (none without values): min, median, max and, given a goal, the share
+    of values reaching it (``at_most``: at or below it)."""
+    if not values:
+        return []
+    met = (np.array(values) <= goal) if at_most else (np.array(values) >= (goal or 0.0))
+    return [{"measure": measure, "transfer": transfer, "min": f"{min(values):.2f}",
+             "median": f"{np.median(values):.2f}", "max": f"{max(values):.2f}",
+             "goal": "" if goal is None else f"{goal:g}",
+             "share_meeting_goal": "" if goal is None else f"{np.mean(met):.2f}",
+             "configurations": len(values)}]
+
+
+def view_spreads(rows: list[dict], views) -> list[float]:
     """Slowest over fastest packed time across the views (``views`` None: all of them) of
     each size, data and N."""
-    groups, out = {}, []
+    groups = {}
     for r in rows:
         if views is None or r["view"] in views:
-            key = (r["size"], r["kind"], r["oversampling"])
-            groups.setdefault(key, []).append(float(r["packed_ms"]))
-    spreads = [max(v) / min(v) for v in groups.values() if len(v) > 1]
-    if spreads:
-        out.append({"measure": measure, "transfer": transfer,
-                    "min": f"{min(spreads):.2f}", "median": f"{np.median(spreads):.2f}",
-                    "max": f"{max(spreads):.2f}", "goal": f"{GOALS['views_within']:g}",
-                    "share_meeting_goal":
-                        f"{np.mean(np.array(spreads) <= GOALS['views_within']):.2f}",
-                    "configurations": len(spreads)})
-    return out
+            groups.setdefault((r["size"], r["kind"], r["oversampling"]), []).append(
+                float(r["packed_ms"]))
+    return [max(v) / min(v) for v in groups.values() if len(v) > 1]
 
 
 def plot(rows: list[dict], path) -> None:
@@ -298,7 +284,7 @@ def main() -> None:
         for size in (int(s) for s in args.sizes.split(",")):
             scale = opacity_scale(size)
             for kind in args.kinds.split(","):
-                data = make_volume(kind, size)
+                data = benchmark_data(kind, size)
                 file = Path(tmp) / f"{kind}_{size}.vol"
                 write_vol(file, data, uint8=True)
                 volume = load_volume(file)  # the user's path: read, then packed per scene

@@ -35,6 +35,7 @@ from pathlib import Path
 import matplotlib
 import mitsuba as mi
 import numpy as np
+from fit_error import LARGE_ERROR, PAPER_LOBSTER_5X
 
 from mi_opacorr import harness, twin
 from mi_opacorr.grid import volume_to_local
@@ -48,10 +49,10 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "fit_error_protocols"
 DATASET = "lobster_small"
-#: Lee & Newman, Sec. 4.4, the 120x120x34 lobster at 5x ("one ray-casting").
-PAPER = {"mean": 0.0031, "std": 0.012, "fraction_above_0.1": 0.0009}
+#: Lee & Newman, Sec. 4.4, the 120x120x34 lobster at 5x ("one ray-casting"), and its
+#: threshold for a "large" fitting error: fit_error.py's.
+PAPER = PAPER_LOBSTER_5X
 PAPER_OVERSAMPLING = 5
-LARGE_ERROR = 0.1  # the paper's threshold for a "large" fitting error
 CAMERA_SIZES = (64, 128, 256, 512)
 AXES = ("z", "y", "x")
 TERMINATIONS = {"0.99": 0.99, "0.95": 0.95, "off": 1.0}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -15,8 +16,6 @@ def lanes(stack) -> list:
     device arrays gathered from one array: arrays made row by row from numpy make every
     call trace a new kernel (measured: an in-process cache miss, ~1 s of code generation
     per call for ``exact`` at N = 64), gathers from one array reuse it."""
-    import drjit as dr
-
     a = np.ascontiguousarray(stack, np.float32)
     flat, width = mi.Float(a.ravel()), a.shape[1]
     column = dr.arange(mi.UInt32, width)

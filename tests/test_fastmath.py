@@ -6,6 +6,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
+from helpers import lanes
 
 from mi_opacorr import corrections as C
 from mi_opacorr import fastmath as F
@@ -107,7 +108,7 @@ def test_polynomials_only_on_the_llvm_primal_path(llvm):
 @pytest.mark.parametrize("n", [2, 5, 16])
 def test_polynomial_and_precise_forms_agree(llvm, rng, n):
     a = rng.random((n, 4096)).astype(np.float32)
-    stack = [mi.Float(row) for row in a]
+    stack = lanes(a)
     fast = np.stack([np.asarray(v, np.float64) for v in C.correct_lacroute(stack)])
     precise = np.stack([np.asarray(v, np.float64) for v in C.correct_lacroute_precise(stack)])
     np.testing.assert_allclose(fast, precise, rtol=2 * RTOL)
