@@ -208,7 +208,9 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
 
 
 def scene_lights(scene: mi.Scene) -> tuple[list, list]:
-    """The scene's emitters, split into directional and positional (point, spot) ones."""
+    """The scene's delta emitters, split into directional and positional (point, spot) ones:
+    what lights the volume. Area and environment emitters light the surfaces only (through
+    the nested integrator, :mod:`mi_opacorr.surfaces`), where they are seen or reflected."""
     directional, positional = [], []
     for emitter in scene.emitters():
         flags = emitter.flags()
@@ -216,12 +218,6 @@ def scene_lights(scene: mi.Scene) -> tuple[list, list]:
             directional.append(emitter)
         elif mi.has_flag(flags, mi.EmitterFlags.DeltaPosition):
             positional.append(emitter)
-        else:
-            name = str(emitter).split("[", 1)[0]
-            raise ValueError(
-                f"opacorr: transfer 'shaded' is lit by directional, point and spot "
-                f"emitters; the scene has a {name} (remove it or use transfer 'gray')"
-            )
     return directional, positional
 
 

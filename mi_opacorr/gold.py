@@ -63,9 +63,11 @@ def emission_absorption(
     box: tuple[float, float] = (-1.0, 1.0),
     eps: float = 0.0,
     classify: Classify | None = None,
+    t_max: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Segment quadrature of the emission–absorption integral with ``substeps`` segments per
-    unit step, over the part of each ray inside the cube ``box^3``.
+    unit step, over the part of each ray inside the cube ``box^3`` and, given ``t_max`` (a
+    surface's distance per ray), in front of it.
 
     ``density(x, y, z)`` must lie in [0, 1]; ``classify(rho) -> (a, C)`` maps it to opacity
     per unit step and (gray) colour, a transfer function integrated exactly as the density is
@@ -79,6 +81,8 @@ def emission_absorption(
     scale = hi - lo
     t0, t1 = unit_box_interval((origins - lo) / scale, directions / scale)
     t0 = np.maximum(t0, 0.0)
+    if t_max is not None:
+        t1 = np.minimum(t1, t_max)
     length = np.maximum(t1 - t0, 0.0)
     n_segments = max(int(np.ceil(length.max() / (unit_step / substeps))), 1)
     intensity = np.zeros(len(origins))
@@ -109,13 +113,15 @@ def gold_intensity(
     density: Density = marschner_lobb,
     eps: float = 0.0,
     classify: Classify | None = None,
+    t_max: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Richardson-extrapolated gold intensity and its per-ray error estimate.
+    """Richardson-extrapolated gold intensity and its per-ray error estimate (in front of
+    ``t_max`` where given).
 
     Runs :func:`emission_absorption` at ``substeps // 2`` and ``substeps`` segments per unit
     step; the estimate is ``|I_fine - I_coarse| / 3``, the size of the correction applied.
     """
-    kw = dict(unit_step=unit_step, eps=eps, classify=classify)
+    kw = dict(unit_step=unit_step, eps=eps, classify=classify, t_max=t_max)
     coarse, _ = emission_absorption(density, origins, directions, substeps=substeps // 2, **kw)
     fine, _ = emission_absorption(density, origins, directions, substeps=substeps, **kw)
     correction = (fine - coarse) / (SECOND_ORDER_GAIN - 1.0)

@@ -16,7 +16,7 @@ import mitsuba as mi
 import numpy as np
 from mitsuba.python.ad.integrators.common import ADIntegrator
 
-from . import march, parameters, shading, transfer
+from . import march, parameters, shading, surfaces, transfer
 from .classification import (
     TF_DIRECT_MAX_POINTS,
     Constants,
@@ -124,9 +124,14 @@ PARAMETER_TABLE
     """
 
 
+    #: Recognized by :func:`mi_opacorr.surfaces.read_nested` (no opacorr inside opacorr).
+    is_opacorr = True
+
     def __init__(self, props: mi.Properties) -> None:
         super().__init__(props)
         self.volume, self.resolution = _read_volume(props)
+        self.nested = surfaces.read_nested(props)  # what renders the rest of the scene
+        self._default_nested = None  # surfaces.DEFAULT_NESTED, made when a scene needs it
         self.grid = Grid(self.volume, self.resolution)
         data_max = self.grid.value_max()
         values = parameters.read(props.get, {
@@ -218,7 +223,19 @@ PARAMETER_TABLE
     # ------------------------------------------------------------------ Mitsuba API
 
     def aov_names(self) -> list[str]:
-        return [OPACITY_AOV]
+        return [OPACITY_AOV, *(self.nested.aov_names() if self.nested is not None else [])]
+
+    def _nested_for(self, scene: mi.Scene) -> mi.SamplingIntegrator | None:
+        """The integrator behind the volume: the nested one, Mitsuba's default for a scene
+        with shapes or an environment emitter, else None (nothing is traced for it)."""
+        if self.nested is not None or not surfaces.needs_surfaces(scene):
+            return self.nested
+        if self._default_nested is None:
+            self._default_nested = mi.load_dict(surfaces.DEFAULT_NESTED)
+            mi.Log(mi.LogLevel.Info, "opacorr: the scene's shapes and environment are "
+                   "rendered behind the volume by a default 'path' integrator; nest an "
+                   "<integrator> in opacorr to choose another")
+        return self._default_nested
 
     def traverse(self, callback: mi.TraversalCallback) -> None:
         callback.put("volume", self.volume, mi.ParamFlags.Differentiable)
@@ -246,6 +263,8 @@ PARAMETER_TABLE
         shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]
         fields = [f"{name} = {_show(getattr(self, name))}" for name in shown]
         fields.append(f"resolution = {list(self.resolution)}")
+        if self.nested is not None:
+            fields.append("nested = " + str(self.nested).replace("\n", "\n  "))
         return "OpacorrIntegrator[\n" + "".join(f"  {f},\n" for f in fields) + "]"
 
     def _shows(self, name: str) -> bool:
@@ -270,13 +289,21 @@ PARAMETER_TABLE
         active: mi.Bool = True,
         **kwargs,  # absorbs unused arguments
     ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float]]:
-        # the march (one symbolic loop, @dr.syntax) lives in mi_opacorr.march
+        # the march (one symbolic loop, @dr.syntax) lives in mi_opacorr.march, the scene
+        # around the volume in mi_opacorr.surfaces
         constants = self._constants(attached=False)
         data = self.grid.data()
         classify = self._classifier(scene, ray, constants, data, self._packed)
         opacity = self._opacity(constants, data)
-        L, T = march.primal(self._plan, classify, opacity, sampler, ray, active)
-        return mi.Spectrum(L), mi.Bool(True), [1.0 - T]
+        nested = self._nested_for(scene)
+        t_cut = None if nested is None else surfaces.first_surface(scene, ray, active)
+        L, T = march.primal(self._plan, classify, opacity, sampler, ray, active, t_cut)
+        if nested is None:
+            return mi.Spectrum(L), mi.Bool(True), [1.0 - T]
+        L_nested, coverage, aovs = surfaces.nested_sample(nested, scene, sampler, ray, medium,
+                                                          active)
+        L, A = surfaces.composite(L, T, L_nested, coverage)
+        return L, mi.Bool(True), [A, *aovs]
 
     def _tf_with(self, name: str, values: list[float]) -> transfer.TransferFunction:
         """The transfer function with traversed control values (checked like the points)."""
@@ -402,7 +429,9 @@ PARAMETER_TABLE
             ray, weight, pos = ADIntegrator.sample_rays(self, scene, sensor, sampler)
 
             def develop(value, aovs):
-                # as SamplingIntegrator::render: the ray weight scales the colour, not the AOV
+                # as SamplingIntegrator::render: the ray weight scales the colour, not the AOV;
+                # the nested integrator's AOVs are constants (derivative 0)
+                aovs = aovs + [mi.Float(0.0)] * (len(self.aov_names()) - len(aovs))
                 _splat(film, pos, value, aovs, ray.wavelengths, spp)
                 return film.develop()
 
@@ -422,6 +451,8 @@ PARAMETER_TABLE
         traversed transfer parameters: each correction is differentiated as evaluated."""
         forward = mode == dr.ADMode.Forward
         data = self.grid.data()
+        nested = self._nested_for(scene)  # its radiance is a constant behind the volume
+        t_cut = None if nested is None else surfaces.first_surface(scene, ray, mi.Bool(True))
         with dr.resume_grad():  # the constants and the grid scheme's table carry AD
             constants = self._constants(attached=True)
             packed = None
@@ -439,7 +470,7 @@ PARAMETER_TABLE
                 dr.forward_to(constants.inv_max, *([] if packed is None else [packed]),
                               *tf_values, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         return march.adjoint(self._plan, forward, classify, opacity, sampler, ray, L,
-                             opacity_aov, δL, δA, mi.Bool(True))
+                             opacity_aov, δL, δA, mi.Bool(True), t_cut, nested is not None)
 
 
 OpacorrIntegrator.__doc__ = OpacorrIntegrator.__doc__.replace(

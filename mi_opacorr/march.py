@@ -76,11 +76,14 @@ class Segment:
     t_enter: mi.Float
     n_voxels: mi.UInt32
     offset: object  # unit sample's place in its step: a float, or per ray with jitter
+    t_cut: mi.Float | None = None  # the first surface: samples at t >= t_cut are dropped
 
 
-def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool) -> Segment:
+def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
+             t_cut: mi.Float | None = None) -> Segment:
     """The ray in grid coordinates, its clipped interval, its number of unit steps and the
-    unit sample's offset in its step."""
+    unit sample's offset in its step; ``t_cut`` (a surface's distance, inf where none) ends
+    the march at the last unit step whose first sample lies in front of it."""
     step = plan.unit_step
     o, d = plan.grid.ray_to_grid(ray)
     t_enter, t_exit = plan.grid.box_interval(o, d)
@@ -103,7 +106,13 @@ def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool) ->
         # sample; at N = 1 and offset 1/2 they run voxel centre to voxel centre. `offset`
         # becomes that of the segments' backs, one sub-step behind the samples.
         offset = offset + 1.0 / plan.oversampling
-    return Segment(o, d, t_enter, n_voxels, offset)
+    if t_cut is not None:
+        # unit step k has a sample in front of the surface iff t_enter + (k + offset) step
+        # < t_cut; NaN (rays that miss the box) and t_cut at or before the entry give none
+        ahead = (t_cut - t_enter) / step - offset
+        n_voxels = mi.UInt32(dr.select(ahead > 0.0, dr.minimum(dr.ceil(ahead),
+                                                               mi.Float(n_voxels)), 0.0))
+    return Segment(o, d, t_enter, n_voxels, offset, t_cut)
 
 
 def first_front(plan: Plan, opacity, seg: Segment, active: mi.Bool) -> mi.Float:
@@ -121,12 +130,12 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
     back of the last segment (``preintegrated``; else ``s_front``). ``s_front`` None:
     recompute the front of the first segment (the adjoint does, under AD)."""
     t_unit = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
-    samples = [classify(seg.o + t * seg.d, t)
-               for t in (t_unit + j * plan.sub_step for j in range(plan.oversampling))]
+    ts = [t_unit + j * plan.sub_step for j in range(plan.oversampling)]
+    samples = [classify(seg.o + t * seg.d, t) for t in ts]
     if not plan.preintegrated:
         alphas = plan.correct([a for a, _ in samples])
-        return [(a_c, color, None) for (_, color), a_c in zip(samples, alphas, strict=True)], \
-            s_front
+        parts = [(a_c, color, None) for (_, color), a_c in zip(samples, alphas, strict=True)]
+        return cut(parts, ts, seg.t_cut), s_front
     if s_front is None:
         t = t_unit - plan.sub_step
         s_front = opacity(seg.o + t * seg.d)
@@ -136,7 +145,21 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
         # gray: the table's exact emission; shaded: the back sample's colour
         parts.append((alpha, None, emission if plan.table_emission else alpha * color))
         s_front = s_back
-    return parts, s_front
+    return cut(parts, ts, seg.t_cut), s_front
+
+
+def cut(parts: list, ts: list, t_cut) -> list:
+    """A surface cuts the voxel: the samples (segments: their backs) at or behind ``t_cut``
+    add nothing. The per-voxel corrections were computed from all N samples of the voxel,
+    so the samples in front keep the corrected opacities they have without the surface."""
+    if t_cut is None:
+        return parts
+    out = []
+    for (alpha, color, emission), t in zip(parts, ts, strict=True):
+        front = t < t_cut
+        out.append((dr.select(front, alpha, 0.0), color,
+                    None if emission is None else dr.select(front, emission, 0.0)))
+    return out
 
 
 def contribution(T, part: tuple, weight_first: bool = True):
@@ -150,9 +173,10 @@ def contribution(T, part: tuple, weight_first: bool = True):
 
 @dr.syntax
 def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
-           active: mi.Bool) -> tuple[object, mi.Float]:
-    """Front-to-back compositing with early termination: ``(L, T)`` per ray."""
-    seg = clip_ray(plan, sampler, ray, active)
+           active: mi.Bool, t_cut: mi.Float | None = None) -> tuple[object, mi.Float]:
+    """Front-to-back compositing with early termination, in front of ``t_cut`` if given:
+    ``(L, T)`` per ray."""
+    seg = clip_ray(plan, sampler, ray, active, t_cut)
 
     # ------------------------- Loop state ------------------------------
     L = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)  # composited intensity
@@ -197,18 +221,23 @@ def skippable_steps(plan: Plan, seg: Segment, k: mi.UInt32) -> mi.UInt32:
 
 @dr.syntax
 def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
-            L: mi.Spectrum, opacity_aov: mi.Float, δL, δA, active: mi.Bool) -> tuple:
+            L: mi.Spectrum, opacity_aov: mi.Float, δL, δA, active: mi.Bool,
+            t_cut: mi.Float | None = None, behind: bool = False) -> tuple:
     """The replay: propagates each voxel's share of the derivative as it goes (``forward``:
     returns the derivatives ``(dL, dA)``; backward: accumulates ``δL``, ``δA`` into the
-    parameters and returns zeros). ``classify``/``opacity`` must read attached values."""
-    seg = clip_ray(plan, sampler, ray, active)
+    parameters and returns zeros). ``classify``/``opacity`` must read attached values.
+    ``L`` and ``opacity_aov`` include what lies behind the volume (the nested integrator's
+    part, a constant; ``behind``: there is one): it stays in ``L_rem`` behind the last voxel,
+    as it should, in colour even where the volume is gray."""
+    seg = clip_ray(plan, sampler, ray, active, t_cut)
+    rgb = plan.colored or behind  # what L_rem, dL and the adjoint weights carry
 
-    L_rem = mi.Spectrum(dr.detach(L)) if plan.colored else mi.Float(dr.detach(L).x)
+    L_rem = mi.Spectrum(dr.detach(L)) if rgb else mi.Float(dr.detach(L).x)
     A_rem = mi.Float(dr.detach(opacity_aov))       # what lies behind the current voxel
-    dL = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)
+    dL = mi.Spectrum(0.0) if rgb else mi.Float(0.0)
     dA = mi.Float(0.0)
     weight_L = mi.Spectrum(0.0) if forward else mi.Spectrum(δL)
-    if not plan.colored:
+    if not rgb:
         weight_L = dr.sum(weight_L)  # gray: R = G = B
     weight_A = mi.Float(0.0) if forward else mi.Float(δA)
     T = mi.Float(1.0)
@@ -236,7 +265,7 @@ def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, r
                 dA += dA_voxel
             else:
                 adjoint_L = weight_L * L_voxel
-                dr.backward_from((dr.sum(adjoint_L) if plan.colored else adjoint_L)
+                dr.backward_from((dr.sum(adjoint_L) if rgb else adjoint_L)
                                  + weight_A * A_voxel,
                                  flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         for part in parts:  # the primal's transmittance, factor by factor

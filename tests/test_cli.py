@@ -105,18 +105,21 @@ def test_shaded_default_scene(llvm, tmp_path):
     assert channels["B"].mean() < channels["R"].mean()
 
 
-def test_render_time_plugin_error_is_one_line(llvm, tmp_path):
-    """An error raised inside the integrator while rendering (a shaded scene lit by an
-    emitter it does not support) reaches the user as the plugin's own line."""
-    scene = tmp_path / "bad.xml"
+def test_scene_with_an_environment_renders_it_behind_the_volume(llvm, tmp_path):
+    """A shaded scene file with a constant environment emitter: the environment is seen
+    through the volume (the default nested 'path'), the volume lit by the directional light."""
+    scene = tmp_path / "env.xml"
     scene.write_text(SCENE.read_text().replace(
-        '<emitter type="directional">', '<emitter type="constant"/>\n    <emitter '
-        'type="directional">'))
+        '<emitter type="directional">', '<emitter type="constant"><rgb name="radiance" '
+        'value="0.5"/></emitter>\n    <emitter type="directional">'))
     ensure_marschner_lobb()
     volume = SCENE.parent / "generated" / "marschner_lobb_64.vol"
-    result = cli("render", str(scene), "-D", "resolution=8", "-D", "transfer=shaded",
-                 "-D", f"volume={volume}", "-o", str(tmp_path / "x.exr"))
-    assert result.returncode == 2
-    assert "directional, point and spot emitters" in result.stderr
-    assert "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
+    images = {}
+    for name, path in (("env", scene), ("plain", SCENE)):
+        result = cli("render", str(path), "-D", "resolution=8", "-D", "transfer=shaded",
+                     "-D", f"volume={volume}", "-o", str(tmp_path / f"{name}.exr"))
+        assert result.returncode == 0, result.stderr
+        images[name] = read_exr(tmp_path / f"{name}.exr")
+    env, plain = images["env"], images["plain"]
+    np.testing.assert_allclose(env["R"] - plain["R"], 0.5 * (1.0 - plain["opacity"]), atol=1e-5)
+    np.testing.assert_allclose(env["opacity"], 1.0, atol=1e-6)

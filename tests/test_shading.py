@@ -346,16 +346,17 @@ def test_bad_shading_parameters(llvm, write_grid, key, value, message):
         mi.load_dict(d)
 
 
-def test_unsupported_emitter_is_named(llvm, write_grid, rng):
-    scene, _ = shaded_scene(write_grid, rng, emitters=[{"type": "constant"}])
-    with pytest.raises(Exception) as raised:  # mi.render wraps it in a RuntimeError
-        mi.render(scene)
-    chain, error = [], raised.value
-    while error is not None:
-        chain.append(str(error))
-        error = error.__cause__ or error.__context__
-    assert any("directional, point and spot emitters; the scene has a "
-               "ConstantBackgroundEmitter" in message for message in chain), chain
+def test_environment_lights_the_background_not_the_volume(llvm, write_grid, rng):
+    """A constant environment is seen through the shaded volume (behind its transmittance)
+    and does not light it: the volume is lit by the delta emitters alone."""
+    env = {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.25, 1.0]}}
+    alone, _ = shaded_scene(write_grid, rng, correction="lacroute", oversampling=2)
+    seen, _ = shaded_scene(write_grid, np.random.default_rng(20261213), correction="lacroute",
+                           oversampling=2, emitters=[light(), env])
+    volume, full = render(alone), render(seen)
+    want = volume[..., :3] + (1.0 - volume[..., 3:4]) * np.array([0.5, 0.25, 1.0])
+    np.testing.assert_allclose(full[..., :3], want, atol=1e-6)
+    assert (volume[..., 3] < 0.5).any()  # the environment shows somewhere
 
 
 def test_gradient_table_built_by_drjit_matches_numpy(llvm, write_grid, rng):

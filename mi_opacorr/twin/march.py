@@ -47,6 +47,7 @@ def march(
     color_at=None,
     jittered: bool = False,
     segment=None,
+    t_cut: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The integrator's sampling and compositing along rays, for any opacity field.
 
@@ -60,7 +61,10 @@ def march(
     colours ``[N, rays, channels]`` at the samples (default: the gray ``C = a``); the
     intensity then has shape ``[rays, channels]``. ``jittered`` counts unit samples as the
     integrator does with jittered starts (every ``k`` with ``(k + offset) unit_step`` inside
-    the box). Returns ``(I, opacity)``.
+    the box). ``t_cut`` (per ray, inf for none): a surface; samples (pre-integrated segments:
+    their backs) at ``t >= t_cut`` add nothing, the others keep the corrections of their
+    whole voxel, and the march stops after the last voxel with a sample in front of it.
+    Returns ``(I, opacity)``.
     """
     t_enter = np.maximum(t_enter, 0.0)
     n_voxels = unit_step_count(t_enter, t_exit, unit_step, sample_offset,
@@ -77,6 +81,12 @@ def march(
     if sample_offset is None:
         sample_offset = DEFAULT_SAMPLE_OFFSET
     first = sample_offset + (1.0 / oversampling if preintegrated else 0.0)
+    if t_cut is not None:  # the voxels with a sample in front of the surface
+        with np.errstate(invalid="ignore"):
+            ahead = (t_cut - t_enter) / unit_step - first
+        n_voxels = np.where(ahead > 0, np.minimum(np.ceil(np.where(ahead > 0, ahead, 0)),
+                                                  n_voxels), 0).astype(np.int64)
+        alive = n_voxels > 0
     offsets = (first + np.arange(oversampling)[:, None] / oversampling) * unit_step
     offsets = np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
     if preintegrated:  # the front value of the first segment: one sub-step before sample 0
@@ -93,6 +103,12 @@ def march(
         else:
             weights = list(correct(correction, alphas))
             emissions = [None] * oversampling
+        if t_cut is not None:  # the surface: what lies at or behind it is dropped
+            front = t < t_cut[None]
+            weights = [np.where(f, w, 0.0) for f, w in zip(front, weights, strict=True)]
+            emissions = [e if e is None else np.where(f if np.ndim(e) == 1 else f[:, None],
+                                                      e, 0.0)
+                         for f, e in zip(front, emissions, strict=True)]
         for c, a_c, emission in zip(colors, weights, emissions, strict=True):
             if emission is not None and color_at is None:  # the exact segment emission
                 e = emission if np.ndim(emission) == 2 else emission[:, None]
