@@ -91,7 +91,21 @@ PARAMETER_TABLE
     in its own type, 8- and 16-bit values packed in 8^3 bricks (1 or 2 bytes a voxel,
     lossless: the same images); its ``grid`` gradients are computed on the fly; it is not
     traversed (not differentiable). Not supported: multi-channel grids, other volume
-    plugins, media or surfaces in the scene (they are ignored).
+    plugins, participating media.
+
+    The scene around the volume (:mod:`mi_opacorr.surfaces`): a nested sampling integrator
+    (a child ``<integrator>``, dict key ``nested``: ``path``, ``direct``, ``aov``, ``prb``,
+    ...) renders everything that is not the volume. Each ray is marched only in front of its
+    first surface and the nested radiance composited behind the volume's transmittance,
+    ``L = L_volume + T L_nested``; the opacity AOV becomes ``1 - T + T coverage`` (coverage
+    1 where the nested sample is valid) and the nested AOVs follow it. Where a surface cuts
+    a voxel, the samples at or behind it add nothing and those in front keep the
+    corrections of the whole voxel (pre-integrated segments count when their back lies in
+    front). A scene with shapes or an environment emitter and no nested integrator gets
+    Mitsuba's default ``path``; a scene with neither traces no intersection. Delta emitters
+    (directional, point, spot) light the volume's shading; area and environment emitters
+    light the surfaces only. The volume casts no shadows and is not seen in reflections
+    (the nested integrator does not see it).
 
     Differentiable rendering (JIT variants): ``mi.render(scene, params)`` differentiates in
     reverse (``dr.backward``) and forward (``dr.forward``) mode with respect to the grid data
@@ -105,7 +119,9 @@ PARAMETER_TABLE
     per-voxel gradients are rebuilt with AD from the data. Opacities are clamped to
     ``1 - 2^-24`` in the differential passes only, where Lacroute's correction and the
     table's warp have infinite slopes at 1. Gradients are those of the render as computed,
-    early termination included: voxels behind a ray's stop get none from that ray.
+    early termination included: voxels behind a ray's stop get none from that ray. Behind
+    a nested integrator the volume's parameters stay differentiable; the nested radiance
+    is a constant (surfaces, emitters and BSDFs are not differentiated through opacorr).
     The primal render (``mi.render`` without ``params``) traces the same kernel as before.
 
     Every choice above is fixed at trace time: the ray loop is one symbolic loop, the N

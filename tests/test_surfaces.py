@@ -12,9 +12,10 @@ from test_differentiable import DATA_STEP, GRADIENT_RTOL, check_derivatives
 from test_render import RENDER_ATOL
 from test_trace import render_kernels
 
+from mi_opacorr import datasets
 from mi_opacorr import twin as R
 from mi_opacorr.grid import volume_to_local
-from mi_opacorr.scenes import default_scene
+from mi_opacorr.scenes import default_scene, scene_path
 
 #: The radiance of the emissive rectangles and of the constant environment (RGB).
 RECTANGLE_RADIANCE = (0.2, 0.5, 1.0)
@@ -196,3 +197,20 @@ def test_two_nested_integrators_are_refused(llvm, write_grid, tmp_path):
 </scene>""")
     with pytest.raises(Exception, match="2 objects are nested"):
         mi.load_file(str(xml))
+
+
+def test_example_scene_renders_the_ct_on_its_table(llvm):
+    """scenes/ct_on_table.xml: the engine in front of the table, the table and sky around."""
+    try:
+        folder = datasets.data_dir()
+    except datasets.DataError as e:
+        pytest.skip(str(e))
+    volume = folder / datasets.DATASETS["engine"].path
+    scene = mi.load_file(str(scene_path("ct_on_table")), volume=str(volume), resolution=32,
+                         height=24, spp=2)
+    assert isinstance(scene.integrator().nested, mi.MonteCarloIntegrator)  # the child 'path'
+    img = render(scene)
+    assert np.isfinite(img).all()
+    np.testing.assert_allclose(img[..., 3], 1.0, atol=1e-6)  # table or sky everywhere
+    assert img[0, :, 2].mean() > img[0, :, 0].mean()  # the sky at the top is blue
+    assert img[12, 16, :3].mean() > 0.2  # the engine at the centre is lit
