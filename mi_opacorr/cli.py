@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import mitsuba as mi
 
 from .backend import BackendError
+from .bricks import BrickError, render_bricked
 from .outputs import write_render
 from .registration import set_variant
 from .scenefiles import SceneError, load_scene, plugin_message
@@ -124,10 +126,14 @@ def cmd_render(args: argparse.Namespace) -> int:
         if out is not None and not Path(out).resolve().parent.is_dir():
             raise UserError(f"cannot write {out}: directory does not exist")
     _set_variant(args.variant)
+    if args.bricks is not None:
+        return _render_bricked(args, defines)
+    if args.ray_address is not None:
+        raise UserError("--ray-address goes with --bricks K (the bricked render's cluster)")
     scene = _load_target(args, defines)
     try:
         image, wall, execute_s, compile_s = timed_render(scene, args.spp or 0)
-    except (RuntimeError, ValueError) as e:  # e.g. a shaded scene lit by an unsupported emitter
+    except (RuntimeError, ValueError) as e:  # e.g. a nested integrator failing to render
         raise UserError(plugin_message(e)) from None
     try:
         write_render(image, Path(args.output) if args.output else None,
@@ -136,6 +142,44 @@ def cmd_render(args: argparse.Namespace) -> int:
         raise UserError(f"cannot write output: {e}") from None
     print(f"rendered {args.target or 'default scene'} [{args.variant}] in {wall:.3f} s "
           f"(kernel compile {compile_s:.3f} s, kernel execution {execute_s:.3f} s)")
+    for out in (args.output, args.png):
+        if out:
+            print(f"wrote {out}")
+    return 0
+
+
+def _render_bricked(args: argparse.Namespace, defines: dict) -> int:
+    """``render VOLUME --bricks K``: sort-last on Ray (:mod:`mi_opacorr.bricks`), the same
+    EXR/PNG as without ``--bricks``."""
+    if _is_scene_file(args.target):
+        raise UserError("--bricks renders a volume file (raw, .vol, .dat, .vvd), not a scene "
+                        "file or the default scene")
+    args.view = args.view or DEFAULT_VIEW
+    args.resolution = args.resolution or "x".join(map(str, DEFAULT_RESOLUTION))
+    view, resolution, fov = _camera(args)
+    options = {k: v for k, v in (("format", args.format), ("dtype", args.dtype),
+                                 ("byte_order", args.byte_order)) if v is not None}
+    if args.dims:
+        options["dims"] = _numbers("--dims", args.dims, int)
+    if args.spacing:
+        options["spacing"] = _numbers("--spacing", args.spacing, float)
+    start = time.perf_counter()
+    try:
+        image = render_bricked(args.target, args.bricks, view=view, resolution=resolution,
+                               fov=fov, spp=args.spp or 1, ray_address=args.ray_address,
+                               load_options=options, **defines)
+    except (BrickError, VolumeError) as e:
+        raise UserError(str(e)) from None
+    except (RuntimeError, ValueError) as e:
+        raise UserError(f"{args.target}: {plugin_message(e)}") from None
+    wall = time.perf_counter() - start
+    try:
+        write_render(image, Path(args.output) if args.output else None,
+                     Path(args.png) if args.png else None)
+    except (RuntimeError, OSError) as e:
+        raise UserError(f"cannot write output: {e}") from None
+    print(f"rendered {args.target} [{args.variant}] as {args.bricks} bricks on Ray in "
+          f"{wall:.3f} s")
     for out in (args.output, args.png):
         if out:
             print(f"wrote {out}")
@@ -206,6 +250,11 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--png", help="also write an 8-bit PNG of the intensity")
     render.add_argument("--variant", default=DEFAULT_VARIANT, help="Mitsuba variant")
     render.add_argument("--spp", type=int, default=None, help="samples per pixel override")
+    render.add_argument("--bricks", type=int, default=None, metavar="K",
+                        help="render a volume file as K slabs on Ray (sort-last: the same "
+                             "image; no process holds the whole volume)")
+    render.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                        help="with --bricks: the Ray cluster (default: start a local one)")
     _add_framing(render)
     _add_layout(render)
     render.set_defaults(func=cmd_render)

@@ -41,6 +41,9 @@ PLUGIN_NAME = storage.GRID_PLUGIN
 FILE_KEYS = ("filename", "format", "dims", "dtype", "byte_order", "spacing", "to_world")
 MEMORY_KEYS = ("words", "bits", "offset", "nx", "ny", "nz", "bricked", "to_world")
 SUMMARY_KEYS = ("range_low", "range_high")
+#: A slab of a bricked render (:mod:`mi_opacorr.bricks`): its words are layers
+#: ``z_origin .. z_origin + nz`` of a grid ``nz_total`` deep, whose frame it takes.
+SLAB_KEYS = ("z_origin", "nz_total")
 
 
 class OpacorrGrid(mi.Texture):
@@ -52,7 +55,7 @@ class OpacorrGrid(mi.Texture):
         super().__init__(props)
         given = props
         keys = set(props.keys())
-        allowed = FILE_KEYS if "filename" in keys else MEMORY_KEYS + SUMMARY_KEYS
+        allowed = FILE_KEYS if "filename" in keys else MEMORY_KEYS + SUMMARY_KEYS + SLAB_KEYS
         unknown = sorted(keys - set(allowed))
         if unknown:
             raise ValueError(f"opacorr_grid: unknown propert{'ies' if len(unknown) > 1 else 'y'}"
@@ -97,6 +100,15 @@ class OpacorrGrid(mi.Texture):
         self.words = storage.Words(props.get("words"), layout, self.resolution, bricked,
                                    ranges)
         self.to_world = np.array(props.get("to_world").matrix, np.float64)
+        self.z_origin = 0
+        if "nz_total" in props:  # a slab: the frame is the whole grid's
+            self.z_origin = int(props.get("z_origin"))
+            nx, ny, nz = self.resolution
+            self.resolution = (nx, ny, int(props.get("nz_total")))
+            if not 0 <= self.z_origin <= self.resolution[2] - nz:
+                raise ValueError(f"opacorr_grid: a slab of {nz} layers from z_origin "
+                                 f"{self.z_origin} does not fit a grid {self.resolution[2]} "
+                                 "deep")
 
     def traverse(self, callback: mi.TraversalCallback) -> None:
         pass  # packed words are not differentiable (plugin_dict(compact=False) is)

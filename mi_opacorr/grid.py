@@ -189,6 +189,11 @@ class Grid:
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
         self.cells = None  # 8-bit packed words: their cell words (lookup.lookup_tables)
+        # a slab of a bricked render (mi_opacorr.bricks): its words hold the layers from
+        # z_origin on of the whole grid, whose frame (resolution, box, clamps) this keeps
+        self.z_origin = int(getattr(volume, "z_origin", 0))
+        self.slab_depth = (int(volume.words.resolution[2])
+                           if self.compact and volume.words.resolution != resolution else None)
         self.refresh()
 
     def refresh(self) -> None:
@@ -318,9 +323,19 @@ class Grid:
         cell and the lower corner's integer coordinates (clamped as :meth:`cell`)."""
         _, frac, lower = self.cell_corner(g)
         lower = [mi.UInt32(x0) for x0 in lower]
-        terms = [(words.address(axis, c0), words.address(axis, c0 + int(n > 1)))
+        terms = [(self.address(words, axis, c0), self.address(words, axis, c0 + int(n > 1)))
                  for axis, (n, c0) in enumerate(zip(self.resolution, lower, strict=True))]
         return terms, frac, lower
+
+    def address(self, words: Words, axis: int, coordinate):
+        """:meth:`Words.address` of a whole-grid coordinate: a slab's words start at layer
+        ``z_origin`` (the coordinate is kept inside the slab: its apron covers every read
+        of the layers it owns, so the clamp only guards the gathers)."""
+        if axis == 2 and self.slab_depth is not None:
+            first = self.z_origin
+            coordinate = dr.minimum(dr.maximum(coordinate, first),
+                                    first + self.slab_depth - 1) - first
+        return words.address(axis, coordinate)
 
     def _trilinear_words(self, words: Words, g: mi.Point3f):
         """:meth:`trilinear` of packed words (the same float operations, so the same value):
@@ -385,8 +400,8 @@ class Grid:
         if n == 1:
             return {e: 0.0 for e in CORNERS}
         has_before, has_after = c0 > 0, c0 < n - 2  # voxels beyond the cell's corners
-        before = words.address(axis, dr.select(has_before, c0 - 1, c0))
-        after = words.address(axis, dr.select(has_after, c0 + 2, c0 + 1))
+        before = self.address(words, axis, dr.select(has_before, c0 - 1, c0))
+        after = self.address(words, axis, dr.select(has_after, c0 + 2, c0 + 1))
         out = {}
         for e in CORNERS:
             other = list(e)
@@ -494,9 +509,13 @@ class MacroGrid:
     flags ``[cz, cy, cx]`` (1: every sample in the cell has opacity 0), for the march to
     step over whole unit steps whose samples all lie in an empty cell."""
 
-    def __init__(self, empty: np.ndarray, cell: int = MACRO_CELL) -> None:
+    def __init__(self, empty: np.ndarray, cell: int = MACRO_CELL, z_origin: int = 0,
+                 z_cells: int | None = None) -> None:
         self.cell = cell
         self.dims = tuple(int(n) for n in empty.shape[::-1])  # (cx, cy, cz)
+        # a slab's cells start at cell layer z_origin of a grid of z_cells layers
+        self.z_origin = z_origin
+        self.z_cells = self.dims[2] if z_cells is None else z_cells
         self.fraction = float(np.mean(empty))
         flags = np.ascontiguousarray(empty, np.uint32).ravel()
         self.flags = flags if is_scalar_variant() else mi.UInt32(flags)
@@ -510,8 +529,10 @@ class MacroGrid:
         t_exit = mi.Float(INF)
         stride = 1
         for axis, n in enumerate(self.dims):
-            c = dr.clip(dr.floor((g[axis] + 0.5) * (1.0 / self.cell)), 0.0, n - 1.0)
-            index += mi.UInt32(c) * stride
+            whole = self.z_cells if axis == 2 else n
+            c = dr.clip(dr.floor((g[axis] + 0.5) * (1.0 / self.cell)), 0.0, whole - 1.0)
+            local = c if axis < 2 or whole == n else dr.clip(c - self.z_origin, 0.0, n - 1.0)
+            index += mi.UInt32(local) * stride
             stride *= n
             # the cell's face the ray leaves through, in grid coordinates
             face = dr.select(d[axis] > 0.0, (c + 1.0) * self.cell - 0.5, c * self.cell - 0.5)

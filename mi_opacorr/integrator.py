@@ -9,14 +9,14 @@ volume) and :mod:`mi_opacorr.classification` (the transfer function).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
-from mitsuba.python.ad.integrators.common import ADIntegrator
 
-from . import march, parameters, shading, surfaces, transfer
+from . import march, parameters, shading, surfaces, transfer, wavefront
 from .classification import (
     TF_DIRECT_MAX_POINTS,
     Constants,
@@ -27,7 +27,7 @@ from .classification import (
     tabulate,
 )
 from .corrections import CORRECTIONS, correction_for
-from .grid import Grid, MacroGrid
+from .grid import MACRO_CELL, Grid, MacroGrid
 from .lookup import lookup_tables
 from .parameters import PREINTEGRATED
 
@@ -215,7 +215,10 @@ PARAMETER_TABLE
                 or IS_SCALAR):  # scalar variants: no gathers of the cell flags
             return None
         lo, hi = ranges  # per macro cell
-        macro = MacroGrid(transfer.zero_opacity(self._tf, self.max_value, lo, hi))
+        # a slab of a bricked render: its cells sit at its first layer's cell of the whole
+        macro = MacroGrid(transfer.zero_opacity(self._tf, self.max_value, lo, hi),
+                          z_origin=self.grid.z_origin // MACRO_CELL,
+                          z_cells=-(-self.resolution[2] // MACRO_CELL))
         return macro if macro.fraction >= MIN_EMPTY_FRACTION else None
 
     def _segment_table(self):
@@ -320,6 +323,22 @@ PARAMETER_TABLE
                                                           active)
         L, A = surfaces.composite(L, T, L_nested, coverage)
         return L, mi.Bool(True), [A, *aovs]
+
+    def sample_share(self, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
+                     owned: tuple, front=None) -> tuple[mi.Spectrum, mi.Float]:
+        """One slab's share of each ray (:mod:`mi_opacorr.bricks`): ``(L, T)`` of the unit
+        steps whose unit sample lies between the whole-grid z faces ``owned`` (``None``:
+        unbounded), marched behind the per-lane transmittance ``front`` (None: 1), with
+        every sample where the whole grid's render puts it. The volume alone: no nested
+        integrator, no surfaces."""
+        plan = copy.copy(self._plan)  # the slab's ownership is a trace-time choice
+        plan.owned, plan.front = owned, front
+        constants = self._constants(attached=False)
+        data = self.grid.data()
+        classify = self._classifier(scene, ray, constants, data, self._packed)
+        L, T = march.primal(plan, classify, self._opacity(constants, data), sampler, ray,
+                            mi.Bool(True))
+        return mi.Spectrum(L), T
 
     def _tf_with(self, name: str, values: list[float]) -> transfer.TransferFunction:
         """The transfer function with traversed control values (checked like the points)."""
@@ -435,20 +454,18 @@ PARAMETER_TABLE
         if IS_SCALAR:
             raise RuntimeError("opacorr: differentiable rendering needs a JIT variant "
                                "(llvm_ad_rgb or cuda_ad_rgb), not " + VARIANT)
-        # ADIntegrator's prepare() and sample_rays() are public helpers of Mitsuba's Python
-        # integrators; we borrow them unbound rather than copy them.
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         film = sensor.film()
         with dr.suspend_grad():
-            sampler, spp = ADIntegrator.prepare(self, sensor, seed, spp, self.aov_names())
-            ray, weight, pos = ADIntegrator.sample_rays(self, scene, sensor, sampler)
+            sampler, spp, ray, weight, pos = wavefront.camera_rays(scene, sensor, seed, spp,
+                                                                   self.aov_names())
 
             def develop(value, aovs):
                 # as SamplingIntegrator::render: the ray weight scales the colour, not the AOV;
                 # the nested integrator's AOVs are constants (derivative 0)
                 aovs = aovs + [mi.Float(0.0)] * (len(self.aov_names()) - len(aovs))
-                _splat(film, pos, value, aovs, ray.wavelengths, spp)
+                wavefront.splat(film, pos, value, aovs, ray.wavelengths, spp)
                 return film.develop()
 
             δL, δA = None, None
@@ -544,27 +561,3 @@ def _ray_adjoints(develop, width: int, weight, grad_in) -> tuple:
         dr.enqueue(dr.ADMode.Backward, image)
         dr.traverse(dr.ADMode.Backward)
         return dr.grad(L1), dr.grad(A1)
-
-
-def _splat(film: mi.Film, pos: mi.Point2f, value: mi.Spectrum, aovs: list, wavelengths,
-           spp: int) -> None:
-    """Put one sample per ray into a fresh image block of ``film`` (public API only: the
-    channel layout ``R, G, B[, alpha], weight, AOVs`` of Mitsuba's films)."""
-    block = film.create_block()
-    block.set_coalesce(block.coalesce() and spp >= 4)
-    weight, alpha = mi.Float(1.0), mi.Float(1.0)
-    if dr.all(mi.has_flag(film.flags(), mi.FilmFlags.Special)):
-        block.put(pos, film.prepare_sample(value, wavelengths, block.channel_count(),
-                                           weight=weight, alpha=alpha))
-    else:
-        if mi.is_polarized:
-            value = mi.unpolarized_spectrum(value)
-        if mi.is_spectral:
-            rgb = mi.spectrum_to_srgb(value, wavelengths)
-        elif mi.is_monochromatic:
-            rgb = mi.Color3f(value.x)
-        else:
-            rgb = value
-        alpha_channel = [alpha] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else []
-        block.put(pos, [rgb.x, rgb.y, rgb.z, *alpha_channel, weight, *aovs])
-    film.put_block(block)

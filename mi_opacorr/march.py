@@ -53,6 +53,10 @@ class Plan:
         # preintegrated gray: the table's emission; shaded: the back sample's colour
         self.table_emission = not shaded
         self.skip = None  # a grid.MacroGrid: the primal steps over empty macro cells
+        # a slab of a bricked render (mi_opacorr.bricks): the whole-grid z of its faces
+        # (None: unbounded) and each lane's transmittance in front of it (None: 1)
+        self.owned = None
+        self.front = None
 
     @property
     def preintegrated(self) -> bool:
@@ -77,6 +81,7 @@ class Segment:
     n_voxels: mi.UInt32
     offset: object  # unit sample's place in its step: a float, or per ray with jitter
     t_cut: mi.Float | None = None  # the first surface: samples at t >= t_cut are dropped
+    k_begin: object = 0  # the first unit step marched (a slab's first owned one)
 
 
 def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
@@ -112,14 +117,47 @@ def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
         ahead = (t_cut - t_enter) / step - offset
         n_voxels = mi.UInt32(dr.select(ahead > 0.0, dr.minimum(dr.ceil(ahead),
                                                                mi.Float(n_voxels)), 0.0))
-    return Segment(o, d, t_enter, n_voxels, offset, t_cut)
+    k_begin = 0
+    if plan.owned is not None:
+        k_begin, n_voxels = owned_steps(plan.owned, o.z, d.z, t_enter, step, offset, n_voxels)
+    return Segment(o, d, t_enter, n_voxels, offset, t_cut, k_begin)
+
+
+def owned_steps(owned: tuple, o_z, d_z, t_enter, step: float, offset, n_voxels) -> tuple:
+    """``(k_begin, k_end)``: the unit steps whose unit sample lies in the slab ``owned``
+    (whole-grid z of its faces, None where unbounded). Neighbouring slabs count the steps
+    before their shared face with the same arithmetic, so the slabs partition every ray's
+    steps exactly, whatever the rounding."""
+    n = mi.Float(n_voxels)
+    marching = n_voxels > 0  # (t_enter may be inf where the ray misses the box)
+
+    def before(face, none_value):  # steps whose unit sample comes before the face
+        if face is None:
+            return none_value
+        crossing = (face - o_z) / dr.select(d_z != 0.0, d_z, 1.0)
+        count = dr.clip(dr.ceil((crossing - t_enter) / step - offset), 0.0, n)
+        return dr.select(marching, count, 0.0)
+
+    lo, hi = owned
+    rising = (before(lo, 0.0), before(hi, n))  # d_z > 0: z grows along the ray
+    falling = (before(hi, 0.0), before(lo, n))
+    inside = mi.Bool(True)  # d_z = 0: the ray's z decides, and it owns all steps or none
+    if lo is not None:
+        inside &= o_z >= lo
+    if hi is not None:
+        inside &= o_z < hi
+    begin = dr.select(d_z > 0.0, rising[0], dr.select(d_z < 0.0, falling[0], 0.0))
+    end = dr.select(d_z > 0.0, rising[1], dr.select(d_z < 0.0, falling[1],
+                                                     dr.select(inside, n, 0.0)))
+    return mi.UInt32(begin), mi.UInt32(dr.maximum(end, begin))
 
 
 def first_front(plan: Plan, opacity, seg: Segment, active: mi.Bool) -> mi.Float:
     """``preintegrated``: the value at the front of the ray's first segment."""
     # a ray that misses the box has t_enter = inf, and o + inf * 0 = NaN would become an
     # out-of-bounds gather index (the clip in Grid.trilinear does not catch NaN)
-    t_front = dr.select(active, seg.t_enter + seg.offset * plan.unit_step - plan.sub_step, 0.0)
+    first = seg.offset if plan.owned is None else seg.k_begin + seg.offset
+    t_front = dr.select(active, seg.t_enter + first * plan.unit_step - plan.sub_step, 0.0)
     return opacity(seg.o + t_front * seg.d)
 
 
@@ -180,9 +218,12 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
 
     # ------------------------- Loop state ------------------------------
     L = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)  # composited intensity
-    T = mi.Float(1.0)                           # transmittance in front of the sample
-    k = mi.UInt32(0)                            # index of the current unit step (voxel)
-    active = mi.Bool(active) & (seg.n_voxels > 0)  # rays still marching
+    T = front_transmittance(plan, seg)          # transmittance in front of the sample
+    k = mi.UInt32(seg.k_begin)                  # index of the current unit step (voxel)
+    active = mi.Bool(active) & (seg.n_voxels > 0 if plan.owned is None
+                                else k < seg.n_voxels)  # rays still marching
+    if dr.hint(plan.front is not None and plan.terminates, mode="scalar"):
+        active &= T > 1.0 - plan.termination_threshold  # stopped in front of the slab
     s_front = mi.Float(0.0)                     # preintegrated: front of the next segment
     if dr.hint(plan.preintegrated, mode="scalar"):
         s_front = first_front(plan, opacity, seg, active)
@@ -210,6 +251,14 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
         if dr.hint(plan.terminates, mode="scalar"):
             active &= T > 1.0 - plan.termination_threshold
     return L, T
+
+
+def front_transmittance(plan: Plan, seg: Segment) -> mi.Float:
+    """1, or a slab's per-lane transmittance in front of it (``plan.front``, one value per
+    lane of the wavefront, in lane order)."""
+    if plan.front is None:
+        return mi.Float(1.0)
+    return dr.gather(mi.Float, plan.front, dr.arange(mi.UInt32, dr.width(seg.t_enter)))
 
 
 def skippable_steps(plan: Plan, seg: Segment, k: mi.UInt32) -> mi.UInt32:

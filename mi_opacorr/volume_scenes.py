@@ -141,11 +141,13 @@ def integrator_parameters(defines: dict) -> dict:
 
 
 def volume_scene(volume: Volume, view: str = DEFAULT_VIEW, resolution=DEFAULT_RESOLUTION,
-                 fov: float | None = None, **integrator) -> dict:
+                 fov: float | None = None, grid: dict | None = None, **integrator) -> dict:
     """The ``mi.load_dict`` scene of ``mi-opacorr render VOLUME``: the volume, a camera framed
-    on it and a key light (a variant must be set)."""
+    on it and a key light (a variant must be set). ``grid``: the integrator's volume, if not
+    ``volume.plugin_dict()`` (a slab of a bricked render, framed as the whole)."""
     return {"type": "scene",
-            "integrator": {"type": "opacorr", "volume": volume.plugin_dict(),
+            "integrator": {"type": "opacorr",
+                           "volume": volume.plugin_dict() if grid is None else grid,
                            **integrator_parameters(integrator)},
             "sensor": sensor(volume, view, resolution, fov),
             "key_light": key_light(volume, view)}

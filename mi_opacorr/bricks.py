@@ -1,0 +1,293 @@
+r"""Sort-last rendering on Ray: one image of a volume no process holds whole, equal to the
+single-process render.
+
+The grid is cut along z into K slabs of whole 8-voxel brick layers. Each Ray task reads
+only its slab and an apron (the layers its samples, their trilinear corners and gradients
+reach) straight from the file, and renders, for every lane of the camera wavefront, the unit
+steps whose unit sample lies in its slab (a voxel's N samples stay together, so the
+per-voxel corrections see the same voxel): its share ``(L_b, T_b)``. Every sample sits where
+the whole grid's render puts it (the ray is clipped to the whole box), neighbouring slabs
+split each ray's steps with the same arithmetic, and the driver composites the shares front
+to back per lane, ``L = L_1 + T_1 (L_2 + T_2 (...))``, in the order the ray crosses the
+slabs, then splats them into the film as ``mi.render`` does.
+
+Early termination: a first pass without it gives each slab's ``T_b``; a second renders each
+slab behind the product of the ``T_b`` in front of it and stops where the whole render stops
+(what can differ: a lane whose transmittance lies within float rounding of the threshold).
+Values the whole grid decides (``max_value``, a preset's window from the histogram) come
+from a statistics pass over the slabs. What moves per frame: K images of ``(L, T)``, never
+voxels. Tasks are retried by Ray (:data:`RETRIES`); a failed slab names its file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import storage, transfer, wavefront
+from .parameters import DEFAULT_TERMINATION_THRESHOLD
+from .registration import set_variant
+from .shading import DEFAULT_GRADIENT_STEP
+from .volume_io import Volume, VolumeError, load_volume
+from .volume_scenes import DEFAULT_RESOLUTION, DEFAULT_VIEW, sensor, volume_scene
+
+#: Slab faces lie on brick layers: a slab's words and macro cells are then the whole grid's.
+LAYER = storage.BRICK
+
+#: Apron layers beyond a sample's reach: the trilinear +1 corner and the central difference
+#: of the ``grid`` gradient scheme's corners.
+APRON_MARGIN = 2
+
+#: Ray's task retries: a worker that dies mid-frame is rerun (its share is deterministic).
+RETRIES = 3
+
+
+#: Fault injection for the retry test: a file path; the first slab task that finds it
+#: absent creates it and exits at once, as a worker dying mid-frame (Ray reruns the task).
+FAULT_ENV = "MI_OPACORR_BRICK_FAULT"
+
+
+class BrickError(VolumeError):
+    """A bricked render that cannot be done as asked: one line, the file or flag, the fix."""
+
+
+@dataclass(frozen=True)
+class Source:
+    """A volume file and the :func:`~mi_opacorr.load_volume` options that read it."""
+
+    path: str
+    options: dict = field(default_factory=dict)  # format, dims, dtype, spacing, byte_order
+
+    def header(self) -> Volume:
+        """The volume with its data memory-mapped (nothing read): placement and dims."""
+        volume = load_volume(self.path, mapped=True, **self.options)
+        if not isinstance(volume.data, np.memmap):
+            raise BrickError(f"{self.path}: a bricked render reads each slab from the file "
+                             "itself, which needs uncompressed native-order data: raw, .vol, "
+                             ".dat or .vvd (e.g. np.save the array's bytes as raw with --dims)")
+        return volume
+
+    def slab(self, first: int, last: int) -> np.memmap:
+        """Layers ``first:last`` of the file, mapped (the packer reads them in file reads)."""
+        data = self.header().data
+        plane = data.shape[1] * data.shape[2]
+        return np.memmap(data.filename, data.dtype, "r",
+                         offset=data.offset + first * plane * data.itemsize,
+                         shape=(last - first, *data.shape[1:]))
+
+
+@dataclass(frozen=True)
+class Slab:
+    """Layers ``[z0, z1)`` owned, ``[za, zb)`` read (the apron included)."""
+
+    z0: int
+    z1: int
+    za: int
+    zb: int
+
+    def faces(self, depth: int) -> tuple:
+        """Whole-grid z of the owned faces (voxel i spans [i - 1/2, i + 1/2)); None at the
+        grid's ends, so the first and last slabs own what lies beyond."""
+        return (None if self.z0 == 0 else self.z0 - 0.5,
+                None if self.z1 == depth else self.z1 - 0.5)
+
+
+def plan_slabs(depth: int, count: int, apron: int) -> list[Slab]:
+    """``count`` slabs of about equal depth, faces on brick layers, with ``apron`` layers."""
+    layers = -(-depth // LAYER)
+    if not 1 <= count <= layers:
+        raise BrickError(f"--bricks {count}: a grid {depth} voxels deep splits into 1 to "
+                         f"{layers} slabs of whole {LAYER}-voxel layers")
+    cuts = [min(depth, LAYER * round(i * layers / count)) for i in range(count + 1)]
+    return [Slab(z0, z1, max(0, z0 - apron), min(depth, z1 + apron))
+            for z0, z1 in zip(cuts, cuts[1:], strict=False)]
+
+
+def apron_layers(volume: Volume, parameters: dict) -> int:
+    """Layers a slab reads beyond its faces, rounded up to brick layers: one unit step's
+    reach along z (any direction), the gradient step and :data:`APRON_MARGIN`."""
+    unit_step = float(parameters.get("unit_step") or min(volume.spacing))
+    per_world = np.linalg.norm(np.linalg.inv(volume.index_to_world())[2, :3])
+    step = float(parameters.get("gradient_step", DEFAULT_GRADIENT_STEP))
+    reach = math.ceil(unit_step * per_world + step) + APRON_MARGIN
+    return LAYER * -(-reach // LAYER)
+
+
+# --------------------------------------------------------------------------- the tasks
+
+
+def slab_statistics(source: Source, slab: Slab, histogram: bool) -> tuple:
+    """``(max, values, counts)`` of the layers a slab owns (values/counts only if asked)."""
+    data = storage.slab(source.slab(slab.z0, slab.z1), 0, slab.z1 - slab.z0)
+    if not histogram:
+        return float(data.max()), None, None
+    values, counts = np.unique(data, return_counts=True)
+    return float(data.max()), values, counts
+
+
+def render_slab(variant: str, source: Source, slab: Slab, camera: tuple, parameters: dict,
+                seed: int, spp: int, front: np.ndarray | None) -> tuple:
+    """One slab's share of every lane: ``(L[3, lanes], T[lanes])`` as float32 arrays."""
+    marker = os.environ.get(FAULT_ENV)
+    if marker and not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)
+    set_variant(variant)  # the worker's own process
+    volume = source.header()
+    depth = volume.dims[2]
+    grid = {**storage.plugin_properties(source.slab(slab.za, slab.zb), volume.to_world()),
+            "z_origin": slab.za, "nz_total": depth}
+    scene = mi.load_dict(volume_scene(volume, *camera, grid=grid, **parameters))
+    integrator = scene.integrator()
+    with dr.suspend_grad():
+        sampler, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], seed, spp,
+                                                      integrator.aov_names())
+        L, T = integrator.sample_share(scene, sampler, ray, slab.faces(depth),
+                                       None if front is None else mi.Float(front))
+        dr.eval(L, T)
+    return np.asarray(L, np.float32).reshape(3, -1), np.asarray(T, np.float32).ravel()
+
+
+# --------------------------------------------------------------------------- the driver
+
+
+def render_bricked(path, bricks: int, *, view: str = DEFAULT_VIEW,
+                   resolution=DEFAULT_RESOLUTION, fov: float | None = None, spp: int = 1,
+                   seed: int = 0, ray_address: str | None = None, load_options=None,
+                   **parameters) -> np.ndarray:
+    """The image ``(H, W, 4)`` (R, G, B, opacity) of ``mi-opacorr render VOLUME`` rendered
+    as ``bricks`` slabs on Ray (a local Ray is started when none is running and no
+    ``ray_address`` is given). ``parameters``: the integrator's, as for
+    :func:`~mi_opacorr.volume_scene`."""
+    ray = _ray(ray_address)
+    source = Source(str(path), dict(load_options or {}))
+    volume = source.header()
+    slabs = plan_slabs(volume.dims[2], bricks, apron_layers(volume, parameters))
+    parameters = _whole_grid_values(ray, source, slabs, parameters)
+    camera = (view, tuple(resolution), fov)
+    task = ray.remote(max_retries=RETRIES)(render_slab)
+    variant = mi.variant()
+
+    def shares(params, fronts=None):
+        refs = [task.remote(variant, source, s, camera, params, seed, spp,
+                            None if fronts is None else fronts[b])
+                for b, s in enumerate(slabs)]
+        return _gather(ray, refs, source)
+
+    threshold = float(parameters.get("termination_threshold", DEFAULT_TERMINATION_THRESHOLD))
+    scene = mi.load_dict({"type": "scene", "sensor": sensor(volume, *camera)})
+    film_sensor = scene.sensors()[0]
+    with dr.suspend_grad():
+        _, spp, ray_w, weight, pos = wavefront.camera_rays(scene, film_sensor, seed, spp,
+                                                           ["opacity"])
+    order = _slab_order(volume, ray_w, dr.width(pos), len(slabs))
+    if threshold >= 1.0:
+        L, T = composite(shares(parameters), order)
+    else:  # termination: the transmittance in front of each slab first
+        first = shares({**parameters, "termination_threshold": 1.0})
+        fronts = front_transmittances([t for _, t in first], order)
+        L, T = stopped_composite(shares(parameters, fronts), fronts, order, threshold)
+    film = film_sensor.film()
+    wavefront.splat(film, pos, mi.Spectrum(*(mi.Float(c) for c in L)) * weight,
+                    [mi.Float(1.0 - T)], ray_w.wavelengths, spp)
+    return np.asarray(film.develop(), np.float32)
+
+
+def pick(per_slab: list, slab: np.ndarray) -> np.ndarray:
+    """Each lane's value from the slab ``slab[lane]`` (``per_slab[b]``: ``[..., lanes]``)."""
+    stack = np.stack(per_slab)
+    return stack[slab, ..., np.arange(slab.size)].T
+
+
+def composite(shares: list, order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Front to back per lane: ``L = sum_b (prod_{c before b} T_c) L_b``, ``T = prod T_b``,
+    the slabs taken in each lane's ``order[:, lane]``."""
+    lanes = order.shape[1]
+    L, T = np.zeros((3, lanes), np.float32), np.ones(lanes, np.float32)
+    for slab in order:
+        L += T * pick([s[0] for s in shares], slab)
+        T *= pick([s[1] for s in shares], slab)
+    return L, T
+
+
+def front_transmittances(transmittances: list, order: np.ndarray) -> list[np.ndarray]:
+    """Per slab, each lane's transmittance through the slabs in front of it."""
+    fronts = [np.ones_like(transmittances[0]) for _ in transmittances]
+    T = np.ones_like(transmittances[0])
+    for slab in order:
+        for b in range(len(fronts)):
+            fronts[b] = np.where(slab == b, T, fronts[b])
+        T = T * pick(transmittances, slab)
+    return fronts
+
+
+def stopped_composite(shares: list, fronts: list, order: np.ndarray, threshold: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The second pass's shares, marched behind their fronts (their L already carries it):
+    L sums them, T is that of the last slab the lane reached before it stopped."""
+    L = np.sum([s[0] for s in shares], axis=0, dtype=np.float32)
+    T = np.ones_like(fronts[0])
+    alive = np.float32(1.0 - threshold)  # the kernel's float32 constant
+    for slab in order:
+        reached = pick(fronts, slab) > alive
+        T = np.where(reached, pick([s[1] for s in shares], slab), T)
+    return L, T
+
+
+def _slab_order(volume: Volume, ray, lanes: int, count: int) -> np.ndarray:
+    """``order[rank, lane]``: the slabs in the order each lane's ray crosses them (by the
+    sign of its direction's z in grid coordinates; parallel rays lie in one slab)."""
+    row = np.linalg.inv(volume.index_to_world())[2, :3]
+    d = np.asarray(ray.d, np.float64)
+    d = np.broadcast_to(d.reshape(3, -1), (3, lanes))
+    rising = (row @ d) >= 0.0
+    up = np.arange(count)[:, None]
+    return np.where(rising[None], up, count - 1 - up)
+
+
+def _whole_grid_values(ray, source: Source, slabs: list[Slab], parameters: dict) -> dict:
+    """The integrator's parameters with what the whole grid decides made explicit: the
+    default ``max_value`` (the data maximum) and a preset's window (the histogram)."""
+    window = (parameters.get("window_low"), parameters.get("window_high"))
+    preset = str(parameters.get("transfer_function", ""))
+    histogram = transfer.needs_histogram(preset, window)
+    if "max_value" in parameters and not histogram:
+        return dict(parameters)
+    task = ray.remote(max_retries=RETRIES)(slab_statistics)
+    stats = _gather(ray, [task.remote(source, s, histogram) for s in slabs], source)
+    out = dict(parameters)
+    if "max_value" not in out:
+        top = max(m for m, _, _ in stats)
+        out["max_value"] = top if top > 0.0 else 1.0
+    if histogram:
+        values, inverse = np.unique(np.concatenate([v for _, v, _ in stats]),
+                                    return_inverse=True)
+        counts = np.bincount(inverse, np.concatenate([c for _, _, c in stats]))
+        low, high = transfer.window_defaults(values, counts)
+        out.setdefault("window_low", low)
+        out.setdefault("window_high", high)
+    return out
+
+
+def _gather(ray, refs: list, source: Source) -> list:
+    try:
+        return ray.get(refs)
+    except ray.exceptions.RayTaskError as e:
+        cause = e.cause if isinstance(getattr(e, "cause", None), Exception) else e
+        raise BrickError(f"{source.path}: a slab's task failed: {cause}") from None
+
+
+def _ray(address: str | None):
+    try:
+        import ray
+    except ImportError:
+        raise BrickError("--bricks needs Ray: pip install 'ray[default]' (or pip install -e "
+                         ".[distributed])") from None
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    return ray

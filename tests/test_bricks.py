@@ -1,0 +1,136 @@
+"""Sort-last rendering on a local Ray cluster: the bricked image against the single-process
+``mi.render`` of the same volume, scene and parameters (:mod:`mi_opacorr.bricks`)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_opacorr import bricks, load_volume
+from mi_opacorr.bricks import BrickError, Slab, plan_slabs, render_bricked
+from mi_opacorr.volume_scenes import volume_scene
+
+ray = pytest.importorskip("ray")
+
+#: Bricked and single-process renders composite the same samples in another order (per slab,
+#: then across slabs): float32 rounding, the issue's bound (measured <= 3e-7).
+BRICKED_ATOL = 1e-5
+
+DIMS = (20, 18, 44)  # x, y, z: 6 brick layers along z
+RESOLUTION = (24, 20)
+WORKERS = 2
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A local Ray cluster of 2 workers for the module; the fault marker disarmed."""
+    marker = tmp_path_factory.mktemp("fault") / "died"
+    marker.touch()
+    os.environ[bricks.FAULT_ENV] = str(marker)  # inherited by the workers
+    ray.init(num_cpus=WORKERS, include_dashboard=False, log_to_driver=False)
+    yield marker
+    ray.shutdown()
+    del os.environ[bricks.FAULT_ENV]
+
+
+@pytest.fixture(scope="module")
+def volume_file(tmp_path_factory):
+    """A random 8-bit raw volume with an empty corner (empty macro cells to skip)."""
+    rng = np.random.default_rng(20261217)
+    data = (40 + 180 * rng.random(DIMS[::-1])).astype(np.uint8)
+    data[:16, :8, :] = 0
+    path = tmp_path_factory.mktemp("bricks") / "volume.raw"
+    data.tofile(path)
+    return path
+
+
+OPTIONS = {"dims": DIMS, "dtype": "uint8"}
+
+
+def single(path, view, fov, spp=1, **parameters) -> np.ndarray:
+    scene = mi.load_dict(volume_scene(load_volume(path, **OPTIONS), view, RESOLUTION, fov,
+                                      **parameters))
+    return np.asarray(mi.render(scene, spp=spp), np.float64)
+
+
+def check(path, bricks_count, view, fov, spp=1, **parameters) -> np.ndarray:
+    want = single(path, view, fov, spp, **parameters)
+    got = render_bricked(path, bricks_count, view=view, resolution=RESOLUTION, fov=fov,
+                         spp=spp, load_options=OPTIONS, **parameters)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, atol=BRICKED_ATOL)
+    assert want[..., 3].max() > 0.5  # the volume is in the picture
+    return want
+
+
+@pytest.mark.parametrize("mode", ["none", "lacroute", "newman", "exact", "geometric",
+                                  "preintegrated"])
+def test_every_correction_oblique_perspective(llvm, cluster, volume_file, mode):
+    check(volume_file, 3, "30,20", 40.0, correction=mode, oversampling=3, max_value=1200.0,
+          termination_threshold=1.0)
+
+
+@pytest.mark.parametrize("view", ["-z", "+z", "+x", "iso"])
+def test_views_orthographic_shaded(llvm, cluster, volume_file, view):
+    check(volume_file, 2, view, None, transfer="shaded", correction="newman", oversampling=2,
+          max_value=1500.0, termination_threshold=1.0)
+
+
+def test_early_termination_stops_where_the_whole_render_stops(llvm, cluster, volume_file):
+    want = check(volume_file, 3, "-z", None, correction="lacroute", oversampling=2,
+                 termination_threshold=0.9)
+    covered = want[..., 3][want[..., 3] > 0.0]
+    assert (covered > 0.9).mean() > 0.5  # most rays through the volume terminate
+
+
+def test_skipping_jitter_and_a_window_preset(llvm, cluster, volume_file):
+    """Empty-space skipping (the empty corner under the window), jittered starts at 4 spp
+    and the window taken from the whole grid's histogram, not a slab's."""
+    check(volume_file, 3, "20,-30", None, spp=4, correction="newman", oversampling=2,
+          jitter=True, transfer_function="window", termination_threshold=1.0)
+
+
+def test_a_dying_worker_is_retried(llvm, cluster, volume_file):
+    cluster.unlink()  # armed: the next slab task exits mid-frame once
+    check(volume_file, 2, "-z", None, correction="newman", oversampling=2,
+          termination_threshold=1.0)
+    assert cluster.exists()  # the fault did happen
+
+
+def test_slabs_partition_the_grid_on_brick_layers():
+    slabs = plan_slabs(44, 3, 8)
+    assert [(s.z0, s.z1) for s in slabs] == [(0, 16), (16, 32), (32, 44)]
+    assert slabs[1] == Slab(16, 32, 8, 40) and slabs[0].za == 0 and slabs[2].zb == 44
+    with pytest.raises(BrickError, match="splits into 1 to 6 slabs"):
+        plan_slabs(44, 7, 8)
+
+
+def test_a_slab_reads_only_its_layers(tmp_path):
+    """A worker packs its slab from a 2 GiB file (sparse) in far less memory than the file."""
+    path = tmp_path / "big.raw"
+    with open(path, "wb") as f:
+        f.truncate(1024 * 1024 * 2048)
+    code = (
+        "import resource, mitsuba as mi; mi.set_variant('llvm_ad_rgb');"
+        "from mi_opacorr import bricks, storage;"
+        f"source = bricks.Source({str(path)!r}, {{'dims': (1024, 1024, 2048), "
+        "'dtype': 'uint8'});"
+        "grid = storage.plugin_properties(source.slab(1000, 1016), "
+        "source.header().to_world());"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120, check=True)
+    assert int(result.stdout.split()[-1]) < 1024  # MiB: the slab is 16 MiB, the file 2 GiB
+
+
+def test_a_compressed_file_is_one_clear_line(llvm, tmp_path):
+    nrrd = pytest.importorskip("nrrd")
+    path = tmp_path / "v.nrrd"
+    nrrd.write(str(path), np.zeros((8, 8, 8), np.uint8), {"encoding": "gzip"})
+    with pytest.raises(BrickError, match=r"v\.nrrd: a bricked render reads each slab"):
+        render_bricked(path, 1)
