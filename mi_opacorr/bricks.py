@@ -1,9 +1,10 @@
 r"""Sort-last rendering on Ray: one image of a volume no process holds whole, equal to the
 single-process render.
 
-The grid is cut along z into K slabs of whole 8-voxel brick layers. Each Ray task reads
+The grid is cut along z into K slabs of whole 8-voxel brick layers. Each Ray actor reads
 only its slab and an apron (the layers its samples, their trilinear corners and gradients
-reach) straight from the file, and renders, for every lane of the camera wavefront, the unit
+reach) straight from the file, keeps it packed across frames, and renders, for every lane of
+the camera wavefront, the unit
 steps whose unit sample lies in its slab (a voxel's N samples stay together, so the
 per-voxel corrections see the same voxel): its share ``(L_b, T_b)``. Every sample sits where
 the whole grid's render puts it (the ray is clipped to the whole box), neighbouring slabs
@@ -16,13 +17,15 @@ slab behind the product of the ``T_b`` in front of it and stops where the whole 
 (what can differ: a lane whose transmittance lies within float rounding of the threshold).
 Values the whole grid decides (``max_value``, a preset's window from the histogram) come
 from a statistics pass over the slabs. What moves per frame: K images of ``(L, T)``, never
-voxels. Tasks are retried by Ray (:data:`RETRIES`); a failed slab names its file.
+voxels. A dead actor is restarted (it rereads its slab) and its call retried by Ray
+(:data:`RETRIES`); a failed slab names its file.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -43,7 +46,8 @@ LAYER = storage.BRICK
 #: of the ``grid`` gradient scheme's corners.
 APRON_MARGIN = 2
 
-#: Ray's task retries: a worker that dies mid-frame is rerun (its share is deterministic).
+#: Ray's actor restarts and call retries: a worker that dies mid-frame is restarted and its
+#: share rendered again (deterministic: the same share).
 RETRIES = 3
 
 
@@ -118,42 +122,162 @@ def apron_layers(volume: Volume, parameters: dict) -> int:
     return LAYER * -(-reach // LAYER)
 
 
-# --------------------------------------------------------------------------- the tasks
+# --------------------------------------------------------------------------- the actors
 
 
-def slab_statistics(source: Source, slab: Slab, histogram: bool) -> tuple:
-    """``(max, values, counts)`` of the layers a slab owns (values/counts only if asked)."""
-    data = storage.slab(source.slab(slab.z0, slab.z1), 0, slab.z1 - slab.z0)
-    if not histogram:
-        return float(data.max()), None, None
-    values, counts = np.unique(data, return_counts=True)
-    return float(data.max()), values, counts
+class SlabRenderer:
+    """One slab, resident in a Ray actor across frames: its packed words (read once from
+    the file, with the apron) and its share of every lane of a frame."""
 
+    def __init__(self, variant: str, source: Source, slab: Slab) -> None:
+        set_variant(variant)  # the actor's own process
+        self.source, self.slab = source, slab
+        self.volume = source.header()
+        self.depth = self.volume.dims[2]
+        self.grid = {**storage.plugin_properties(source.slab(slab.za, slab.zb),
+                                                 self.volume.to_world()),
+                     "z_origin": slab.za, "nz_total": self.depth}
 
-def render_slab(variant: str, source: Source, slab: Slab, camera: tuple, parameters: dict,
-                seed: int, spp: int, front: np.ndarray | None) -> tuple:
-    """One slab's share of every lane: ``(L[3, lanes], T[lanes])`` as float32 arrays."""
-    marker = os.environ.get(FAULT_ENV)
-    if marker and not os.path.exists(marker):
-        open(marker, "w").close()
-        os._exit(1)
-    set_variant(variant)  # the worker's own process
-    volume = source.header()
-    depth = volume.dims[2]
-    grid = {**storage.plugin_properties(source.slab(slab.za, slab.zb), volume.to_world()),
-            "z_origin": slab.za, "nz_total": depth}
-    scene = mi.load_dict(volume_scene(volume, *camera, grid=grid, **parameters))
-    integrator = scene.integrator()
-    with dr.suspend_grad():
-        sampler, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], seed, spp,
-                                                      integrator.aov_names())
-        L, T = integrator.sample_share(scene, sampler, ray, slab.faces(depth),
-                                       None if front is None else mi.Float(front))
-        dr.eval(L, T)
-    return np.asarray(L, np.float32).reshape(3, -1), np.asarray(T, np.float32).ravel()
+    def statistics(self, histogram: bool) -> tuple:
+        """``(max, values, counts)`` of the layers the slab owns (values/counts if asked)."""
+        data = storage.slab(self.source.slab(self.slab.z0, self.slab.z1), 0,
+                            self.slab.z1 - self.slab.z0)
+        if not histogram:
+            return float(data.max()), None, None
+        values, counts = np.unique(data, return_counts=True)
+        return float(data.max()), values, counts
+
+    def render(self, camera: tuple, parameters: dict, seed: int, spp: int,
+               front: np.ndarray | None) -> tuple:
+        """The slab's share of every lane: ``(L[3, lanes], T[lanes])``, float32."""
+        marker = os.environ.get(FAULT_ENV)
+        if marker and not os.path.exists(marker):
+            open(marker, "w").close()
+            os._exit(1)
+        scene = mi.load_dict(volume_scene(self.volume, *camera, grid=self.grid,
+                                          **parameters))
+        integrator = scene.integrator()
+        with dr.suspend_grad():
+            sampler, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], seed,
+                                                          spp, integrator.aov_names())
+            L, T = integrator.sample_share(scene, sampler, ray, self.slab.faces(self.depth),
+                                           None if front is None else mi.Float(front))
+            dr.eval(L, T)
+        return np.asarray(L, np.float32).reshape(3, -1), np.asarray(T, np.float32).ravel()
+
+    def peak_rss(self) -> int:
+        """The actor process's peak resident memory in bytes (Linux ``VmHWM``)."""
+        with open("/proc/self/status") as f:
+            line = next(row for row in f if row.startswith("VmHWM:"))
+        return int(line.split()[1]) * 1024
 
 
 # --------------------------------------------------------------------------- the driver
+
+
+class BrickedRenderer:
+    """A volume file as ``bricks`` slab actors on Ray (a local Ray is started when none is
+    running and no ``ray_address`` is given), rendering frames of any camera. The
+    integrator's ``parameters`` are fixed (as for :func:`~mi_opacorr.volume_scene`); what
+    the whole grid decides is resolved once, from the slabs."""
+
+    def __init__(self, path, bricks: int, *, load_options=None,
+                 ray_address: str | None = None, **parameters) -> None:
+        self.ray = _ray(ray_address)
+        self.source = Source(str(path), dict(load_options or {}))
+        self.volume = self.source.header()
+        self.slabs = plan_slabs(self.volume.dims[2], bricks,
+                                apron_layers(self.volume, parameters))
+        actor = self.ray.remote(max_restarts=RETRIES, max_task_retries=RETRIES)(SlabRenderer)
+        variant = mi.variant()
+        self.actors = [actor.remote(variant, self.source, s) for s in self.slabs]
+        self.parameters = self._whole_grid_values(parameters)
+
+    def __enter__(self) -> BrickedRenderer:
+        return self
+
+    def __exit__(self, *_) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor)
+        self.actors = []
+
+    def peak_rss(self) -> list[int]:
+        """Each slab actor's peak resident memory in bytes."""
+        return self._gather([a.peak_rss.remote() for a in self.actors])
+
+    def render(self, view: str = DEFAULT_VIEW, resolution=DEFAULT_RESOLUTION,
+               fov: float | None = None, spp: int = 1, seed: int = 0,
+               timings: dict | None = None) -> np.ndarray:
+        """The image ``(H, W, 4)`` (R, G, B, opacity) of one frame. ``timings``, if given,
+        receives the seconds of the slabs' shares and of the driver's compositing and
+        splat."""
+        timings = {} if timings is None else timings
+        camera = (view, tuple(resolution), fov)
+        parameters = self.parameters
+        threshold = float(parameters.get("termination_threshold",
+                                         DEFAULT_TERMINATION_THRESHOLD))
+        scene = mi.load_dict({"type": "scene", "sensor": sensor(self.volume, *camera)})
+        film_sensor = scene.sensors()[0]
+        with dr.suspend_grad():
+            _, spp, rays, weight, pos = wavefront.camera_rays(scene, film_sensor, seed, spp,
+                                                              ["opacity"])
+        order = _slab_order(self.volume, rays, dr.width(pos), len(self.slabs))
+
+        def shares(params, fronts=None):
+            return self._gather([a.render.remote(camera, params, seed, spp,
+                                                 None if fronts is None else fronts[b])
+                                 for b, a in enumerate(self.actors)])
+
+        clock = time.perf_counter()
+        if threshold >= 1.0:
+            parts = shares(parameters)
+            timings["shares_s"] = time.perf_counter() - clock
+            L, T = composite(parts, order)
+        else:  # termination: the transmittance in front of each slab first
+            first = shares({**parameters, "termination_threshold": 1.0})
+            fronts = front_transmittances([t for _, t in first], order)
+            parts = shares(parameters, fronts)
+            timings["shares_s"] = time.perf_counter() - clock
+            L, T = stopped_composite(parts, fronts, order, threshold)
+        film = film_sensor.film()
+        wavefront.splat(film, pos, mi.Spectrum(*(mi.Float(c) for c in L)) * weight,
+                        [mi.Float(1.0 - T)], rays.wavelengths, spp)
+        image = np.asarray(film.develop(), np.float32)
+        timings["composite_s"] = time.perf_counter() - clock - timings["shares_s"]
+        return image
+
+    def _whole_grid_values(self, parameters: dict) -> dict:
+        """The parameters with what the whole grid decides made explicit: the default
+        ``max_value`` (the data maximum) and a preset's window (the histogram)."""
+        window = (parameters.get("window_low"), parameters.get("window_high"))
+        preset = str(parameters.get("transfer_function", ""))
+        histogram = transfer.needs_histogram(preset, window)
+        if "max_value" in parameters and not histogram:
+            return dict(parameters)
+        stats = self._gather([a.statistics.remote(histogram) for a in self.actors])
+        out = dict(parameters)
+        if "max_value" not in out:
+            top = max(m for m, _, _ in stats)
+            out["max_value"] = top if top > 0.0 else 1.0
+        if histogram:
+            values, inverse = np.unique(np.concatenate([v for _, v, _ in stats]),
+                                        return_inverse=True)
+            counts = np.bincount(inverse, np.concatenate([c for _, _, c in stats]))
+            low, high = transfer.window_defaults(values, counts)
+            out.setdefault("window_low", low)
+            out.setdefault("window_high", high)
+        return out
+
+    def _gather(self, refs: list) -> list:
+        try:
+            return self.ray.get(refs)
+        except (self.ray.exceptions.RayTaskError, self.ray.exceptions.RayActorError) as e:
+            cause = e.cause if isinstance(getattr(e, "cause", None), Exception) else e
+            first = str(cause).strip().splitlines()[-1] if str(cause).strip() else repr(cause)
+            raise BrickError(f"{self.source.path}: a slab failed: {first}") from None
 
 
 def render_bricked(path, bricks: int, *, view: str = DEFAULT_VIEW,
@@ -161,41 +285,10 @@ def render_bricked(path, bricks: int, *, view: str = DEFAULT_VIEW,
                    seed: int = 0, ray_address: str | None = None, load_options=None,
                    **parameters) -> np.ndarray:
     """The image ``(H, W, 4)`` (R, G, B, opacity) of ``mi-opacorr render VOLUME`` rendered
-    as ``bricks`` slabs on Ray (a local Ray is started when none is running and no
-    ``ray_address`` is given). ``parameters``: the integrator's, as for
-    :func:`~mi_opacorr.volume_scene`."""
-    ray = _ray(ray_address)
-    source = Source(str(path), dict(load_options or {}))
-    volume = source.header()
-    slabs = plan_slabs(volume.dims[2], bricks, apron_layers(volume, parameters))
-    parameters = _whole_grid_values(ray, source, slabs, parameters)
-    camera = (view, tuple(resolution), fov)
-    task = ray.remote(max_retries=RETRIES)(render_slab)
-    variant = mi.variant()
-
-    def shares(params, fronts=None):
-        refs = [task.remote(variant, source, s, camera, params, seed, spp,
-                            None if fronts is None else fronts[b])
-                for b, s in enumerate(slabs)]
-        return _gather(ray, refs, source)
-
-    threshold = float(parameters.get("termination_threshold", DEFAULT_TERMINATION_THRESHOLD))
-    scene = mi.load_dict({"type": "scene", "sensor": sensor(volume, *camera)})
-    film_sensor = scene.sensors()[0]
-    with dr.suspend_grad():
-        _, spp, ray_w, weight, pos = wavefront.camera_rays(scene, film_sensor, seed, spp,
-                                                           ["opacity"])
-    order = _slab_order(volume, ray_w, dr.width(pos), len(slabs))
-    if threshold >= 1.0:
-        L, T = composite(shares(parameters), order)
-    else:  # termination: the transmittance in front of each slab first
-        first = shares({**parameters, "termination_threshold": 1.0})
-        fronts = front_transmittances([t for _, t in first], order)
-        L, T = stopped_composite(shares(parameters, fronts), fronts, order, threshold)
-    film = film_sensor.film()
-    wavefront.splat(film, pos, mi.Spectrum(*(mi.Float(c) for c in L)) * weight,
-                    [mi.Float(1.0 - T)], ray_w.wavelengths, spp)
-    return np.asarray(film.develop(), np.float32)
+    as ``bricks`` slabs on Ray: one frame of a :class:`BrickedRenderer`."""
+    with BrickedRenderer(path, bricks, load_options=load_options, ray_address=ray_address,
+                         **parameters) as renderer:
+        return renderer.render(view, resolution, fov, spp, seed)
 
 
 def pick(per_slab: list, slab: np.ndarray) -> np.ndarray:
@@ -248,38 +341,6 @@ def _slab_order(volume: Volume, ray, lanes: int, count: int) -> np.ndarray:
     rising = (row @ d) >= 0.0
     up = np.arange(count)[:, None]
     return np.where(rising[None], up, count - 1 - up)
-
-
-def _whole_grid_values(ray, source: Source, slabs: list[Slab], parameters: dict) -> dict:
-    """The integrator's parameters with what the whole grid decides made explicit: the
-    default ``max_value`` (the data maximum) and a preset's window (the histogram)."""
-    window = (parameters.get("window_low"), parameters.get("window_high"))
-    preset = str(parameters.get("transfer_function", ""))
-    histogram = transfer.needs_histogram(preset, window)
-    if "max_value" in parameters and not histogram:
-        return dict(parameters)
-    task = ray.remote(max_retries=RETRIES)(slab_statistics)
-    stats = _gather(ray, [task.remote(source, s, histogram) for s in slabs], source)
-    out = dict(parameters)
-    if "max_value" not in out:
-        top = max(m for m, _, _ in stats)
-        out["max_value"] = top if top > 0.0 else 1.0
-    if histogram:
-        values, inverse = np.unique(np.concatenate([v for _, v, _ in stats]),
-                                    return_inverse=True)
-        counts = np.bincount(inverse, np.concatenate([c for _, _, c in stats]))
-        low, high = transfer.window_defaults(values, counts)
-        out.setdefault("window_low", low)
-        out.setdefault("window_high", high)
-    return out
-
-
-def _gather(ray, refs: list, source: Source) -> list:
-    try:
-        return ray.get(refs)
-    except ray.exceptions.RayTaskError as e:
-        cause = e.cause if isinstance(getattr(e, "cause", None), Exception) else e
-        raise BrickError(f"{source.path}: a slab's task failed: {cause}") from None
 
 
 def _ray(address: str | None):
