@@ -23,6 +23,7 @@ voxels. A dead actor is restarted (it rereads its slab) and its call retried by 
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -183,11 +184,11 @@ class BrickedRenderer:
 
     def __init__(self, path, bricks: int, *, load_options=None,
                  ray_address: str | None = None, **parameters) -> None:
-        self.ray = _ray(ray_address)
         self.source = Source(str(path), dict(load_options or {}))
         self.volume = self.source.header()
         self.slabs = plan_slabs(self.volume.dims[2], bricks,
                                 apron_layers(self.volume, parameters))
+        self.ray = _ray(ray_address)  # once the request is known to be sound
         actor = self.ray.remote(max_restarts=RETRIES, max_task_retries=RETRIES)(SlabRenderer)
         variant = mi.variant()
         self.actors = [actor.remote(variant, self.source, s) for s in self.slabs]
@@ -350,5 +351,6 @@ def _ray(address: str | None):
         raise BrickError("--bricks needs Ray: pip install 'ray[default]' (or pip install -e "
                          ".[distributed])") from None
     if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 logging_level=logging.WARNING)
     return ray

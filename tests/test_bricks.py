@@ -134,3 +134,25 @@ def test_a_compressed_file_is_one_clear_line(llvm, tmp_path):
     nrrd.write(str(path), np.zeros((8, 8, 8), np.uint8), {"encoding": "gzip"})
     with pytest.raises(BrickError, match=r"v\.nrrd: a bricked render reads each slab"):
         render_bricked(path, 1)
+
+
+def test_cli_bricks_writes_the_same_exr(llvm, volume_file, tmp_path):
+    """``mi-opacorr render VOLUME --bricks 2`` (its own local Ray) writes the EXR of the
+    render without ``--bricks``; a bad K is one line."""
+    from test_cli import cli, read_exr
+
+    common = [str(volume_file), "--dims", ",".join(map(str, DIMS)), "--dtype", "uint8",
+              "--view", "30,20", "--resolution", "16x12", "-D", "correction=newman",
+              "-D", "oversampling=2"]
+    for name, extra in (("bricked", ["--bricks", "2"]), ("single", [])):
+        result = cli("render", *common, *extra, "-o", str(tmp_path / f"{name}.exr"))
+        assert result.returncode == 0, result.stderr
+    bricked, whole = read_exr(tmp_path / "bricked.exr"), read_exr(tmp_path / "single.exr")
+    assert sorted(bricked) == sorted(whole)
+    for channel in whole:
+        np.testing.assert_allclose(bricked[channel], whole[channel], atol=BRICKED_ATOL)
+    result = cli("render", *common, "--bricks", "9", "-o", str(tmp_path / "x.exr"))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "mi-opacorr: error: --bricks 9: a grid 44 voxels deep splits into 1 to 6 slabs of "
+        "whole 8-voxel layers"]
