@@ -95,7 +95,7 @@ def lookup_tables(words: Words, budget_gib: float, shaded: bool) -> tuple:
     ``budget_gib`` together, None for each that does not (or for other grids). Shaded
     renders take the gradient words first (32 reads a sample become 16), then the cell
     words (16 become 9); gray ones only the cell words (8 reads become 1)."""
-    if words.scalar or words.layout.bits != 8:
+    if words.scalar or words.layout.bits != 8 or words.wide:  # (wide: tables > 2^32 entries)
         return None, None
     lanes = words.lanes
     left = budget_gib * 2**30

@@ -293,15 +293,20 @@ def unbrick(lanes: np.ndarray, layout: Layout, resolution) -> np.ndarray:
 
 def fetch(words, layout: Layout, index) -> mi.Float:
     """The value of stored element ``index`` from the device words: one 32-bit gather, then
-    a shift and a mask (8/16 bits) or a bit cast (float32); the offset added where nonzero."""
+    a shift and a mask (8/16 bits) or a bit cast (float32); the offset added where nonzero.
+    ``index`` may be 64-bit (grids of more than 2^32 elements): the word index is 32-bit."""
     if layout.bits == 32:
         return dr.reinterpret_array(mi.Float, dr.gather(mi.UInt32, words, index))
     lane_bits = layout.bits.bit_length() - 1  # log2(bits): 3 or 4
     lane_shift = 2 if layout.bits == 8 else 1  # log2(values per word)
-    word = dr.gather(mi.UInt32, words, index >> lane_shift)
-    shift = (index & (layout.per_word - 1)) << lane_bits
+    word = dr.gather(mi.UInt32, words, mi.UInt32(index >> lane_shift))
+    shift = mi.UInt32(index & (layout.per_word - 1)) << lane_bits
     value = mi.Float((word >> shift) & ((1 << layout.bits) - 1))
     return value + layout.offset if layout.offset else value
+
+
+#: Storage indices above this many elements are 64-bit (a UInt32 index wraps at 2^32).
+WIDE_INDEX_LANES = 2**32 - 1
 
 
 class Words:
@@ -325,6 +330,9 @@ class Words:
             raise ValueError(f"{lanes} voxels at {layout.bits} bits need {need} words, "
                              f"got {width}")
         self.scalar = mi.variant().startswith("scalar")
+        # storage indices beyond 32 bits (8-bit grids above 2^32 voxels: 2048^3) are
+        # computed in 64 bits; the words themselves stay one Dr.Jit array (< 2^32 words)
+        self.wide = lanes > WIDE_INDEX_LANES and not self.scalar
         if self.scalar:  # scalar variants read plain floats, in linear order
             host = np.asarray(words, np.uint32)
             values = (unbrick(host.view(layout.lane_type), layout, resolution).ravel()
@@ -355,6 +363,8 @@ class Words:
     def address(self, axis: int, coordinate):
         """The part of a voxel's storage index that its integer ``coordinate`` on ``axis``
         contributes (storage index = the sum over the three axes)."""
+        if self.wide:
+            coordinate = mi.UInt64(coordinate)
         if self.bricks is None:
             return coordinate * self._linear_strides[axis]
         inner = (1, BRICK, BRICK * BRICK)[axis]
@@ -417,6 +427,10 @@ def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
         host = values if not isinstance(values, np.memmap) else np.asarray(values)
         return {**out, "words": mi.UInt32(pack(host, layout)), "bricked": False}
     lane_count = int(np.prod(brick_counts((nx, ny, nz)))) * BRICK**3
+    if lane_count // layout.per_word > WIDE_INDEX_LANES:
+        raise ValueError(f"opacorr_grid: a {nx}x{ny}x{nz} grid at {layout.bits} bits needs "
+                         f"{lane_count // layout.per_word} words, more than one Dr.Jit array "
+                         "holds (2^32): render it in slabs (mi-opacorr render --bricks K)")
     # filled by numpy in slabs; on LLVM the Dr.Jit array then wraps it without a copy
     host = np.empty(-(-lane_count // layout.per_word), np.uint32)
     lo, hi = pack_bricks(values, layout, host.view(layout.lane_type))

@@ -13,7 +13,8 @@ difference from the single-process render (``mi-opacorr render``'s scene in a pr
 its own, whose peak RSS and times are recorded too). The machine has 2 cores: K actors
 share them, so frame times show overheads, not a cluster's speed-up.
 
-Outputs: figures/bench_bricks.{png,csv,json}.
+Outputs: figures/bench_bricks.{png,csv,json}, and bench_bricks_cluster.csv: what n nodes of M
+GiB would render at the bytes per voxel the K = 8 slabs took here.
 
 Usage: python scripts/bench_bricks.py [--size 2048] [--bricks 1,2,4,8] [--resolution 512]
        [--repeats 2]
@@ -21,6 +22,7 @@ Usage: python scripts/bench_bricks.py [--size 2048] [--bricks 1,2,4,8] [--resolu
 
 from __future__ import annotations
 
+import csv
 import json
 import statistics
 import subprocess
@@ -33,6 +35,7 @@ import numpy as np
 
 from mi_opacorr import harness
 from mi_opacorr.bricks import BrickedRenderer, SlabRenderer
+from mi_opacorr.outputs import write_csv
 from mi_opacorr.scenes import generated_dir
 
 matplotlib.use("Agg")
@@ -169,6 +172,29 @@ def compute(size: int, counts: list[int], resolution: int, repeats: int, tmp: Pa
     return rows
 
 
+#: Node memories (GiB) and node counts of the cluster table (bench_bricks_cluster.csv).
+NODE_GIB = (64, 256)
+NODES = (4, 16, 64)
+
+
+def cluster_rows(rows: list[dict], size: int) -> list[dict]:
+    """What n nodes of M GiB render, from the measured K = 8 slab: a node holds M minus an
+    actor's own memory, at the measured bytes per voxel of a slab (words, apron, buffers)."""
+    k8 = next(r for r in rows if int(r["bricks"]) == max(int(q["bricks"]) for q in rows))
+    k, idle = int(k8["bricks"]), float(k8["idle_actor_gib"])
+    per_voxel = (float(k8["peak_rss_gib"]) - idle) * 2**30 / (size**3 / k)
+    out = []
+    for memory in NODE_GIB:
+        voxels = (memory - idle) * 2**30 / per_voxel
+        for n in NODES:
+            out.append({"node_gib": memory, "nodes": n,
+                        "bytes_per_voxel": f"{per_voxel:.3f}",
+                        "gib_8bit": f"{n * voxels / 2**30:.0f}",
+                        "cube_side_8bit": int((n * voxels) ** (1 / 3)),
+                        "frame_transfer_mib_512": f"{n * 512**2 * 16 / 2**20:.0f}"})
+    return out
+
+
 def plot(rows: list[dict], path) -> None:
     ks = [r for r in rows if r["bricks"]]
     x = [r["bricks"] for r in ks]
@@ -201,6 +227,8 @@ def configure(parser) -> None:
     parser.add_argument("--bricks", default="1,2,4,8")
     parser.add_argument("--resolution", type=int, default=512)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--cluster-only", action="store_true",
+                        help="only rewrite bench_bricks_cluster.csv from bench_bricks.csv")
 
 
 def main() -> None:
@@ -208,9 +236,14 @@ def main() -> None:
 
     run = harness.start(NAME, __doc__, configure)
     args = run.args
+    if args.cluster_only:
+        with open(run.path()) as f:
+            write_csv(run.path("_cluster"), cluster_rows(list(csv.DictReader(f)), args.size))
+        return
     with tempfile.TemporaryDirectory() as tmp:
         rows = compute(args.size, [int(k) for k in args.bricks.split(",")], args.resolution,
                        args.repeats, Path(tmp))
+    write_csv(run.path("_cluster"), cluster_rows(rows, args.size))
     run.finish(rows, plot=lambda path: plot(rows, path), size=args.size,
                volume_gib=args.size**3 / 2**30, view=VIEW, parameters=parameters(args.size),
                per_frame_transfer=f"K x {args.resolution}^2 x (RGB + T) float32")

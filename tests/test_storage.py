@@ -167,6 +167,22 @@ def test_packed_grid_renders_the_float32_image_bit_for_bit(llvm, rng, config):
         np.testing.assert_array_equal(images[1], images[0], err_msg=name)
 
 
+@pytest.mark.parametrize("config", CONFIGS[:2], ids=["gray", "shaded"])
+def test_64bit_storage_indices_render_the_same_image(llvm, rng, monkeypatch, config):
+    """Grids of more than 2^32 stored elements (8-bit 2048^3) index their words in 64 bits:
+    forced on small grids, the images are the 32-bit path's, bit for bit."""
+    for name, (values, _) in grids(rng).items():
+        volume = Volume(values, spacing=(1.0, 1.5, 0.75))
+        images = []
+        for threshold in (storage.WIDE_INDEX_LANES, 0):
+            monkeypatch.setattr(storage, "WIDE_INDEX_LANES", threshold)
+            scene = mi.load_dict(volume_scene(volume, "30,20", (24, 24), **config))
+            assert scene.integrator().volume.words.wide == (threshold == 0)
+            images.append(np.asarray(mi.render(scene)))
+        assert images[0].max() > 0.0, name
+        np.testing.assert_array_equal(images[1], images[0], err_msg=name)
+
+
 #: lookup_memory in bytes a stored voxel: none, the gradient words alone, both tables.
 MEMORIES = {"on the fly": 0, "gradients": 4, "gradients and cells": 12}
 
