@@ -184,6 +184,9 @@ class BrickedRenderer:
 
     def __init__(self, path, bricks: int, *, load_options=None,
                  ray_address: str | None = None, **parameters) -> None:
+        if mi.variant() is None or mi.variant().startswith("scalar"):
+            raise BrickError(f"--bricks needs a JIT variant (llvm_ad_rgb, cuda_ad_rgb), not "
+                             f"{mi.variant()}")
         self.source = Source(str(path), dict(load_options or {}))
         self.volume = self.source.header()
         self.slabs = plan_slabs(self.volume.dims[2], bricks,

@@ -41,7 +41,7 @@ PLAN = [
     ("bench_user_path", ["--sizes", "128,512", "--kinds", "random", "--oversamplings", "1,5",
                          "--views=-z,oblique", "--no-vtk", "--plain", "--repeats", "3",
                          "--suffix", "_levers"]),
-    ("surface_cut", []), ("ct_on_table", []),
+    ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]
 
