@@ -308,6 +308,9 @@ def fetch(words, layout: Layout, index) -> mi.Float:
 #: Storage indices above this many elements are 64-bit (a UInt32 index wraps at 2^32).
 WIDE_INDEX_LANES = 2**32 - 1
 
+#: Words one Dr.Jit array holds (its sizes are 32-bit).
+MAX_WORDS = 2**32 - 1
+
 
 class Words:
     """A grid's device words, their layout and order (linear, or bricks): the table the
@@ -427,7 +430,7 @@ def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
         host = values if not isinstance(values, np.memmap) else np.asarray(values)
         return {**out, "words": mi.UInt32(pack(host, layout)), "bricked": False}
     lane_count = int(np.prod(brick_counts((nx, ny, nz)))) * BRICK**3
-    if lane_count // layout.per_word > WIDE_INDEX_LANES:
+    if lane_count // layout.per_word > MAX_WORDS:
         raise ValueError(f"opacorr_grid: a {nx}x{ny}x{nz} grid at {layout.bits} bits needs "
                          f"{lane_count // layout.per_word} words, more than one Dr.Jit array "
                          "holds (2^32): render it in slabs (mi-opacorr render --bricks K)")
