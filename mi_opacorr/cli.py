@@ -135,13 +135,19 @@ def cmd_render(args: argparse.Namespace) -> int:
         image, wall, execute_s, compile_s = timed_render(scene, args.spp or 0)
     except (RuntimeError, ValueError) as e:  # e.g. a nested integrator failing to render
         raise UserError(plugin_message(e)) from None
+    return _write(args, image, f"rendered {args.target or 'default scene'} [{args.variant}] "
+                  f"in {wall:.3f} s (kernel compile {compile_s:.3f} s, kernel execution "
+                  f"{execute_s:.3f} s)")
+
+
+def _write(args: argparse.Namespace, image, summary: str) -> int:
+    """The EXR (and PNG) of a render, then what was done and written."""
     try:
         write_render(image, Path(args.output) if args.output else None,
                      Path(args.png) if args.png else None)
     except (RuntimeError, OSError) as e:
         raise UserError(f"cannot write output: {e}") from None
-    print(f"rendered {args.target or 'default scene'} [{args.variant}] in {wall:.3f} s "
-          f"(kernel compile {compile_s:.3f} s, kernel execution {execute_s:.3f} s)")
+    print(summary)
     for out in (args.output, args.png):
         if out:
             print(f"wrote {out}")
@@ -172,18 +178,8 @@ def _render_bricked(args: argparse.Namespace, defines: dict) -> int:
         raise UserError(str(e)) from None
     except (RuntimeError, ValueError) as e:
         raise UserError(f"{args.target}: {plugin_message(e)}") from None
-    wall = time.perf_counter() - start
-    try:
-        write_render(image, Path(args.output) if args.output else None,
-                     Path(args.png) if args.png else None)
-    except (RuntimeError, OSError) as e:
-        raise UserError(f"cannot write output: {e}") from None
-    print(f"rendered {args.target} [{args.variant}] as {args.bricks} bricks on Ray in "
-          f"{wall:.3f} s")
-    for out in (args.output, args.png):
-        if out:
-            print(f"wrote {out}")
-    return 0
+    return _write(args, image, f"rendered {args.target} [{args.variant}] as {args.bricks} "
+                  f"bricks on Ray in {time.perf_counter() - start:.3f} s")
 
 
 def cmd_info(args: argparse.Namespace) -> int:
