@@ -18,7 +18,13 @@ import mitsuba as mi
 import numpy as np
 
 from .lookup import CORNERS, cell_corners, decode_difference
-from .storage import MACRO_APRON, MACRO_CELL, Words, macro_ranges  # noqa: F401 (re-exported)
+from .storage import (  # noqa: F401 (MACRO_APRON re-exported)
+    MACRO_APRON,
+    MACRO_CELL,
+    Words,
+    macro_ranges,
+    unbrick,
+)
 
 #: Relative tolerance when checking the transform parsed from the volume against its bbox
 #: (Mitsuba prints matrices with 6 significant digits).
@@ -167,6 +173,16 @@ def reader(data, width: int = 1):
     return lambda index: gather(data, index, width)
 
 
+#: Bytes a voxel of the ``grid`` scheme's float32 table: D and its three differences.
+FLOAT_TABLE_BYTES = 16
+
+#: The largest float table a packed grid's shaded lookups use: 128^3 (32 MiB) in a 48 MiB
+#: L3 cache. Measured (bench_user_path_in_cache.csv, 128^3): the packed words' stored
+#: differences took 0.78-1.09x the float table's time there, and won out of cache (256^3 up:
+#: 1.0-1.5x along -z and oblique views).
+IN_CACHE_TABLE_BYTES = 32 * 2**20
+
+
 class Grid:
     """One single-channel grid (a ``gridvolume``, or an ``opacorr_grid`` holding packed
     words): where it sits and how it is read."""
@@ -189,6 +205,7 @@ class Grid:
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
         self.cells = None  # 8-bit packed words: their cell words (lookup.lookup_tables)
+        self.float_table = False  # packed words read through the float32 [D, gradient] table
         # a slab of a bricked render (mi_opacorr.bricks): its words hold the layers from
         # z_origin on of the whole grid, whose frame (resolution, box, clamps) this keeps
         self.z_origin = int(getattr(volume, "z_origin", 0))
@@ -209,6 +226,26 @@ class Grid:
         if self.scalar:
             return self._scalar_data
         return mi.traverse(self.volume)["data"].array
+
+    def fits_float_table(self, budget_gib: float) -> bool:
+        """Whether a packed grid's shaded lookups take the float32 path's ``[D, gradient]``
+        table: where it stays in the caches (:data:`IN_CACHE_TABLE_BYTES`, measured: there
+        16-byte packet gathers beat the packed words' 9 reads and their decoding) and within
+        the lookup budget; not for a slab of a bricked render, nor 64-bit indexed words."""
+        words = self.volume.words
+        size = FLOAT_TABLE_BYTES * int(np.prod(words.resolution))
+        return (not self.scalar and self.slab_depth is None and not words.wide
+                and size <= min(IN_CACHE_TABLE_BYTES, budget_gib * 2**30))
+
+    def unpacked(self):
+        """A packed grid's values as a flat float32 device array in x-fastest order (the
+        float table's input; bricks unpacked on the host)."""
+        words = self.volume.words
+        if words.bricks is None:
+            return mi.Float(np.ascontiguousarray(words.values(), np.float32).ravel())
+        lanes = np.asarray(words.words).view(words.layout.lane_type)
+        values = unbrick(lanes, words.layout, words.resolution)
+        return mi.Float(np.ascontiguousarray(values, np.float32).ravel())
 
     def values(self) -> np.ndarray:
         """The grid values ``[z, y, x]`` on the host: a gridvolume's as float32, linear packed
@@ -378,7 +415,7 @@ class Grid:
     def _stored_differences(self, stored, terms, lower) -> list[dict]:
         """The corners' central differences from the gradient words (8 reads instead of
         24): the stored difference over the span it covers, 2 inside, 1 at the border (the
-        same float division as :meth:`_corner_differences`)."""
+        same halving as :meth:`_corner_differences`)."""
         words = {e: dr.gather(mi.UInt32, stored, terms[0][e[0]] + terms[1][e[1]]
                               + terms[2][e[2]]) for e in CORNERS}
         out = []
@@ -387,8 +424,10 @@ class Grid:
                 out.append({e: 0.0 for e in CORNERS})
                 continue
             c0 = lower[axis]
-            spans = (mi.Float(mi.UInt32(c0 > 0) + 1), mi.Float(mi.UInt32(c0 < n - 2) + 1))
-            out.append({e: decode_difference(words[e], axis) / spans[e[axis]]
+            # x / 2 and x * 0.5 are the same float (both the rounded exact half): a multiply
+            # instead of 24 divisions a sample
+            halves = (dr.select(c0 > 0, 0.5, 1.0), dr.select(c0 < n - 2, 0.5, 1.0))
+            out.append({e: decode_difference(words[e], axis) * halves[e[axis]]
                         for e in CORNERS})
         return out
 
@@ -408,11 +447,9 @@ class Grid:
             other[axis] = 1 - e[axis]
             neighbour = value[tuple(other)]  # the cell's other corner on this axis
             if e[axis] == 0:
-                span = mi.Float(mi.UInt32(has_before) + 1)
-                out[e] = (neighbour - read(e, axis, before)) / span
+                out[e] = (neighbour - read(e, axis, before)) * dr.select(has_before, 0.5, 1.0)
             else:
-                span = mi.Float(mi.UInt32(has_after) + 1)
-                out[e] = (read(e, axis, after) - neighbour) / span
+                out[e] = (read(e, axis, after) - neighbour) * dr.select(has_after, 0.5, 1.0)
         return out
 
     def sample_gradient(self, data, g: mi.Point3f, step: float) -> list:
@@ -439,7 +476,7 @@ class Grid:
         interpolates the ``packed`` ``[D, gradient]`` table (packed words: the same values
         from ``data`` and, if given, their stored differences ``packed``:
         :meth:`corner_gradients`), ``sample`` differences ``data`` with ``step`` voxels."""
-        if scheme == "grid" and self.compact:  # packed words: their stored differences
+        if scheme == "grid" and self.compact and not self.float_table:  # stored differences
             value, *index_gradient = self.corner_gradients(data, g, packed)
         elif scheme == "grid":
             value_gradient = self.trilinear(packed, g, 4)

@@ -168,11 +168,16 @@ PARAMETER_TABLE
                                             self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
         self._packed = None  # the grid scheme's [D, gradient] table (packed: differences)
-        if self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
-            grid_scheme = self._shaded and self.gradient == "grid"
+        grid_scheme = self._shaded and self.gradient == "grid"
+        if self.grid.compact and grid_scheme and self.grid.fits_float_table(
+                self.lookup_memory):  # in cache: the float32 path's table is the fastest
+            with dr.suspend_grad():
+                self._packed = self.grid.pack_value_gradient_jit(self.grid.unpacked())
+            self.grid.float_table = True
+        elif self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
             self.grid.cells, self._packed = lookup_tables(self.grid.data(), self.lookup_memory,
                                                           grid_scheme)
-        elif self._shaded and self.gradient == "grid":
+        elif grid_scheme:
             self._packed = self._gradient_table()
         self._warned_no_lights = False
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
@@ -274,8 +279,8 @@ PARAMETER_TABLE
         if self._preintegrated and not self._tf.empty and (self._tf, self.max_value) != before:
             self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
         self.grid.refresh()
-        if self._packed is not None:  # the precomputed gradients follow the data
-            self._packed = self._gradient_table()
+        if self._packed is not None and not self.grid.compact:  # they follow the data
+            self._packed = self._gradient_table()  # (packed words are not traversed)
         self._plan.skip = self._macro_grid(self.grid.macro_ranges())  # data or TF changed
 
     def to_string(self) -> str:

@@ -12,7 +12,7 @@ import nrrd
 import numpy as np
 import pytest
 
-from mi_opacorr import lookup, storage
+from mi_opacorr import grid, lookup, storage
 from mi_opacorr.scenefiles import SceneError, load_scene
 from mi_opacorr.volume_io import Volume, load_volume
 from mi_opacorr.volume_scenes import scene_xml, volume_scene
@@ -116,11 +116,13 @@ def test_mapped_files_pack_like_arrays(llvm, rng, tmp_path):
         np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(want[key]), key)
 
 
-def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng):
+def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
     """1 byte a voxel, plus the lookup tables that fit lookup_memory: shaded, 4 bytes of
     stored gradients first, then 8 of cell words; gray, the cell words; none for 16-bit
-    data or a budget of 0: never the float32 path's 16-byte table."""
+    data or a budget of 0. The float32 path's 16-byte table only in cache (checked last)."""
     data = rng.integers(0, 256, (16, 16, 16)).astype(np.uint8)
+    in_cache = grid.IN_CACHE_TABLE_BYTES
+    monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", 0)  # out of cache, as at real sizes
 
     def integrator(values, **props):
         return mi.load_dict({"type": "opacorr", "volume": Volume(values).plugin_dict(),
@@ -141,6 +143,10 @@ def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng):
     assert tables(integrator(data, transfer="gray", lookup_memory=8 * gib)) == (data.size, None)
     assert tables(integrator(data, transfer="gray", lookup_memory=7.9 * gib)) == (None, None)
     assert tables(integrator(data.astype(np.uint16) * 256)) == (None, None)  # 16-bit
+    monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", in_cache)
+    cached = integrator(data)  # 64 KiB of float table: in cache, the fastest there
+    assert cached.grid.float_table and tables(cached) == (None, 4 * data.size)
+    assert not integrator(data, lookup_memory=15.9 * gib).grid.float_table  # over budget
 
 
 CONFIGS = [
@@ -183,17 +189,20 @@ def test_64bit_storage_indices_render_the_same_image(llvm, rng, monkeypatch, con
         np.testing.assert_array_equal(images[1], images[0], err_msg=name)
 
 
-#: lookup_memory in bytes a stored voxel: none, the gradient words alone, both tables.
-MEMORIES = {"on the fly": 0, "gradients": 4, "gradients and cells": 12}
+#: lookup_memory in bytes a stored voxel: none, the gradient words alone, both tables; and
+#: the float32 path's table, taken in cache (grid.IN_CACHE_TABLE_BYTES) within the budget.
+MEMORIES = {"on the fly": 0, "gradients": 4, "gradients and cells": 12, "float table": 16}
 
 
 @pytest.mark.parametrize("memory", MEMORIES.values(), ids=MEMORIES.keys())
 @pytest.mark.parametrize("shape", [SHAPE, (1, 2, 7)], ids=["9x10x13", "flat 1x2x7"])
-def test_packed_gradients_equal_the_table(llvm, rng, memory, shape):
+def test_packed_gradients_equal_the_table(llvm, rng, monkeypatch, memory, shape):
     """The grid scheme's value and world gradient from packed 8-bit words (32 reads, or 8
-    values and 8 stored difference words) against the float32 gridvolume's precomputed
-    [D, gradient] table, at random points (borders, axes of one and two voxels too), the
-    extreme differences +-255 included."""
+    values and 8 stored difference words, or the float table built from them) against the
+    float32 gridvolume's precomputed [D, gradient] table, at random points (borders, axes
+    of one and two voxels too), the extreme differences +-255 included."""
+    if memory < MEMORIES["float table"]:  # the words' own tables, not the float table
+        monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", 0)
     values = rng.integers(0, 256, shape).astype(np.uint8)
     values.flat[:3] = (0, 255, 0)  # the 9-bit fields' ends: a difference of 255 and -255
     volume = Volume(values, spacing=(1.0, 2.0, 0.5))
@@ -201,7 +210,8 @@ def test_packed_gradients_equal_the_table(llvm, rng, memory, shape):
     props = {"type": "opacorr", "transfer": "shaded", "lookup_memory": memory * lanes / 2**30}
     packed = mi.load_dict({**props, "volume": volume.plugin_dict()})
     assert (packed._packed is None) == (memory == 0)
-    assert (packed.grid.cells is None) == (memory < 12)
+    assert packed.grid.float_table == (memory == MEMORIES["float table"])
+    assert (packed.grid.cells is None) == (memory != 12)
     table = mi.load_dict({**props, "volume": volume.plugin_dict(compact=False)})
     lo, hi = volume.world_corners().min(0), volume.world_corners().max(0)
     p = mi.Point3f(*(mi.Float(rng.uniform(a - 0.5, b + 0.5, 4000).astype(np.float32))
@@ -297,3 +307,23 @@ def test_non_finite_data_is_refused_before_packing(llvm):
     values[1, 2, 3] = np.nan
     with pytest.raises(ValueError, match="NaN/Inf values .first at z=1, y=2, x=3"):
         Volume(values).plugin_dict()
+
+
+@pytest.mark.parametrize("in_cache", [True, False], ids=["float table", "gradient words"])
+def test_traversed_parameters_of_a_packed_shaded_grid(llvm, rng, monkeypatch, in_cache):
+    """Updating a traversed transfer parameter re-renders a packed shaded grid (its lookup
+    tables stay: the words are not traversed) as a scene loaded with that value."""
+    if not in_cache:
+        monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", 0)
+    volume = Volume(rng.integers(0, 256, (12, 11, 10)).astype(np.uint8))
+
+    def scene(ambient):
+        return mi.load_dict(volume_scene(volume, "30,20", (16, 16), transfer="shaded",
+                                         ambient=ambient))
+
+    updated = scene(0.1)
+    params = mi.traverse(updated)
+    params["integrator.ambient"] = mi.Float(0.4)
+    params.update()
+    np.testing.assert_array_equal(np.asarray(mi.render(updated)),
+                                  np.asarray(mi.render(scene(0.4))))
