@@ -177,9 +177,9 @@ def reader(data, width: int = 1):
 FLOAT_TABLE_BYTES = 16
 
 #: The largest float table a packed grid's shaded lookups use: 128^3 (32 MiB) in a 48 MiB
-#: L3 cache. Measured (bench_user_path_in_cache.csv, 128^3): the packed words' stored
-#: differences took 0.78-1.09x the float table's time there, and won out of cache (256^3 up:
-#: 1.0-1.5x along -z and oblique views).
+#: L3 cache. Measured side by side at 128^3 before this choice (3 views, N = 1, 2, 5): the
+#: packed words' stored differences ran at 0.78-1.09x the float table's speed there, and
+#: out of cache (256^3 and up, bench_user_path.csv) at 1.0-1.5x along -z and oblique views.
 IN_CACHE_TABLE_BYTES = 32 * 2**20
 
 

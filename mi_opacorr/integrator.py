@@ -89,7 +89,8 @@ PARAMETER_TABLE
     updated through ``mi.traverse`` (key ``...integrator.volume.data``); the NaN/Inf check
     runs at load time only. An ``opacorr_grid`` (``mi_opacorr.compact_grid``) holds the data
     in its own type, 8- and 16-bit values packed in 8^3 bricks (1 or 2 bytes a voxel,
-    lossless: the same images); its ``grid`` gradients are computed on the fly; it is not
+    lossless: the same images); its ``grid`` gradients come from lossless lookup tables
+    within ``lookup_memory`` (in cache the float32 path's table), else on the fly; it is not
     traversed (not differentiable). Not supported: multi-channel grids, other volume
     plugins, participating media.
 

@@ -41,6 +41,8 @@ PLAN = [
     ("bench_user_path", ["--sizes", "128,512", "--kinds", "random", "--oversamplings", "1,5",
                          "--views=-z,oblique", "--no-vtk", "--plain", "--repeats", "3",
                          "--suffix", "_levers"]),
+    ("bench_user_path", ["--sizes", "128", "--no-vtk", "--repeats", "5",
+                         "--suffix", "_in_cache"]),
     ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]
