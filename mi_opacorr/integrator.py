@@ -316,13 +316,9 @@ PARAMETER_TABLE
     ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float]]:
         # the march (one symbolic loop, @dr.syntax) lives in mi_opacorr.march, the scene
         # around the volume in mi_opacorr.surfaces
-        constants = self._constants(attached=False)
-        data = self.grid.data()
-        classify = self._classifier(scene, ray, constants, data, self._packed)
-        opacity = self._opacity(constants, data)
         nested = self._nested_for(scene)
         t_cut = None if nested is None else surfaces.first_surface(scene, ray, active)
-        L, T = march.primal(self._plan, classify, opacity, sampler, ray, active, t_cut)
+        L, T = self._march(self._plan, scene, sampler, ray, active, t_cut)
         if nested is None:
             return mi.Spectrum(L), mi.Bool(True), [1.0 - T]
         L_nested, coverage, aovs = surfaces.nested_sample(nested, scene, sampler, ray, medium,
@@ -339,12 +335,17 @@ PARAMETER_TABLE
         integrator, no surfaces."""
         plan = copy.copy(self._plan)  # the slab's ownership is a trace-time choice
         plan.owned, plan.front = owned, front
+        L, T = self._march(plan, scene, sampler, ray, mi.Bool(True))
+        return mi.Spectrum(L), T
+
+    def _march(self, plan: march.Plan, scene, sampler, ray, active, t_cut=None) -> tuple:
+        """The primal march of ``plan`` with the scene's transfer function (constants baked
+        in): ``(L, T)`` per ray."""
         constants = self._constants(attached=False)
         data = self.grid.data()
         classify = self._classifier(scene, ray, constants, data, self._packed)
-        L, T = march.primal(plan, classify, self._opacity(constants, data), sampler, ray,
-                            mi.Bool(True))
-        return mi.Spectrum(L), T
+        return march.primal(plan, classify, self._opacity(constants, data), sampler, ray,
+                            active, t_cut)
 
     def _tf_with(self, name: str, values: list[float]) -> transfer.TransferFunction:
         """The transfer function with traversed control values (checked like the points)."""

@@ -66,29 +66,14 @@ def march(
     whole voxel, and the march stops after the last voxel with a sample in front of it.
     Returns ``(I, opacity)``.
     """
-    t_enter = np.maximum(t_enter, 0.0)
-    n_voxels = unit_step_count(t_enter, t_exit, unit_step, sample_offset,
-                               jittered and correction != "preintegrated")
-    t_enter = np.where(n_voxels > 0, t_enter, 0.0)  # missed rays: keep their samples finite
+    preintegrated = correction == "preintegrated"
+    t_enter, n_voxels, offsets = sample_grid(t_enter, t_exit, unit_step, oversampling,
+                                             sample_offset, jittered and not preintegrated,
+                                             preintegrated, t_cut)
     intensity = np.zeros(t_enter.shape + (1,))  # channels broadcast in at the first sample
     transmittance = np.ones(t_enter.shape)
     alive = n_voxels > 0
     k = 0
-    # sample_offset may be one value or one per ray (jittered starts). preintegrated: the
-    # segments run between consecutive samples of the same grid (the unit sample is the
-    # front of the voxel's first segment); the back ends are what is sampled below.
-    preintegrated = correction == "preintegrated"
-    if sample_offset is None:
-        sample_offset = DEFAULT_SAMPLE_OFFSET
-    first = sample_offset + (1.0 / oversampling if preintegrated else 0.0)
-    if t_cut is not None:  # the voxels with a sample in front of the surface
-        with np.errstate(invalid="ignore"):
-            ahead = (t_cut - t_enter) / unit_step - first
-        n_voxels = np.where(ahead > 0, np.minimum(np.ceil(np.where(ahead > 0, ahead, 0)),
-                                                  n_voxels), 0).astype(np.int64)
-        alive = n_voxels > 0
-    offsets = (first + np.arange(oversampling)[:, None] / oversampling) * unit_step
-    offsets = np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
     if preintegrated:  # the front value of the first segment: one sub-step before sample 0
         s_front = opacity_at(t_enter[None] + offsets[:1] - unit_step / oversampling)[0]
     while np.any(alive):
@@ -104,24 +89,64 @@ def march(
             weights = list(correct(correction, alphas))
             emissions = [None] * oversampling
         if t_cut is not None:  # the surface: what lies at or behind it is dropped
-            front = t < t_cut[None]
-            weights = [np.where(f, w, 0.0) for f, w in zip(front, weights, strict=True)]
-            emissions = [e if e is None else np.where(f if np.ndim(e) == 1 else f[:, None],
-                                                      e, 0.0)
-                         for f, e in zip(front, emissions, strict=True)]
-        for c, a_c, emission in zip(colors, weights, emissions, strict=True):
-            if emission is not None and color_at is None:  # the exact segment emission
-                e = emission if np.ndim(emission) == 2 else emission[:, None]
-                contribution = np.where(alive[:, None], transmittance[:, None] * e, 0.0)
-            else:
-                contribution = np.where(alive, transmittance * a_c, 0.0)[:, None] * c
-            intensity = intensity + contribution
-            transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)
+            weights, emissions = cut(t < t_cut[None], weights, emissions)
+        intensity, transmittance = composite_voxel(intensity, transmittance, alive, colors,
+                                                   weights, emissions, color_at is None)
         k += 1
         alive &= (k < n_voxels) & (1.0 - transmittance < termination_threshold)
     if color_at is None and intensity.shape[-1] == 1:
         intensity = intensity[..., 0]
     return intensity, 1.0 - transmittance
+
+
+def sample_grid(t_enter, t_exit, unit_step: float, oversampling: int, sample_offset,
+                jittered: bool, preintegrated: bool, t_cut) -> tuple:
+    """``(t_enter, n_voxels, offsets[N, rays])``: the clipped rays' entries (missed rays at
+    0, so their samples stay finite), their unit steps (in front of ``t_cut`` if given) and
+    the samples' places in a step. ``sample_offset`` may be one value or one per ray
+    (jittered starts); pre-integrated segments run between consecutive samples of the same
+    grid (the unit sample is the front of the voxel's first segment), the backs are sampled."""
+    t_enter = np.maximum(t_enter, 0.0)
+    n_voxels = unit_step_count(t_enter, t_exit, unit_step, sample_offset, jittered)
+    t_enter = np.where(n_voxels > 0, t_enter, 0.0)
+    if sample_offset is None:
+        sample_offset = DEFAULT_SAMPLE_OFFSET
+    first = sample_offset + (1.0 / oversampling if preintegrated else 0.0)
+    if t_cut is not None:  # the voxels with a sample in front of the surface
+        n_voxels = steps_before(t_cut, t_enter, unit_step, first, n_voxels)
+    offsets = (first + np.arange(oversampling)[:, None] / oversampling) * unit_step
+    return t_enter, n_voxels, np.broadcast_to(offsets, (oversampling,) + t_enter.shape)
+
+
+def composite_voxel(intensity, transmittance, alive, colors, weights, emissions,
+                    gray: bool) -> tuple[np.ndarray, np.ndarray]:
+    """One voxel's samples composited front to back behind ``transmittance`` (rays not
+    ``alive`` unchanged); a gray march takes a pre-integrated segment's exact emission."""
+    for c, a_c, emission in zip(colors, weights, emissions, strict=True):
+        if emission is not None and gray:
+            e = emission if np.ndim(emission) == 2 else emission[:, None]
+            contribution = np.where(alive[:, None], transmittance[:, None] * e, 0.0)
+        else:
+            contribution = np.where(alive, transmittance * a_c, 0.0)[:, None] * c
+        intensity = intensity + contribution
+        transmittance = np.where(alive, transmittance * (1.0 - a_c), transmittance)
+    return intensity, transmittance
+
+
+def steps_before(t_cut, t_enter, unit_step: float, first, n_voxels) -> np.ndarray:
+    """Unit steps with their first sample (at ``first`` unit steps in) before ``t_cut``."""
+    with np.errstate(invalid="ignore"):
+        ahead = (t_cut - t_enter) / unit_step - first
+    return np.where(ahead > 0, np.minimum(np.ceil(np.where(ahead > 0, ahead, 0)), n_voxels),
+                    0).astype(np.int64)
+
+
+def cut(front: np.ndarray, weights: list, emissions: list) -> tuple[list, list]:
+    """The samples (segments: their backs) not ``front`` of the surface add nothing."""
+    weights = [np.where(f, w, 0.0) for f, w in zip(front, weights, strict=True)]
+    emissions = [e if e is None else np.where(f if np.ndim(e) == 1 else f[:, None], e, 0.0)
+                 for f, e in zip(front, emissions, strict=True)]
+    return weights, emissions
 
 
 def unit_step_count(t_enter, t_exit, unit_step: float, sample_offset, jittered: bool
