@@ -181,6 +181,9 @@ PARAMETER_TABLE
         elif grid_scheme:
             self._packed = self._gradient_table()
         self._warned_no_lights = False
+        # properties that Mitsuba's own render handles (render() then leaves it the frame)
+        self._mitsuba_render = self.ray_order == "rows" or any(
+            name in props for name in ("samples_per_pass", "timeout"))
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
         # kernel bakes the Python floats in, the differential passes read these.
         self._parameters = {} if IS_SCALAR else {
@@ -305,6 +308,50 @@ PARAMETER_TABLE
 
     # ------------------------------------------------------------------ the primal render
 
+    def render(self, scene: mi.Scene, sensor: int | mi.Sensor = 0, seed: int = 0,
+               spp: int = 0, develop: bool = True, evaluate: bool = True) -> mi.TensorXf:
+        """``mi.render``'s primal pass. The volume alone on LLVM: Mitsuba's camera rays,
+        sampler draws and film, with the rays marched in 4 x 4-pixel packets inside 32 x 32
+        tiles (:func:`mi_opacorr.wavefront.tile_order`; each pixel gets the rays and random
+        numbers Mitsuba's row order gives it). Else Mitsuba's own render."""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        if not self._renders_in_tiles(scene, sensor, spp):
+            return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop,
+                                                evaluate)
+        film = sensor.film()
+        with dr.suspend_grad():
+            sampler, spp, ray, weight, pos = wavefront.camera_rays(scene, sensor, seed, spp,
+                                                                   self.aov_names())
+            # the jitter draws as sample() would make them, in Mitsuba's lane order
+            offset = sampler.next_1d() if self.jitter else mi.Float(0.0)
+            lanes = wavefront.lanes_in_tiles(*wavefront.film_pixels(film), spp)
+            ray = mi.Ray3f(ray.o, ray.d, ray.maxt, ray.time, ray.wavelengths)
+            ray, weight, pos, offset = wavefront.permute(lanes, ray, weight, pos, offset)
+            L, T = self._march(self._plan, scene, sampler, ray, mi.Bool(True),
+                               offset=offset if self.jitter else None)
+            wavefront.splat(film, pos, mi.Spectrum(L) * weight, [1.0 - T], ray.wavelengths,
+                            spp)
+            if not develop:
+                return mi.TensorXf()
+            image = film.develop()
+            if evaluate:
+                dr.eval(image)
+            return image
+
+    def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:
+        """Whether :meth:`render` marches in tiles: LLVM (where the order's cache benefit
+        was measured), no scene around the volume (its integrator draws random numbers per
+        lane), one wavefront (Mitsuba splits larger ones into passes) and no render
+        properties Mitsuba's own render handles (``samples_per_pass``, ``timeout``)."""
+        if not VARIANT.startswith("llvm") or self._mitsuba_render:
+            return False
+        if self._nested_for(scene) is not None:
+            return False
+        width, height = wavefront.film_pixels(sensor.film())
+        spp = spp or sensor.sampler().sample_count()
+        return width * height * spp < wavefront.MAX_WAVEFRONT
+
     def sample(
         self,
         scene: mi.Scene,
@@ -338,14 +385,15 @@ PARAMETER_TABLE
         L, T = self._march(plan, scene, sampler, ray, mi.Bool(True))
         return mi.Spectrum(L), T
 
-    def _march(self, plan: march.Plan, scene, sampler, ray, active, t_cut=None) -> tuple:
+    def _march(self, plan: march.Plan, scene, sampler, ray, active, t_cut=None,
+               offset=None) -> tuple:
         """The primal march of ``plan`` with the scene's transfer function (constants baked
-        in): ``(L, T)`` per ray."""
+        in): ``(L, T)`` per ray (``offset``: as :func:`mi_opacorr.march.clip_ray`)."""
         constants = self._constants(attached=False)
         data = self.grid.data()
         classify = self._classifier(scene, ray, constants, data, self._packed)
         return march.primal(plan, classify, self._opacity(constants, data), sampler, ray,
-                            active, t_cut)
+                            active, t_cut, offset)
 
     def _tf_with(self, name: str, values: list[float]) -> transfer.TransferFunction:
         """The transfer function with traversed control values (checked like the points)."""

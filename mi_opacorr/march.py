@@ -85,10 +85,12 @@ class Segment:
 
 
 def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
-             t_cut: mi.Float | None = None) -> Segment:
+             t_cut: mi.Float | None = None, offset: mi.Float | None = None) -> Segment:
     """The ray in grid coordinates, its clipped interval, its number of unit steps and the
     unit sample's offset in its step; ``t_cut`` (a surface's distance, inf where none) ends
-    the march at the last unit step whose first sample lies in front of it."""
+    the march at the last unit step whose first sample lies in front of it. ``offset``: the
+    jitter offsets drawn already (the tiled render draws them in Mitsuba's lane order);
+    None: drawn here, or ``plan.sample_offset`` without jitter."""
     step = plan.unit_step
     o, d = plan.grid.ray_to_grid(ray)
     t_enter, t_exit = plan.grid.box_interval(o, d)
@@ -98,7 +100,8 @@ def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
         dr.select(t_exit > t_enter, dr.floor((t_exit - t_enter) / step + 0.5), 0.0)
     )
     # Position of the unit sample in its step: fixed, or per ray from the sampler.
-    offset = sampler.next_1d(active) if plan.jitter else plan.sample_offset
+    if offset is None:
+        offset = sampler.next_1d(active) if plan.jitter else plan.sample_offset
     if plan.jitter and not plan.preintegrated:
         # every unit sample inside the box, (k + xi) step < length: then each unit step of
         # the box holds one uniformly placed sample and the estimate is unbiased
@@ -211,10 +214,11 @@ def contribution(T, part: tuple, weight_first: bool = True):
 
 @dr.syntax
 def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
-           active: mi.Bool, t_cut: mi.Float | None = None) -> tuple[object, mi.Float]:
+           active: mi.Bool, t_cut: mi.Float | None = None,
+           offset: mi.Float | None = None) -> tuple[object, mi.Float]:
     """Front-to-back compositing with early termination, in front of ``t_cut`` if given:
-    ``(L, T)`` per ray."""
-    seg = clip_ray(plan, sampler, ray, active, t_cut)
+    ``(L, T)`` per ray (``offset``: as :func:`clip_ray`)."""
+    seg = clip_ray(plan, sampler, ray, active, t_cut, offset)
 
     # ------------------------- Loop state ------------------------------
     L = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)  # composited intensity

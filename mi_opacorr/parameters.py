@@ -29,6 +29,9 @@ MODES = (*CORRECTIONS, PREINTEGRATED)
 
 #: Lighting models of the transfer function (paper Eq. 7 and Eq. 8).
 TRANSFERS = ("gray", "shaded")
+#: The primal render's ray orders (the first is the default): mi_opacorr.wavefront.tile_order,
+#: or Mitsuba's row order.
+RAY_ORDERS = ("tiles", "rows")
 
 #: Default correction mode: the paper's method (irrelevant at the default oversampling of 1).
 DEFAULT_CORRECTION = "newman"
@@ -349,6 +352,18 @@ PARAMETERS: tuple[Parameter, ...] = (
         "than 5 % of the cells are empty, for ``preintegrated`` and registered corrections; "
         "the differential passes march plainly.",
         summary="step over empty 8^3 macro cells (lossless; auto-off where it cannot pay)"),
+    Parameter(
+        "ray_order", "string", RAY_ORDERS[0], one_of(lambda: RAY_ORDERS),
+        "Order in which the primal render marches the camera rays. ``tiles``: packets of "
+        "4 x 4 pixels inside 32 x 32-pixel tiles, so that the rays of one SIMD packet read "
+        "neighbouring voxels along every view (measured faster out of cache, most along "
+        "oblique views: scripts/bench_user_path.py ``--rows``); each pixel keeps the rays "
+        "and random numbers of Mitsuba's order: the same image (bit for bit with a box "
+        "filter; a wider filter adds the samples into a pixel in another order). ``rows``: "
+        "Mitsuba's own render (row order). ``tiles`` applies to the volume alone on LLVM "
+        "variants, with neither ``samples_per_pass`` nor ``timeout``; elsewhere Mitsuba's "
+        "order is used.",
+        summary="primal ray order: `tiles` (4x4-pixel packets, the same image) or `rows`"),
     Parameter(
         "termination_threshold", "float", DEFAULT_TERMINATION_THRESHOLD,
         in_interval(0.0, 1.0, False, True, "1 disables early ray termination"),

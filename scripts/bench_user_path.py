@@ -65,6 +65,9 @@ TERMINATION_FREE_DEPTH = 4.0  # s <= 4 / size: mean transmittance through the bo
 PATHS = ("packed", "float32")
 #: ``--plain``: the packed path without its lookup tables (lookup_memory 0), the lever alone.
 PLAIN = "plain"
+#: ``--rows``: the packed path with Mitsuba's row order of the rays (ray_order rows): the
+#: tiled order's gain, the lever alone.
+ROWS = "rows"
 
 
 def opacity_scale(size: int) -> float:
@@ -83,6 +86,8 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
             "light": key_light(volume, VIEWS[-1])}
         if path == PLAIN:
             scene["integrator"]["lookup_memory"] = 0.0
+        if path == ROWS:
+            scene["integrator"]["ray_order"] = "rows"
         for i, view in enumerate(VIEWS):
             scene[f"view{i}"] = sensor(volume, view, (resolution, resolution))
         out[path] = mi.load_dict(scene)
@@ -138,6 +143,8 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
         row["packed_over_float32"] = f"{median['float32'] / median['packed']:.2f}"
     if PLAIN in median:  # what the lookup tables bought
         row["packed_over_plain"] = f"{median[PLAIN] / median['packed']:.2f}"
+    if ROWS in median:  # what the tiled ray order bought
+        row["packed_over_rows"] = f"{median[ROWS] / median['packed']:.2f}"
     if peer is not None:
         row["packed_over_vtk"] = f"{median['vtk'] / median['packed']:.2f}"
         if "float32" in median:
@@ -162,6 +169,7 @@ def summarize(rows: list[dict]) -> list[dict]:
             out += stat_row(f"{path}_over_vtk", transfer, column(sub, f"{path}_over_vtk"),
                             goal)
         out += stat_row("packed_over_plain", transfer, column(sub, "packed_over_plain"))
+        out += stat_row("packed_over_rows", transfer, column(sub, "packed_over_rows"))
         cached = column([r for r in sub if int(r["size"]) == 128], "packed_over_float32")
         out += stat_row("packed_over_float32_128", transfer, cached, 1.0)
         for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):
@@ -265,6 +273,8 @@ def configure(parser) -> None:
                         "than 2^32 floats at 1024^3)")
     parser.add_argument("--plain", action="store_true",
                         help="also time the packed path without lookup tables")
+    parser.add_argument("--rows", action="store_true",
+                        help="also time the packed scene in Mitsuba's row order")
     parser.add_argument("--redraw", action="store_true",
                         help="redraw the figure and the summary from the committed CSV")
 
@@ -291,7 +301,8 @@ def main() -> None:
                 peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale)
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
-                        paths = PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
+                        paths = (PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
+                                 + (ROWS,) * args.rows)
                         scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,

@@ -28,7 +28,7 @@ NON_DEFAULTS = {
     "base_color": (0.5, 0.25, 1.0),
     "two_sided": False, "termination_threshold": 0.5, "opacity_points": "0 0 3 0.5",
     "color_points": "0 1 0 0 3 0 0 1", "transfer_function": "window", "window_low": 0.5,
-    "window_high": 2.5, "empty_space_skipping": False,
+    "window_high": 2.5, "empty_space_skipping": False, "ray_order": "rows",
 }
 
 

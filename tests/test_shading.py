@@ -8,7 +8,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from helpers import camera_rays, render, scene_dict, volume_dict
+from helpers import camera_rays, kernel_ir, march_kernels, render, scene_dict, volume_dict
 
 from mi_opacorr import grid, shading
 from mi_opacorr import twin as R
@@ -294,8 +294,8 @@ def kernel(scene) -> dict:
         dr.eval(mi.render(scene))
         history = dr.kernel_history()
     size = int(np.prod(scene.sensors()[0].film().size()))
-    (k,) = [k for k in history if k["type"] == dr.KernelType.JIT and k["size"] == size]
-    ir = k["ir"] if isinstance(k["ir"], str) else k["ir"].getvalue()
+    (k,) = march_kernels(history, size)
+    ir = kernel_ir(k)
     return {"hash": k["hash"], "ops": k["operation_count"],
             "gathers": ir.count("call <16 x float> @llvm.masked.gather")
             + ir.count("call <8 x float> @llvm.masked.gather"),

@@ -7,7 +7,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from helpers import camera_rays, render, scene_dict, volume_dict
+from helpers import camera_rays, march_kernels, render, scene_dict, volume_dict
 from test_differentiable import DATA_STEP, GRADIENT_RTOL, check_derivatives
 from test_render import RENDER_ATOL
 from test_trace import render_kernels
@@ -135,8 +135,7 @@ def test_no_shapes_traces_no_intersection(llvm):
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
         dr.kernel_history()
         dr.eval(mi.render(mi.load_dict(scene)))
-        with_shape = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT
-                      and k["size"] == 16 * 16]
+        with_shape = march_kernels(dr.kernel_history(), 16 * 16)
     assert len(plain) == 1
     assert with_shape[0]["operation_count"] > plain[0]["operation_count"]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 import pytest
+from helpers import march_kernels
 
 from mi_opacorr.corrections import CORRECTIONS
 from mi_opacorr.scenes import default_scene
@@ -13,14 +14,13 @@ RESOLUTION = 16
 
 
 def render_kernels(**kw) -> list[dict]:
-    """The JIT kernels one render launches over the image's pixels (the ray march)."""
+    """The JIT kernels one render launches to march the image's rays."""
     scene = mi.load_dict(default_scene(resolution=RESOLUTION, **kw))
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
         dr.kernel_history()  # clear
         dr.eval(mi.render(scene))
         history = dr.kernel_history()
-    return [k for k in history
-            if k["type"] == dr.KernelType.JIT and k["size"] == RESOLUTION * RESOLUTION]
+    return march_kernels(history, RESOLUTION * RESOLUTION)
 
 
 def test_one_kernel_per_render(llvm):

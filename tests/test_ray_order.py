@@ -1,0 +1,132 @@
+"""The primal render's tiled ray order (``ray_order``, :mod:`mi_opacorr.wavefront`): a
+permutation of Mitsuba's lanes that leaves every pixel its rays and random numbers, so the
+image equals Mitsuba's own row-order render."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_opacorr import load_volume, wavefront
+from mi_opacorr.volume_scenes import volume_scene
+
+#: A wider filter than the box adds a pixel's neighbouring samples in the order of the
+#: lanes: float32 rounding of sums of a few terms of size <= 1.
+REORDERED_SUM_ATOL = 1e-6
+
+pytestmark = pytest.mark.usefixtures("llvm")  # the tiled order is the LLVM variants'
+
+DIMS = (20, 18, 22)
+RESOLUTION = (37, 23)  # odd sizes: partial tiles and packets on both axes
+
+
+def tiled_by_loops(width: int, height: int) -> list[int]:
+    """The tiled order written out as nested loops (the reference for tile_order)."""
+    packet, tile = wavefront.PACKET_PIXELS, wavefront.TILE_PIXELS
+    order = []
+    for ty in range(0, height, tile):
+        for tx in range(0, width, tile):
+            for py in range(ty, min(ty + tile, height), packet):
+                for px in range(tx, min(tx + tile, width), packet):
+                    order += [y * width + x
+                              for y in range(py, min(py + packet, height))
+                              for x in range(px, min(px + packet, width))]
+    return order
+
+
+@pytest.mark.parametrize("width, height", [(37, 23), (64, 64), (1, 5), (70, 33)])
+def test_tile_order_matches_the_loops(width, height):
+    order = np.asarray(wavefront.tile_order(width, height))
+    assert order.tolist() == tiled_by_loops(width, height)
+
+
+def test_a_pixels_samples_stay_consecutive():
+    lanes = np.asarray(wavefront.lanes_in_tiles(5, 6, 4))
+    assert sorted(lanes.tolist()) == list(range(5 * 6 * 4))
+    pixels = lanes.reshape(-1, 4)
+    assert np.all(pixels == pixels[:, :1] + np.arange(4))
+    assert np.all(pixels[:, 0] % 4 == 0)
+
+
+@pytest.fixture(scope="module")
+def volume(tmp_path_factory):
+    """Random 8-bit data with an empty corner (skipped macro cells)."""
+    rng = np.random.default_rng(17)
+    data = (30 + 200 * rng.random(DIMS[::-1])).astype(np.uint8)
+    data[:12, :10, :] = 0
+    path = tmp_path_factory.mktemp("order") / "volume.raw"
+    data.tofile(path)
+    return load_volume(path, dims=DIMS, dtype="uint8")
+
+
+def render(volume, order: str, spp: int = 1, view: str = "30,20", fov=None, **parameters):
+    scene = volume_scene(volume, view, RESOLUTION, fov, ray_order=order, **parameters)
+    return np.asarray(mi.render(mi.load_dict(scene), spp=spp, seed=5))
+
+
+CONFIGURATIONS = {
+    "newman gray": {"correction": "newman", "oversampling": 3},
+    "lacroute shaded": {"correction": "lacroute", "oversampling": 2, "transfer": "shaded"},
+    "preintegrated": {"correction": "preintegrated", "oversampling": 2},
+    "jitter": {"correction": "exact", "oversampling": 2, "jitter": True},
+    "termination": {"correction": "geometric", "oversampling": 2,
+                    "termination_threshold": 0.5, "max_value": 60.0},
+}
+
+
+@pytest.mark.parametrize("name", list(CONFIGURATIONS))
+def test_tiles_give_mitsubas_image_bit_for_bit(volume, name):
+    parameters = CONFIGURATIONS[name]
+    spp = 4 if parameters.get("jitter") else 1  # jitter: every pixel's own 4 draws
+    tiles = render(volume, "tiles", spp, **parameters)
+    rows = render(volume, "rows", spp, **parameters)
+    assert tiles.shape == (RESOLUTION[1], RESOLUTION[0], 4)
+    assert np.any(tiles[..., 3] > 0.1)  # the volume is in the picture
+    np.testing.assert_array_equal(tiles, rows)
+
+
+def test_perspective_and_crop(volume):
+    """A perspective camera and a cropped film: the wavefront covers the crop only."""
+    images = {}
+    for order in ("tiles", "rows"):
+        scene = volume_scene(volume, "-z", RESOLUTION, 40.0, ray_order=order)
+        scene["sensor"]["film"].update(crop_offset_x=5, crop_offset_y=3, crop_width=21,
+                                       crop_height=17)
+        images[order] = np.asarray(mi.render(mi.load_dict(scene), seed=2))
+    assert images["tiles"].shape == (17, 21, 4)
+    np.testing.assert_array_equal(images["tiles"], images["rows"])
+
+
+def test_gaussian_filter_within_rounding(volume):
+    images = {}
+    for order in ("tiles", "rows"):
+        scene = volume_scene(volume, "+x", RESOLUTION, None, ray_order=order)
+        scene["sensor"]["film"]["rfilter"] = {"type": "gaussian"}
+        images[order] = np.asarray(mi.render(mi.load_dict(scene), spp=2, seed=1))
+    np.testing.assert_allclose(images["tiles"], images["rows"], rtol=0,
+                               atol=REORDERED_SUM_ATOL)
+
+
+def test_scene_around_the_volume_keeps_mitsubas_order(volume, monkeypatch):
+    """With a nested integrator (random numbers per lane) or samples_per_pass, Mitsuba
+    renders the frame; the volume alone is tiled."""
+    calls = []
+    tiled = wavefront.lanes_in_tiles
+    monkeypatch.setattr(wavefront, "lanes_in_tiles", lambda *a: calls.append(a) or tiled(*a))
+    scene = volume_scene(volume, "-z", RESOLUTION)
+    scene["floor"] = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate(
+        [0.0, 0.0, -2.0]).scale(5.0)}
+    scene["integrator"]["nested"] = {"type": "direct"}
+    assert np.all(np.isfinite(np.asarray(mi.render(mi.load_dict(scene)))))
+    scene = volume_scene(volume, "-z", RESOLUTION)
+    scene["integrator"]["samples_per_pass"] = 1
+    assert np.all(np.isfinite(np.asarray(mi.render(mi.load_dict(scene)))))
+    assert calls == []
+    mi.render(mi.load_dict(volume_scene(volume, "-z", RESOLUTION)))
+    assert calls == [(*RESOLUTION, 1)]
+
+
+def test_unknown_order_is_one_line(volume):
+    with pytest.raises(ValueError, match=r"unknown ray_order 'zigzag'.*tiles, rows"):
+        mi.load_dict(volume_scene(volume, "-z", RESOLUTION, ray_order="zigzag"))
