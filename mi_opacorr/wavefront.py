@@ -7,6 +7,8 @@ into the film.
 
 from __future__ import annotations
 
+import re
+
 import drjit as dr
 import mitsuba as mi
 
@@ -25,27 +27,93 @@ def camera_rays(scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int,
 
 
 def splat(film: mi.Film, pos: mi.Point2f, value: mi.Spectrum, aovs: list, wavelengths,
-           spp: int) -> None:
+           spp: int) -> mi.ImageBlock:
     """Put one sample per ray into a fresh image block of ``film`` (public API only: the
-    channel layout ``R, G, B[, alpha], weight, AOVs`` of Mitsuba's films)."""
+    channel layout ``R, G, B[, alpha], weight, AOVs`` of Mitsuba's films); the block."""
     block = film.create_block()
     block.set_coalesce(block.coalesce() and spp >= 4)
-    weight, alpha = mi.Float(1.0), mi.Float(1.0)
     if dr.all(mi.has_flag(film.flags(), mi.FilmFlags.Special)):
         block.put(pos, film.prepare_sample(value, wavelengths, block.channel_count(),
-                                           weight=weight, alpha=alpha))
+                                           weight=mi.Float(1.0), alpha=mi.Float(1.0)))
     else:
-        if mi.is_polarized:
-            value = mi.unpolarized_spectrum(value)
-        if mi.is_spectral:
-            rgb = mi.spectrum_to_srgb(value, wavelengths)
-        elif mi.is_monochromatic:
-            rgb = mi.Color3f(value.x)
-        else:
-            rgb = value
-        alpha_channel = [alpha] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else []
-        block.put(pos, [rgb.x, rgb.y, rgb.z, *alpha_channel, weight, *aovs])
+        block.put(pos, channels(film, value, aovs, wavelengths))
     film.put_block(block)
+    return block
+
+
+def channels(film: mi.Film, value: mi.Spectrum, aovs: list, wavelengths) -> list:
+    """One sample's channels ``R, G, B[, alpha], weight, AOVs`` in an ordinary (not
+    spectral-special) film: weight and alpha 1, as SamplingIntegrator::render puts them."""
+    if mi.is_polarized:
+        value = mi.unpolarized_spectrum(value)
+    if mi.is_spectral:
+        rgb = mi.spectrum_to_srgb(value, wavelengths)
+    elif mi.is_monochromatic:
+        rgb = mi.Color3f(value.x)
+    else:
+        rgb = value
+    alpha = [mi.Float(1.0)] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else []
+    return [rgb.x, rgb.y, rgb.z, *alpha, mi.Float(1.0), *aovs]
+
+
+def splat_each_pixel(film: mi.Film, pixel: mi.UInt32, values: list) -> mi.ImageBlock:
+    """The block of one sample a pixel, ``pixel`` the crop's row-major index of each lane
+    (every pixel once), put into ``film``: what ImageBlock.put stores for a box filter
+    (the value times the filter's weight 1, weight 1), written by plain scatters where
+    put's scatter-adds take ~5 ms a 512^2 frame here (atomics). Only where
+    :func:`splats_each_pixel`."""
+    width, height = (int(c) for c in film.crop_size())
+    count = len(values)
+    storage = dr.zeros(mi.Float, width * height * count)
+    # one scatter of all channels (a second scatter into the same array would first launch
+    # the kernel of the one before it, march included)
+    dr.scatter(storage, mi.ArrayXf(values), pixel)
+    block = mi.ImageBlock(mi.TensorXf(storage, (height, width, count)), film.crop_offset(),
+                          film.rfilter())
+    film.put_block(block)
+    return block
+
+
+def splats_each_pixel(film: mi.Film, spp: int) -> bool:
+    """One sample a pixel into an RGB(A) hdrfilm with a box filter and no border."""
+    return spp == 1 and film.rfilter().is_box_filter() and develops_by_weight(film)
+
+
+#: hdrfilm pixel formats whose develop() only divides by the weight (no colour conversion).
+RGB_PIXEL_FORMATS = ("rgb", "rgba")
+
+
+def develop(film: mi.Film, block: mi.ImageBlock) -> mi.TensorXf:
+    """``film.develop()`` of a film that holds just ``block`` (splat right after
+    ``prepare``), bit for bit: hdrfilm's arithmetic (each channel over the weight, a zero
+    weight taken as 1) with the image written by a scatter. Dr.Jit writes a kernel's
+    outputs with non-temporal stores, which next to gathers run about 10x slower on this
+    machine (scripts/bench_develop.py): hdrfilm's develop, a gather kernel, takes ~6 ms a
+    512^2 frame. Other films and formats: their own develop()."""
+    if not develops_by_weight(film):
+        return film.develop()
+    tensor = block.tensor()
+    height, width, channels = tensor.shape
+    weight_channel = 4 if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else 3
+    target = channels - 1  # every channel but the weight
+    index = dr.arange(mi.UInt32, height * width * target)
+    pixel = index // target
+    channel = index - pixel * target
+    source = pixel * channels + channel + dr.select(channel >= weight_channel, 1, 0)
+    weight = dr.gather(mi.Float, tensor.array, pixel * channels + weight_channel)
+    values = dr.gather(mi.Float, tensor.array, source)
+    image = dr.zeros(mi.Float, height * width * target)
+    dr.scatter(image, values / dr.select(weight == 0.0, 1.0, weight), index)
+    return mi.TensorXf(image, (height, width, target))
+
+
+def develops_by_weight(film: mi.Film) -> bool:
+    """Whether ``film`` is an hdrfilm in an RGB(A) pixel format without a sampled border
+    (its develop() then only divides by the weight; the format read from its to_string)."""
+    if film.class_name() != "HDRFilm" or film.sample_border() or not mi.is_rgb:
+        return False
+    found = re.search(r"pixel_format = (\w+)", str(film))
+    return found is not None and found.group(1) in RGB_PIXEL_FORMATS
 
 
 # ---------------------------------------------------------------- the primal ray order

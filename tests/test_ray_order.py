@@ -11,9 +11,10 @@ import pytest
 from mi_opacorr import load_volume, wavefront
 from mi_opacorr.volume_scenes import volume_scene
 
-#: A wider filter than the box adds a pixel's neighbouring samples in the order of the
-#: lanes: float32 rounding of sums of a few terms of size <= 1.
-REORDERED_SUM_ATOL = 1e-6
+#: Float32 rounding of values <= 1 computed in another order: a wider filter than the box
+#: adds a pixel's neighbouring samples in the order of the lanes; film.bitmap() converts to
+#: XYZ on the CPU where develop() does in a kernel.
+ROUNDING_ATOL = 1e-6
 
 pytestmark = pytest.mark.usefixtures("llvm")  # the tiled order is the LLVM variants'
 
@@ -105,7 +106,7 @@ def test_gaussian_filter_within_rounding(volume):
         scene["sensor"]["film"]["rfilter"] = {"type": "gaussian"}
         images[order] = np.asarray(mi.render(mi.load_dict(scene), spp=2, seed=1))
     np.testing.assert_allclose(images["tiles"], images["rows"], rtol=0,
-                               atol=REORDERED_SUM_ATOL)
+                               atol=ROUNDING_ATOL)
 
 
 def test_scene_around_the_volume_keeps_mitsubas_order(volume, monkeypatch):
@@ -130,3 +131,22 @@ def test_scene_around_the_volume_keeps_mitsubas_order(volume, monkeypatch):
 def test_unknown_order_is_one_line(volume):
     with pytest.raises(ValueError, match=r"unknown ray_order 'zigzag'.*tiles, rows"):
         mi.load_dict(volume_scene(volume, "-z", RESOLUTION, ray_order="zigzag"))
+
+
+@pytest.mark.parametrize("pixel_format, channels", [("rgb", 4), ("rgba", 5), ("xyz", 4)])
+def test_the_film_holds_the_image(volume, pixel_format, channels):
+    """The tiled render's block is the film's: film.bitmap() (what film.write() saves) and
+    a second develop() give the returned image (xyz: the film's own develop)."""
+    scene = volume_scene(volume, "30,20", RESOLUTION)
+    scene["sensor"]["film"]["pixel_format"] = pixel_format
+    scene = mi.load_dict(scene)
+    image = np.asarray(mi.render(scene))
+    film = scene.sensors()[0].film()
+    assert image.shape[2] == channels
+    np.testing.assert_array_equal(np.asarray(film.develop()), image)
+    # film.bitmap() converts to XYZ on the CPU (Bitmap.convert), develop() in a kernel
+    bitmap_atol = 0.0 if pixel_format.startswith("rgb") else ROUNDING_ATOL
+    np.testing.assert_allclose(np.asarray(film.bitmap()), image, rtol=0, atol=bitmap_atol)
+    rows = volume_scene(volume, "30,20", RESOLUTION, ray_order="rows")
+    rows["sensor"]["film"]["pixel_format"] = pixel_format
+    np.testing.assert_array_equal(np.asarray(mi.render(mi.load_dict(rows))), image)
