@@ -247,9 +247,9 @@ class BrickedRenderer:
             timings["shares_s"] = time.perf_counter() - clock
             L, T = stopped_composite(parts, fronts, order, threshold)
         film = film_sensor.film()
-        wavefront.splat(film, pos, mi.Spectrum(*(mi.Float(c) for c in L)) * weight,
-                        [mi.Float(1.0 - T)], rays.wavelengths, spp)
-        image = np.asarray(film.develop(), np.float32)
+        block = wavefront.splat(film, pos, mi.Spectrum(*(mi.Float(c) for c in L)) * weight,
+                                [mi.Float(1.0 - T)], rays.wavelengths, spp)
+        image = np.asarray(wavefront.develop(film, block), np.float32)
         timings["composite_s"] = time.perf_counter() - clock - timings["shares_s"]
         return image
 

@@ -41,6 +41,17 @@ IS_SCALAR = VARIANT.startswith("scalar")
 #: per-step cell lookup would cost more than it saves (Marschner-Lobb has none).
 MIN_EMPTY_FRACTION = 0.05
 
+#: ... and where fewer than this fraction over N are: the lookup is paid once a unit step
+#: and saves its N samples. At N = 1 (bench_skipping.csv, CT data, every fraction measured
+#: with skipping forced on) 29 % empty cells ran at 1.00x, 15-23 % slower; at N = 2, 15 %
+#: about even.
+SKIP_BREAK_EVEN_AT_UNIT_SAMPLING = 0.30
+
+
+def min_empty_fraction(oversampling: int) -> float:
+    """The share of empty macro cells from which empty-space skipping is taken."""
+    return max(MIN_EMPTY_FRACTION, SKIP_BREAK_EVEN_AT_UNIT_SAMPLING / oversampling)
+
 #: Name of the accumulated-opacity AOV (an extra film channel after R, G, B).
 OPACITY_AOV = "opacity"
 
@@ -219,7 +230,7 @@ PARAMETER_TABLE
     def _macro_grid(self, ranges: tuple) -> MacroGrid | None:
         """The empty macro cells under the current transfer function, or None where
         skipping is off, not lossless (preintegrated segments, registered corrections) or
-        cannot pay (fewer than MIN_EMPTY_FRACTION of the cells empty)."""
+        cannot pay (fewer than :func:`min_empty_fraction` of the cells empty)."""
         built_in = self.correction in CORRECTIONS
         if (not self.empty_space_skipping or self._preintegrated or not built_in
                 or IS_SCALAR):  # scalar variants: no gathers of the cell flags
@@ -229,7 +240,7 @@ PARAMETER_TABLE
         macro = MacroGrid(transfer.zero_opacity(self._tf, self.max_value, lo, hi),
                           z_origin=self.grid.z_origin // MACRO_CELL,
                           z_cells=-(-self.resolution[2] // MACRO_CELL))
-        return macro if macro.fraction >= MIN_EMPTY_FRACTION else None
+        return macro if macro.fraction >= min_empty_fraction(self.oversampling) else None
 
     def _segment_table(self):
         """``preintegrated``: Eq 7's analytic table, or the table through the transfer

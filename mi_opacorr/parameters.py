@@ -349,7 +349,8 @@ PARAMETERS: tuple[Parameter, ...] = (
         "where the transfer function's opacity is 0 for the cell's whole value range, so "
         "every sample that is taken sits where it sits without skipping (the same image). "
         "Rebuilt when the data or the transfer function change; off by itself where fewer "
-        "than 5 % of the cells are empty, for ``preintegrated`` and registered corrections; "
+        "than 30 % / N of the cells (at least 5 %) are empty, where its per-step lookup "
+        "costs more than it saves, for ``preintegrated`` and registered corrections; "
         "the differential passes march plainly.",
         summary="step over empty 8^3 macro cells (lossless; auto-off where it cannot pay)"),
     Parameter(

@@ -1,8 +1,9 @@
-"""What ``mi.render`` does around an integrator's ``sample()``, for the passes that call
-``sample()`` themselves: the differential passes (:mod:`mi_opacorr.integrator`) and the
-bricked render (:mod:`mi_opacorr.bricks`). One wavefront of camera rays, in Mitsuba's lane
-order (pixel by pixel, ``spp`` consecutive lanes each), and the splat of one value per lane
-into the film.
+"""What ``mi.render`` does around an integrator's ``sample()``, for the passes that march
+themselves: the tiled primal render and the differential passes (:mod:`mi_opacorr.integrator`)
+and the bricked render (:mod:`mi_opacorr.bricks`). One wavefront of camera rays, in
+Mitsuba's lane order (pixel by pixel, ``spp`` consecutive lanes each); the tiled order that
+the primal render marches them in; the splat of one value per lane into the film and its
+develop, bit for bit as Mitsuba's.
 """
 
 from __future__ import annotations

@@ -2,10 +2,12 @@
 
 The engine, the foot and the full lobster (their generated float32 volumes, placed with the
 datasets' spacings), viewed along -z at 512^2, with Eq 7 (``M`` = the data maximum) and with
-the ``window`` preset (air transparent below Otsu's threshold), lacroute at N = 2 and 5 and
+the ``window`` preset (air transparent below Otsu's threshold), lacroute at N = 1, 2 and 5 and
 newman at N = 5: warm renders with ``empty_space_skipping`` false and true timed round-robin
 (``--repeats``), the fraction of empty macro cells, the speed-up (median plain / median
-skipping) and the largest pixel difference (0 means bit for bit).
+skipping) and the largest pixel difference (0 means bit for bit). Skipping is forced on
+wherever a cell is empty, so that every fraction is measured; ``auto`` says whether the
+integrator takes it by itself (:func:`mi_opacorr.integrator.min_empty_fraction`).
 
 Outputs: figures/bench_skipping.{csv,json}.
 
@@ -26,7 +28,8 @@ from mi_opacorr.volume_scenes import volume_scene
 NAME = "bench_skipping"
 DATASETS = ("engine", "foot", "lobster")
 TRANSFER_FUNCTIONS = {"eq7": {}, "window": {"transfer_function": "window"}}
-CONFIGS = (("lacroute", 2), ("lacroute", 5), ("newman", 5))
+CONFIGS = (("lacroute", 1), ("lacroute", 2), ("lacroute", 5), ("newman", 5))
+FRACTION_RULE = None  # the integrator's min_empty_fraction (main)
 
 
 def rows_for(name: str, resolution: int, repeats: int) -> list[dict]:
@@ -38,10 +41,12 @@ def rows_for(name: str, resolution: int, repeats: int) -> list[dict]:
                 volume, "-z", (resolution, resolution), correction=mode, oversampling=n,
                 empty_space_skipping=skip, **tf)) for skip in (False, True)}
             macro = scenes[True].integrator()._plan.skip
+            auto = macro is not None and macro.fraction >= FRACTION_RULE(n)
             t = time_interleaved(scenes, repeats)
             rows.append({
                 "dataset": name, "transfer": tf_name, "mode": mode, "oversampling": n,
-                "empty_cells": f"{macro.fraction:.3f}" if macro else "0 (off)",
+                "empty_cells": f"{macro.fraction:.3f}" if macro else "0",
+                "auto": "on" if auto else "off",
                 "plain_ms": f"{1e3 * t[False]['median']:.2f}",
                 "skipping_ms": f"{1e3 * t[True]['median']:.2f}",
                 "speedup": f"{t[False]['median'] / t[True]['median']:.2f}",
@@ -58,6 +63,13 @@ def configure(parser) -> None:
 
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
+    # measure every fraction: the integrator's own rule, kept for the `auto` column, is
+    # replaced by "any empty cell" while the scenes load
+    from mi_opacorr import integrator  # needs the variant harness.start set
+
+    global FRACTION_RULE
+    FRACTION_RULE = integrator.min_empty_fraction
+    integrator.min_empty_fraction = lambda oversampling: 1e-9
     rows = [r for name in DATASETS for r in rows_for(name, run.args.resolution,
                                                      run.args.repeats)]
     run.finish(rows, resolution=run.args.resolution, repeats=run.args.repeats,

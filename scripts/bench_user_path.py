@@ -175,6 +175,9 @@ def summarize(rows: list[dict]) -> list[dict]:
         for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):
             out += stat_row(measure, transfer, view_spreads(sub, views),
                             GOALS["views_within"], at_most=True)
+        # the same spread of VTK's own times and of the row order's, for comparison
+        out += stat_row("vtk_views_spread", transfer, view_spreads(sub, None, "vtk_ms"))
+        out += stat_row("rows_views_spread", transfer, view_spreads(sub, None, "rows_ms"))
     return out
 
 
@@ -197,14 +200,14 @@ def stat_row(measure: str, transfer: str, values: list[float], goal: float | Non
              "configurations": len(values)}]
 
 
-def view_spreads(rows: list[dict], views) -> list[float]:
-    """Slowest over fastest packed time across the views (``views`` None: all of them) of
-    each size, data and N."""
+def view_spreads(rows: list[dict], views, key: str = "packed_ms") -> list[float]:
+    """Slowest over fastest time ``key`` across the views (``views`` None: all of them) of
+    each size, data and N (none where a row lacks the time)."""
     groups = {}
     for r in rows:
-        if views is None or r["view"] in views:
+        if (views is None or r["view"] in views) and r.get(key):
             groups.setdefault((r["size"], r["kind"], r["oversampling"]), []).append(
-                float(r["packed_ms"]))
+                float(r[key]))
     return [max(v) / min(v) for v in groups.values() if len(v) > 1]
 
 
@@ -245,10 +248,11 @@ def plot_views(rows: list[dict], path) -> None:
                == (transfer, size, n)]
         x = np.arange(len(sub))
         ax.bar(x - 0.2, [float(r["packed_ms"]) for r in sub], 0.4, label="packed")
-        if sub[0].get("plain_ms"):
-            ax.bar(x + 0.2, [float(r["plain_ms"]) for r in sub], 0.4, label="no lookup tables")
-        else:
-            ax.bar(x + 0.2, [float(r["float32_ms"]) for r in sub], 0.4, label="float32 path")
+        for key, label in (("plain_ms", "no lookup tables"), ("rows_ms", "Mitsuba's row order"),
+                           ("float32_ms", "float32 path")):
+            if sub[0].get(key):
+                ax.bar(x + 0.2, [float(r[key]) for r in sub], 0.4, label=label)
+                break
         ax.set_xticks(x, [f"{r['view']}\n{r['kind'][:6]}" for r in sub], fontsize=6)
         ax.set_title(f"{transfer}, {size}³, N = {n}", fontsize=8)
         ax.set_ylabel("median render (ms)")

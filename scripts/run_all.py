@@ -31,6 +31,7 @@ PLAN = [
     ("fit_volume", []), ("throughput", []), ("kernel_sizes", []), ("bench_transfer", []),
     ("fit_transfer", []), ("error_vs_time_tf", []), ("bench_skipping", []),
     ("bench_storage", []), ("bench_memory", []), ("bench_develop", []),
+    ("bench_view_bound", []),
     ("bench_scale", ["--sizes", "128,256,512,1024"]),
     ("bench_user_path", ["--views=-z,+x,oblique", "--repeats", "2"]),
     ("bench_user_path", ["--sizes", "512", "--kinds", "random", "--oversamplings", "2",

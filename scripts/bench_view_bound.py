@@ -1,0 +1,159 @@
+"""How far apart the views must stay: the march's memory reads alone, per view, against the
+whole render.
+
+Issue 24 asks for every view within 1.3x of the fastest. The packed gray march reads one
+cell word (8 bytes: a cell's 8 corner values) a sample; the rest is arithmetic on values in
+registers. This script marches the very rays of the render (Mitsuba's camera rays in the
+tiled order, the same unit steps and samples) with a loop that only computes each sample's
+cell-word address, reads the word and adds its low byte (``reads``), beside the full render
+(``render``, ``mi.render`` of the same scene), for the six axis views and 30,20, random
+8-bit data at ``--size`` (default 512^3: the cell words are 1 GiB, out of every cache), one
+sample a unit step, 512^2, termination off. A render can be no faster than its own reads
+(they overlap the arithmetic at best), so ``reads`` of the slowest view over ``render`` of
+the fastest is a floor on the spread of the views with this storage layout, whatever the
+arithmetic. Warm medians of ``--repeats`` interleaved runs.
+
+Outputs: figures/bench_view_bound.{csv,json,png}.
+
+Usage: python scripts/bench_view_bound.py [--size 512] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import drjit as dr
+import matplotlib
+import mitsuba as mi
+import numpy as np
+
+from mi_opacorr import harness, wavefront
+from mi_opacorr.volume_io import load_volume
+from mi_opacorr.volume_scenes import sensor
+from mi_opacorr.volumes import write_vol
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+
+NAME = "bench_view_bound"
+RESOLUTION = 512
+VIEWS = ("+x", "-x", "+y", "-y", "+z", "-z", "30,20")
+OPACITY_SCALE = 4.0  # the thin ramp of bench_user_path: s = 4 / size
+
+
+@dr.syntax
+def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
+    """The render's samples of each ray, reduced to their cell-word reads."""
+    plan, grid = integrator._plan, integrator.grid
+    words = grid.data()
+    o, d = grid.ray_to_grid(ray)
+    t_enter, t_exit = grid.box_interval(o, d)
+    t_enter = dr.maximum(t_enter, 0.0)
+    n = mi.UInt32(dr.select(t_exit > t_enter,
+                            dr.floor((t_exit - t_enter) / plan.unit_step + 0.5), 0.0))
+    k, total = mi.UInt32(0), mi.Float(0.0)
+    while k < n:
+        g = o + (t_enter + (mi.Float(k) + plan.sample_offset) * plan.unit_step) * d
+        terms, _, _ = grid.corner_terms(words, g)
+        word = dr.gather(mi.UInt64, grid.cells, terms[0][0] + terms[1][0] + terms[2][0])
+        total += mi.Float(mi.UInt32(word & 0xFF))
+        k += 1
+    return total
+
+
+def reads_only(scene, index: int):
+    """A frame of :func:`read_cells` over the sensor's rays in the tiled order."""
+    integrator = scene.integrator()
+    sensor_ = scene.sensors()[index]
+    lanes = integrator._tile_lanes(*wavefront.film_pixels(sensor_.film()), 1)
+
+    def frame():
+        _, _, ray, _, _ = wavefront.camera_rays(scene, sensor_, 0, 1, integrator.aov_names())
+        ray = mi.Ray3f(ray.o, ray.d, ray.maxt, ray.time, ray.wavelengths)
+        (ray,) = wavefront.permute(lanes, ray)
+        return read_cells(integrator, ray)
+    return frame
+
+
+def timed(run, repeats: int) -> list[float]:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        dr.eval(run())
+        dr.sync_thread()
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def measure(scene, repeats: int) -> list[dict]:
+    rows = []
+    for i, view in enumerate(VIEWS):
+        runs = {"render": lambda i=i: mi.render(scene, sensor=i), "reads": reads_only(scene, i)}
+        for run in runs.values():  # compile
+            timed(run, 1)
+        times = {k: [] for k in runs}
+        for _ in range(repeats):
+            for k, run in runs.items():
+                times[k] += timed(run, 1)
+        row = {"view": view, **{f"{k}_ms": f"{1e3 * statistics.median(v):.1f}"
+                                for k, v in times.items()}}
+        row["reads_share"] = f"{float(row['reads_ms']) / float(row['render_ms']):.2f}"
+        rows.append(row)
+        print(row, flush=True)
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    render = {r["view"]: float(r["render_ms"]) for r in rows}
+    reads = {r["view"]: float(r["reads_ms"]) for r in rows}
+    fastest = min(render, key=render.get)
+    slowest_reads = max(reads, key=reads.get)
+    return {"fastest_render_view": fastest, "slowest_reads_view": slowest_reads,
+            "render_spread": round(max(render.values()) / min(render.values()), 2),
+            "reads_spread": round(max(reads.values()) / min(reads.values()), 2),
+            "spread_floor": round(reads[slowest_reads] / render[fastest], 2)}
+
+
+def plot(rows: list[dict], path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 3.4), constrained_layout=True)
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [float(r["render_ms"]) for r in rows], 0.4, label="render")
+    ax.bar(x + 0.2, [float(r["reads_ms"]) for r in rows], 0.4, label="cell-word reads alone")
+    ax.set_xticks(x, [r["view"] for r in rows])
+    ax.set_ylabel("median frame (ms)")
+    ax.set_title("Per view: the whole render and its memory reads alone", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, lambda p: (
+        p.add_argument("--size", type=int, default=512),
+        p.add_argument("--repeats", type=int, default=5)))
+    size = run.args.size
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "random.vol"
+        data = np.random.default_rng(size).integers(0, 256, (size,) * 3, dtype=np.uint8)
+        write_vol(path, data, uint8=True)
+        del data
+        volume = load_volume(path)
+        scene = mi.load_dict({"type": "scene", "integrator": {
+            "type": "opacorr", "volume": volume.plugin_dict(), "correction": "lacroute",
+            "termination_threshold": 1.0, "max_value": 255.0 * size / OPACITY_SCALE},
+            **{f"view{i}": sensor(volume, v, (RESOLUTION, RESOLUTION))
+               for i, v in enumerate(VIEWS)}})
+    if scene.integrator().grid.cells is None:
+        raise SystemExit(f"{NAME}: no cell words at {size}^3 (lookup_memory): use a smaller "
+                         "--size")
+    rows = measure(scene, run.args.repeats)
+    info = summary(rows)
+    print(info)
+    run.finish(rows, plot=lambda path: plot(rows, path), size=size, resolution=RESOLUTION,
+               repeats=run.args.repeats, **info)
+
+
+if __name__ == "__main__":
+    main()
