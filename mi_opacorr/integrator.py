@@ -179,18 +179,8 @@ PARAMETER_TABLE
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
-        self._packed = None  # the grid scheme's [D, gradient] table (packed: differences)
-        grid_scheme = self._shaded and self.gradient == "grid"
-        if self.grid.compact and grid_scheme and self.grid.fits_float_table(
-                self.lookup_memory):  # in cache: the float32 path's table is the fastest
-            with dr.suspend_grad():
-                self._packed = self.grid.pack_value_gradient_jit(self.grid.unpacked())
-            self.grid.float_table = True
-        elif self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
-            self.grid.cells, self._packed = lookup_tables(self.grid.data(), self.lookup_memory,
-                                                          grid_scheme)
-        elif grid_scheme:
-            self._packed = self._gradient_table()
+        # the grid scheme's [D, gradient] table (packed: differences) and the cell words
+        self._packed = self._lookup_tables()
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -215,6 +205,22 @@ PARAMETER_TABLE
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
         self._plan.skip = self._macro_grid(self.grid.macro_ranges())
+
+    def _lookup_tables(self):
+        """The shaded ``grid`` scheme's table, or None; a packed grid's cell words go into
+        ``self.grid.cells`` (:func:`mi_opacorr.lookup.lookup_tables`, within lookup_memory)."""
+        grid_scheme = self._shaded and self.gradient == "grid"
+        if self.grid.compact and grid_scheme and self.grid.fits_float_table(
+                self.lookup_memory):  # in cache: the float32 path's table is the fastest
+            with dr.suspend_grad():
+                packed = self.grid.pack_value_gradient_jit(self.grid.unpacked())
+            self.grid.float_table = True
+            return packed
+        if self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
+            self.grid.cells, packed = lookup_tables(self.grid.data(), self.lookup_memory,
+                                                    grid_scheme)
+            return packed
+        return self._gradient_table() if grid_scheme else None
 
     def _gradient_table(self):
         """The ``grid`` scheme's ``[D, gradient]`` table, built by Dr.Jit from the grid's own

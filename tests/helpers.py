@@ -8,8 +8,8 @@ import numpy as np
 
 from mi_opacorr.scenes import camera_rays
 
-__all__ = ["camera_rays", "kernel_ir", "lanes", "march_kernels", "render", "scene_dict",
-           "volume_dict"]
+__all__ = ["camera_rays", "empty_cornered_raw", "kernel_ir", "lanes", "march_kernels",
+           "render", "scene_dict", "volume_dict"]
 
 
 def lanes(stack) -> list:
@@ -66,4 +66,16 @@ def march_kernels(history: list[dict], size: int) -> list[dict]:
     tiled ray order launches the camera rays in a kernel of their own first)."""
     return [k for k in history if k["type"] == dr.KernelType.JIT and k["size"] == size
             and MARCH_LOOP in kernel_ir(k)]
+
+
+def empty_cornered_raw(folder, dims: tuple[int, int, int], seed: int,
+                       corner: tuple[int, int]):
+    """A random 8-bit raw volume of ``dims`` (x, y, z) in ``folder`` whose first ``corner``
+    = (z, y) layers are 0 across x (empty macro cells to skip); its path."""
+    rng = np.random.default_rng(seed)
+    data = (40 + 180 * rng.random(dims[::-1])).astype(np.uint8)
+    data[:corner[0], :corner[1], :] = 0
+    path = folder / "volume.raw"
+    data.tofile(path)
+    return path
 

@@ -10,6 +10,7 @@ import sys
 import mitsuba as mi
 import numpy as np
 import pytest
+from helpers import empty_cornered_raw
 
 from mi_opacorr import bricks, load_volume
 from mi_opacorr.bricks import BrickError, Slab, plan_slabs, render_bricked
@@ -41,12 +42,7 @@ def cluster(tmp_path_factory):
 @pytest.fixture(scope="module")
 def volume_file(tmp_path_factory):
     """A random 8-bit raw volume with an empty corner (empty macro cells to skip)."""
-    rng = np.random.default_rng(20261217)
-    data = (40 + 180 * rng.random(DIMS[::-1])).astype(np.uint8)
-    data[:16, :8, :] = 0
-    path = tmp_path_factory.mktemp("bricks") / "volume.raw"
-    data.tofile(path)
-    return path
+    return empty_cornered_raw(tmp_path_factory.mktemp("bricks"), DIMS, 20261217, (16, 8))
 
 
 OPTIONS = {"dims": DIMS, "dtype": "uint8"}

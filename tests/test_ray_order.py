@@ -7,6 +7,7 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 import pytest
+from helpers import empty_cornered_raw
 
 from mi_opacorr import load_volume, wavefront
 from mi_opacorr.volume_scenes import volume_scene
@@ -53,11 +54,7 @@ def test_a_pixels_samples_stay_consecutive():
 @pytest.fixture(scope="module")
 def volume(tmp_path_factory):
     """Random 8-bit data with an empty corner (skipped macro cells)."""
-    rng = np.random.default_rng(17)
-    data = (30 + 200 * rng.random(DIMS[::-1])).astype(np.uint8)
-    data[:12, :10, :] = 0
-    path = tmp_path_factory.mktemp("order") / "volume.raw"
-    data.tofile(path)
+    path = empty_cornered_raw(tmp_path_factory.mktemp("order"), DIMS, 17, (12, 10))
     return load_volume(path, dims=DIMS, dtype="uint8")
 
 
