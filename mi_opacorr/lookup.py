@@ -49,8 +49,7 @@ def gradient_words(words: Words) -> mi.UInt32:
         lo = words.address(axis, dr.select(c > 0, c - 1, c))
         difference = words.fetch(base + hi) - words.fetch(base + lo)  # exact: integers
         out |= mi.UInt32(mi.Int32(difference) + GRADIENT_BIAS) << (GRADIENT_BITS * axis)
-    dr.eval(out)
-    return out
+    return written(out, words.lanes)
 
 
 #: Default GiB an integrator may spend on the lookup tables of an 8-bit grid (on top of its
@@ -77,6 +76,15 @@ def cell_words(words: Words) -> mi.UInt64:
     for k, (ex, ey, ez) in enumerate(CORNERS):
         stored = words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez]) - words.layout.offset
         out |= mi.UInt64(mi.UInt32(stored)) << (8 * k)
+    return written(out, words.lanes)
+
+
+def written(value, lanes: int):
+    """``value`` (one entry a stored voxel) evaluated into memory by a scatter: Dr.Jit
+    streams a kernel's outputs with non-temporal stores, which beside gathers run many times
+    slower on some CPUs (scripts/bench_develop.py); the same words either way."""
+    out = dr.zeros(type(value), lanes)
+    dr.scatter(out, value, dr.arange(mi.UInt32, lanes))
     dr.eval(out)
     return out
 
