@@ -185,7 +185,6 @@ PARAMETER_TABLE
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
             name in props for name in ("samples_per_pass", "timeout"))
-        self._tile_lanes_cache = {}
         # Traversable copies of the transfer-function parameters (JIT variants): the primal
         # kernel bakes the Python floats in, the differential passes read these.
         self._parameters = {} if IS_SCALAR else {
@@ -341,13 +340,13 @@ PARAMETER_TABLE
         with dr.suspend_grad():
             sampler, spp, ray, weight, pos = wavefront.camera_rays(scene, sensor, seed, spp,
                                                                    self.aov_names())
-            # the jitter draws as sample() would make them, in Mitsuba's lane order
-            offset = sampler.next_1d() if self.jitter else mi.Float(0.0)
-            lanes = self._tile_lanes(*wavefront.film_pixels(film), spp)
             ray = mi.Ray3f(ray.o, ray.d, ray.maxt, ray.time, ray.wavelengths)
-            ray, weight, pos, offset = wavefront.permute(lanes, ray, weight, pos, offset)
+            # the jitter draws as sample() would make them, in Mitsuba's lane order
+            offset = [sampler.next_1d()] if self.jitter else []
+            lanes = wavefront.lanes_in_tiles(*wavefront.film_pixels(film), spp)
+            ray, weight, pos, *offset = wavefront.permute(lanes, ray, weight, pos, *offset)
             L, T = self._march(self._plan, scene, sampler, ray, mi.Bool(True),
-                               offset=offset if self.jitter else None)
+                               offset=offset[0] if offset else None)
             value, aovs = mi.Spectrum(L) * weight, [1.0 - T]
             if wavefront.splats_each_pixel(film, spp):
                 block = wavefront.splat_each_pixel(
@@ -373,17 +372,6 @@ PARAMETER_TABLE
         width, height = wavefront.film_pixels(sensor.film())
         spp = spp or sensor.sampler().sample_count()
         return width * height * spp < wavefront.MAX_WAVEFRONT
-
-    def _tile_lanes(self, width: int, height: int, spp: int) -> mi.UInt32:
-        """:func:`mi_opacorr.wavefront.lanes_in_tiles`, evaluated once per film size and spp
-        (its divisions by per-lane block sizes would cost the march kernel ~2 ms a 512^2
-        frame)."""
-        key = (width, height, spp)
-        if key not in self._tile_lanes_cache:
-            lanes = wavefront.lanes_in_tiles(width, height, spp)
-            dr.eval(lanes)
-            self._tile_lanes_cache = {key: lanes}
-        return self._tile_lanes_cache[key]
 
     def sample(
         self,

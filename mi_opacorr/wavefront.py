@@ -124,7 +124,7 @@ def develops_by_weight(film: mi.Film) -> bool:
 #: taken row by row inside ``TILE_PIXELS`` x ``TILE_PIXELS`` tiles, the tiles row by row.
 #: Mitsuba's row order puts 16 pixels of one image row in a packet: along an oblique view
 #: their samples spread over many more cache lines of the volume than a 4 x 4 block's
-#: (scripts/bench_ray_order.py measures the orders side by side).
+#: (``scripts/bench_user_path.py --rows`` measures the orders side by side).
 PACKET_PIXELS = 4
 TILE_PIXELS = 32
 

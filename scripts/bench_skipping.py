@@ -29,10 +29,10 @@ NAME = "bench_skipping"
 DATASETS = ("engine", "foot", "lobster")
 TRANSFER_FUNCTIONS = {"eq7": {}, "window": {"transfer_function": "window"}}
 CONFIGS = (("lacroute", 1), ("lacroute", 2), ("lacroute", 5), ("newman", 5))
-FRACTION_RULE = None  # the integrator's min_empty_fraction (main)
 
 
-def rows_for(name: str, resolution: int, repeats: int) -> list[dict]:
+def rows_for(name: str, resolution: int, repeats: int, rule) -> list[dict]:
+    """One dataset's rows; ``rule(N)``: the share of empty cells the integrator skips from."""
     volume = load_volume(ensure_generated(name), spacing=datasets.DATASETS[name].spacing)
     rows = []
     for tf_name, tf in TRANSFER_FUNCTIONS.items():
@@ -41,7 +41,7 @@ def rows_for(name: str, resolution: int, repeats: int) -> list[dict]:
                 volume, "-z", (resolution, resolution), correction=mode, oversampling=n,
                 empty_space_skipping=skip, **tf)) for skip in (False, True)}
             macro = scenes[True].integrator()._plan.skip
-            auto = macro is not None and macro.fraction >= FRACTION_RULE(n)
+            auto = macro is not None and macro.fraction >= rule(n)
             t = time_interleaved(scenes, repeats)
             rows.append({
                 "dataset": name, "transfer": tf_name, "mode": mode, "oversampling": n,
@@ -67,11 +67,10 @@ def main() -> None:
     # replaced by "any empty cell" while the scenes load
     from mi_opacorr import integrator  # needs the variant harness.start set
 
-    global FRACTION_RULE
-    FRACTION_RULE = integrator.min_empty_fraction
+    rule = integrator.min_empty_fraction
     integrator.min_empty_fraction = lambda oversampling: 1e-9
-    rows = [r for name in DATASETS for r in rows_for(name, run.args.resolution,
-                                                     run.args.repeats)]
+    rows = [r for name in DATASETS
+            for r in rows_for(name, run.args.resolution, run.args.repeats, rule)]
     run.finish(rows, resolution=run.args.resolution, repeats=run.args.repeats,
                timing="mi_opacorr.timing, warm, skipping on/off round-robin")
 

@@ -68,7 +68,7 @@ def reads_only(scene, index: int):
     """A frame of :func:`read_cells` over the sensor's rays in the tiled order."""
     integrator = scene.integrator()
     sensor_ = scene.sensors()[index]
-    lanes = integrator._tile_lanes(*wavefront.film_pixels(sensor_.film()), 1)
+    lanes = wavefront.lanes_in_tiles(*wavefront.film_pixels(sensor_.film()), 1)
 
     def frame():
         _, _, ray, _, _ = wavefront.camera_rays(scene, sensor_, 0, 1, integrator.aov_names())
