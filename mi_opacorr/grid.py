@@ -17,7 +17,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .lookup import CORNERS, cell_corners, decode_difference
+from .lookup import CORNERS, decode_difference
 from .storage import (  # noqa: F401 (MACRO_APRON re-exported)
     MACRO_APRON,
     MACRO_CELL,
@@ -204,7 +204,8 @@ class Grid:
         self.to_grid = np.diag(list(resolution) + [1.0]) @ self.to_local
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
-        self.cells = None  # 8-bit packed words: their cell words (lookup.lookup_tables)
+        # 8-bit packed words: their corner table (lookup.FaceWords; lookup.lookup_tables)
+        self.corners = None
         self.float_table = False  # packed words read through the float32 [D, gradient] table
         # a slab of a bricked render (mi_opacorr.bricks): its words hold the layers from
         # z_origin on of the whole grid, whose frame (resolution, box, clamps) this keeps
@@ -376,16 +377,15 @@ class Grid:
 
     def _trilinear_words(self, words: Words, g: mi.Point3f):
         """:meth:`trilinear` of packed words (the same float operations, so the same value):
-        8 reads, or 1 of the cell words."""
+        8 reads, or 2 of the face words."""
         terms, (fx, fy, fz), _ = self.corner_terms(words, g)
         return _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)
 
     def corner_values(self, words: Words, terms) -> dict:
-        """The 8 corner values of a cell (:meth:`corner_terms`' ``terms``): from its cell
-        word where the grid has them, else 8 reads of the packed words."""
-        if self.cells is not None:
-            lower = terms[0][0] + terms[1][0] + terms[2][0]
-            return dict(zip(CORNERS, cell_corners(words, self.cells, lower), strict=True))
+        """The 8 corner values of a cell (:meth:`corner_terms`' ``terms``): from the grid's
+        corner table where it has one, else 8 reads of the packed words."""
+        if self.corners is not None:
+            return dict(zip(CORNERS, self.corners.corners(words, terms), strict=True))
         return {e: words.fetch(terms[0][e[0]] + terms[1][e[1]] + terms[2][e[2]])
                 for e in CORNERS}
 

@@ -179,7 +179,7 @@ PARAMETER_TABLE
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
-        # the grid scheme's [D, gradient] table (packed: differences) and the cell words
+        # the grid scheme's [D, gradient] table (packed: differences) and the face words
         self._packed = self._lookup_tables()
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
@@ -206,8 +206,8 @@ PARAMETER_TABLE
         self._plan.skip = self._macro_grid(self.grid.macro_ranges())
 
     def _lookup_tables(self):
-        """The shaded ``grid`` scheme's table, or None; a packed grid's cell words go into
-        ``self.grid.cells`` (:func:`mi_opacorr.lookup.lookup_tables`, within lookup_memory)."""
+        """The shaded ``grid`` scheme's table, or None; a packed grid's corner table goes into
+        ``self.grid.corners`` (:func:`mi_opacorr.lookup.lookup_tables`, within lookup_memory)."""
         grid_scheme = self._shaded and self.gradient == "grid"
         if self.grid.compact and grid_scheme and self.grid.fits_float_table(
                 self.lookup_memory):  # in cache: the float32 path's table is the fastest
@@ -216,8 +216,8 @@ PARAMETER_TABLE
             self.grid.float_table = True
             return packed
         if self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
-            self.grid.cells, packed = lookup_tables(self.grid.data(), self.lookup_memory,
-                                                    grid_scheme)
+            self.grid.corners, packed = lookup_tables(self.grid.data(), self.lookup_memory,
+                                                      grid_scheme)
             return packed
         return self._gradient_table() if grid_scheme else None
 

@@ -4,10 +4,15 @@
 - *gradient words*: each voxel's three central differences of the ``grid`` gradient scheme,
   9 bits an axis in one 32-bit word (4 bytes a voxel); a shaded sample reads 8 values and 8
   difference words instead of 32 values;
-- *cell words*: the 8 corner values of the cell each voxel is the lower corner of, in one
-  64-bit word (8 bytes a voxel); a trilinear lookup is one read instead of 8.
+- *face words* (the default corner table): the 4 values of the cell face at fixed x that
+  each voxel is the lower corner of, in one 32-bit word (4 bytes a voxel); a trilinear lookup
+  is two reads (its lower and upper x face, mostly in one cache line) instead of 8;
+- *cell words* (measured against them, scripts/bench_corner_tables.py): the cell's 8 corner
+  values in one 64-bit word (8 bytes a voxel), one read a lookup: as many gather
+  instructions a packet as the face words (a 64-bit gather moves 8 lanes, a 32-bit one 16)
+  and twice their memory traffic.
 
-Both are in the values' storage order (:class:`~mi_opacorr.storage.Words`) and give the
+All are in the values' storage order (:class:`~mi_opacorr.storage.Words`) and give the
 float32 path's values bit for bit.
 """
 
@@ -53,30 +58,92 @@ def gradient_words(words: Words) -> mi.UInt32:
 
 
 #: Default GiB an integrator may spend on the lookup tables of an 8-bit grid (on top of its
-#: 1 byte a voxel): 512^3 takes both (1.5 GiB), 1024^3 neither (12 GiB), so a 1024^3 render
-#: keeps issue 18's 2 GiB gray / 4 GiB shaded.
+#: 1 byte a voxel): 512^3 takes both (gradient and face words, 1 GiB), 1024^3 neither (8 GiB;
+#: the face words alone 4 GiB), so a 1024^3 render keeps issue 18's 2 GiB gray / 4 GiB shaded.
 DEFAULT_LOOKUP_MEMORY_GIB = 2.0
 
 #: The 8 corners of a cell, (ex, ey, ez) in {0, 1}^3, x fastest (a cell word's byte order).
 CORNERS = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1) for ex in (0, 1)]
 
-#: Bytes a stored voxel takes in a cell word: its cell's 8 corner values (8 bits each).
-CELL_WORD_BYTES = 8
+
+class CellWords:
+    """One 64-bit word per stored voxel holding the 8 values of the cell whose lower corner
+    it is (byte ``k``: corner ``k`` of :data:`CORNERS`; clamped at the far faces, as the
+    lookups are): one read a lookup. Built on the device, in the values' storage order."""
+
+    #: Bytes a stored voxel takes: its cell's 8 corner values, 8 bits each.
+    BYTES = 8
+
+    def __init__(self, words: Words) -> None:
+        terms = far_terms(words)
+        out = mi.UInt64(0)
+        for k, (ex, ey, ez) in enumerate(CORNERS):
+            stored = stored_value(words, terms[0][ex] + terms[1][ey] + terms[2][ez])
+            out |= mi.UInt64(stored) << (8 * k)
+        self.table = written(out, words.lanes)
+
+    def reads(self, terms) -> list:
+        """The raw words a lookup reads (``terms``: :meth:`Grid.corner_terms`' per axis)."""
+        return [dr.gather(mi.UInt64, self.table, terms[0][0] + terms[1][0] + terms[2][0])]
+
+    def corners(self, words: Words, terms) -> list:
+        """The cell's 8 corner values (:data:`CORNERS` order) from its one word."""
+        (word,) = self.reads(terms)
+        return offset_values(words, [mi.UInt32((word >> (8 * k)) & 0xFF) for k in range(8)])
 
 
-def cell_words(words: Words) -> mi.UInt64:
-    """One 64-bit word per stored voxel of an 8-bit grid holding the 8 values of the cell
-    whose lower corner it is (byte ``k``: corner ``k`` of :data:`CORNERS`;
-    clamped at the far faces, as the lookups are): one read per trilinear lookup instead
-    of 8, the same values. Built on the device, in the values' storage order."""
-    terms = [(words.address(axis, c), words.address(axis, dr.minimum(c + 1, n - 1)))
-             for axis, (n, c) in enumerate(zip(words.resolution, clamped_coordinates(words),
-                                               strict=True))]
-    out = mi.UInt64(0)
-    for k, (ex, ey, ez) in enumerate(CORNERS):
-        stored = words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez]) - words.layout.offset
-        out |= mi.UInt64(mi.UInt32(stored)) << (8 * k)
-    return written(out, words.lanes)
+class FaceWords:
+    """One 32-bit word per stored voxel holding the 4 values ``(x, y + ey, z + ez)`` of the
+    cell face whose lower corner it is (byte ``ey + 2 ez``; clamped at the far faces): a
+    lookup reads the faces at ``x0`` and ``x0 + 1``, which lie side by side in a brick row
+    (one cache line but at a brick's last column). Half the cell words' bytes and traffic,
+    the same gather instructions a packet, 16 lanes to a gather."""
+
+    #: Bytes a stored voxel takes: its face's 4 corner values, 8 bits each.
+    BYTES = 4
+
+    def __init__(self, words: Words) -> None:
+        x, y, z = far_terms(words)
+        out = mi.UInt32(0)
+        for ez in (0, 1):
+            for ey in (0, 1):
+                out |= stored_value(words, x[0] + y[ey] + z[ez]) << (8 * (ey + 2 * ez))
+        self.table = written(out, words.lanes)
+
+    def reads(self, terms) -> list:
+        """The lower and upper x faces' words (``terms``: as :meth:`CellWords.reads`)."""
+        yz = terms[1][0] + terms[2][0]
+        return [dr.gather(mi.UInt32, self.table, terms[0][ex] + yz) for ex in (0, 1)]
+
+    def corners(self, words: Words, terms) -> list:
+        """The cell's 8 corner values (:data:`CORNERS` order) from its two face words."""
+        faces = self.reads(terms)
+        return offset_values(words, [(faces[ex] >> (8 * (ey + 2 * ez))) & 0xFF
+                                     for ex, ey, ez in CORNERS])
+
+
+def far_terms(words: Words) -> list:
+    """Per axis, the storage-index terms of every stored element's coordinate and the next
+    one (clamped into the grid): the corners a corner table holds."""
+    return [(words.address(axis, c), words.address(axis, dr.minimum(c + 1, n - 1)))
+            for axis, (n, c) in enumerate(zip(words.resolution, clamped_coordinates(words),
+                                              strict=True))]
+
+
+def stored_value(words: Words, index) -> mi.UInt32:
+    """The stored integer (value minus the layout's offset) of element ``index``."""
+    return mi.UInt32(words.fetch(index) - words.layout.offset)
+
+
+def offset_values(words: Words, stored: list) -> list:
+    """Stored integers as the values they stand for."""
+    values = [mi.Float(v) for v in stored]
+    offset = words.layout.offset
+    return [v + offset for v in values] if offset else values
+
+
+#: The corner table a grid takes where it fits (:func:`lookup_tables`).
+CORNER_TABLE = FaceWords
 
 
 def written(value, lanes: int):
@@ -89,30 +156,24 @@ def written(value, lanes: int):
     return out
 
 
-def cell_corners(words: Words, cells: mi.UInt64, index) -> list:
-    """The 8 corner values (:data:`CORNERS` order) of the cell whose lower corner is
-    stored at ``index``, from its cell word: one 64-bit read."""
-    word = dr.gather(mi.UInt64, cells, index)
-    offset = words.layout.offset
-    values = [mi.Float(mi.UInt32((word >> (8 * k)) & 0xFF)) for k in range(8)]
-    return [v + offset for v in values] if offset else values
-
-
-def lookup_tables(words: Words, budget_gib: float, shaded: bool) -> tuple:
-    """``(cells, gradients)``: the lossless lookup tables of an 8-bit grid that fit
+def lookup_tables(words: Words, budget_gib: float, shaded: bool, corner_table=None
+                  ) -> tuple:
+    """``(corners, gradients)``: the lossless lookup tables of an 8-bit grid that fit
     ``budget_gib`` together, None for each that does not (or for other grids). Shaded
-    renders take the gradient words first (32 reads a sample become 16), then the cell
-    words (16 become 9); gray ones only the cell words (8 reads become 1)."""
+    renders take the gradient words first (32 reads a sample become 16), then the corner
+    table (``corner_table``, default :data:`CORNER_TABLE`: 16 reads become 10); gray ones
+    only the corner table (8 reads become 2)."""
     if words.scalar or words.layout.bits != 8 or words.wide:  # (wide: tables > 2^32 entries)
         return None, None
+    corner_table = corner_table or CORNER_TABLE
     lanes = words.lanes
     left = budget_gib * 2**30
     gradients = None
     if shaded and GRADIENT_WORD_BYTES * lanes <= left:
         gradients = gradient_words(words)
         left -= GRADIENT_WORD_BYTES * lanes
-    cells = cell_words(words) if CELL_WORD_BYTES * lanes <= left else None
-    return cells, gradients
+    corners = corner_table(words) if corner_table.BYTES * lanes <= left else None
+    return corners, gradients
 
 
 def decode_difference(word, axis: int) -> mi.Float:

@@ -45,7 +45,7 @@ import mitsuba as mi
 import numpy as np
 from bench_scale import benchmark_data  # the same volumes as the real-size benchmark
 
-from mi_opacorr import harness
+from mi_opacorr import harness, lookup
 from mi_opacorr.outputs import write_csv
 from mi_opacorr.peers import VTK_SHADING, VtkCaster
 from mi_opacorr.volume_io import load_volume
@@ -68,6 +68,9 @@ PLAIN = "plain"
 #: ``--rows``: the packed path with Mitsuba's row order of the rays (ray_order rows): the
 #: tiled order's gain, the lever alone.
 ROWS = "rows"
+#: ``--cells``: the packed path with the 64-bit cell words as its corner table instead of the
+#: face words (lookup.CellWords: one 8-byte read a lookup instead of two 4-byte ones).
+CELLS = "cells"
 
 
 def opacity_scale(size: int) -> float:
@@ -91,6 +94,9 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
         for i, view in enumerate(VIEWS):
             scene[f"view{i}"] = sensor(volume, view, (resolution, resolution))
         out[path] = mi.load_dict(scene)
+        grid = out[path].integrator().grid
+        if path == CELLS and grid.corners is not None:
+            grid.corners = lookup.CellWords(grid.data())
     return out
 
 
@@ -145,6 +151,8 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
         row["packed_over_plain"] = f"{median[PLAIN] / median['packed']:.2f}"
     if ROWS in median:  # what the tiled ray order bought
         row["packed_over_rows"] = f"{median[ROWS] / median['packed']:.2f}"
+    if CELLS in median:  # what the face words bought over the cell words
+        row["packed_over_cells"] = f"{median[CELLS] / median['packed']:.2f}"
     if peer is not None:
         row["packed_over_vtk"] = f"{median['vtk'] / median['packed']:.2f}"
         if "float32" in median:
@@ -170,6 +178,7 @@ def summarize(rows: list[dict]) -> list[dict]:
                             goal)
         out += stat_row("packed_over_plain", transfer, column(sub, "packed_over_plain"))
         out += stat_row("packed_over_rows", transfer, column(sub, "packed_over_rows"))
+        out += stat_row("packed_over_cells", transfer, column(sub, "packed_over_cells"))
         cached = column([r for r in sub if int(r["size"]) == 128], "packed_over_float32")
         out += stat_row("packed_over_float32_128", transfer, cached, 1.0)
         for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):
@@ -249,6 +258,7 @@ def plot_views(rows: list[dict], path) -> None:
         x = np.arange(len(sub))
         ax.bar(x - 0.2, [float(r["packed_ms"]) for r in sub], 0.4, label="packed")
         for key, label in (("plain_ms", "no lookup tables"), ("rows_ms", "Mitsuba's row order"),
+                           ("cells_ms", "cell words"),
                            ("float32_ms", "float32 path")):
             if sub[0].get(key):
                 ax.bar(x + 0.2, [float(r[key]) for r in sub], 0.4, label=label)
@@ -279,6 +289,8 @@ def configure(parser) -> None:
                         help="also time the packed path without lookup tables")
     parser.add_argument("--rows", action="store_true",
                         help="also time the packed scene in Mitsuba's row order")
+    parser.add_argument("--cells", action="store_true",
+                        help="also time the packed scene with cell words instead of face words")
     parser.add_argument("--redraw", action="store_true",
                         help="redraw the figure and the summary from the committed CSV")
 
@@ -306,7 +318,7 @@ def main() -> None:
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
                         paths = (PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
-                                 + (ROWS,) * args.rows)
+                                 + (ROWS,) * args.rows + (CELLS,) * args.cells)
                         scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,

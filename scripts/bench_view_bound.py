@@ -1,13 +1,14 @@
 """How far apart the views must stay: the march's memory reads alone, per view, against the
 whole render.
 
-Issue 24 asks for every view within 1.3x of the fastest. The packed gray march reads one
-cell word (8 bytes: a cell's 8 corner values) a sample; the rest is arithmetic on values in
-registers. This script marches the very rays of the render (Mitsuba's camera rays in the
-tiled order, the same unit steps and samples) with a loop that only computes each sample's
-cell-word address, reads the word and adds its low byte (``reads``), beside the full render
+Issue 24 asks for every view within 1.3x of the fastest. The packed gray march reads two
+face words (4 bytes each: the values of a cell's lower and upper x face) a sample; the rest is
+arithmetic on values in registers. This script marches the very rays of the render
+(Mitsuba's camera rays in the tiled order, the same unit steps and samples) with a loop that
+only computes each sample's corner-table addresses, reads the words and adds their low bytes
+(``reads``), beside the full render
 (``render``, ``mi.render`` of the same scene), for the six axis views and 30,20, random
-8-bit data at ``--size`` (default 512^3: the cell words are 1 GiB, out of every cache), one
+8-bit data at ``--size`` (default 512^3: the face words are 512 MiB, out of every cache), one
 sample a unit step, 512^2, termination off. A render can be no faster than its own reads
 (they overlap the arithmetic at best), so ``reads`` of the slowest view over ``render`` of
 the fastest is a floor on the spread of the views with this storage layout, whatever the
@@ -46,7 +47,7 @@ OPACITY_SCALE = 4.0  # the thin ramp of bench_user_path: s = 4 / size
 
 @dr.syntax
 def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
-    """The render's samples of each ray, reduced to their cell-word reads."""
+    """The render's samples of each ray, reduced to their corner-table reads."""
     plan, grid = integrator._plan, integrator.grid
     words = grid.data()
     o, d = grid.ray_to_grid(ray)
@@ -58,8 +59,8 @@ def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
     while k < n:
         g = o + (t_enter + (mi.Float(k) + plan.sample_offset) * plan.unit_step) * d
         terms, _, _ = grid.corner_terms(words, g)
-        word = dr.gather(mi.UInt64, grid.cells, terms[0][0] + terms[1][0] + terms[2][0])
-        total += mi.Float(mi.UInt32(word & 0xFF))
+        for word in grid.corners.reads(terms):
+            total += mi.Float(mi.UInt32(word & 0xFF))
         k += 1
     return total
 
@@ -121,7 +122,7 @@ def plot(rows: list[dict], path) -> None:
     fig, ax = plt.subplots(figsize=(7, 3.4), constrained_layout=True)
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [float(r["render_ms"]) for r in rows], 0.4, label="render")
-    ax.bar(x + 0.2, [float(r["reads_ms"]) for r in rows], 0.4, label="cell-word reads alone")
+    ax.bar(x + 0.2, [float(r["reads_ms"]) for r in rows], 0.4, label="corner-table reads alone")
     ax.set_xticks(x, [r["view"] for r in rows])
     ax.set_ylabel("median frame (ms)")
     ax.set_title("Per view: the whole render and its memory reads alone", fontsize=9)
@@ -145,8 +146,8 @@ def main() -> None:
             "termination_threshold": 1.0, "max_value": 255.0 * size / OPACITY_SCALE},
             **{f"view{i}": sensor(volume, v, (RESOLUTION, RESOLUTION))
                for i, v in enumerate(VIEWS)}})
-    if scene.integrator().grid.cells is None:
-        raise SystemExit(f"{NAME}: no cell words at {size}^3 (lookup_memory): use a smaller "
+    if scene.integrator().grid.corners is None:
+        raise SystemExit(f"{NAME}: no corner table at {size}^3 (lookup_memory): use a smaller "
                          "--size")
     rows = measure(scene, run.args.repeats)
     info = summary(rows)

@@ -118,7 +118,7 @@ def test_mapped_files_pack_like_arrays(llvm, rng, tmp_path):
 
 def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
     """1 byte a voxel, plus the lookup tables that fit lookup_memory: shaded, 4 bytes of
-    stored gradients first, then 8 of cell words; gray, the cell words; none for 16-bit
+    stored gradients first, then 4 of face words; gray, the face words; none for 16-bit
     data or a budget of 0. The float32 path's 16-byte table only in cache (checked last)."""
     data = rng.integers(0, 256, (16, 16, 16)).astype(np.uint8)
     in_cache = grid.IN_CACHE_TABLE_BYTES
@@ -129,19 +129,20 @@ def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
                              "transfer": "shaded", **props})
 
     def tables(it) -> tuple:
-        return tuple(None if t is None else dr.width(t) for t in (it.grid.cells, it._packed))
+        corners = None if it.grid.corners is None else it.grid.corners.table
+        return tuple(None if t is None else dr.width(t) for t in (corners, it._packed))
 
     full = integrator(data)
     assert full.grid.compact
     assert full.volume.words.nbytes == data.size  # 16^3: whole bricks, no padding
-    assert tables(full) == (data.size, data.size)  # a cell word and a difference word a voxel
+    assert tables(full) == (data.size, data.size)  # a face word and a difference word a voxel
     gib = data.size / 2**30  # a byte a voxel
     assert tables(integrator(data, lookup_memory=4 * gib)) == (None, data.size)
-    assert tables(integrator(data, lookup_memory=11.9 * gib)) == (None, data.size)
-    assert tables(integrator(data, lookup_memory=12 * gib)) == (data.size, data.size)
+    assert tables(integrator(data, lookup_memory=7.9 * gib)) == (None, data.size)
+    assert tables(integrator(data, lookup_memory=8 * gib)) == (data.size, data.size)
     assert tables(integrator(data, lookup_memory=3.9 * gib)) == (None, None)
-    assert tables(integrator(data, transfer="gray", lookup_memory=8 * gib)) == (data.size, None)
-    assert tables(integrator(data, transfer="gray", lookup_memory=7.9 * gib)) == (None, None)
+    assert tables(integrator(data, transfer="gray", lookup_memory=4 * gib)) == (data.size, None)
+    assert tables(integrator(data, transfer="gray", lookup_memory=3.9 * gib)) == (None, None)
     assert tables(integrator(data.astype(np.uint16) * 256)) == (None, None)  # 16-bit
     monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", in_cache)
     cached = integrator(data)  # 64 KiB of float table: in cache, the fastest there
@@ -191,7 +192,7 @@ def test_64bit_storage_indices_render_the_same_image(llvm, rng, monkeypatch, con
 
 #: lookup_memory in bytes a stored voxel: none, the gradient words alone, both tables; and
 #: the float32 path's table, taken in cache (grid.IN_CACHE_TABLE_BYTES) within the budget.
-MEMORIES = {"on the fly": 0, "gradients": 4, "gradients and cells": 12, "float table": 16}
+MEMORIES = {"on the fly": 0, "gradients": 4, "gradients and faces": 8, "float table": 16}
 
 
 @pytest.mark.parametrize("memory", MEMORIES.values(), ids=MEMORIES.keys())
@@ -211,7 +212,7 @@ def test_packed_gradients_equal_the_table(llvm, rng, monkeypatch, memory, shape)
     packed = mi.load_dict({**props, "volume": volume.plugin_dict()})
     assert (packed._packed is None) == (memory == 0)
     assert packed.grid.float_table == (memory == MEMORIES["float table"])
-    assert (packed.grid.cells is None) == (memory != 12)
+    assert (packed.grid.corners is None) == (memory != MEMORIES["gradients and faces"])
     table = mi.load_dict({**props, "volume": volume.plugin_dict(compact=False)})
     lo, hi = volume.world_corners().min(0), volume.world_corners().max(0)
     p = mi.Point3f(*(mi.Float(rng.uniform(a - 0.5, b + 0.5, 4000).astype(np.float32))
@@ -220,22 +221,25 @@ def test_packed_gradients_equal_the_table(llvm, rng, monkeypatch, memory, shape)
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
-def test_cell_words_hold_the_cells_corner_values(llvm, rng):
-    """Each stored voxel's cell word holds the 8 values of the cell whose lower corner it is
-    (clamped at the far faces), offset data included."""
+@pytest.mark.parametrize("table", [lookup.FaceWords, lookup.CellWords])
+def test_corner_tables_hold_the_cells_corner_values(llvm, rng, table):
+    """Each stored voxel's face words (or cell word) give the 8 values of the cell whose
+    lower corner it is (clamped at the far faces), offset data included, against numpy."""
     values = rng.integers(-100, 100, SHAPE).astype(np.int16)  # 8 bits above an offset
     words = mi.load_dict(Volume(values).plugin_dict()).words
     assert words.layout == storage.Layout(8, -100.0)
-    cells = lookup.cell_words(words)
+    corners = table(words)
     z, y, x = np.indices(values.shape)
+    lower = (x, y, z)
+    terms = [tuple(words.address(a, mi.UInt32(np.minimum(c + e, n - 1).ravel().astype(np.uint32)))
+                   for e in (0, 1))
+             for a, (c, n) in enumerate(zip(lower, values.shape[::-1], strict=True))]
+    got = corners.corners(words, terms)
     for k, (ex, ey, ez) in enumerate(lookup.CORNERS):
-        at = [np.minimum(c + e, n - 1) for c, e, n in zip((x, y, z), (ex, ey, ez),
+        at = [np.minimum(c + e, n - 1) for c, e, n in zip(lower, (ex, ey, ez),
                                                           values.shape[::-1], strict=True)]
-        index = sum(words.address(a, mi.UInt32(c.ravel().astype(np.uint32)))
-                    for a, c in enumerate((x, y, z)))
-        got = lookup.cell_corners(words, cells, index)[k]
-        np.testing.assert_array_equal(np.asarray(got), values[at[2], at[1], at[0]].ravel(),
-                                      err_msg=str(k))
+        np.testing.assert_array_equal(np.asarray(got[k]), values[at[2], at[1], at[0]].ravel(),
+                                      err_msg=f"{table.__name__} corner {k}")
 
 
 @pytest.mark.parametrize("order", ["bricks", "linear"])
