@@ -32,6 +32,12 @@ TRANSFORM_CHECK_RTOL = 1e-4
 
 INF = float("inf")
 
+#: Rays whose grid-space direction has at least this cosine with one grid axis count as
+#: parallel to it (:meth:`Grid.parallel_to_axis`): within 0.8 degrees, a 512-voxel ray drifts
+#: by at most 7 voxels across the axis, so a packet's lanes still cross most cell faces
+#: together.
+AXIS_PARALLEL_COS = 0.9999
+
 _MATRIX_RE = re.compile(r"to_local\s*=\s*Transform\[\s*matrix=(\[\[.*?\]\])", re.DOTALL)
 
 
@@ -206,6 +212,9 @@ class Grid:
         self._scalar_data = None
         # 8-bit packed words: their corner table (lookup.FaceWords; lookup.lookup_tables)
         self.corners = None
+        # inside a march that reuses corners: (lower corner, corner columns) of the last
+        # cell each lane read (loop state the march hands in and takes back; else None)
+        self.cache = None
         self.float_table = False  # packed words read through the float32 [D, gradient] table
         # a slab of a bricked render (mi_opacorr.bricks): its words hold the layers from
         # z_origin on of the whole grid, whose frame (resolution, box, clamps) this keeps
@@ -300,6 +309,14 @@ class Grid:
         d = [affine_row(G[i], dw, 0.0) for i in range(3)]
         return mi.Point3f(*o), mi.Vector3f(*d)
 
+    def parallel_to_axis(self, ray: mi.Ray3f) -> bool:
+        """Whether every ray runs along one grid axis (within :data:`AXIS_PARALLEL_COS`):
+        then the lanes of a packet cross the cells' faces together (one evaluated check)."""
+        _, d = self.ray_to_grid(ray)
+        norm = dr.norm(d)
+        return any(bool(dr.all(dr.abs(d[axis]) >= AXIS_PARALLEL_COS * norm))
+                   for axis in range(3))
+
     def box_interval(self, o: mi.Point3f, d: mi.Vector3f) -> tuple[mi.Float, mi.Float]:
         """Slab test against the grid box ``[-1/2, n - 1/2]^3``; rays parallel to a slab are
         handled explicitly (no ``0 * inf``). ``(t_enter, t_exit)``, empty if enter >= exit."""
@@ -378,8 +395,29 @@ class Grid:
     def _trilinear_words(self, words: Words, g: mi.Point3f):
         """:meth:`trilinear` of packed words (the same float operations, so the same value):
         8 reads, or 2 of the face words."""
+        if self.cache is not None:
+            _, (fx, fy, fz), lower = self.cell_corner(g)
+            values = self.cached_corners(lower, lambda lower: list(self.corner_values(
+                words, self.lower_terms(words, lower)).values()))
+            return _interpolate_corners(dict(zip(CORNERS, values, strict=True)), fx, fy, fz)
         terms, (fx, fy, fz), _ = self.corner_terms(words, g)
         return _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)
+
+    def cached_corners(self, lower: list, fetch) -> list:
+        """``fetch(lower)`` (a cell's corner columns, a list of floats) where the cell
+        differs from the one the previous sample of the lane read, else that one's."""
+        key, cached = self.cache
+        changed = (lower[0] != key[0]) | (lower[1] != key[1]) | (lower[2] != key[2])
+        values = dr.if_stmt((lower, cached), changed, lambda lo, c: fetch(lo),
+                            lambda lo, c: list(c), label="opacorr_reuse")
+        self.cache = (lower, values)
+        return values
+
+    def lower_terms(self, words: Words, lower: list) -> list:
+        """:meth:`corner_terms`' ``terms`` from the lower corner's coordinates."""
+        lower = [mi.UInt32(x0) for x0 in lower]
+        return [(self.address(words, axis, c0), self.address(words, axis, c0 + int(n > 1)))
+                for axis, (n, c0) in enumerate(zip(self.resolution, lower, strict=True))]
 
     def corner_values(self, words: Words, terms) -> dict:
         """The 8 corner values of a cell (:meth:`corner_terms`' ``terms``): from the grid's

@@ -28,7 +28,7 @@ from .classification import (
 )
 from .corrections import CORRECTIONS, correction_for
 from .grid import MACRO_CELL, Grid, MacroGrid
-from .lookup import lookup_tables
+from .lookup import CORNERS, lookup_tables
 from .parameters import PREINTEGRATED
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
@@ -181,6 +181,7 @@ PARAMETER_TABLE
         self._colored = self._shaded or self._tf.color is not None
         # the grid scheme's [D, gradient] table (packed: differences) and the face words
         self._packed = self._lookup_tables()
+        self._corner_reuse = True  # the tiled render's corner reuse (benchmarks time it off)
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -345,7 +346,7 @@ PARAMETER_TABLE
             offset = [sampler.next_1d()] if self.jitter else []
             lanes = wavefront.lanes_in_tiles(*wavefront.film_pixels(film), spp)
             ray, weight, pos, *offset = wavefront.permute(lanes, ray, weight, pos, *offset)
-            L, T = self._march(self._plan, scene, sampler, ray, mi.Bool(True),
+            L, T = self._march(self._render_plan(ray), scene, sampler, ray, mi.Bool(True),
                                offset=offset[0] if offset else None)
             value, aovs = mi.Spectrum(L) * weight, [1.0 - T]
             if wavefront.splats_each_pixel(film, spp):
@@ -359,6 +360,19 @@ PARAMETER_TABLE
             if evaluate:
                 dr.eval(image)
             return image
+
+    def _render_plan(self, ray: mi.Ray3f) -> march.Plan:
+        """The plan of a tiled render: with corner reuse where it pays (measured,
+        bench_user_path --no-reuse): a gray packed grid at N >= 2 seen along a grid axis,
+        where a packet's lanes cross cells together and about (N - 1) / N of the samples
+        lie in their predecessor's cell; elsewhere the lanes rarely skip a read together
+        and the branch costs more than it saves."""
+        if (not self._corner_reuse or not self.grid.compact or self._shaded
+                or self.oversampling < 2 or not self.grid.parallel_to_axis(ray)):
+            return self._plan
+        plan = copy.copy(self._plan)
+        plan.reuse = len(CORNERS)
+        return plan
 
     def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:
         """Whether :meth:`render` marches in tiles: LLVM (where the order's cache benefit

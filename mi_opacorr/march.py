@@ -57,6 +57,13 @@ class Plan:
         # (None: unbounded) and each lane's transmittance in front of it (None: 1)
         self.owned = None
         self.front = None
+        self.reuse = 0  # corner columns a lookup reuses from the lane's last cell (0: none)
+
+    def empty_cache(self):
+        """The corner-reuse loop state before the first sample (None: no reuse)."""
+        if not self.reuse:
+            return None
+        return ([mi.Float(-1.0)] * 3, [mi.Float(0.0)] * self.reuse)
 
     @property
     def preintegrated(self) -> bool:
@@ -232,8 +239,13 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
     if dr.hint(plan.preintegrated, mode="scalar"):
         s_front = first_front(plan, opacity, seg, active)
 
+    cache = plan.empty_cache()                 # reuse: the last cell read and its corners
     while dr.hint(active, label="opacorr"):
+        if dr.hint(cache is not None, mode="scalar"):
+            plan.grid.cache = cache
         parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
+        if dr.hint(cache is not None, mode="scalar"):
+            cache, plan.grid.cache = plan.grid.cache, None
         if dr.hint(plan.skip is not None, mode="scalar"):
             # empty-space skipping: where this unit step and the next ones lie in an empty
             # macro cell, every sample has opacity 0 and adds exactly nothing: keep L and T

@@ -71,6 +71,9 @@ ROWS = "rows"
 #: ``--cells``: the packed path with the 64-bit cell words as its corner table instead of the
 #: face words (lookup.CellWords: one 8-byte read a lookup instead of two 4-byte ones).
 CELLS = "cells"
+#: ``--no-reuse``: the packed path without the tiled render's corner reuse (gray, N >= 2,
+#: axis views: where the render takes it).
+NO_REUSE = "no_reuse"
 
 
 def opacity_scale(size: int) -> float:
@@ -97,6 +100,7 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
         grid = out[path].integrator().grid
         if path == CELLS and grid.corners is not None:
             grid.corners = lookup.CellWords(grid.data())
+        out[path].integrator()._corner_reuse = path != NO_REUSE
     return out
 
 
@@ -151,6 +155,8 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
         row["packed_over_plain"] = f"{median[PLAIN] / median['packed']:.2f}"
     if ROWS in median:  # what the tiled ray order bought
         row["packed_over_rows"] = f"{median[ROWS] / median['packed']:.2f}"
+    if NO_REUSE in median:  # what the corner reuse bought
+        row["packed_over_no_reuse"] = f"{median[NO_REUSE] / median['packed']:.2f}"
     if CELLS in median:  # what the face words bought over the cell words
         row["packed_over_cells"] = f"{median[CELLS] / median['packed']:.2f}"
     if peer is not None:
@@ -179,6 +185,7 @@ def summarize(rows: list[dict]) -> list[dict]:
         out += stat_row("packed_over_plain", transfer, column(sub, "packed_over_plain"))
         out += stat_row("packed_over_rows", transfer, column(sub, "packed_over_rows"))
         out += stat_row("packed_over_cells", transfer, column(sub, "packed_over_cells"))
+        out += stat_row("packed_over_no_reuse", transfer, column(sub, "packed_over_no_reuse"))
         cached = column([r for r in sub if int(r["size"]) == 128], "packed_over_float32")
         out += stat_row("packed_over_float32_128", transfer, cached, 1.0)
         for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):
@@ -258,7 +265,7 @@ def plot_views(rows: list[dict], path) -> None:
         x = np.arange(len(sub))
         ax.bar(x - 0.2, [float(r["packed_ms"]) for r in sub], 0.4, label="packed")
         for key, label in (("plain_ms", "no lookup tables"), ("rows_ms", "Mitsuba's row order"),
-                           ("cells_ms", "cell words"),
+                           ("cells_ms", "cell words"), ("no_reuse_ms", "no corner reuse"),
                            ("float32_ms", "float32 path")):
             if sub[0].get(key):
                 ax.bar(x + 0.2, [float(r[key]) for r in sub], 0.4, label=label)
@@ -291,6 +298,8 @@ def configure(parser) -> None:
                         help="also time the packed scene in Mitsuba's row order")
     parser.add_argument("--cells", action="store_true",
                         help="also time the packed scene with cell words instead of face words")
+    parser.add_argument("--no-reuse", action="store_true",
+                        help="also time the packed scene without corner reuse")
     parser.add_argument("--redraw", action="store_true",
                         help="redraw the figure and the summary from the committed CSV")
 
@@ -318,7 +327,8 @@ def main() -> None:
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
                         paths = (PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
-                                 + (ROWS,) * args.rows + (CELLS,) * args.cells)
+                                 + (ROWS,) * args.rows + (CELLS,) * args.cells
+                                 + (NO_REUSE,) * args.no_reuse)
                         scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,

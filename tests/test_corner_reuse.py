@@ -1,0 +1,83 @@
+"""Corner reuse in the tiled render (:meth:`Grid.cached_corners`): a sample in the cell its
+lane's previous sample read takes that sample's corner values instead of reading them again.
+The same values, so the same image bit for bit; taken for gray packed grids at N >= 2 seen
+along a grid axis (where it was measured to pay)."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+from helpers import empty_cornered_raw
+
+from mi_opacorr import load_volume, wavefront
+from mi_opacorr.grid import Grid
+from mi_opacorr.volume_scenes import volume_scene
+
+pytestmark = pytest.mark.usefixtures("llvm")  # the tiled render is the LLVM variants'
+
+DIMS = (20, 18, 22)
+RESOLUTION = (24, 20)
+
+CONFIGURATIONS = {
+    "lacroute N=2": {"correction": "lacroute", "oversampling": 2},
+    "newman N=3": {"correction": "newman", "oversampling": 3},
+    "exact N=2 transfer function": {"correction": "exact", "oversampling": 2,
+                                    "transfer_function": "window"},
+    "preintegrated N=2": {"correction": "preintegrated", "oversampling": 2},
+    "geometric N=2 termination": {"correction": "geometric", "oversampling": 2,
+                                  "termination_threshold": 0.5, "max_value": 60.0},
+    "plain words N=2": {"correction": "lacroute", "oversampling": 2, "lookup_memory": 0.0},
+}
+
+
+@pytest.fixture(scope="module")
+def volume(tmp_path_factory):
+    path = empty_cornered_raw(tmp_path_factory.mktemp("reuse"), DIMS, 23, (12, 10))
+    return load_volume(path, dims=DIMS, dtype="uint8")
+
+
+def images(volume, view: str, **parameters) -> tuple:
+    """The image with corner reuse where the render takes it, and with it switched off."""
+    scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, **parameters))
+    out = []
+    for reuse in (True, False):
+        scene.integrator()._corner_reuse = reuse
+        out.append(np.asarray(mi.render(scene)))
+    return tuple(out)
+
+
+def render_plan(volume, view: str, fov=None, **parameters):
+    """The plan the tiled render marches with for this view."""
+    scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, fov, **parameters))
+    sensor = scene.sensors()[0]
+    _, _, ray, _, _ = wavefront.camera_rays(scene, sensor, 0, 1, [])
+    return scene.integrator()._render_plan(mi.Ray3f(ray))
+
+
+@pytest.mark.parametrize("name", list(CONFIGURATIONS))
+@pytest.mark.parametrize("view", ["+x", "-z"])
+def test_reuse_gives_the_image_bit_for_bit(volume, name, view):
+    reused, read = images(volume, view, **CONFIGURATIONS[name])
+    assert np.any(read[..., 3] > 0.1)  # the volume is in the picture
+    np.testing.assert_array_equal(reused, read)
+
+
+def test_forced_on_an_oblique_view_too(volume, monkeypatch):
+    """Reuse is exact in any view (it keys on the cell), not only where it is taken."""
+    monkeypatch.setattr(Grid, "parallel_to_axis", lambda self, ray: True)
+    reused, read = images(volume, "30,20", correction="newman", oversampling=4)
+    np.testing.assert_array_equal(reused, read)
+
+
+@pytest.mark.parametrize("view, fov, parameters, reuses", [
+    ("+x", None, {"oversampling": 2}, True),
+    ("-y", None, {"oversampling": 5}, True),
+    ("-z", None, {"oversampling": 1}, False),  # one sample a cell: nothing to reuse
+    ("30,20", None, {"oversampling": 2}, False),  # lanes cross cells apart
+    ("-z", 40.0, {"oversampling": 2}, False),  # perspective: rays fan out
+    ("+x", None, {"oversampling": 2, "transfer": "shaded"}, False),
+])
+def test_reuse_is_taken_along_an_axis_at_n_above_one(volume, view, fov, parameters, reuses):
+    plan = render_plan(volume, view, fov, **parameters)
+    assert (plan.reuse > 0) == reuses
