@@ -28,7 +28,7 @@ from .classification import (
 )
 from .corrections import CORRECTIONS, correction_for
 from .grid import MACRO_CELL, Grid, MacroGrid
-from .lookup import CORNERS, lookup_tables
+from .lookup import CORNERS, corner_table_for, lookup_tables
 from .parameters import PREINTEGRATED
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
@@ -217,8 +217,9 @@ PARAMETER_TABLE
             self.grid.float_table = True
             return packed
         if self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
+            table = corner_table_for(self._shaded, self.oversampling)
             self.grid.corners, packed = lookup_tables(self.grid.data(), self.lookup_memory,
-                                                      grid_scheme)
+                                                      grid_scheme, table)
             return packed
         return self._gradient_table() if grid_scheme else None
 

@@ -4,13 +4,14 @@
 - *gradient words*: each voxel's three central differences of the ``grid`` gradient scheme,
   9 bits an axis in one 32-bit word (4 bytes a voxel); a shaded sample reads 8 values and 8
   difference words instead of 32 values;
-- *face words* (the default corner table): the 4 values of the cell face at fixed x that
-  each voxel is the lower corner of, in one 32-bit word (4 bytes a voxel); a trilinear lookup
-  is two reads (its lower and upper x face, mostly in one cache line) instead of 8;
-- *cell words* (measured against them, scripts/bench_corner_tables.py): the cell's 8 corner
-  values in one 64-bit word (8 bytes a voxel), one read a lookup: as many gather
-  instructions a packet as the face words (a 64-bit gather moves 8 lanes, a 32-bit one 16)
-  and twice their memory traffic.
+- *face words* (the corner table of shaded renders and N >= 2): the 4 values of the cell
+  face at fixed x that each voxel is the lower corner of, in one 32-bit word (4 bytes a
+  voxel); a trilinear lookup is two reads (its lower and upper x face, mostly in one cache
+  line) instead of 8;
+- *cell words* (the corner table of gray renders at N = 1): the cell's 8 corner values in
+  one 64-bit word (8 bytes a voxel), one read a lookup: as many gather instructions a
+  packet as the face words (a 64-bit gather moves 8 lanes, a 32-bit one 16), half the
+  gathered elements and twice the memory (:func:`corner_table_for`).
 
 All are in the values' storage order (:class:`~mi_opacorr.storage.Words`) and give the
 float32 path's values bit for bit.
@@ -58,8 +59,9 @@ def gradient_words(words: Words) -> mi.UInt32:
 
 
 #: Default GiB an integrator may spend on the lookup tables of an 8-bit grid (on top of its
-#: 1 byte a voxel): 512^3 takes both (gradient and face words, 1 GiB), 1024^3 neither (8 GiB;
-#: the face words alone 4 GiB), so a 1024^3 render keeps issue 18's 2 GiB gray / 4 GiB shaded.
+#: 1 byte a voxel): 512^3 takes them (shaded: gradient and face words, 1 GiB; gray: the face
+#: or cell words, 0.5 or 1 GiB), 1024^3 none (shaded 8 GiB; gray 4 or 8 GiB), so a 1024^3
+#: render keeps issue 18's 2 GiB gray / 4 GiB shaded.
 DEFAULT_LOOKUP_MEMORY_GIB = 2.0
 
 #: The 8 corners of a cell, (ex, ey, ez) in {0, 1}^3, x fastest (a cell word's byte order).
@@ -142,8 +144,13 @@ def offset_values(words: Words, stored: list) -> list:
     return [v + offset for v in values] if offset else values
 
 
-#: The corner table a grid takes where it fits (:func:`lookup_tables`).
-CORNER_TABLE = FaceWords
+def corner_table_for(shaded: bool, oversampling: int) -> type:
+    """The corner table that renders fastest (measured side by side: bench_user_path
+    ``--cells``, 128^3 and 512^3, three views): the face words, but for gray renders at
+    N = 1, where every sample reads a new cell and one 64-bit gather (two 8-lane
+    instructions) costs less than two 32-bit ones; shaded renders and N >= 2 run faster
+    with the face words' half-size table."""
+    return CellWords if not shaded and oversampling == 1 else FaceWords
 
 
 def written(value, lanes: int):
@@ -156,16 +163,15 @@ def written(value, lanes: int):
     return out
 
 
-def lookup_tables(words: Words, budget_gib: float, shaded: bool, corner_table=None
+def lookup_tables(words: Words, budget_gib: float, shaded: bool, corner_table: type
                   ) -> tuple:
     """``(corners, gradients)``: the lossless lookup tables of an 8-bit grid that fit
     ``budget_gib`` together, None for each that does not (or for other grids). Shaded
     renders take the gradient words first (32 reads a sample become 16), then the corner
-    table (``corner_table``, default :data:`CORNER_TABLE`: 16 reads become 10); gray ones
-    only the corner table (8 reads become 2)."""
+    table (``corner_table``: :class:`FaceWords`, 16 reads become 10); gray ones only the
+    corner table (8 reads become 2, or 1 of the :class:`CellWords`)."""
     if words.scalar or words.layout.bits != 8 or words.wide:  # (wide: tables > 2^32 entries)
         return None, None
-    corner_table = corner_table or CORNER_TABLE
     lanes = words.lanes
     left = budget_gib * 2**30
     gradients = None

@@ -299,11 +299,12 @@ PARAMETERS: tuple[Parameter, ...] = (
         "GiB the integrator may spend on lossless lookup tables of an 8-bit ``opacorr_grid`` "
         "(same image bit for bit, faster): shaded with the ``grid`` scheme, first its "
         "central differences (4 bytes a voxel: 9 bits an axis; 16 reads a sample instead of "
-        "32), then the cell words (8 bytes a voxel: a cell's 8 corner values in one 64-bit "
-        "read instead of 8). What does not fit is read from the packed values; 0 always "
-        "does. Other grids: none (16-bit grids read their values, float32 gridvolumes keep "
-        "their 16-byte gradient table).",
-        summary='8-bit packed grids: GiB for lossless lookup tables (gradients, cells)'),
+        "32), then the face words (4 bytes a voxel: the 4 values of a cell face in one 32-bit "
+        "word; a trilinear lookup reads 2 instead of 8); gray at N = 1 the cell words instead "
+        "(8 bytes a voxel: a cell's 8 values in one 64-bit read, faster there). What does "
+        "not fit is read from the packed values; 0 always does. Other grids: none (16-bit "
+        "grids read their values, float32 gridvolumes keep their 16-byte gradient table).",
+        summary='8-bit packed grids: GiB for lossless lookup tables (gradients, corners)'),
     Parameter("ambient", "float", shading.DEFAULT_AMBIENT, non_negative,
               "Blinn–Phong ambient coefficient ``k_a >= 0``.", differentiable=True,
         summary='Blinn–Phong ambient coefficient ≥ 0'),

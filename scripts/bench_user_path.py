@@ -68,9 +68,11 @@ PLAIN = "plain"
 #: ``--rows``: the packed path with Mitsuba's row order of the rays (ray_order rows): the
 #: tiled order's gain, the lever alone.
 ROWS = "rows"
-#: ``--cells``: the packed path with the 64-bit cell words as its corner table instead of the
-#: face words (lookup.CellWords: one 8-byte read a lookup instead of two 4-byte ones).
+#: ``--corner-tables``: the packed path with the 64-bit cell words (one 8-byte read a
+#: lookup) and with the face words (two 4-byte reads), beside the table the render picks.
 CELLS = "cells"
+FACES = "faces"
+CORNER_TABLES = {CELLS: lookup.CellWords, FACES: lookup.FaceWords}
 #: ``--no-reuse``: the packed path without the tiled render's corner reuse (gray, N >= 2,
 #: axis views: where the render takes it).
 NO_REUSE = "no_reuse"
@@ -98,8 +100,8 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
             scene[f"view{i}"] = sensor(volume, view, (resolution, resolution))
         out[path] = mi.load_dict(scene)
         grid = out[path].integrator().grid
-        if path == CELLS and grid.corners is not None:
-            grid.corners = lookup.CellWords(grid.data())
+        if path in CORNER_TABLES and grid.corners is not None:
+            grid.corners = CORNER_TABLES[path](grid.data())
         out[path].integrator()._corner_reuse = path != NO_REUSE
     return out
 
@@ -157,8 +159,8 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
         row["packed_over_rows"] = f"{median[ROWS] / median['packed']:.2f}"
     if NO_REUSE in median:  # what the corner reuse bought
         row["packed_over_no_reuse"] = f"{median[NO_REUSE] / median['packed']:.2f}"
-    if CELLS in median:  # what the face words bought over the cell words
-        row["packed_over_cells"] = f"{median[CELLS] / median['packed']:.2f}"
+    if CELLS in median and FACES in median:  # the two corner tables side by side
+        row["faces_over_cells"] = f"{median[CELLS] / median[FACES]:.2f}"
     if peer is not None:
         row["packed_over_vtk"] = f"{median['vtk'] / median['packed']:.2f}"
         if "float32" in median:
@@ -184,7 +186,7 @@ def summarize(rows: list[dict]) -> list[dict]:
                             goal)
         out += stat_row("packed_over_plain", transfer, column(sub, "packed_over_plain"))
         out += stat_row("packed_over_rows", transfer, column(sub, "packed_over_rows"))
-        out += stat_row("packed_over_cells", transfer, column(sub, "packed_over_cells"))
+        out += stat_row("faces_over_cells", transfer, column(sub, "faces_over_cells"))
         out += stat_row("packed_over_no_reuse", transfer, column(sub, "packed_over_no_reuse"))
         cached = column([r for r in sub if int(r["size"]) == 128], "packed_over_float32")
         out += stat_row("packed_over_float32_128", transfer, cached, 1.0)
@@ -296,8 +298,9 @@ def configure(parser) -> None:
                         help="also time the packed path without lookup tables")
     parser.add_argument("--rows", action="store_true",
                         help="also time the packed scene in Mitsuba's row order")
-    parser.add_argument("--cells", action="store_true",
-                        help="also time the packed scene with cell words instead of face words")
+    parser.add_argument("--corner-tables", action="store_true",
+                        help="also time the packed scene with each corner table (cell words, "
+                        "face words)")
     parser.add_argument("--no-reuse", action="store_true",
                         help="also time the packed scene without corner reuse")
     parser.add_argument("--redraw", action="store_true",
@@ -327,7 +330,7 @@ def main() -> None:
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
                         paths = (PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
-                                 + (ROWS,) * args.rows + (CELLS,) * args.cells
+                                 + (ROWS,) * args.rows + (CELLS, FACES) * args.corner_tables
                                  + (NO_REUSE,) * args.no_reuse)
                         scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:

@@ -47,9 +47,10 @@ PLAN = [
                          "--suffix", "_levers"]),
     ("bench_user_path", ["--sizes", "128", "--no-vtk", "--repeats", "5",
                          "--suffix", "_in_cache"]),
-    ("bench_user_path", ["--sizes", "256,512", "--kinds", "random,structured", "--transfers",
-                         "gray", "--oversamplings", "1,2", "--views=-z,+x,oblique", "--no-vtk",
-                         "--no-float32", "--plain", "--repeats", "3", "--suffix", "_cell_words"]),
+    ("bench_user_path", ["--sizes", "128,512", "--kinds", "random", "--transfers", "gray",
+                         "--oversamplings", "1,2,5", "--views=-z,+x,oblique", "--no-vtk",
+                         "--no-float32", "--corner-tables", "--no-reuse", "--repeats", "5",
+                         "--suffix", "_corner_tables"]),
     ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]

@@ -118,7 +118,8 @@ def test_mapped_files_pack_like_arrays(llvm, rng, tmp_path):
 
 def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
     """1 byte a voxel, plus the lookup tables that fit lookup_memory: shaded, 4 bytes of
-    stored gradients first, then 4 of face words; gray, the face words; none for 16-bit
+    stored gradients first, then 4 of face words; gray, the face words (N >= 2) or 8 of cell
+    words (N = 1); none for 16-bit
     data or a budget of 0. The float32 path's 16-byte table only in cache (checked last)."""
     data = rng.integers(0, 256, (16, 16, 16)).astype(np.uint8)
     in_cache = grid.IN_CACHE_TABLE_BYTES
@@ -141,8 +142,14 @@ def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
     assert tables(integrator(data, lookup_memory=7.9 * gib)) == (None, data.size)
     assert tables(integrator(data, lookup_memory=8 * gib)) == (data.size, data.size)
     assert tables(integrator(data, lookup_memory=3.9 * gib)) == (None, None)
-    assert tables(integrator(data, transfer="gray", lookup_memory=4 * gib)) == (data.size, None)
-    assert tables(integrator(data, transfer="gray", lookup_memory=3.9 * gib)) == (None, None)
+    gray = {"transfer": "gray", "oversampling": 2}  # gray at N >= 2: the face words
+    assert tables(integrator(data, **gray, lookup_memory=4 * gib)) == (data.size, None)
+    assert tables(integrator(data, **gray, lookup_memory=3.9 * gib)) == (None, None)
+    gray["oversampling"] = 1  # gray at N = 1: the cell words, 8 bytes a voxel
+    assert isinstance(integrator(data, **gray).grid.corners, lookup.CellWords)
+    assert tables(integrator(data, **gray, lookup_memory=8 * gib)) == (data.size, None)
+    assert tables(integrator(data, **gray, lookup_memory=7.9 * gib)) == (None, None)
+    assert isinstance(full.grid.corners, lookup.FaceWords)  # shaded: the face words
     assert tables(integrator(data.astype(np.uint16) * 256)) == (None, None)  # 16-bit
     monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", in_cache)
     cached = integrator(data)  # 64 KiB of float table: in cache, the fastest there
