@@ -1,14 +1,14 @@
 """How far apart the views must stay: the march's memory reads alone, per view, against the
 whole render.
 
-Issue 24 asks for every view within 1.3x of the fastest. The packed gray march reads two
-face words (4 bytes each: the values of a cell's lower and upper x face) a sample; the rest is
-arithmetic on values in registers. This script marches the very rays of the render
+Issue 24 asks for every view within 1.3x of the fastest. The packed gray march at N = 1 reads
+one cell word (8 bytes: a cell's 8 corner values) a sample; the rest is arithmetic on values
+in registers. This script marches the very rays of the render
 (Mitsuba's camera rays in the tiled order, the same unit steps and samples) with a loop that
 only computes each sample's corner-table addresses, reads the words and adds their low bytes
 (``reads``), beside the full render
 (``render``, ``mi.render`` of the same scene), for the six axis views and 30,20, random
-8-bit data at ``--size`` (default 512^3: the face words are 512 MiB, out of every cache), one
+8-bit data at ``--size`` (default 512^3: the cell words are 1 GiB, out of every cache), one
 sample a unit step, 512^2, termination off. A render can be no faster than its own reads
 (they overlap the arithmetic at best), so ``reads`` of the slowest view over ``render`` of
 the fastest is a floor on the spread of the views with this storage layout, whatever the
