@@ -210,7 +210,7 @@ class Grid:
         self.to_grid = np.diag(list(resolution) + [1.0]) @ self.to_local
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
-        # 8-bit packed words: their corner table (lookup.FaceWords; lookup.lookup_tables)
+        # 8-bit packed words: their corner table (lookup.FaceWords or lookup.CellWords)
         self.corners = None
         # inside a march that reuses corners: (lower corner, corner columns) of the last
         # cell each lane read (loop state the march hands in and takes back; else None)
@@ -394,7 +394,7 @@ class Grid:
 
     def _trilinear_words(self, words: Words, g: mi.Point3f):
         """:meth:`trilinear` of packed words (the same float operations, so the same value):
-        8 reads, or 2 of the face words."""
+        8 reads, or the corner table's 2 (face words) or 1 (cell words)."""
         if self.cache is not None:
             _, (fx, fy, fz), lower = self.cell_corner(g)
             values = self.cached_corners(lower, lambda lower: list(self.corner_values(

@@ -179,7 +179,7 @@ PARAMETER_TABLE
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
-        # the grid scheme's [D, gradient] table (packed: differences) and the face words
+        # the grid scheme's [D, gradient] table (packed: differences) and the corner table
         self._packed = self._lookup_tables()
         self._corner_reuse = True  # the tiled render's corner reuse (benchmarks time it off)
         self._warned_no_lights = False
