@@ -11,6 +11,7 @@ import mitsuba as mi
 import nrrd
 import numpy as np
 import pytest
+from helpers import march_kernels
 
 from mi_opacorr import grid, lookup, storage
 from mi_opacorr.scenefiles import SceneError, load_scene
@@ -226,6 +227,26 @@ def test_packed_gradients_equal_the_table(llvm, rng, monkeypatch, memory, shape)
                      for a, b in zip(lo, hi, strict=True)))
     for got, want in zip(packed.eval_gradient(p), table.eval_gradient(p), strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_a_packed_grid_in_cache_is_the_float32_kernel(llvm, rng):
+    """Shaded in cache, a packed grid takes the float32 path's [D, gradient] table: the
+    march kernel is the float32 gridvolume's own (the same hash), so the two can differ in
+    speed only by the machine's noise (bench_user_path_in_cache)."""
+    volume = Volume(rng.integers(0, 256, (12, 10, 9)).astype(np.uint8))
+    hashes = []
+    for compact in (True, False):
+        scene = volume_scene(volume, "-z", (16, 16), correction="lacroute", oversampling=3,
+                             transfer="shaded")
+        scene["integrator"]["volume"] = volume.plugin_dict(compact=compact)
+        scene = mi.load_dict(scene)
+        assert scene.integrator().grid.float_table == compact
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            dr.eval(mi.render(scene))
+            kernels = march_kernels(dr.kernel_history(), 16 * 16)
+        assert len(kernels) == 1
+        hashes.append(kernels[0]["hash"])
+    assert hashes[0] == hashes[1]
 
 
 @pytest.mark.parametrize("table", [lookup.FaceWords, lookup.CellWords])
