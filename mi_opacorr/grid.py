@@ -317,6 +317,16 @@ class Grid:
         return any(bool(dr.all(dr.abs(d[axis]) >= AXIS_PARALLEL_COS * norm))
                    for axis in range(3))
 
+    def exact_axis(self, ray: mi.Ray3f) -> int | None:
+        """The grid axis every ray runs exactly along (its other two direction components
+        are 0 in grid coordinates: an orthographic camera looking along an axis), or None
+        (one evaluated check)."""
+        _, d = self.ray_to_grid(ray)
+        for axis in range(3):
+            if all(bool(dr.all(d[other] == 0.0)) for other in range(3) if other != axis):
+                return axis
+        return None
+
     def box_interval(self, o: mi.Point3f, d: mi.Vector3f) -> tuple[mi.Float, mi.Float]:
         """Slab test against the grid box ``[-1/2, n - 1/2]^3``; rays parallel to a slab are
         handled explicitly (no ``0 * inf``). ``(t_enter, t_exit)``, empty if enter >= exit."""

@@ -181,7 +181,9 @@ PARAMETER_TABLE
         self._colored = self._shaded or self._tf.color is not None
         # the grid scheme's [D, gradient] table (packed: differences) and the corner table
         self._packed = self._lookup_tables()
-        self._corner_reuse = True  # the tiled render's corner reuse (benchmarks time it off)
+        # the tiled render's specializations to its rays (benchmarks time them off)
+        self._corner_reuse = True
+        self._axis_specialized = True
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -363,16 +365,22 @@ PARAMETER_TABLE
             return image
 
     def _render_plan(self, ray: mi.Ray3f) -> march.Plan:
-        """The plan of a tiled render: with corner reuse where it pays (measured,
-        bench_user_path --no-reuse): a gray packed grid at N >= 2 seen along a grid axis,
-        where a packet's lanes cross cells together and about (N - 1) / N of the samples
-        lie in their predecessor's cell; elsewhere the lanes rarely skip a read together
-        and the branch costs more than it saves."""
-        if (not self._corner_reuse or not self.grid.compact or self._shaded
-                or self.oversampling < 2 or not self.grid.parallel_to_axis(ray)):
+        """The plan of a tiled render, specialized to its rays where that was measured to
+        pay (bench_user_path --no-axis, --no-reuse), gray renders only (shaded ones were
+        as fast or slower: more live registers): the axis the rays run exactly along, if
+        any (their other coordinates stay constant); corner reuse for a packed grid at
+        N >= 2 seen along a grid axis, where a packet's lanes cross cells together and about
+        (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the lanes
+        rarely skip a read together and the branch costs more than it saves)."""
+        along = (self.grid.exact_axis(ray) if self._axis_specialized and not self._shaded
+                 else None)
+        reuse = (self._corner_reuse and self.grid.compact and not self._shaded
+                 and self.oversampling >= 2 and self.grid.parallel_to_axis(ray))
+        if along is None and not reuse:
             return self._plan
         plan = copy.copy(self._plan)
-        plan.reuse = len(CORNERS)
+        plan.along = along
+        plan.reuse = len(CORNERS) if reuse else 0
         return plan
 
     def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:

@@ -58,6 +58,7 @@ class Plan:
         self.owned = None
         self.front = None
         self.reuse = 0  # corner columns a lookup reuses from the lane's last cell (0: none)
+        self.along = None  # the grid axis every ray runs exactly along (None: not known)
 
     def empty_cache(self):
         """The corner-reuse loop state before the first sample (None: no reuse)."""
@@ -179,14 +180,14 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
     recompute the front of the first segment (the adjoint does, under AD)."""
     t_unit = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
     ts = [t_unit + j * plan.sub_step for j in range(plan.oversampling)]
-    samples = [classify(seg.o + t * seg.d, t) for t in ts]
+    samples = [classify(point(plan, seg, t), t) for t in ts]
     if not plan.preintegrated:
         alphas = plan.correct([a for a, _ in samples])
         parts = [(a_c, color, None) for (_, color), a_c in zip(samples, alphas, strict=True)]
         return cut(parts, ts, seg.t_cut), s_front
     if s_front is None:
         t = t_unit - plan.sub_step
-        s_front = opacity(seg.o + t * seg.d)
+        s_front = opacity(point(plan, seg, t))
     parts = []
     for s_back, color in samples:
         alpha, emission = plan.table.segment(s_front, s_back)
@@ -194,6 +195,16 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
         parts.append((alpha, None, emission if plan.table_emission else alpha * color))
         s_front = s_back
     return cut(parts, ts, seg.t_cut), s_front
+
+
+def point(plan: Plan, seg: Segment, t) -> mi.Point3f:
+    """The ray's point at ``t`` in grid coordinates. Rays that run exactly along grid axis
+    ``plan.along`` keep their other two coordinates (``o + t 0 = o``: the same floats), so
+    the lookups' work on those is the same at every step and compiles out of the loop."""
+    if plan.along is None:
+        return seg.o + t * seg.d
+    return mi.Point3f(*(seg.o[a] + t * seg.d[a] if a == plan.along else seg.o[a]
+                        for a in range(3)))
 
 
 def cut(parts: list, ts: list, t_cut) -> list:

@@ -76,6 +76,9 @@ CORNER_TABLES = {CELLS: lookup.CellWords, FACES: lookup.FaceWords}
 #: ``--no-reuse``: the packed path without the tiled render's corner reuse (gray, N >= 2,
 #: axis views: where the render takes it).
 NO_REUSE = "no_reuse"
+#: ``--no-axis``: the packed path without the tiled render's axis specialization (gray
+#: renders along a grid axis keep their two constant coordinates out of the loop).
+NO_AXIS = "no_axis"
 
 
 def opacity_scale(size: int) -> float:
@@ -103,6 +106,7 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
         if path in CORNER_TABLES and grid.corners is not None:
             grid.corners = CORNER_TABLES[path](grid.data())
         out[path].integrator()._corner_reuse = path != NO_REUSE
+        out[path].integrator()._axis_specialized = path != NO_AXIS
     return out
 
 
@@ -159,6 +163,8 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
         row["packed_over_rows"] = f"{median[ROWS] / median['packed']:.2f}"
     if NO_REUSE in median:  # what the corner reuse bought
         row["packed_over_no_reuse"] = f"{median[NO_REUSE] / median['packed']:.2f}"
+    if NO_AXIS in median:  # what the axis specialization bought
+        row["packed_over_no_axis"] = f"{median[NO_AXIS] / median['packed']:.2f}"
     if CELLS in median and FACES in median:  # the two corner tables side by side
         row["faces_over_cells"] = f"{median[CELLS] / median[FACES]:.2f}"
     if peer is not None:
@@ -188,6 +194,7 @@ def summarize(rows: list[dict]) -> list[dict]:
         out += stat_row("packed_over_rows", transfer, column(sub, "packed_over_rows"))
         out += stat_row("faces_over_cells", transfer, column(sub, "faces_over_cells"))
         out += stat_row("packed_over_no_reuse", transfer, column(sub, "packed_over_no_reuse"))
+        out += stat_row("packed_over_no_axis", transfer, column(sub, "packed_over_no_axis"))
         cached = column([r for r in sub if int(r["size"]) == 128], "packed_over_float32")
         out += stat_row("packed_over_float32_128", transfer, cached, 1.0)
         for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):
@@ -303,6 +310,8 @@ def configure(parser) -> None:
                         "face words)")
     parser.add_argument("--no-reuse", action="store_true",
                         help="also time the packed scene without corner reuse")
+    parser.add_argument("--no-axis", action="store_true",
+                        help="also time the packed scene without the axis specialization")
     parser.add_argument("--redraw", action="store_true",
                         help="redraw the figure and the summary from the committed CSV")
 
@@ -331,7 +340,7 @@ def main() -> None:
                     for n in (int(v) for v in args.oversamplings.split(",")):
                         paths = (PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
                                  + (ROWS,) * args.rows + (CELLS, FACES) * args.corner_tables
-                                 + (NO_REUSE,) * args.no_reuse)
+                                 + (NO_REUSE,) * args.no_reuse + (NO_AXIS,) * args.no_axis)
                         scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,

@@ -49,8 +49,8 @@ PLAN = [
                          "--suffix", "_in_cache"]),
     ("bench_user_path", ["--sizes", "128,512", "--kinds", "random", "--transfers", "gray",
                          "--oversamplings", "1,2,5", "--views=-z,+x,oblique", "--no-vtk",
-                         "--no-float32", "--corner-tables", "--no-reuse", "--repeats", "5",
-                         "--suffix", "_corner_tables"]),
+                         "--no-float32", "--corner-tables", "--no-reuse", "--no-axis",
+                         "--repeats", "5", "--suffix", "_corner_tables"]),
     ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]

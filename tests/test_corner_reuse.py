@@ -1,7 +1,8 @@
-"""Corner reuse in the tiled render (:meth:`Grid.cached_corners`): a sample in the cell its
-lane's previous sample read takes that sample's corner values instead of reading them again.
-The same values, so the same image bit for bit; taken for gray packed grids at N >= 2 seen
-along a grid axis (where it was measured to pay)."""
+"""The tiled render's specializations to its rays. Corner reuse (:meth:`Grid.cached_corners`):
+a sample in the cell its lane's previous sample read takes that sample's corner values
+instead of reading them again; taken for gray packed grids at N >= 2 seen along a grid axis.
+Rays exactly along a grid axis (gray) keep their two constant coordinates out of the loop.
+Both give the same image bit for bit; both are taken where they were measured to pay."""
 
 from __future__ import annotations
 
@@ -81,3 +82,24 @@ def test_forced_on_an_oblique_view_too(volume, monkeypatch):
 def test_reuse_is_taken_along_an_axis_at_n_above_one(volume, view, fov, parameters, reuses):
     plan = render_plan(volume, view, fov, **parameters)
     assert (plan.reuse > 0) == reuses
+
+
+@pytest.mark.parametrize("view, along", [("+x", 0), ("-y", 1), ("-z", 2), ("30,20", None)])
+def test_rays_along_an_axis_keep_their_image(volume, view, along):
+    """Gray renders whose rays run exactly along a grid axis take their two constant
+    coordinates as they are (o + t 0 = o): the image bit for bit the same."""
+    assert render_plan(volume, view, oversampling=2).along == along
+    scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, correction="newman",
+                                      oversampling=2))
+    images = []
+    for specialized in (True, False):
+        scene.integrator()._axis_specialized = specialized
+        scene.integrator()._corner_reuse = False  # the specialization alone
+        images.append(np.asarray(mi.render(scene)))
+    assert np.any(images[1][..., 3] > 0.1)
+    np.testing.assert_array_equal(images[0], images[1])
+
+
+def test_shaded_and_perspective_renders_are_not_specialized(volume):
+    assert render_plan(volume, "+x", transfer="shaded").along is None
+    assert render_plan(volume, "-z", 40.0).along is None
