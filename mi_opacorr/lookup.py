@@ -145,11 +145,12 @@ def offset_values(words: Words, stored: list) -> list:
 
 
 def corner_table_for(shaded: bool, oversampling: int) -> type:
-    """The corner table that renders fastest (measured side by side: bench_user_path
-    ``--cells``, 128^3 and 512^3, three views): the face words, but for gray renders at
-    N = 1, where every sample reads a new cell and one 64-bit gather (two 8-lane
-    instructions) costs less than two 32-bit ones; shaded renders and N >= 2 run faster
-    with the face words' half-size table."""
+    """The corner table of a render (measured side by side: bench_user_path
+    ``--corner-tables``, 128^3 and 512^3, three views): the face words, whose half-size
+    table renders shaded and N >= 2 faster, but for gray renders at N = 1, where every
+    sample reads a new cell and one 64-bit gather (two 8-lane instructions) beat two 32-bit
+    ones obliquely. (Along a grid axis, with the axis specialization, the face words won
+    at N = 1 too: a choice per view is left open, since the tables are built at load.)"""
     return CellWords if not shaded and oversampling == 1 else FaceWords
 
 
