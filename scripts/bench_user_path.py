@@ -81,6 +81,22 @@ NO_REUSE = "no_reuse"
 NO_AXIS = "no_axis"
 
 
+#: The levers timed beside the packed path, each alone: flag -> (paths, what they time).
+LEVERS = {
+    "--plain": ((PLAIN,), "path without lookup tables"),
+    "--rows": ((ROWS,), "scene in Mitsuba's row order"),
+    "--corner-tables": ((CELLS, FACES), "scene with each corner table (cell words, face words)"),
+    "--no-reuse": ((NO_REUSE,), "scene without corner reuse"),
+    "--no-axis": ((NO_AXIS,), "scene without the axis specialization"),
+}
+
+
+def levers(args) -> tuple:
+    """The paths of the levers asked for on the command line."""
+    return sum((paths for flag, (paths, _) in LEVERS.items()
+                if getattr(args, flag[2:].replace("-", "_"))), ())
+
+
 def opacity_scale(size: int) -> float:
     return min(MAX_OPACITY, TERMINATION_FREE_DEPTH / size)
 
@@ -301,17 +317,8 @@ def configure(parser) -> None:
     parser.add_argument("--no-float32", action="store_true",
                         help="leave the float32 path out (its shaded 16-byte table needs more "
                         "than 2^32 floats at 1024^3)")
-    parser.add_argument("--plain", action="store_true",
-                        help="also time the packed path without lookup tables")
-    parser.add_argument("--rows", action="store_true",
-                        help="also time the packed scene in Mitsuba's row order")
-    parser.add_argument("--corner-tables", action="store_true",
-                        help="also time the packed scene with each corner table (cell words, "
-                        "face words)")
-    parser.add_argument("--no-reuse", action="store_true",
-                        help="also time the packed scene without corner reuse")
-    parser.add_argument("--no-axis", action="store_true",
-                        help="also time the packed scene without the axis specialization")
+    for flag, (_, what) in LEVERS.items():
+        parser.add_argument(flag, action="store_true", help=f"also time the packed {what}")
     parser.add_argument("--redraw", action="store_true",
                         help="redraw the figure and the summary from the committed CSV")
 
@@ -338,9 +345,7 @@ def main() -> None:
                 peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale)
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
-                        paths = (PATHS[:1 if args.no_float32 else 2] + (PLAIN,) * args.plain
-                                 + (ROWS,) * args.rows + (CELLS, FACES) * args.corner_tables
-                                 + (NO_REUSE,) * args.no_reuse + (NO_AXIS,) * args.no_axis)
+                        paths = PATHS[:1 if args.no_float32 else 2] + levers(args)
                         scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,
