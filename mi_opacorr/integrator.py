@@ -436,8 +436,11 @@ PARAMETER_TABLE
         constants = self._constants(attached=False)
         data = self.grid.data()
         classify = self._classifier(scene, ray, constants, data, self._packed)
-        return march.primal(plan, classify, self._opacity(constants, data), sampler, ray,
-                            active, t_cut, offset)
+        try:
+            return march.primal(plan, classify, self._opacity(constants, data), sampler, ray,
+                                active, t_cut, offset)
+        finally:  # a trace that failed inside the loop must not leave its corner cache
+            self.grid.cache = None
 
     def _tf_with(self, name: str, values: list[float]) -> transfer.TransferFunction:
         """The transfer function with traversed control values (checked like the points)."""

@@ -103,3 +103,24 @@ def test_rays_along_an_axis_keep_their_image(volume, view, along):
 def test_shaded_and_perspective_renders_are_not_specialized(volume):
     assert render_plan(volume, "+x", transfer="shaded").along is None
     assert render_plan(volume, "-z", 40.0).along is None
+
+
+def test_a_failed_trace_leaves_no_corner_cache(volume, monkeypatch):
+    """The loop hands its corner cache to the grid while it traces; a trace that fails
+    there leaves none behind, and the next render is the reference image."""
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, oversampling=2))
+    reference = np.asarray(mi.render(scene))
+    grid = scene.integrator().grid
+    calls = []
+
+    def fail(*args, **kwargs):
+        calls.append(grid.cache is not None)  # inside the loop, with reuse
+        raise RuntimeError("trace failed")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Grid, "cached_corners", fail)
+        with pytest.raises(RuntimeError):  # (mi.render wraps the message)
+            mi.render(scene)
+    assert calls == [True]
+    assert grid.cache is None
+    np.testing.assert_array_equal(np.asarray(mi.render(scene)), reference)
