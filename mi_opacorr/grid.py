@@ -33,7 +33,7 @@ TRANSFORM_CHECK_RTOL = 1e-4
 INF = float("inf")
 
 #: Rays whose grid-space direction has at least this cosine with one grid axis count as
-#: parallel to it (:meth:`Grid.parallel_to_axis`): within 0.8 degrees, a 512-voxel ray drifts
+#: parallel to it (:meth:`Grid.ray_axes`): within 0.8 degrees, a 512-voxel ray drifts
 #: by at most 7 voxels across the axis, so a packet's lanes still cross most cell faces
 #: together.
 AXIS_PARALLEL_COS = 0.9999
@@ -309,23 +309,23 @@ class Grid:
         d = [affine_row(G[i], dw, 0.0) for i in range(3)]
         return mi.Point3f(*o), mi.Vector3f(*d)
 
-    def parallel_to_axis(self, ray: mi.Ray3f) -> bool:
-        """Whether every ray runs along one grid axis (within :data:`AXIS_PARALLEL_COS`):
-        then the lanes of a packet cross the cells' faces together (one evaluated check)."""
+    def ray_axes(self, ray: mi.Ray3f) -> tuple[int | None, int | None]:
+        """``(exact, near)``: the grid axis every ray runs exactly along (its other two
+        direction components 0 in grid coordinates: an orthographic camera looking along
+        it), and the one every ray runs within :data:`AXIS_PARALLEL_COS` of (then the lanes
+        of a packet cross the cells' faces together); None where there is none. The
+        directions are evaluated once, then reduced."""
         _, d = self.ray_to_grid(ray)
-        norm = dr.norm(d)
-        return any(bool(dr.all(dr.abs(d[axis]) >= AXIS_PARALLEL_COS * norm))
-                   for axis in range(3))
-
-    def exact_axis(self, ray: mi.Ray3f) -> int | None:
-        """The grid axis every ray runs exactly along (its other two direction components
-        are 0 in grid coordinates: an orthographic camera looking along an axis), or None
-        (one evaluated check)."""
-        _, d = self.ray_to_grid(ray)
+        dr.eval(d)
+        zero = [bool(dr.all(c == 0.0)) for c in d]
         for axis in range(3):
-            if all(bool(dr.all(d[other] == 0.0)) for other in range(3) if other != axis):
-                return axis
-        return None
+            if all(zero[other] for other in range(3) if other != axis):
+                return axis, axis
+        norm = dr.norm(d)
+        for axis in range(3):
+            if bool(dr.all(dr.abs(d[axis]) >= AXIS_PARALLEL_COS * norm)):
+                return None, axis
+        return None, None
 
     def box_interval(self, o: mi.Point3f, d: mi.Vector3f) -> tuple[mi.Float, mi.Float]:
         """Slab test against the grid box ``[-1/2, n - 1/2]^3``; rays parallel to a slab are
@@ -388,9 +388,7 @@ class Grid:
         cell and the lower corner's integer coordinates (clamped as :meth:`cell`)."""
         _, frac, lower = self.cell_corner(g)
         lower = [mi.UInt32(x0) for x0 in lower]
-        terms = [(self.address(words, axis, c0), self.address(words, axis, c0 + int(n > 1)))
-                 for axis, (n, c0) in enumerate(zip(self.resolution, lower, strict=True))]
-        return terms, frac, lower
+        return self.lower_terms(words, lower), frac, lower
 
     def address(self, words: Words, axis: int, coordinate):
         """:meth:`Words.address` of a whole-grid coordinate: a slab's words start at layer

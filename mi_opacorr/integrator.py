@@ -52,6 +52,7 @@ def min_empty_fraction(oversampling: int) -> float:
     """The share of empty macro cells from which empty-space skipping is taken."""
     return max(MIN_EMPTY_FRACTION, SKIP_BREAK_EVEN_AT_UNIT_SAMPLING / oversampling)
 
+
 #: Name of the accumulated-opacity AOV (an extra film channel after R, G, B).
 OPACITY_AOV = "opacity"
 
@@ -372,10 +373,12 @@ PARAMETER_TABLE
         N >= 2 seen along a grid axis, where a packet's lanes cross cells together and about
         (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the lanes
         rarely skip a read together and the branch costs more than it saves)."""
-        along = (self.grid.exact_axis(ray) if self._axis_specialized and not self._shaded
-                 else None)
-        reuse = (self._corner_reuse and self.grid.compact and not self._shaded
-                 and self.oversampling >= 2 and self.grid.parallel_to_axis(ray))
+        if self._shaded:
+            return self._plan
+        exact, near = self.grid.ray_axes(ray)
+        along = exact if self._axis_specialized else None
+        reuse = (self._corner_reuse and self.grid.compact and self.oversampling >= 2
+                 and near is not None)
         if along is None and not reuse:
             return self._plan
         plan = copy.copy(self._plan)

@@ -91,6 +91,10 @@ LEVERS = {
 }
 
 
+#: The levers reported as the packed path's speed over theirs (``packed_over_<lever>``).
+ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS)
+
+
 def levers(args) -> tuple:
     """The paths of the levers asked for on the command line."""
     return sum((paths for flag, (paths, _) in LEVERS.items()
@@ -173,14 +177,9 @@ def measure(volume, scenes: dict, peer, view: str, i: int, n: int, transfer: str
     row.update({f"{k}_first_ms": f"{1e3 * v:.0f}" for k, v in first.items()})
     if "float32" in median:
         row["packed_over_float32"] = f"{median['float32'] / median['packed']:.2f}"
-    if PLAIN in median:  # what the lookup tables bought
-        row["packed_over_plain"] = f"{median[PLAIN] / median['packed']:.2f}"
-    if ROWS in median:  # what the tiled ray order bought
-        row["packed_over_rows"] = f"{median[ROWS] / median['packed']:.2f}"
-    if NO_REUSE in median:  # what the corner reuse bought
-        row["packed_over_no_reuse"] = f"{median[NO_REUSE] / median['packed']:.2f}"
-    if NO_AXIS in median:  # what the axis specialization bought
-        row["packed_over_no_axis"] = f"{median[NO_AXIS] / median['packed']:.2f}"
+    for lever in ALONE:  # what each lever bought
+        if lever in median:
+            row[f"packed_over_{lever}"] = f"{median[lever] / median['packed']:.2f}"
     if CELLS in median and FACES in median:  # the two corner tables side by side
         row["faces_over_cells"] = f"{median[CELLS] / median[FACES]:.2f}"
     if peer is not None:
@@ -206,11 +205,8 @@ def summarize(rows: list[dict]) -> list[dict]:
         for path in PATHS:
             out += stat_row(f"{path}_over_vtk", transfer, column(sub, f"{path}_over_vtk"),
                             goal)
-        out += stat_row("packed_over_plain", transfer, column(sub, "packed_over_plain"))
-        out += stat_row("packed_over_rows", transfer, column(sub, "packed_over_rows"))
-        out += stat_row("faces_over_cells", transfer, column(sub, "faces_over_cells"))
-        out += stat_row("packed_over_no_reuse", transfer, column(sub, "packed_over_no_reuse"))
-        out += stat_row("packed_over_no_axis", transfer, column(sub, "packed_over_no_axis"))
+        for measure in [f"packed_over_{lever}" for lever in ALONE] + ["faces_over_cells"]:
+            out += stat_row(measure, transfer, column(sub, measure))
         cached = column([r for r in sub if int(r["size"]) == 128], "packed_over_float32")
         out += stat_row("packed_over_float32_128", transfer, cached, 1.0)
         for measure, views in (("views_spread", None), ("axis_views_spread", VIEWS[:6])):

@@ -66,7 +66,7 @@ def test_reuse_gives_the_image_bit_for_bit(volume, name, view):
 
 def test_forced_on_an_oblique_view_too(volume, monkeypatch):
     """Reuse is exact in any view (it keys on the cell), not only where it is taken."""
-    monkeypatch.setattr(Grid, "parallel_to_axis", lambda self, ray: True)
+    monkeypatch.setattr(Grid, "ray_axes", lambda self, ray: (None, 0))
     reused, read = images(volume, "30,20", correction="newman", oversampling=4)
     np.testing.assert_array_equal(reused, read)
 
