@@ -10,6 +10,7 @@ float64 twin is :mod:`mi_opacorr.twin.grid`.
 
 from __future__ import annotations
 
+import functools
 import re
 import warnings
 
@@ -17,6 +18,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from . import corner_cache
 from .lookup import CORNERS, decode_difference
 from .storage import (  # noqa: F401 (MACRO_APRON re-exported)
     MACRO_APRON,
@@ -212,8 +214,8 @@ class Grid:
         self._scalar_data = None
         # 8-bit packed words: their corner table (lookup.FaceWords or lookup.CellWords)
         self.corners = None
-        # inside a march that reuses corners: (lower corner, corner columns) of the last
-        # cell each lane read (loop state the march hands in and takes back; else None)
+        # inside a march that reuses corners: a corner_cache.CellCache or FaceCache of the
+        # last cell each lane read (loop state the march hands in and takes back; else None)
         self.cache = None
         self.float_table = False  # packed words read through the float32 [D, gradient] table
         # a slab of a bricked render (mi_opacorr.bricks): its words hold the layers from
@@ -402,24 +404,22 @@ class Grid:
 
     def _trilinear_words(self, words: Words, g: mi.Point3f):
         """:meth:`trilinear` of packed words (the same float operations, so the same value):
-        8 reads, or the corner table's 2 (face words) or 1 (cell words)."""
-        if self.cache is not None:
-            _, (fx, fy, fz), lower = self.cell_corner(g)
-            values = self.cached_corners(lower, lambda lower: list(self.corner_values(
-                words, self.lower_terms(words, lower)).values()))
-            return _interpolate_corners(dict(zip(CORNERS, values, strict=True)), fx, fy, fz)
-        terms, (fx, fy, fz), _ = self.corner_terms(words, g)
-        return _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)
-
-    def cached_corners(self, lower: list, fetch) -> list:
-        """``fetch(lower)`` (a cell's corner columns, a list of floats) where the cell
-        differs from the one the previous sample of the lane read, else that one's."""
-        key, cached = self.cache
-        changed = (lower[0] != key[0]) | (lower[1] != key[1]) | (lower[2] != key[2])
-        values = dr.if_stmt((lower, cached), changed, lambda lo, c: fetch(lo),
-                            lambda lo, c: list(c), label="opacorr_reuse")
-        self.cache = (lower, values)
-        return values
+        8 reads, or the corner table's 2 (face words) or 1 (cell words); inside a march that
+        reuses corners (:mod:`~mi_opacorr.corner_cache`), fewer."""
+        if self.cache is None:
+            terms, (fx, fy, fz), _ = self.corner_terms(words, g)
+            return _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)
+        _, (fx, fy, fz), lower = self.cell_corner(g)
+        if isinstance(self.cache, corner_cache.FaceCache):
+            faces, self.cache = corner_cache.shifted_faces(
+                self.cache, lower[0], functools.partial(self.corners.read,
+                                                        self.lower_terms(words, lower)))
+            values = self.corners.decode(words, faces)
+        else:
+            values, self.cache = corner_cache.cached_corners(
+                self.cache, lower, lambda lower: list(self.corner_values(
+                    words, self.lower_terms(words, lower)).values()))
+        return _interpolate_corners(dict(zip(CORNERS, values, strict=True)), fx, fy, fz)
 
     def lower_terms(self, words: Words, lower: list) -> list:
         """:meth:`corner_terms`' ``terms`` from the lower corner's coordinates."""

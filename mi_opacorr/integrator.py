@@ -16,7 +16,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import march, parameters, shading, surfaces, transfer, wavefront
+from . import corner_cache, march, parameters, shading, surfaces, transfer, wavefront
 from .classification import (
     TF_DIRECT_MAX_POINTS,
     Constants,
@@ -28,7 +28,7 @@ from .classification import (
 )
 from .corrections import CORRECTIONS, correction_for
 from .grid import MACRO_CELL, Grid, MacroGrid
-from .lookup import CORNERS, corner_table_for, lookup_tables
+from .lookup import FaceWords, lookup_tables
 from .parameters import PREINTEGRATED
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
@@ -220,9 +220,8 @@ PARAMETER_TABLE
             self.grid.float_table = True
             return packed
         if self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
-            table = corner_table_for(self._shaded, self.oversampling)
             self.grid.corners, packed = lookup_tables(self.grid.data(), self.lookup_memory,
-                                                      grid_scheme, table)
+                                                      grid_scheme)
             return packed
         return self._gradient_table() if grid_scheme else None
 
@@ -369,21 +368,26 @@ PARAMETER_TABLE
         """The plan of a tiled render, specialized to its rays where that was measured to
         pay (bench_user_path --no-axis, --no-reuse), gray renders only (shaded ones were
         as fast or slower: more live registers): the axis the rays run exactly along, if
-        any (their other coordinates stay constant); corner reuse for a packed grid at
-        N >= 2 seen along a grid axis, where a packet's lanes cross cells together and about
-        (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the lanes
-        rarely skip a read together and the branch costs more than it saves)."""
+        any (their other coordinates stay constant), and corner reuse
+        (:mod:`~mi_opacorr.corner_cache`) for a packed grid: along x with the face words
+        the face shift (a step to the next cell reads one face word), along another axis at
+        N >= 2 the last cell's corners, where a packet's lanes cross cells together and
+        about (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the
+        lanes rarely skip a read together and the branch costs more than it saves)."""
         if self._shaded:
             return self._plan
         exact, near = self.grid.ray_axes(ray)
         along = exact if self._axis_specialized else None
-        reuse = (self._corner_reuse and self.grid.compact and self.oversampling >= 2
-                 and near is not None)
-        if along is None and not reuse:
+        reuse = None
+        if self._corner_reuse and self.grid.compact:
+            if exact == 0 and isinstance(self.grid.corners, FaceWords):
+                reuse = corner_cache.FACES
+            elif self.oversampling >= 2 and near is not None:
+                reuse = corner_cache.CELLS
+        if along is None and reuse is None:
             return self._plan
         plan = copy.copy(self._plan)
-        plan.along = along
-        plan.reuse = len(CORNERS) if reuse else 0
+        plan.along, plan.reuse = along, reuse
         return plan
 
     def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:

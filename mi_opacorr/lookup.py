@@ -4,14 +4,14 @@
 - *gradient words*: each voxel's three central differences of the ``grid`` gradient scheme,
   9 bits an axis in one 32-bit word (4 bytes a voxel); a shaded sample reads 8 values and 8
   difference words instead of 32 values;
-- *face words* (the corner table of shaded renders and N >= 2): the 4 values of the cell
-  face at fixed x that each voxel is the lower corner of, in one 32-bit word (4 bytes a
-  voxel); a trilinear lookup is two reads (its lower and upper x face, mostly in one cache
-  line) instead of 8;
-- *cell words* (the corner table of gray renders at N = 1): the cell's 8 corner values in
-  one 64-bit word (8 bytes a voxel), one read a lookup: as many gather instructions a
-  packet as the face words (a 64-bit gather moves 8 lanes, a 32-bit one 16), half the
-  gathered elements and twice the memory (:func:`corner_table_for`).
+- *face words* (the corner table): the 4 values of the cell face at fixed x that each voxel
+  is the lower corner of, in one 32-bit word (4 bytes a voxel); a trilinear lookup is two
+  reads (its lower and upper x face, mostly in one cache line) instead of 8, and along x
+  consecutive cells share a face (:mod:`~mi_opacorr.corner_cache`);
+- *cell words* (a benchmark's alternative, bench_user_path ``--corner-tables``): the cell's
+  8 corner values in one 64-bit word (8 bytes a voxel), one read a lookup: as many gather
+  instructions a packet as the face words (a 64-bit gather moves 8 lanes, a 32-bit one
+  16), half the gathered elements and twice the memory.
 
 All are in the values' storage order (:class:`~mi_opacorr.storage.Words`) and give the
 float32 path's values bit for bit.
@@ -114,12 +114,19 @@ class FaceWords:
 
     def reads(self, terms) -> list:
         """The lower and upper x faces' words (``terms``: as :meth:`CellWords.reads`)."""
-        yz = terms[1][0] + terms[2][0]
-        return [dr.gather(mi.UInt32, self.table, terms[0][ex] + yz) for ex in (0, 1)]
+        return [self.read(terms, ex) for ex in (0, 1)]
+
+    def read(self, terms, ex: int) -> mi.UInt32:
+        """The word of the cell's lower (``ex`` 0) or upper (1) x face."""
+        return dr.gather(mi.UInt32, self.table, terms[0][ex] + terms[1][0] + terms[2][0])
 
     def corners(self, words: Words, terms) -> list:
         """The cell's 8 corner values (:data:`CORNERS` order) from its two face words."""
-        faces = self.reads(terms)
+        return self.decode(words, self.reads(terms))
+
+    @staticmethod
+    def decode(words: Words, faces: list) -> list:
+        """The cell's 8 corner values from its lower and upper face words."""
         return offset_values(words, [(faces[ex] >> (8 * (ey + 2 * ez))) & 0xFF
                                      for ex, ey, ez in CORNERS])
 
@@ -144,16 +151,6 @@ def offset_values(words: Words, stored: list) -> list:
     return [v + offset for v in values] if offset else values
 
 
-def corner_table_for(shaded: bool, oversampling: int) -> type:
-    """The corner table of a render (measured side by side: bench_user_path
-    ``--corner-tables``, 128^3 and 512^3, three views): the face words, whose half-size
-    table renders shaded and N >= 2 faster, but for gray renders at N = 1, where every
-    sample reads a new cell and one 64-bit gather (two 8-lane instructions) beat two 32-bit
-    ones obliquely. (Along a grid axis, with the axis specialization, the face words won
-    at N = 1 too: a choice per view is left open, since the tables are built at load.)"""
-    return CellWords if not shaded and oversampling == 1 else FaceWords
-
-
 def written(value, lanes: int):
     """``value`` (one entry a stored voxel) evaluated into memory by a scatter: Dr.Jit
     streams a kernel's outputs with non-temporal stores, which beside gathers run many times
@@ -164,13 +161,16 @@ def written(value, lanes: int):
     return out
 
 
-def lookup_tables(words: Words, budget_gib: float, shaded: bool, corner_table: type
-                  ) -> tuple:
+def lookup_tables(words: Words, budget_gib: float, shaded: bool,
+                  corner_table: type | None = None) -> tuple:
     """``(corners, gradients)``: the lossless lookup tables of an 8-bit grid that fit
     ``budget_gib`` together, None for each that does not (or for other grids). Shaded
     renders take the gradient words first (32 reads a sample become 16), then the corner
-    table (``corner_table``: :class:`FaceWords`, 16 reads become 10); gray ones only the
-    corner table (8 reads become 2, or 1 of the :class:`CellWords`)."""
+    table (16 reads become 10); gray ones only the corner table (8 reads become 2).
+    ``corner_table``: :class:`FaceWords` (None), or :class:`CellWords` for a benchmark; the
+    face words were measured as fast or faster in every view and N, gray and shaded, at
+    half the memory (bench_user_path ``--corner-tables``, docs/benchmarks.md)."""
+    corner_table = corner_table or FaceWords
     if words.scalar or words.layout.bits != 8 or words.wide:  # (wide: tables > 2^32 entries)
         return None, None
     lanes = words.lanes

@@ -27,6 +27,7 @@ from collections.abc import Callable
 import drjit as dr
 import mitsuba as mi
 
+from . import corner_cache
 from .classification import PreintegrationTable
 from .grid import Grid
 
@@ -57,14 +58,10 @@ class Plan:
         # (None: unbounded) and each lane's transmittance in front of it (None: 1)
         self.owned = None
         self.front = None
-        self.reuse = 0  # corner columns a lookup reuses from the lane's last cell (0: none)
+        # what a lookup reuses from the lane's last cell: corner_cache.CELLS or FACES (None:
+        # nothing)
+        self.reuse = None
         self.along = None  # the grid axis every ray runs exactly along (None: not known)
-
-    def empty_cache(self):
-        """The corner-reuse loop state before the first sample (None: no reuse)."""
-        if not self.reuse:
-            return None
-        return ([mi.Float(-1.0)] * 3, [mi.Float(0.0)] * self.reuse)
 
     @property
     def preintegrated(self) -> bool:
@@ -250,7 +247,7 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
     if dr.hint(plan.preintegrated, mode="scalar"):
         s_front = first_front(plan, opacity, seg, active)
 
-    cache = plan.empty_cache()                 # reuse: the last cell read and its corners
+    cache = corner_cache.empty(plan.reuse)      # reuse: the last cell each lane read
     while dr.hint(active, label="opacorr"):
         if dr.hint(cache is not None, mode="scalar"):
             plan.grid.cache = cache

@@ -2,13 +2,14 @@
 whole render.
 
 Issue 24 asks for every view within 1.3x of the fastest. The packed gray march at N = 1 reads
-one cell word (8 bytes: a cell's 8 corner values) a sample; the rest is arithmetic on values
-in registers. This script marches the very rays of the render
+two face words (4 bytes each: a cell's 8 corner values) a sample, along x one (the face
+shift: consecutive cells share a face); the rest is arithmetic on values in registers. This
+script marches the very rays of the render
 (Mitsuba's camera rays in the tiled order, the same unit steps and samples) with a loop that
 only computes each sample's corner-table addresses, reads the words and adds their low bytes
 (``reads``), beside the full render
 (``render``, ``mi.render`` of the same scene), for the six axis views and 30,20, random
-8-bit data at ``--size`` (default 512^3: the cell words are 1 GiB, out of every cache), one
+8-bit data at ``--size`` (default 512^3: the face words are 512 MiB, out of every cache), one
 sample a unit step, 512^2, termination off. A render can be no faster than its own reads
 (they overlap the arithmetic at best), so ``reads`` of the slowest view over ``render`` of
 the fastest is a floor on the spread of the views with this storage layout, whatever the
@@ -21,6 +22,7 @@ Usage: python scripts/bench_view_bound.py [--size 512] [--repeats 5]
 
 from __future__ import annotations
 
+import functools
 import statistics
 import tempfile
 import time
@@ -31,7 +33,7 @@ import matplotlib
 import mitsuba as mi
 import numpy as np
 
-from mi_opacorr import harness, wavefront
+from mi_opacorr import corner_cache, harness, march, wavefront
 from mi_opacorr.volume_io import load_volume
 from mi_opacorr.volume_scenes import sensor
 from mi_opacorr.volumes import write_vol
@@ -47,19 +49,29 @@ OPACITY_SCALE = 4.0  # the thin ramp of bench_user_path: s = 4 / size
 
 @dr.syntax
 def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
-    """The render's samples of each ray, reduced to their corner-table reads."""
-    plan, grid = integrator._plan, integrator.grid
+    """The render's samples of each ray, reduced to their corner-table reads: the face words
+    of each sample's cell, or along x the one the face shift reads (the render's own plan
+    for these rays: its axis specialization and corner reuse)."""
+    plan, grid = integrator._render_plan(ray), integrator.grid
     words = grid.data()
     o, d = grid.ray_to_grid(ray)
     t_enter, t_exit = grid.box_interval(o, d)
     t_enter = dr.maximum(t_enter, 0.0)
     n = mi.UInt32(dr.select(t_exit > t_enter,
                             dr.floor((t_exit - t_enter) / plan.unit_step + 0.5), 0.0))
+    seg = march.Segment(o, d, t_enter, n, plan.sample_offset)
     k, total = mi.UInt32(0), mi.Float(0.0)
+    cache = corner_cache.empty(plan.reuse)
     while k < n:
-        g = o + (t_enter + (mi.Float(k) + plan.sample_offset) * plan.unit_step) * d
-        terms, _, _ = grid.corner_terms(words, g)
-        for word in grid.corners.reads(terms):
+        g = march.point(plan, seg, t_enter + (mi.Float(k) + plan.sample_offset) * plan.unit_step)
+        _, _, lower = grid.cell_corner(g)
+        terms = grid.lower_terms(words, lower)
+        if dr.hint(plan.reuse == corner_cache.FACES, mode="scalar"):
+            faces, cache = corner_cache.shifted_faces(
+                cache, lower[0], functools.partial(grid.corners.read, terms))
+        else:
+            faces = grid.corners.reads(terms)
+        for word in faces:
             total += mi.Float(mi.UInt32(word & 0xFF))
         k += 1
     return total

@@ -1,8 +1,10 @@
-"""The tiled render's specializations to its rays. Corner reuse (:meth:`Grid.cached_corners`):
+"""The tiled render's specializations to its rays. Corner reuse (:mod:`mi_opacorr.corner_cache`):
 a sample in the cell its lane's previous sample read takes that sample's corner values
-instead of reading them again; taken for gray packed grids at N >= 2 seen along a grid axis.
-Rays exactly along a grid axis (gray) keep their two constant coordinates out of the loop.
-Both give the same image bit for bit; both are taken where they were measured to pay."""
+instead of reading them again (gray packed grids at N >= 2 seen along a grid axis); along x
+a step to the next cell takes the last cell's upper face word as its lower one (the face
+shift, any N). Rays exactly along a grid axis (gray) keep their two constant coordinates
+out of the loop. All give the same image bit for bit; all are taken where they were measured
+to pay."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import numpy as np
 import pytest
 from helpers import empty_cornered_raw
 
-from mi_opacorr import load_volume, wavefront
+from mi_opacorr import corner_cache, load_volume, wavefront
 from mi_opacorr.grid import Grid
 from mi_opacorr.volume_scenes import volume_scene
 
@@ -21,6 +23,7 @@ DIMS = (20, 18, 22)
 RESOLUTION = (24, 20)
 
 CONFIGURATIONS = {
+    "lacroute N=1": {"correction": "lacroute", "oversampling": 1},
     "lacroute N=2": {"correction": "lacroute", "oversampling": 2},
     "newman N=3": {"correction": "newman", "oversampling": 3},
     "exact N=2 transfer function": {"correction": "exact", "oversampling": 2,
@@ -57,7 +60,7 @@ def render_plan(volume, view: str, fov=None, **parameters):
 
 
 @pytest.mark.parametrize("name", list(CONFIGURATIONS))
-@pytest.mark.parametrize("view", ["+x", "-z"])
+@pytest.mark.parametrize("view", ["+x", "-x", "-z"])
 def test_reuse_gives_the_image_bit_for_bit(volume, name, view):
     reused, read = images(volume, view, **CONFIGURATIONS[name])
     assert np.any(read[..., 3] > 0.1)  # the volume is in the picture
@@ -71,17 +74,38 @@ def test_forced_on_an_oblique_view_too(volume, monkeypatch):
     np.testing.assert_array_equal(reused, read)
 
 
-@pytest.mark.parametrize("view, fov, parameters, reuses", [
-    ("+x", None, {"oversampling": 2}, True),
-    ("-y", None, {"oversampling": 5}, True),
-    ("-z", None, {"oversampling": 1}, False),  # one sample a cell: nothing to reuse
-    ("30,20", None, {"oversampling": 2}, False),  # lanes cross cells apart
-    ("-z", 40.0, {"oversampling": 2}, False),  # perspective: rays fan out
-    ("+x", None, {"oversampling": 2, "transfer": "shaded"}, False),
+@pytest.mark.parametrize("view, fov, parameters, reuse", [
+    ("+x", None, {"oversampling": 2}, corner_cache.FACES),  # the face shift
+    ("-x", None, {"oversampling": 1}, corner_cache.FACES),  # consecutive cells share a face
+    ("+x", None, {"oversampling": 2, "lookup_memory": 0.0}, corner_cache.CELLS),  # no faces
+    ("-y", None, {"oversampling": 5}, corner_cache.CELLS),
+    ("-z", None, {"oversampling": 1}, None),  # one sample a cell, no face shared along z
+    ("30,20", None, {"oversampling": 2}, None),  # lanes cross cells apart
+    ("-z", 40.0, {"oversampling": 2}, None),  # perspective: rays fan out
+    ("+x", None, {"oversampling": 2, "transfer": "shaded"}, None),
 ])
-def test_reuse_is_taken_along_an_axis_at_n_above_one(volume, view, fov, parameters, reuses):
+def test_reuse_is_taken_where_it_pays(volume, view, fov, parameters, reuse):
     plan = render_plan(volume, view, fov, **parameters)
-    assert (plan.reuse > 0) == reuses
+    assert plan.reuse == reuse
+
+
+def test_the_face_shift_reads_one_face_a_step(volume, monkeypatch):
+    """Along +x at N = 1 the render takes the face shift, and every step but a ray's first
+    takes its lower face from the last cell: reading both faces instead changes nothing,
+    and a lower face taken from the wrong side does (the test sees the shifted words)."""
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, oversampling=1))
+    shifted = np.asarray(mi.render(scene))
+    scene.integrator()._corner_reuse = False
+    np.testing.assert_array_equal(shifted, np.asarray(mi.render(scene)))
+    scene.integrator()._corner_reuse = True
+    shift = corner_cache.shifted_faces
+
+    def wrong_side(cache, x0, read):  # the last lower face where the upper one belongs
+        faces, cache = shift(cache, x0, read)
+        return faces, corner_cache.FaceCache(cache.x0, cache.faces[::-1])
+
+    monkeypatch.setattr(corner_cache, "shifted_faces", wrong_side)
+    assert not np.array_equal(np.asarray(mi.render(scene)), shifted)
 
 
 @pytest.mark.parametrize("view, along", [("+x", 0), ("-y", 1), ("-z", 2), ("30,20", None)])
@@ -118,7 +142,7 @@ def test_a_failed_trace_leaves_no_corner_cache(volume, monkeypatch):
         raise RuntimeError("trace failed")
 
     with monkeypatch.context() as patch:
-        patch.setattr(Grid, "cached_corners", fail)
+        patch.setattr(corner_cache, "shifted_faces", fail)
         with pytest.raises(RuntimeError):  # (mi.render wraps the message)
             mi.render(scene)
     assert calls == [True]

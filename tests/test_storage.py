@@ -146,10 +146,10 @@ def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
     gray = {"transfer": "gray", "oversampling": 2}  # gray at N >= 2: the face words
     assert tables(integrator(data, **gray, lookup_memory=4 * gib)) == (data.size, None)
     assert tables(integrator(data, **gray, lookup_memory=3.9 * gib)) == (None, None)
-    gray["oversampling"] = 1  # gray at N = 1: the cell words, 8 bytes a voxel
-    assert isinstance(integrator(data, **gray).grid.corners, lookup.CellWords)
-    assert tables(integrator(data, **gray, lookup_memory=8 * gib)) == (data.size, None)
-    assert tables(integrator(data, **gray, lookup_memory=7.9 * gib)) == (None, None)
+    gray["oversampling"] = 1  # gray at N = 1: the face words too
+    assert isinstance(integrator(data, **gray).grid.corners, lookup.FaceWords)
+    assert tables(integrator(data, **gray, lookup_memory=4 * gib)) == (data.size, None)
+    assert tables(integrator(data, **gray, lookup_memory=3.9 * gib)) == (None, None)
     assert isinstance(full.grid.corners, lookup.FaceWords)  # shaded: the face words
     assert tables(integrator(data.astype(np.uint16) * 256)) == (None, None)  # 16-bit
     monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", in_cache)

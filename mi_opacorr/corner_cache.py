@@ -1,0 +1,83 @@
+"""The march's corner reuse: loop state that lets a lookup take what its lane's previous
+sample read instead of reading it again (the tiled render's specializations to its rays,
+:meth:`mi_opacorr.integrator.OpacorrIntegrator._render_plan`).
+
+- :class:`CellCache` (rays near a grid axis, N >= 2): the lower corner and the 8 corner values
+  of the last cell; a sample in the same cell takes them (about (N - 1) / N of the samples).
+- :class:`FaceCache` (rays exactly along x, the face words): the lower corner's x and the
+  two face words (:class:`~mi_opacorr.lookup.FaceWords`) of the last cell; the same cell
+  takes both, the next cell along +x takes the last upper face as its lower one (along -x
+  the last lower face as its upper one), so a step to a new cell reads one word, not two.
+
+The reads sit in symbolic ifs (``dr.if_stmt``), which Dr.Jit's LLVM backend skips for a
+packet where no lane needs them. Both give the same corner values, so the same image bit for
+bit (tests/test_corner_reuse.py). Dataclasses: Dr.Jit carries them as loop state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import drjit as dr
+import mitsuba as mi
+
+#: Corner values a :class:`CellCache` holds: the 8 of a cell.
+CELL_CORNERS = 8
+
+#: The kinds of reuse a render plan can take (:func:`empty`).
+CELLS = "cells"
+FACES = "faces"
+
+
+@dataclasses.dataclass
+class CellCache:
+    """The lower corner ``(x0, y0, z0)`` (floats) of the last cell a lane read and its
+    corner values."""
+
+    key: list
+    values: list
+
+
+@dataclasses.dataclass
+class FaceCache:
+    """The lower corner's ``x0`` of the last cell a lane read (its ``y0, z0`` do not change
+    along x) and its lower and upper face words."""
+
+    x0: mi.Float
+    faces: list
+
+
+def empty(kind: str | None):
+    """The loop state before a ray's first sample: no lane has read a cell (None: no
+    reuse). Grid coordinates are >= 0, so the keys below match no cell."""
+    if kind is None:
+        return None
+    if kind == FACES:
+        return FaceCache(mi.Float(-2.0), [mi.UInt32(0)] * 2)
+    return CellCache([mi.Float(-1.0)] * 3, [mi.Float(0.0)] * CELL_CORNERS)
+
+
+def cached_corners(cache: CellCache, lower: list, fetch: Callable) -> tuple[list, CellCache]:
+    """``(fetch(lower), cache)``: the corner values of the cell with lower corner ``lower``,
+    read where it differs from the lane's last cell, else that one's."""
+    changed = (lower[0] != cache.key[0]) | (lower[1] != cache.key[1]) | \
+        (lower[2] != cache.key[2])
+    values = dr.if_stmt((lower, cache.values), changed, lambda lo, c: fetch(lo),
+                        lambda lo, c: list(c), label="opacorr_reuse")
+    return values, CellCache(lower, values)
+
+
+def shifted_faces(cache: FaceCache, x0, read: Callable) -> tuple[list, FaceCache]:
+    """``([lower, upper], cache)``: the face words of the cell at ``x0`` (``read(0)``,
+    ``read(1)`` read them) for a ray along x, each read only where the lane's last cell
+    does not hold it."""
+    last_lower, last_upper = cache.faces
+    same = x0 == cache.x0
+    up = x0 == cache.x0 + 1.0  # the last upper face is this lower one
+    down = x0 == cache.x0 - 1.0  # the last lower face is this upper one
+    lower = dr.if_stmt((last_lower, last_upper), ~(same | up), lambda lo, hi: read(0),
+                       lambda lo, hi: dr.select(same, lo, hi), label="opacorr_lower_face")
+    upper = dr.if_stmt((last_lower, last_upper), ~(same | down), lambda lo, hi: read(1),
+                       lambda lo, hi: dr.select(same, hi, lo), label="opacorr_upper_face")
+    return [lower, upper], FaceCache(x0, [lower, upper])
