@@ -5,13 +5,16 @@ sample read instead of reading it again (the tiled render's specializations to i
 - :class:`CellCache` (rays near a grid axis, N >= 2): the lower corner and the 8 corner values
   of the last cell; a sample in the same cell takes them (about (N - 1) / N of the samples).
 - :class:`FaceCache` (rays exactly along x, the face words): the lower corner's x and the
-  two face words (:class:`~mi_opacorr.lookup.FaceWords`) of the last cell; the same cell
-  takes both, the next cell along +x takes the last upper face as its lower one (along -x
-  the last lower face as its upper one), so a step to a new cell reads one word, not two.
+  values on the two x faces (:class:`~mi_opacorr.lookup.FaceWords`) of the last cell at the
+  lane's fixed ``(fy, fz)``; the same cell takes both, the next cell along +x takes the last
+  upper face as its lower one (along -x the last lower face as its upper one), so a step to
+  a new cell reads and interpolates one face word, not two.
 
 The reads sit in symbolic ifs (``dr.if_stmt``), which Dr.Jit's LLVM backend skips for a
-packet where no lane needs them. Both give the same corner values, so the same image bit for
-bit (tests/test_corner_reuse.py). Dataclasses: Dr.Jit carries them as loop state.
+packet where no lane needs them. The cell cache gives the same corner values, so the same
+image bit for bit; the face cache interpolates in y and z before x, a few float roundings
+from the trilinear lookup's order (the difference is bounded in tests/test_corner_reuse.py).
+Dataclasses: Dr.Jit carries them as loop state.
 """
 
 from __future__ import annotations
@@ -41,8 +44,9 @@ class CellCache:
 
 @dataclasses.dataclass
 class FaceCache:
-    """The lower corner's ``x0`` of the last cell a lane read (its ``y0, z0`` do not change
-    along x) and its lower and upper face words."""
+    """The lower corner's ``x0`` of the last cell a lane read (its ``y0, z0`` and the
+    fractions ``fy, fz`` do not change along x) and the values on its lower and upper x
+    faces."""
 
     x0: mi.Float
     faces: list
@@ -54,7 +58,7 @@ def empty(kind: str | None):
     if kind is None:
         return None
     if kind == FACES:
-        return FaceCache(mi.Float(-2.0), [mi.UInt32(0)] * 2)
+        return FaceCache(mi.Float(-2.0), [mi.Float(0.0)] * 2)
     return CellCache([mi.Float(-1.0)] * 3, [mi.Float(0.0)] * CELL_CORNERS)
 
 
@@ -69,7 +73,7 @@ def cached_corners(cache: CellCache, lower: list, fetch: Callable) -> tuple[list
 
 
 def shifted_faces(cache: FaceCache, x0, read: Callable) -> tuple[list, FaceCache]:
-    """``([lower, upper], cache)``: the face words of the cell at ``x0`` (``read(0)``,
+    """``([lower, upper], cache)``: the face values of the cell at ``x0`` (``read(0)``,
     ``read(1)`` read them) for a ray along x, each read only where the lane's last cell
     does not hold it."""
     last_lower, last_upper = cache.faces

@@ -410,16 +410,22 @@ class Grid:
             terms, (fx, fy, fz), _ = self.corner_terms(words, g)
             return _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)
         _, (fx, fy, fz), lower = self.cell_corner(g)
-        if isinstance(self.cache, corner_cache.FaceCache):
+        if isinstance(self.cache, corner_cache.FaceCache):  # along x: fy, fz are constant
             faces, self.cache = corner_cache.shifted_faces(
-                self.cache, lower[0], functools.partial(self.corners.read,
-                                                        self.lower_terms(words, lower)))
-            values = self.corners.decode(words, faces)
-        else:
-            values, self.cache = corner_cache.cached_corners(
-                self.cache, lower, lambda lower: list(self.corner_values(
-                    words, self.lower_terms(words, lower)).values()))
+                self.cache, lower[0], functools.partial(
+                    self._face_value, words, self.lower_terms(words, lower), fy, fz))
+            return dr.lerp(faces[0], faces[1], fx)
+        values, self.cache = corner_cache.cached_corners(
+            self.cache, lower, lambda lower: list(self.corner_values(
+                words, self.lower_terms(words, lower)).values()))
         return _interpolate_corners(dict(zip(CORNERS, values, strict=True)), fx, fy, fz)
+
+    def _face_value(self, words: Words, terms, fy, fz, ex: int) -> mi.Float:
+        """The value at ``(fy, fz)`` on the cell's lower (``ex`` 0) or upper x face, from its
+        face word: interpolated in y and z before x, unlike :meth:`trilinear` (x first), so
+        it differs from it by float rounding (bounded in tests/test_corner_reuse.py)."""
+        c = self.corners.decode_face(words, self.corners.read(terms, ex))
+        return dr.lerp(dr.lerp(c[0], c[1], fy), dr.lerp(c[2], c[3], fy), fz)
 
     def lower_terms(self, words: Words, lower: list) -> list:
         """:meth:`corner_terms`' ``terms`` from the lower corner's coordinates."""

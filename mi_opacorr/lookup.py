@@ -122,13 +122,14 @@ class FaceWords:
 
     def corners(self, words: Words, terms) -> list:
         """The cell's 8 corner values (:data:`CORNERS` order) from its two face words."""
-        return self.decode(words, self.reads(terms))
-
-    @staticmethod
-    def decode(words: Words, faces: list) -> list:
-        """The cell's 8 corner values from its lower and upper face words."""
+        faces = self.reads(terms)
         return offset_values(words, [(faces[ex] >> (8 * (ey + 2 * ez))) & 0xFF
                                      for ex, ey, ez in CORNERS])
+
+    @staticmethod
+    def decode_face(words: Words, face: mi.UInt32) -> list:
+        """A face word's 4 values, ``(y + ey, z + ez)`` at ``ey + 2 ez``."""
+        return offset_values(words, [(face >> (8 * k)) & 0xFF for k in range(4)])
 
 
 def far_terms(words: Words) -> list:

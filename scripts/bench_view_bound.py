@@ -68,13 +68,18 @@ def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
         terms = grid.lower_terms(words, lower)
         if dr.hint(plan.reuse == corner_cache.FACES, mode="scalar"):
             faces, cache = corner_cache.shifted_faces(
-                cache, lower[0], functools.partial(grid.corners.read, terms))
+                cache, lower[0], functools.partial(low_byte, grid.corners, terms))
         else:
-            faces = grid.corners.reads(terms)
-        for word in faces:
-            total += mi.Float(mi.UInt32(word & 0xFF))
+            faces = [low_byte(grid.corners, terms, ex) for ex in (0, 1)]
+        for face in faces:
+            total += face
         k += 1
     return total
+
+
+def low_byte(corners, terms, ex: int) -> mi.Float:
+    """A face word's first value, as a float (what the face shift caches)."""
+    return mi.Float(corners.read(terms, ex) & 0xFF)
 
 
 def reads_only(scene, index: int):

@@ -59,12 +59,47 @@ def render_plan(volume, view: str, fov=None, **parameters):
     return scene.integrator()._render_plan(mi.Ray3f(ray))
 
 
+#: Float32 roundings between the face shift's value and the trilinear lookup's: each
+#: interpolates 7 (x first) or 4 (y and z first, then x) times, each lerp rounding at most
+#: about one ulp of the values (8-bit data: below 256).
+FACE_ORDER_ULPS = 16
+ULP_BELOW_256 = 2.0**-16  # float32 spacing in [128, 256)
+
+#: How far the face shift may move a pixel of these images: rounding (measured here at most
+#: 1.8e-7, a float32 ulp or two of a pixel below 1), far below what a value read from the
+#: wrong cell does (test_the_face_shift_reads_one_face_a_step).
+IMAGE_ATOL = 1e-5
+
+
 @pytest.mark.parametrize("name", list(CONFIGURATIONS))
 @pytest.mark.parametrize("view", ["+x", "-x", "-z"])
-def test_reuse_gives_the_image_bit_for_bit(volume, name, view):
+def test_reuse_keeps_the_image(volume, name, view):
+    """Bit for bit where a lookup reuses the last cell's corners; along x, where the face
+    shift interpolates in y and z before x, within the float rounding that reorders."""
     reused, read = images(volume, view, **CONFIGURATIONS[name])
     assert np.any(read[..., 3] > 0.1)  # the volume is in the picture
-    np.testing.assert_array_equal(reused, read)
+    if render_plan(volume, view, **CONFIGURATIONS[name]).reuse == corner_cache.FACES:
+        np.testing.assert_allclose(reused, read, rtol=0.0, atol=IMAGE_ATOL)
+    else:
+        np.testing.assert_array_equal(reused, read)
+
+
+def test_face_values_are_the_trilinear_lookup_within_rounding(volume):
+    """The face shift's values (y and z first) against the trilinear lookup (x first) at
+    random points: a few roundings apart, and apart (the orders do differ)."""
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION))
+    grid = scene.integrator().grid
+    words = grid.data()
+    g = mi.Point3f(*(mi.Float(np.random.default_rng(5).uniform(0.0, n - 1.0, 4096))
+                     for n in DIMS))
+    reference = np.asarray(grid.trilinear(words, g))
+    grid.cache = corner_cache.empty(corner_cache.FACES)  # no lane has read a cell yet
+    try:
+        shifted = np.asarray(grid.trilinear(words, g))
+    finally:
+        grid.cache = None
+    difference = np.abs(shifted - reference)
+    assert 0.0 < difference.max() <= FACE_ORDER_ULPS * ULP_BELOW_256
 
 
 def test_forced_on_an_oblique_view_too(volume, monkeypatch):
@@ -91,8 +126,9 @@ def test_reuse_is_taken_where_it_pays(volume, view, fov, parameters, reuse):
 
 def test_the_face_shift_reads_one_face_a_step(volume, monkeypatch):
     """Along +x at N = 1 the render takes the face shift, and every step but a ray's first
-    takes its lower face from the last cell: reading both faces instead changes nothing,
-    and a lower face taken from the wrong side does (the test sees the shifted words)."""
+    takes its lower face from the last cell: reading both faces instead changes nothing
+    (samples at the voxel centres along x: the x fraction is 0, so the orders agree), and a
+    lower face taken from the wrong side does (the test sees the shifted values)."""
     scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, oversampling=1))
     shifted = np.asarray(mi.render(scene))
     scene.integrator()._corner_reuse = False
@@ -105,7 +141,7 @@ def test_the_face_shift_reads_one_face_a_step(volume, monkeypatch):
         return faces, corner_cache.FaceCache(cache.x0, cache.faces[::-1])
 
     monkeypatch.setattr(corner_cache, "shifted_faces", wrong_side)
-    assert not np.array_equal(np.asarray(mi.render(scene)), shifted)
+    assert np.abs(np.asarray(mi.render(scene)) - shifted).max() > IMAGE_ATOL
 
 
 @pytest.mark.parametrize("view, along", [("+x", 0), ("-y", 1), ("-z", 2), ("30,20", None)])
