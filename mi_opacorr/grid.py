@@ -212,7 +212,7 @@ class Grid:
         self.to_grid = np.diag(list(resolution) + [1.0]) @ self.to_local
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
-        # 8-bit packed words: their corner table (lookup.FaceWords or lookup.CellWords)
+        # 8-bit packed words: their corner table (lookup.FaceWords; a benchmark's CellWords)
         self.corners = None
         # inside a march that reuses corners: a corner_cache.CellCache or FaceCache of the
         # last cell each lane read (loop state the march hands in and takes back; else None)
@@ -422,9 +422,14 @@ class Grid:
 
     def _face_value(self, words: Words, terms, fy, fz, ex: int) -> mi.Float:
         """The value at ``(fy, fz)`` on the cell's lower (``ex`` 0) or upper x face, from its
-        face word: interpolated in y and z before x, unlike :meth:`trilinear` (x first), so
-        it differs from it by float rounding (bounded in tests/test_corner_reuse.py)."""
-        c = self.corners.decode_face(words, self.corners.read(terms, ex))
+        face word (or 4 reads of the packed words): interpolated in y and z before x, unlike
+        :meth:`trilinear` (x first), so it differs from it by float rounding (bounded in
+        tests/test_corner_reuse.py)."""
+        if self.corners is not None:
+            c = self.corners.decode_face(words, self.corners.read(terms, ex))
+        else:  # (y + ey, z + ez) at ey + 2 ez, as a face word holds them
+            c = [words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez])
+                 for ez in (0, 1) for ey in (0, 1)]
         return dr.lerp(dr.lerp(c[0], c[1], fy), dr.lerp(c[2], c[3], fy), fz)
 
     def lower_terms(self, words: Words, lower: list) -> list:

@@ -369,8 +369,8 @@ PARAMETER_TABLE
         pay (bench_user_path --no-axis, --no-reuse), gray renders only (shaded ones were
         as fast or slower: more live registers): the axis the rays run exactly along, if
         any (their other coordinates stay constant), and corner reuse
-        (:mod:`~mi_opacorr.corner_cache`) for a packed grid: along x with the face words
-        the face shift (a step to the next cell reads one face word), along another axis at
+        (:mod:`~mi_opacorr.corner_cache`) for a packed grid: along x the face shift (a step
+        to the next cell reads one face: one face word, or 4 values), along another axis at
         N >= 2 the last cell's corners, where a packet's lanes cross cells together and
         about (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the
         lanes rarely skip a read together and the branch costs more than it saves)."""
@@ -380,7 +380,7 @@ PARAMETER_TABLE
         along = exact if self._axis_specialized else None
         reuse = None
         if self._corner_reuse and self.grid.compact:
-            if exact == 0 and isinstance(self.grid.corners, FaceWords):
+            if exact == 0 and isinstance(self.grid.corners, (FaceWords, type(None))):
                 reuse = corner_cache.FACES
             elif self.oversampling >= 2 and near is not None:
                 reuse = corner_cache.CELLS

@@ -297,11 +297,13 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "lookup_memory", "float", DEFAULT_LOOKUP_MEMORY_GIB, non_negative,
         "GiB the integrator may spend on lossless lookup tables of an 8-bit ``opacorr_grid`` "
-        "(same image bit for bit, faster): shaded with the ``grid`` scheme, first its "
+        "(faster; the same image bit for bit, but for gray rays exactly along x, where the "
+        "face shift interpolates y and z first: within float rounding): shaded with the "
+        "``grid`` scheme, first its "
         "central differences (4 bytes a voxel: 9 bits an axis; 16 reads a sample instead of "
         "32), then the face words (4 bytes a voxel: the 4 values of a cell face in one 32-bit "
-        "word; a trilinear lookup reads 2 instead of 8); gray at N = 1 the cell words instead "
-        "(8 bytes a voxel: a cell's 8 values in one 64-bit read, faster there). What does "
+        "word; a trilinear lookup reads 2 instead of 8, along x 1); gray renders the face "
+        "words alone. What does "
         "not fit is read from the packed values; 0 always does. Other grids: none (16-bit "
         "grids read their values, float32 gridvolumes keep their 16-byte gradient table).",
         summary='8-bit packed grids: GiB for lossless lookup tables (gradients, corners)'),

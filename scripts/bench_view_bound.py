@@ -17,7 +17,11 @@ arithmetic. Warm medians of ``--repeats`` interleaved runs.
 
 Outputs: figures/bench_view_bound.{csv,json,png}.
 
-Usage: python scripts/bench_view_bound.py [--size 512] [--repeats 5]
+At 1024^3 (``--size 1024 --suffix _1024``) no lookup table fits the default lookup_memory
+(the memory targets): the render, and these reads, take the packed values (8 a sample, 4
+where the face shift reads one face).
+
+Usage: python scripts/bench_view_bound.py [--size 512] [--repeats 5] [--suffix _1024]
 """
 
 from __future__ import annotations
@@ -68,18 +72,23 @@ def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
         terms = grid.lower_terms(words, lower)
         if dr.hint(plan.reuse == corner_cache.FACES, mode="scalar"):
             faces, cache = corner_cache.shifted_faces(
-                cache, lower[0], functools.partial(low_byte, grid.corners, terms))
+                cache, lower[0], functools.partial(face_read, grid, words, terms))
         else:
-            faces = [low_byte(grid.corners, terms, ex) for ex in (0, 1)]
+            faces = [face_read(grid, words, terms, ex) for ex in (0, 1)]
         for face in faces:
             total += face
         k += 1
     return total
 
 
-def low_byte(corners, terms, ex: int) -> mi.Float:
-    """A face word's first value, as a float (what the face shift caches)."""
-    return mi.Float(corners.read(terms, ex) & 0xFF)
+def face_read(grid, words, terms, ex: int) -> mi.Float:
+    """What a lookup reads of the cell's lower (``ex`` 0) or upper x face, reduced to one
+    float (what the face shift caches): a face word's first value, or without the face
+    words (1024^3: none fits the memory targets) the sum of the face's 4 packed values."""
+    if grid.corners is not None:
+        return mi.Float(grid.corners.read(terms, ex) & 0xFF)
+    return sum(words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez])
+               for ez in (0, 1) for ey in (0, 1))
 
 
 def reads_only(scene, index: int):
@@ -150,7 +159,8 @@ def plot(rows: list[dict], path) -> None:
 def main() -> None:
     run = harness.start(NAME, __doc__, lambda p: (
         p.add_argument("--size", type=int, default=512),
-        p.add_argument("--repeats", type=int, default=5)))
+        p.add_argument("--repeats", type=int, default=5),
+        p.add_argument("--suffix", default="", help="write bench_view_bound<suffix>.*")))
     size = run.args.size
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "random.vol"
@@ -163,14 +173,12 @@ def main() -> None:
             "termination_threshold": 1.0, "max_value": 255.0 * size / OPACITY_SCALE},
             **{f"view{i}": sensor(volume, v, (RESOLUTION, RESOLUTION))
                for i, v in enumerate(VIEWS)}})
-    if scene.integrator().grid.corners is None:
-        raise SystemExit(f"{NAME}: no corner table at {size}^3 (lookup_memory): use a smaller "
-                         "--size")
+    table = "face words" if scene.integrator().grid.corners is not None else "packed words"
     rows = measure(scene, run.args.repeats)
     info = summary(rows)
     print(info)
-    run.finish(rows, plot=lambda path: plot(rows, path), size=size, resolution=RESOLUTION,
-               repeats=run.args.repeats, **info)
+    run.finish(rows, plot=lambda path: plot(rows, path), suffix=run.args.suffix, size=size,
+               resolution=RESOLUTION, repeats=run.args.repeats, reads=table, **info)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ PLAN = [
     ("fit_transfer", []), ("error_vs_time_tf", []), ("bench_skipping", []),
     ("bench_storage", []), ("bench_memory", []), ("bench_develop", []),
     ("bench_view_bound", []),
+    ("bench_view_bound", ["--size", "1024", "--repeats", "3", "--suffix", "_1024"]),
     ("bench_scale", ["--sizes", "128,256,512,1024"]),
     ("bench_user_path", ["--views=-z,+x,oblique", "--repeats", "2"]),
     ("bench_user_path", ["--sizes", "512", "--kinds", "random", "--oversamplings", "2",

@@ -84,10 +84,13 @@ def test_reuse_keeps_the_image(volume, name, view):
         np.testing.assert_array_equal(reused, read)
 
 
-def test_face_values_are_the_trilinear_lookup_within_rounding(volume):
+@pytest.mark.parametrize("lookup_memory", [None, 0.0])  # the face words, the packed words
+def test_face_values_are_the_trilinear_lookup_within_rounding(volume, lookup_memory):
     """The face shift's values (y and z first) against the trilinear lookup (x first) at
     random points: a few roundings apart, and apart (the orders do differ)."""
-    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION))
+    budget = {} if lookup_memory is None else {"lookup_memory": lookup_memory}
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, **budget))
+    assert (scene.integrator().grid.corners is None) == (lookup_memory == 0.0)
     grid = scene.integrator().grid
     words = grid.data()
     g = mi.Point3f(*(mi.Float(np.random.default_rng(5).uniform(0.0, n - 1.0, 4096))
@@ -112,7 +115,7 @@ def test_forced_on_an_oblique_view_too(volume, monkeypatch):
 @pytest.mark.parametrize("view, fov, parameters, reuse", [
     ("+x", None, {"oversampling": 2}, corner_cache.FACES),  # the face shift
     ("-x", None, {"oversampling": 1}, corner_cache.FACES),  # consecutive cells share a face
-    ("+x", None, {"oversampling": 2, "lookup_memory": 0.0}, corner_cache.CELLS),  # no faces
+    ("+x", None, {"oversampling": 2, "lookup_memory": 0.0}, corner_cache.FACES),  # 4 reads
     ("-y", None, {"oversampling": 5}, corner_cache.CELLS),
     ("-z", None, {"oversampling": 1}, None),  # one sample a cell, no face shared along z
     ("30,20", None, {"oversampling": 2}, None),  # lanes cross cells apart
