@@ -405,7 +405,8 @@ class Grid:
     def _trilinear_words(self, words: Words, g: mi.Point3f):
         """:meth:`trilinear` of packed words (the same float operations, so the same value):
         8 reads, or the corner table's 2 (face words) or 1 (cell words); inside a march that
-        reuses corners (:mod:`~mi_opacorr.corner_cache`), fewer."""
+        reuses corners (:mod:`~mi_opacorr.corner_cache`), fewer: the last cell's corners
+        (the same value), or along x one face (y and z first: within float rounding)."""
         if self.cache is None:
             terms, (fx, fy, fz), _ = self.corner_terms(words, g)
             return _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)

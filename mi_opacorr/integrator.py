@@ -378,9 +378,11 @@ PARAMETER_TABLE
             return self._plan
         exact, near = self.grid.ray_axes(ray)
         along = exact if self._axis_specialized else None
+        # a face is one face word, or 4 packed values (a benchmark's cell words have none)
+        reads_faces = self.grid.corners is None or isinstance(self.grid.corners, FaceWords)
         reuse = None
         if self._corner_reuse and self.grid.compact:
-            if exact == 0 and isinstance(self.grid.corners, (FaceWords, type(None))):
+            if exact == 0 and reads_faces:
                 reuse = corner_cache.FACES
             elif self.oversampling >= 2 and near is not None:
                 reuse = corner_cache.CELLS

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from helpers import empty_cornered_raw
 
-from mi_opacorr import corner_cache, load_volume, wavefront
+from mi_opacorr import corner_cache, load_volume, lookup, wavefront
 from mi_opacorr.grid import Grid
 from mi_opacorr.volume_scenes import volume_scene
 
@@ -125,6 +125,19 @@ def test_forced_on_an_oblique_view_too(volume, monkeypatch):
 def test_reuse_is_taken_where_it_pays(volume, view, fov, parameters, reuse):
     plan = render_plan(volume, view, fov, **parameters)
     assert plan.reuse == reuse
+
+
+def test_the_cell_words_reuse_the_last_cells_corners(volume):
+    """A benchmark's cell words (no face read) take the last cell's corners along x: the
+    same image bit for bit."""
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, oversampling=2))
+    grid = scene.integrator().grid
+    grid.corners = lookup.CellWords(grid.data())
+    _, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], 0, 1, [])
+    assert scene.integrator()._render_plan(mi.Ray3f(ray)).reuse == corner_cache.CELLS
+    reused = np.asarray(mi.render(scene))
+    scene.integrator()._corner_reuse = False
+    np.testing.assert_array_equal(reused, np.asarray(mi.render(scene)))
 
 
 def test_the_face_shift_reads_one_face_a_step(volume, monkeypatch):
