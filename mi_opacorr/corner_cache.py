@@ -4,11 +4,11 @@ sample read instead of reading it again (the tiled render's specializations to i
 
 - :class:`CellCache` (rays near a grid axis, N >= 2): the lower corner and the 8 corner values
   of the last cell; a sample in the same cell takes them (about (N - 1) / N of the samples).
-- :class:`FaceCache` (rays exactly along x, the face words): the lower corner's x and the
-  values on the two x faces (:class:`~mi_opacorr.lookup.FaceWords`) of the last cell at the
-  lane's fixed ``(fy, fz)``; the same cell takes both, the next cell along +x takes the last
-  upper face as its lower one (along -x the last lower face as its upper one), so a step to
-  a new cell reads and interpolates one face word, not two.
+- :class:`FaceCache` (rays exactly along x): the lower corner's x and the values (shaded:
+  values and gradients) on the two x faces (:class:`~mi_opacorr.lookup.FaceWords`) of the
+  last cell at the lane's fixed ``(fy, fz)``; the same cell takes both, the next cell along
+  +x takes the last upper face as its lower one (along -x the last lower face as its upper
+  one), so a step to a new cell reads and interpolates one face, not two.
 
 The reads sit in symbolic ifs (``dr.if_stmt``), which Dr.Jit's LLVM backend skips for a
 packet where no lane needs them. The cell cache gives the same corner values, so the same
@@ -28,9 +28,11 @@ import mitsuba as mi
 #: Corner values a :class:`CellCache` holds: the 8 of a cell.
 CELL_CORNERS = 8
 
-#: The kinds of reuse a render plan can take (:func:`empty`).
+#: The kinds of reuse a render plan can take (:func:`empty`): the last cell's corners, the
+#: face shift of a value, and of a value and its gradient (shaded, the ``grid`` scheme).
 CELLS = "cells"
 FACES = "faces"
+SHADED_FACES = "shaded_faces"
 
 
 @dataclasses.dataclass
@@ -59,6 +61,8 @@ def empty(kind: str | None):
         return None
     if kind == FACES:
         return FaceCache(mi.Float(-2.0), [mi.Float(0.0)] * 2)
+    if kind == SHADED_FACES:  # [D, dD/dx, dD/dy, dD/dz] on each face
+        return FaceCache(mi.Float(-2.0), [mi.Vector4f(0.0)] * 2)
     return CellCache([mi.Float(-1.0)] * 3, [mi.Float(0.0)] * CELL_CORNERS)
 
 

@@ -454,6 +454,13 @@ class Grid:
         with ``stored`` (:func:`~mi_opacorr.lookup.gradient_words`) from 8 values and 8
         difference words: the same float operations as :meth:`pack_value_gradient_jit`'s
         table, so the same values."""
+        if isinstance(self.cache, corner_cache.FaceCache):  # along x, the face shift
+            _, (fx, fy, fz), lower = self.cell_corner(g)
+            faces, self.cache = corner_cache.shifted_faces(
+                self.cache, lower[0], functools.partial(
+                    self._shaded_face, words, stored, self.lower_terms(words, lower), lower,
+                    fy, fz))
+            return [dr.lerp(faces[0][i], faces[1][i], fx) for i in range(4)]
         terms, (fx, fy, fz), lower = self.corner_terms(words, g)
 
         def read(e, axis=None, term=None):  # a corner's value, or its neighbour on ``axis``
@@ -469,6 +476,26 @@ class Grid:
             columns = [value] + [self._corner_differences(words, read, value, axis,
                                                           lower[axis]) for axis in range(3)]
         return [_interpolate_corners(c, fx, fy, fz) for c in columns]
+
+    def _shaded_face(self, words: Words, stored, terms, lower, fy, fz, ex: int
+                     ) -> mi.Vector4f:
+        """``[D, dD/dx, dD/dy, dD/dz]`` at ``(fy, fz)`` on the cell's lower (``ex`` 0) or
+        upper x face, from its face word and its 4 gradient words (the face shift of
+        :meth:`corner_gradients`): y and z before x, as :meth:`_face_value`."""
+        face = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1)]  # a face word's order
+        differences = [dr.gather(mi.UInt32, stored, terms[0][e[0]] + terms[1][e[1]]
+                                 + terms[2][e[2]]) for e in face]
+        columns = [self.corners.decode_face(words, self.corners.read(terms, ex))]
+        for axis, n in enumerate(self.resolution):
+            if n == 1:
+                columns.append([0.0] * 4)
+                continue
+            c0 = lower[axis]
+            halves = (dr.select(c0 > 0, 0.5, 1.0), dr.select(c0 < n - 2, 0.5, 1.0))
+            columns.append([decode_difference(w, axis) * halves[e[axis]]
+                            for w, e in zip(differences, face, strict=True)])
+        return mi.Vector4f(*(dr.lerp(dr.lerp(c[0], c[1], fy), dr.lerp(c[2], c[3], fy), fz)
+                             for c in columns))
 
     def _stored_differences(self, stored, terms, lower) -> list[dict]:
         """The corners' central differences from the gradient words (8 reads instead of

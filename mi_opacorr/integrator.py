@@ -366,8 +366,8 @@ PARAMETER_TABLE
 
     def _render_plan(self, ray: mi.Ray3f) -> march.Plan:
         """The plan of a tiled render, specialized to its rays where that was measured to
-        pay (bench_user_path --no-axis, --no-reuse), gray renders only (shaded ones were
-        as fast or slower: more live registers): the axis the rays run exactly along, if
+        pay (bench_user_path --no-axis, --no-reuse): gray renders (shaded ones:
+        :meth:`_shaded_plan`) the axis the rays run exactly along, if
         any (their other coordinates stay constant), and corner reuse
         (:mod:`~mi_opacorr.corner_cache`) for a packed grid: along x the face shift (a step
         to the next cell reads one face: one face word, or 4 values), along another axis at
@@ -375,7 +375,7 @@ PARAMETER_TABLE
         about (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the
         lanes rarely skip a read together and the branch costs more than it saves)."""
         if self._shaded:
-            return self._plan
+            return self._shaded_plan(ray)
         exact, near = self.grid.ray_axes(ray)
         along = exact if self._axis_specialized else None
         # a face is one face word, or 4 packed values (a benchmark's cell words have none)
@@ -390,6 +390,20 @@ PARAMETER_TABLE
             return self._plan
         plan = copy.copy(self._plan)
         plan.along, plan.reuse = along, reuse
+        return plan
+
+    def _shaded_plan(self, ray: mi.Ray3f) -> march.Plan:
+        """A shaded tiled render's plan: the face shift of values and gradients for rays
+        exactly along x where each face is one face word and 4 gradient words (the ``grid``
+        scheme from the packed grid's lookup tables: every lookup of a sample is its own;
+        measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x)."""
+        uses_words = (self._corner_reuse and self.grid.compact and self.gradient == "grid"
+                      and not self.grid.float_table and self._packed is not None
+                      and isinstance(self.grid.corners, FaceWords))
+        if not uses_words or self.grid.ray_axes(ray)[0] != 0:
+            return self._plan
+        plan = copy.copy(self._plan)
+        plan.reuse = corner_cache.SHADED_FACES
         return plan
 
     def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:

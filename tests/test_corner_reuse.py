@@ -14,6 +14,7 @@ import pytest
 from helpers import empty_cornered_raw
 
 from mi_opacorr import corner_cache, load_volume, lookup, wavefront
+from mi_opacorr import grid as grid_module
 from mi_opacorr.grid import Grid
 from mi_opacorr.volume_scenes import volume_scene
 
@@ -120,7 +121,7 @@ def test_forced_on_an_oblique_view_too(volume, monkeypatch):
     ("-z", None, {"oversampling": 1}, None),  # one sample a cell, no face shared along z
     ("30,20", None, {"oversampling": 2}, None),  # lanes cross cells apart
     ("-z", 40.0, {"oversampling": 2}, None),  # perspective: rays fan out
-    ("+x", None, {"oversampling": 2, "transfer": "shaded"}, None),
+    ("+x", None, {"oversampling": 2, "transfer": "shaded"}, None),  # in cache: float table
 ])
 def test_reuse_is_taken_where_it_pays(volume, view, fov, parameters, reuse):
     plan = render_plan(volume, view, fov, **parameters)
@@ -200,3 +201,50 @@ def test_a_failed_trace_leaves_no_corner_cache(volume, monkeypatch):
     assert calls == [True]
     assert grid.cache is None
     np.testing.assert_array_equal(np.asarray(mi.render(scene)), reference)
+
+
+@pytest.fixture
+def out_of_cache(monkeypatch):
+    """Shaded packed grids read their lookup tables, not the in-cache float table."""
+    monkeypatch.setattr(grid_module, "IN_CACHE_TABLE_BYTES", 0)
+
+
+@pytest.mark.parametrize("view, parameters, reuse", [
+    ("+x", {"oversampling": 2}, corner_cache.SHADED_FACES),
+    ("-x", {"oversampling": 1}, corner_cache.SHADED_FACES),
+    ("-z", {"oversampling": 2}, None),  # no face shared along z
+    ("+x", {"oversampling": 2, "gradient": "sample"}, None),  # lookups off the sample
+    ("+x", {"oversampling": 2, "lookup_memory": 0.0}, None),  # no gradient words
+])
+def test_shaded_face_shift_is_taken_along_x(volume, out_of_cache, view, parameters, reuse):
+    plan = render_plan(volume, view, transfer="shaded", **parameters)
+    assert plan.reuse == reuse
+
+
+@pytest.mark.parametrize("view", ["+x", "-x"])
+@pytest.mark.parametrize("oversampling", [1, 3])
+def test_shaded_face_shift_keeps_the_image(volume, out_of_cache, view, oversampling):
+    """Values and gradients on the faces, y and z before x: within rounding of the image
+    that reads every corner (bit for bit at N = 1, where the x fraction is 0)."""
+    reused, read = images(volume, view, transfer="shaded", oversampling=oversampling)
+    assert np.any(read[..., 3] > 0.1)
+    np.testing.assert_allclose(reused, read, rtol=0.0, atol=IMAGE_ATOL)
+    assert np.abs(reused - read).max() > 0.0 or oversampling == 1
+
+
+def test_shaded_face_values_are_the_corner_gradients_within_rounding(volume, out_of_cache):
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, transfer="shaded"))
+    integrator = scene.integrator()
+    grid, stored = integrator.grid, integrator._packed
+    words = grid.data()
+    g = mi.Point3f(*(mi.Float(np.random.default_rng(7).uniform(0.0, n - 1.0, 4096))
+                     for n in DIMS))
+    reference = [np.asarray(c) for c in grid.corner_gradients(words, g, stored)]
+    grid.cache = corner_cache.empty(corner_cache.SHADED_FACES)
+    try:
+        shifted = [np.asarray(c) for c in grid.corner_gradients(words, g, stored)]
+    finally:
+        grid.cache = None
+    for column, (got, want) in enumerate(zip(shifted, reference, strict=True)):
+        difference = np.abs(got - want)
+        assert 0.0 < difference.max() <= FACE_ORDER_ULPS * ULP_BELOW_256, column
