@@ -52,6 +52,10 @@ PLAN = [
                          "--oversamplings", "1,2,5", "--views=-z,+x,oblique", "--no-vtk",
                          "--no-float32", "--corner-tables", "--no-reuse", "--no-axis",
                          "--repeats", "5", "--suffix", "_corner_tables"]),
+    ("bench_user_path", ["--sizes", "512", "--kinds", "structured", "--transfers", "shaded",
+                         "--oversamplings", "1,2,5", "--views=-z,+x", "--no-vtk",
+                         "--no-float32", "--no-reuse", "--repeats", "3",
+                         "--suffix", "_shaded_reuse"]),
     ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]
