@@ -174,6 +174,16 @@ def _interpolate_corners(c: dict, fx, fy, fz):
     return dr.lerp(c0, c1, fz)
 
 
+def _face_corners(ex: int) -> list:
+    """The corners ``(ex, ey, ez)`` of a cell's x face in a face word's order (``ey + 2 ez``)."""
+    return [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1)]
+
+
+def _bilinear(c: list, fy, fz):
+    """A face's 4 values (:func:`_face_corners` order) interpolated at ``(fy, fz)``."""
+    return dr.lerp(dr.lerp(c[0], c[1], fy), dr.lerp(c[2], c[3], fy), fz)
+
+
 def reader(data, width: int = 1):
     """``index -> value`` of a table: packed words fetch and unpack, float tables gather."""
     if isinstance(data, Words):
@@ -426,12 +436,15 @@ class Grid:
         face word (or 4 reads of the packed words): interpolated in y and z before x, unlike
         :meth:`trilinear` (x first), so it differs from it by float rounding (bounded in
         tests/test_corner_reuse.py)."""
+        return _bilinear(self._face_values(words, terms, ex), fy, fz)
+
+    def _face_values(self, words: Words, terms, ex: int) -> list:
+        """The 4 values of the cell's lower (``ex`` 0) or upper x face, ``(y + ey, z + ez)``
+        at ``ey + 2 ez`` (a face word's order): its face word, or 4 reads of the words."""
         if self.corners is not None:
-            c = self.corners.decode_face(words, self.corners.read(terms, ex))
-        else:  # (y + ey, z + ez) at ey + 2 ez, as a face word holds them
-            c = [words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez])
-                 for ez in (0, 1) for ey in (0, 1)]
-        return dr.lerp(dr.lerp(c[0], c[1], fy), dr.lerp(c[2], c[3], fy), fz)
+            return self.corners.decode_face(words, self.corners.read(terms, ex))
+        return [words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez]) for _, ey, ez in
+                _face_corners(ex)]
 
     def lower_terms(self, words: Words, lower: list) -> list:
         """:meth:`corner_terms`' ``terms`` from the lower corner's coordinates."""
@@ -482,10 +495,10 @@ class Grid:
         """``[D, dD/dx, dD/dy, dD/dz]`` at ``(fy, fz)`` on the cell's lower (``ex`` 0) or
         upper x face, from its face word and its 4 gradient words (the face shift of
         :meth:`corner_gradients`): y and z before x, as :meth:`_face_value`."""
-        face = [(ex, ey, ez) for ez in (0, 1) for ey in (0, 1)]  # a face word's order
+        face = _face_corners(ex)
         differences = [dr.gather(mi.UInt32, stored, terms[0][e[0]] + terms[1][e[1]]
                                  + terms[2][e[2]]) for e in face]
-        columns = [self.corners.decode_face(words, self.corners.read(terms, ex))]
+        columns = [self._face_values(words, terms, ex)]
         for axis, n in enumerate(self.resolution):
             if n == 1:
                 columns.append([0.0] * 4)
@@ -494,8 +507,7 @@ class Grid:
             halves = (dr.select(c0 > 0, 0.5, 1.0), dr.select(c0 < n - 2, 0.5, 1.0))
             columns.append([decode_difference(w, axis) * halves[e[axis]]
                             for w, e in zip(differences, face, strict=True)])
-        return mi.Vector4f(*(dr.lerp(dr.lerp(c[0], c[1], fy), dr.lerp(c[2], c[3], fy), fz)
-                             for c in columns))
+        return mi.Vector4f(*(_bilinear(c, fy, fz) for c in columns))
 
     def _stored_differences(self, stored, terms, lower) -> list[dict]:
         """The corners' central differences from the gradient words (8 reads instead of
