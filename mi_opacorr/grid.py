@@ -24,8 +24,10 @@ from .storage import (  # noqa: F401 (MACRO_APRON re-exported)
     MACRO_APRON,
     MACRO_CELL,
     Words,
+    lane_value,
     macro_ranges,
     unbrick,
+    word_index,
 )
 
 #: Relative tolerance when checking the transform parsed from the volume against its bbox
@@ -431,12 +433,22 @@ class Grid:
                 words, self.lower_terms(words, lower)).values()))
         return _interpolate_corners(dict(zip(CORNERS, values, strict=True)), fx, fy, fz)
 
-    def _face_value(self, words: Words, terms, fy, fz, ex: int) -> mi.Float:
-        """The value at ``(fy, fz)`` on the cell's lower (``ex`` 0) or upper x face, from its
-        face word (or 4 reads of the packed words): interpolated in y and z before x, unlike
-        :meth:`trilinear` (x first), so it differs from it by float rounding (bounded in
-        tests/test_corner_reuse.py)."""
-        return _bilinear(self._face_values(words, terms, ex), fy, fz)
+    def _face_value(self, words: Words, terms, fy, fz, ex: int, rows=None) -> tuple:
+        """``(value, rows)``: the value at ``(fy, fz)`` on the cell's lower (``ex`` 0) or
+        upper x face, from its face word, or from its 4 rows' packed words (``rows``: the
+        :class:`~mi_opacorr.corner_cache.RowWords` the lane holds, read where they are not
+        the face's); interpolated in y and z before x, unlike :meth:`trilinear` (x first),
+        so it differs from it by float rounding (bounded in tests/test_corner_reuse.py)."""
+        if rows is None:
+            return _bilinear(self._face_values(words, terms, ex), fy, fz), None
+        indices = [terms[0][ex] + terms[1][ey] + terms[2][ez] for _, ey, ez in
+                   _face_corners(ex)]
+        held, rows = corner_cache.held_words(
+            rows, word_index(words.layout, indices[0]), lambda: [
+                dr.gather(mi.UInt32, words.words, word_index(words.layout, i))
+                for i in indices])
+        values = [lane_value(w, words.layout, i) for w, i in zip(held, indices, strict=True)]
+        return _bilinear(values, fy, fz), rows
 
     def _face_values(self, words: Words, terms, ex: int) -> list:
         """The 4 values of the cell's lower (``ex`` 0) or upper x face, ``(y + ey, z + ez)``
@@ -469,10 +481,10 @@ class Grid:
         table, so the same values."""
         if isinstance(self.cache, corner_cache.FaceCache):  # along x, the face shift
             _, (fx, fy, fz), lower = self.cell_corner(g)
+            terms = self.lower_terms(words, lower)
             faces, self.cache = corner_cache.shifted_faces(
-                self.cache, lower[0], functools.partial(
-                    self._shaded_face, words, stored, self.lower_terms(words, lower), lower,
-                    fy, fz))
+                self.cache, lower[0], lambda ex, rows: (
+                    self._shaded_face(words, stored, terms, lower, fy, fz, ex), rows))
             return [dr.lerp(faces[0][i], faces[1][i], fx) for i in range(4)]
         terms, (fx, fy, fz), lower = self.corner_terms(words, g)
 

@@ -185,6 +185,7 @@ PARAMETER_TABLE
         # the tiled render's specializations to its rays (benchmarks time them off)
         self._corner_reuse = True
         self._axis_specialized = True
+        self._row_words = True  # the face shift over packed words keeps its rows' words
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -370,7 +371,8 @@ PARAMETER_TABLE
         :meth:`_shaded_plan`) the axis the rays run exactly along, if
         any (their other coordinates stay constant), and corner reuse
         (:mod:`~mi_opacorr.corner_cache`) for a packed grid: along x the face shift (a step
-        to the next cell reads one face: one face word, or 4 values), along another axis at
+        to the next cell reads one face: one face word, or 4 values from words read once
+        per word along x), along another axis at
         N >= 2 the last cell's corners, where a packet's lanes cross cells together and
         about (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the
         lanes rarely skip a read together and the branch costs more than it saves)."""
@@ -383,7 +385,11 @@ PARAMETER_TABLE
         reuse = None
         if self._corner_reuse and self.grid.compact:
             if exact == 0 and reads_faces:
-                reuse = corner_cache.FACES
+                # the rows' words where no face words are (measured where they are too:
+                # 0.95-1.15x of them at 256^3-512^3, +x, N = 1, 2, 5; in cache 0.86-1.00x)
+                shares = (self._row_words and self.grid.corners is None
+                          and self.grid.data().rows_share_words)
+                reuse = corner_cache.WORD_FACES if shares else corner_cache.FACES
             elif self.oversampling >= 2 and near is not None:
                 reuse = corner_cache.CELLS
         if along is None and reuse is None:

@@ -297,9 +297,18 @@ def fetch(words, layout: Layout, index) -> mi.Float:
     ``index`` may be 64-bit (grids of more than 2^32 elements): the word index is 32-bit."""
     if layout.bits == 32:
         return dr.reinterpret_array(mi.Float, dr.gather(mi.UInt32, words, index))
-    lane_bits = layout.bits.bit_length() - 1  # log2(bits): 3 or 4
+    return lane_value(dr.gather(mi.UInt32, words, word_index(layout, index)), layout, index)
+
+
+def word_index(layout: Layout, index) -> mi.UInt32:
+    """The 32-bit word of a packed (8/16-bit) layout holding stored element ``index``."""
     lane_shift = 2 if layout.bits == 8 else 1  # log2(values per word)
-    word = dr.gather(mi.UInt32, words, mi.UInt32(index >> lane_shift))
+    return mi.UInt32(index >> lane_shift)
+
+
+def lane_value(word: mi.UInt32, layout: Layout, index) -> mi.Float:
+    """Stored element ``index``'s value from its word (:func:`word_index`'s)."""
+    lane_bits = layout.bits.bit_length() - 1  # log2(bits): 3 or 4
     shift = mi.UInt32(index & (layout.per_word - 1)) << lane_bits
     value = mi.Float((word >> shift) & ((1 << layout.bits) - 1))
     return value + layout.offset if layout.offset else value
@@ -387,6 +396,16 @@ class Words:
         blocks = [brick % bx, (brick // bx) % by, brick // (bx * by)]
         return [(b << shift) + ((inner >> (shift * a)) & (BRICK - 1))
                 for a, b in enumerate(blocks)]
+
+    @property
+    def rows_share_words(self) -> bool:
+        """Whether each 32-bit word holds several x-neighbours and every row's words start
+        at the same x (bricks: 8 values a brick row, x fastest; linear rows whose length
+        is a multiple of a word's values), so a lane along x crosses into its face rows'
+        next words at the same step for all 4 of them (:mod:`~mi_opacorr.corner_cache`)."""
+        if self.scalar or self.layout.bits == 32:
+            return False
+        return self.bricks is not None or self.resolution[0] % self.layout.per_word == 0
 
     def fetch(self, index) -> mi.Float:
         if self.scalar:

@@ -79,6 +79,10 @@ NO_REUSE = "no_reuse"
 #: ``--no-axis``: the packed path without the tiled render's axis specialization (gray
 #: renders along a grid axis keep their two constant coordinates out of the loop).
 NO_AXIS = "no_axis"
+#: ``--no-row-words``: the packed path's face shift over the packed words (no face words:
+#: 1024^3, 16-bit data) reading a face's 4 rows at every new cell instead of keeping the
+#: words that hold their x-neighbours.
+NO_ROW_WORDS = "no_row_words"
 
 
 #: The levers timed beside the packed path, each alone: flag -> (paths, what they time).
@@ -88,11 +92,12 @@ LEVERS = {
     "--corner-tables": ((CELLS, FACES), "scene with each corner table (cell words, face words)"),
     "--no-reuse": ((NO_REUSE,), "scene without corner reuse"),
     "--no-axis": ((NO_AXIS,), "scene without the axis specialization"),
+    "--no-row-words": ((NO_ROW_WORDS,), "scene's face shift without kept row words"),
 }
 
 
 #: The levers reported as the packed path's speed over theirs (``packed_over_<lever>``).
-ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS)
+ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS)
 
 
 def levers(args) -> tuple:
@@ -127,6 +132,7 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
             grid.corners = CORNER_TABLES[path](grid.data())
         out[path].integrator()._corner_reuse = path != NO_REUSE
         out[path].integrator()._axis_specialized = path != NO_AXIS
+        out[path].integrator()._row_words = path != NO_ROW_WORDS
     return out
 
 

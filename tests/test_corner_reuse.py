@@ -8,12 +8,13 @@ to pay."""
 
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 from helpers import empty_cornered_raw
 
-from mi_opacorr import corner_cache, load_volume, lookup, wavefront
+from mi_opacorr import corner_cache, load_volume, lookup, storage, wavefront
 from mi_opacorr import grid as grid_module
 from mi_opacorr.grid import Grid
 from mi_opacorr.volume_scenes import volume_scene
@@ -72,6 +73,10 @@ ULP_BELOW_256 = 2.0**-16  # float32 spacing in [128, 256)
 IMAGE_ATOL = 1e-5
 
 
+#: The face shifts of gray renders (over face words, and over the packed words' rows).
+SHIFTS = (corner_cache.FACES, corner_cache.WORD_FACES)
+
+
 @pytest.mark.parametrize("name", list(CONFIGURATIONS))
 @pytest.mark.parametrize("view", ["+x", "-x", "-z"])
 def test_reuse_keeps_the_image(volume, name, view):
@@ -79,14 +84,18 @@ def test_reuse_keeps_the_image(volume, name, view):
     shift interpolates in y and z before x, within the float rounding that reorders."""
     reused, read = images(volume, view, **CONFIGURATIONS[name])
     assert np.any(read[..., 3] > 0.1)  # the volume is in the picture
-    if render_plan(volume, view, **CONFIGURATIONS[name]).reuse == corner_cache.FACES:
+    if render_plan(volume, view, **CONFIGURATIONS[name]).reuse in SHIFTS:
         np.testing.assert_allclose(reused, read, rtol=0.0, atol=IMAGE_ATOL)
     else:
         np.testing.assert_array_equal(reused, read)
 
 
-@pytest.mark.parametrize("lookup_memory", [None, 0.0])  # the face words, the packed words
-def test_face_values_are_the_trilinear_lookup_within_rounding(volume, lookup_memory):
+@pytest.mark.parametrize("lookup_memory, kind", [
+    (None, corner_cache.FACES),  # the face words
+    (0.0, corner_cache.FACES),  # 4 reads of the packed words
+    (0.0, corner_cache.WORD_FACES),  # the packed words' rows, read once per word
+])
+def test_face_values_are_the_trilinear_lookup_within_rounding(volume, lookup_memory, kind):
     """The face shift's values (y and z first) against the trilinear lookup (x first) at
     random points: a few roundings apart, and apart (the orders do differ)."""
     budget = {} if lookup_memory is None else {"lookup_memory": lookup_memory}
@@ -97,7 +106,7 @@ def test_face_values_are_the_trilinear_lookup_within_rounding(volume, lookup_mem
     g = mi.Point3f(*(mi.Float(np.random.default_rng(5).uniform(0.0, n - 1.0, 4096))
                      for n in DIMS))
     reference = np.asarray(grid.trilinear(words, g))
-    grid.cache = corner_cache.empty(corner_cache.FACES)  # no lane has read a cell yet
+    grid.cache = corner_cache.empty(kind)  # no lane has read a cell yet
     try:
         shifted = np.asarray(grid.trilinear(words, g))
     finally:
@@ -116,7 +125,7 @@ def test_forced_on_an_oblique_view_too(volume, monkeypatch):
 @pytest.mark.parametrize("view, fov, parameters, reuse", [
     ("+x", None, {"oversampling": 2}, corner_cache.FACES),  # the face shift
     ("-x", None, {"oversampling": 1}, corner_cache.FACES),  # consecutive cells share a face
-    ("+x", None, {"oversampling": 2, "lookup_memory": 0.0}, corner_cache.FACES),  # 4 reads
+    ("+x", None, {"oversampling": 2, "lookup_memory": 0.0}, corner_cache.WORD_FACES),
     ("-y", None, {"oversampling": 5}, corner_cache.CELLS),
     ("-z", None, {"oversampling": 1}, None),  # one sample a cell, no face shared along z
     ("30,20", None, {"oversampling": 2}, None),  # lanes cross cells apart
@@ -159,6 +168,80 @@ def test_the_face_shift_reads_one_face_a_step(volume, monkeypatch):
 
     monkeypatch.setattr(corner_cache, "shifted_faces", wrong_side)
     assert np.abs(np.asarray(mi.render(scene)) - shifted).max() > IMAGE_ATOL
+
+
+@pytest.fixture(scope="module")
+def volume16(tmp_path_factory):
+    """A 16-bit volume (2 values a word; no lookup tables: they are 8-bit grids')."""
+    rng = np.random.default_rng(29)
+    path = tmp_path_factory.mktemp("reuse16") / "volume.raw"
+    (1000 + 30000 * rng.random(DIMS[::-1])).astype(np.uint16).tofile(path)
+    return load_volume(path, dims=DIMS, dtype="uint16")
+
+
+def word_face_images(volume, view: str, **parameters) -> list:
+    """The images with the rows' words kept, without them (4 reads a face), and read."""
+    scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, **parameters))
+    out = [np.asarray(mi.render(scene))]
+    scene.integrator()._row_words = False
+    out.append(np.asarray(mi.render(scene)))
+    scene.integrator()._corner_reuse = False
+    out.append(np.asarray(mi.render(scene)))
+    return out
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+@pytest.mark.parametrize("view, oversampling", [("+x", 1), ("-x", 2), ("+x", 3)])
+def test_the_rows_words_give_the_face_shifts_values(volume, volume16, bits, view, oversampling):
+    """Without face words (16-bit data; 8-bit with no lookup memory), a lane keeps the
+    words of its face's 4 rows and reads them again only where it crosses into the next
+    words: the same values as 4 reads a face, so the same image bit for bit (within the
+    face shift's rounding of the image that reads every corner)."""
+    data = volume if bits == 8 else volume16
+    parameters = {"oversampling": oversampling, "lookup_memory": 0.0}
+    assert render_plan(data, view, **parameters).reuse == corner_cache.WORD_FACES
+    kept, four_reads, read = word_face_images(data, view, **parameters)
+    assert np.any(read[..., 3] > 0.1)
+    np.testing.assert_array_equal(kept, four_reads)
+    np.testing.assert_allclose(kept, read, rtol=0.0, atol=IMAGE_ATOL)
+
+
+def test_stale_row_words_are_seen(volume, monkeypatch):
+    """Words kept past the x they hold (never read again after a ray's first) change the
+    image: the test above sees the words a lane keeps."""
+    parameters = {"oversampling": 1, "lookup_memory": 0.0}
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, **parameters))
+    kept = np.asarray(mi.render(scene))
+    held = corner_cache.held_words
+
+    def stale(rows, key, read):  # the first words a lane read, for every face after
+        words, _ = held(rows, dr.select(rows.key == corner_cache.NO_WORD, key, rows.key),
+                        read)
+        return words, corner_cache.RowWords(dr.select(rows.key == corner_cache.NO_WORD,
+                                                      key, rows.key), words)
+
+    monkeypatch.setattr(corner_cache, "held_words", stale)
+    assert np.abs(np.asarray(mi.render(scene)) - kept).max() > IMAGE_ATOL
+
+
+@pytest.mark.parametrize("bits, nx, shares", [
+    (8, 8, True),  # linear rows of whole words
+    (8, 10, False),  # rows start mid-word
+    (16, 10, True),
+    (32, 8, False),  # one value a word
+])
+def test_rows_share_words_where_every_row_starts_a_word(bits, nx, shares):
+    values = np.zeros((2, 3, nx), {8: np.uint8, 16: np.uint16, 32: np.float32}[bits])
+    layout = storage.Layout(bits)
+    words = storage.Words(storage.pack(values, layout), layout, values.shape[::-1])
+    assert words.rows_share_words == shares
+
+
+def test_bricked_rows_share_words(volume, volume16):
+    """Bricks: 8 values a brick row, 4 or 2 a word, whatever the grid's width (20 here)."""
+    for data in (volume, volume16):
+        words = mi.load_dict(volume_scene(data, "+x", RESOLUTION)).integrator().grid.data()
+        assert words.bricks is not None and words.rows_share_words
 
 
 @pytest.mark.parametrize("view, along", [("+x", 0), ("-y", 1), ("-z", 2), ("30,20", None)])
