@@ -21,6 +21,12 @@ in [0, 1] with a normal result and N <= 64, against 2.3e-7 for the ``log1p``/``e
   ``2^f - 1 = f r(f)``, then ``2^n (1 + f r) - 1`` (``n`` added to the exponent bits). For
   ``n = 0`` the result is ``f r(f)`` without cancellation.
 
+Where ``N = 2^k`` (2, 4, 8: :data:`MAX_SQUARE_ROOTS`) the correction is exact algebra
+instead, :math:`a' = a / \prod_{j=1}^{k} (1 + (1 - a)^{1/2^j})`: ``k`` correctly rounded
+square roots and one division, cheaper still (renders 1.01-1.38x faster than with the
+polynomials: bench_user_path ``--polynomial``) and more accurate (relative error <= 2.8e-7
+at N = 8, 1.1e-7 at N = 2; tests/test_fastmath.py).
+
 The polynomials are least-squares Chebyshev fits of ``log2(1 + f) / f`` and ``(2^f - 1) / f``
 computed once at import (float64, deterministic). Only the primal LLVM path uses them:
 Python floats (``scalar_*``), CUDA (whose ``lg2``/``ex2`` are hardware instructions) and arrays
@@ -57,6 +63,10 @@ EXACT_F_BELOW = 1.0 - math.sqrt(0.5)
 #: Lower clamp of the exponent of exp2m1: 2^-64 - 1 is -1 in float32, and ``n`` stays a
 #: valid exponent shift (``-inf`` at a = 1 comes in as this).
 EXP2_MIN = -64.0
+
+#: Largest ``k`` for which ``N = 2^k`` takes the square roots instead of the polynomials
+#: (:func:`lacroute_by_square_roots`; measured in bench_user_path ``--polynomial``).
+MAX_SQUARE_ROOTS = 3
 
 #: Fit sample count per polynomial (Chebyshev nodes).
 _FIT_NODES = 4096
@@ -129,5 +139,39 @@ def exp2m1(z: Any) -> Any:
 
 
 def lacroute(a: Any, oversampling: int) -> Any:
-    """Lacroute's ``1 - (1 - a)^{1/N}`` by the polynomials (LLVM float32 arrays)."""
+    """Lacroute's ``1 - (1 - a)^{1/N}`` (LLVM float32 arrays): by square roots where ``N``
+    is a power of two up to ``2^MAX_SQUARE_ROOTS``, else by the polynomials."""
+    roots = square_roots(oversampling)
+    if roots is not None:
+        return lacroute_by_square_roots(a, roots)
+    return lacroute_polynomial(a, oversampling)
+
+
+def lacroute_polynomial(a: Any, oversampling: int) -> Any:
+    """Lacroute's ``1 - (1 - a)^{1/N}`` by the polynomials, any ``N``."""
     return 0.0 - exp2m1(log2_transparency(a) * (1.0 / oversampling))  # +0, not -0, at a = 0
+
+
+def square_roots(oversampling: int) -> int | None:
+    """``k`` where ``N = 2^k`` takes :func:`lacroute_by_square_roots`, else None."""
+    k = oversampling.bit_length() - 1
+    if oversampling == 1 << k and 1 <= k <= MAX_SQUARE_ROOTS:
+        return k
+    return None
+
+
+def lacroute_by_square_roots(a: Any, k: int) -> Any:
+    r"""Lacroute's correction at ``N = 2^k``, cancellation-free:
+    :math:`1 - t^{1/2^k} = a / \prod_{j=1}^{k} (1 + t^{1/2^j})` with :math:`t = 1 - a`
+    (from :math:`1 - s^2 = (1 - s)(1 + s)`, ``k`` times). The numerator is ``a`` itself, so
+    small opacities keep their relative precision; each square root, sum, product and the
+    division round once (correctly rounded IEEE operations), about ``4k`` half-ulps in
+    all. ``1 - a`` rounds for ``a < 1/2``, but the denominator hardly depends on it (its
+    slope is at most 1/sqrt 2 there against a value near 2^k). Exactly ``a / 2^k`` at
+    ``a = 0`` (+0) and 1 at ``a = 1``."""
+    root = dr.sqrt(1.0 - a)
+    denominator = 1.0 + root
+    for _ in range(k - 1):
+        root = dr.sqrt(root)
+        denominator = denominator * (1.0 + root)
+    return a / denominator

@@ -45,7 +45,7 @@ import mitsuba as mi
 import numpy as np
 from bench_scale import benchmark_data  # the same volumes as the real-size benchmark
 
-from mi_opacorr import harness, lookup
+from mi_opacorr import corrections, fastmath, harness, lookup
 from mi_opacorr.outputs import write_csv
 from mi_opacorr.peers import VTK_SHADING, VtkCaster
 from mi_opacorr.volume_io import load_volume
@@ -83,6 +83,9 @@ NO_AXIS = "no_axis"
 #: 1024^3, 16-bit data) reading a face's 4 rows at every new cell instead of keeping the
 #: words that hold their x-neighbours.
 NO_ROW_WORDS = "no_row_words"
+#: ``--polynomial``: the packed path with Lacroute's correction by the polynomials at every
+#: N (the render takes square roots at N = 2, 4, 8: :func:`mi_opacorr.fastmath.lacroute`).
+POLYNOMIAL = "polynomial"
 
 
 #: The levers timed beside the packed path, each alone: flag -> (paths, what they time).
@@ -93,11 +96,19 @@ LEVERS = {
     "--no-reuse": ((NO_REUSE,), "scene without corner reuse"),
     "--no-axis": ((NO_AXIS,), "scene without the axis specialization"),
     "--no-row-words": ((NO_ROW_WORDS,), "scene's face shift without kept row words"),
+    "--polynomial": ((POLYNOMIAL,), "scene with Lacroute's polynomials at every N"),
 }
 
 
 #: The levers reported as the packed path's speed over theirs (``packed_over_<lever>``).
-ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS)
+ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL)
+
+
+def lacroute_polynomial(alphas: list) -> list:
+    """Lacroute's correction by the polynomials at every N (``--polynomial``)."""
+    if all(fastmath.uses_polynomials(a) for a in alphas):
+        return [fastmath.lacroute_polynomial(a, len(alphas)) for a in alphas]
+    return corrections.correct_lacroute_precise(alphas)
 
 
 def levers(args) -> tuple:
@@ -124,6 +135,8 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
             scene["integrator"]["lookup_memory"] = 0.0
         if path == ROWS:
             scene["integrator"]["ray_order"] = "rows"
+        if path == POLYNOMIAL:
+            scene["integrator"]["correction"] = POLYNOMIAL
         for i, view in enumerate(VIEWS):
             scene[f"view{i}"] = sensor(volume, view, (resolution, resolution))
         out[path] = mi.load_dict(scene)
@@ -328,6 +341,7 @@ def configure(parser) -> None:
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     args = run.args
+    corrections.register_correction(POLYNOMIAL, lacroute_polynomial)
     if args.redraw:
         with open(run.path(args.suffix)) as f:
             rows = list(csv.DictReader(f))

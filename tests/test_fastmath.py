@@ -1,4 +1,5 @@
-"""The polynomial Lacroute correction (mi_opacorr.fastmath) against float64 numpy."""
+"""The fast Lacroute correction (mi_opacorr.fastmath: square roots at N = 2, 4, 8, else the
+polynomials) against float64 numpy."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from mi_opacorr import corrections as C
 from mi_opacorr import fastmath as F
 
 #: Relative error of a' against float64 (measured worst 3.3e-7 over every float32 opacity with
-#: a normal result; the log1p/expm1 form: 2.3e-7). About 6 float32 ulps.
+#: a normal result for the polynomials, 1.1e-7 / 2.0e-7 / 2.8e-7 for the square roots at
+#: N = 2 / 4 / 8; the log1p/expm1 form: 2.3e-7). About 6 float32 ulps.
 RTOL = 5e-7
 
 #: Smallest normal float32: the JIT flushes denormal results to zero.
@@ -43,10 +45,11 @@ def test_fits_are_below_float32_rounding():
     assert np.max(np.abs(r / F._exp2m1_over_f(g) - 1.0)) < 2**-24
 
 
+@pytest.mark.parametrize("form", [F.lacroute, F.lacroute_polynomial])
 @pytest.mark.parametrize("n", OVERSAMPLINGS)
-def test_lacroute_polynomials_match_float64(llvm, n):
+def test_lacroute_matches_float64(llvm, n, form):
     a = float32_opacities()
-    got = np.asarray(F.lacroute(mi.Float(a.astype(np.float32)), n), np.float64)
+    got = np.asarray(form(mi.Float(a.astype(np.float32)), n), np.float64)
     want = lacroute64(a, n)
     normal = want >= FLOAT32_TINY
     rel = np.abs(got[normal] - want[normal]) / want[normal]
@@ -59,6 +62,21 @@ def test_lacroute_polynomials_match_float64(llvm, n):
     assert not np.signbit(got[a == 0.0][0])  # +0, so that 1 - a' is exactly 1
 
 
+def test_square_roots_at_powers_of_two():
+    assert [F.square_roots(n) for n in (1, 2, 3, 4, 5, 8, 16, 64)] == \
+        [None, 1, None, 2, None, 3, None, None]  # 16 and up: beyond MAX_SQUARE_ROOTS
+
+
+@pytest.mark.parametrize("n", [2, 4, 8])
+def test_square_roots_are_their_own_form(llvm, n):
+    """The render's form at N = 2^k is the square roots' (not the polynomials', which
+    differ from it by a few ulps at some opacities)."""
+    a = mi.Float(np.linspace(0.0, 1.0, 10001, dtype=np.float32))
+    roots = np.asarray(F.lacroute_by_square_roots(a, F.square_roots(n)))
+    np.testing.assert_array_equal(np.asarray(F.lacroute(a, n)), roots)
+    assert np.any(roots != np.asarray(F.lacroute_polynomial(a, n)))
+
+
 def test_reduction_edge_at_sqrt_half(llvm):
     """Every float32 opacity within 4096 ulps of 1 - sqrt(1/2), where 1 - a changes exponent
     (the f = -a shortcut must switch exactly there)."""
@@ -67,15 +85,16 @@ def test_reduction_edge_at_sqrt_half(llvm):
     a = (edge.view(np.int32).astype(np.int64) + steps).astype(np.int32).view(np.float32)
     a64 = a.astype(np.float64)
     for n in (2, 5, 16):
-        got = np.asarray(F.lacroute(mi.Float(a), n), np.float64)
+        got = np.asarray(F.lacroute_polynomial(mi.Float(a), n), np.float64)
         np.testing.assert_allclose(got, lacroute64(a64, n), rtol=RTOL)
 
 
 def test_small_opacities_keep_relative_precision(llvm):
     """1 - a rounds to 1 for a < 2^-25; the reduction takes f = -a there instead."""
     a = np.float32(1e-9)
-    got = float(np.asarray(F.lacroute(mi.Float(a), 4))[0])
-    assert got == pytest.approx(float(a) / 4, rel=RTOL)
+    for n in (3, 4):  # the polynomials, the square roots
+        got = float(np.asarray(F.lacroute(mi.Float(a), n))[0])
+        assert got == pytest.approx(float(a) / n, rel=RTOL)
 
 
 def test_log2_and_exp2m1_alone(llvm):
