@@ -1,5 +1,5 @@
 r"""Lacroute's per-sample correction :math:`1 - (1 - a)^{1/N}` with cheap, accurate float32
-polynomials on the LLVM backend.
+arithmetic on the LLVM backend: square roots at N = 2, 4, 8, short polynomials elsewhere.
 
 Dr.Jit's ``dr.log``/``dr.exp`` on the LLVM backend are general-purpose (full argument range,
 special values, denormals). Lacroute's correction needs neither: its argument ``1 - a`` lies in
