@@ -435,28 +435,28 @@ class Grid:
 
     def _face_value(self, words: Words, terms, fy, fz, ex: int, rows=None) -> tuple:
         """``(value, rows)``: the value at ``(fy, fz)`` on the cell's lower (``ex`` 0) or
-        upper x face, from its face word, or from its 4 rows' packed words (``rows``: the
-        :class:`~mi_opacorr.corner_cache.RowWords` the lane holds, read where they are not
-        the face's); interpolated in y and z before x, unlike :meth:`trilinear` (x first),
-        so it differs from it by float rounding (bounded in tests/test_corner_reuse.py)."""
-        if rows is None:
-            return _bilinear(self._face_values(words, terms, ex), fy, fz), None
+        upper x face (:meth:`_face_values`), interpolated in y and z before x, unlike
+        :meth:`trilinear` (x first), so it differs from it by float rounding (bounded in
+        tests/test_corner_reuse.py)."""
+        values, rows = self._face_values(words, terms, ex, rows)
+        return _bilinear(values, fy, fz), rows
+
+    def _face_values(self, words: Words, terms, ex: int, rows=None) -> tuple[list, object]:
+        """``(values, rows)``: the 4 values of the cell's lower (``ex`` 0) or upper x face,
+        ``(y + ey, z + ez)`` at ``ey + 2 ez`` (a face word's order): its face word, 4 reads
+        of the words, or with ``rows`` (the :class:`~mi_opacorr.corner_cache.RowWords` a
+        lane holds) from its rows' words, read where the lane holds others."""
+        if rows is None and self.corners is not None:
+            return self.corners.decode_face(words, self.corners.read(terms, ex)), None
         indices = [terms[0][ex] + terms[1][ey] + terms[2][ez] for _, ey, ez in
                    _face_corners(ex)]
+        if rows is None:
+            return [words.fetch(i) for i in indices], None
         held, rows = corner_cache.held_words(
             rows, word_index(words.layout, indices[0]), lambda: [
                 dr.gather(mi.UInt32, words.words, word_index(words.layout, i))
                 for i in indices])
-        values = [lane_value(w, words.layout, i) for w, i in zip(held, indices, strict=True)]
-        return _bilinear(values, fy, fz), rows
-
-    def _face_values(self, words: Words, terms, ex: int) -> list:
-        """The 4 values of the cell's lower (``ex`` 0) or upper x face, ``(y + ey, z + ez)``
-        at ``ey + 2 ez`` (a face word's order): its face word, or 4 reads of the words."""
-        if self.corners is not None:
-            return self.corners.decode_face(words, self.corners.read(terms, ex))
-        return [words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez]) for _, ey, ez in
-                _face_corners(ex)]
+        return [lane_value(w, words.layout, i) for w, i in zip(held, indices, strict=True)], rows
 
     def lower_terms(self, words: Words, lower: list) -> list:
         """:meth:`corner_terms`' ``terms`` from the lower corner's coordinates."""
@@ -510,7 +510,7 @@ class Grid:
         face = _face_corners(ex)
         differences = [dr.gather(mi.UInt32, stored, terms[0][e[0]] + terms[1][e[1]]
                                  + terms[2][e[2]]) for e in face]
-        columns = [self._face_values(words, terms, ex)]
+        columns = [self._face_values(words, terms, ex)[0]]
         for axis, n in enumerate(self.resolution):
             if n == 1:
                 columns.append([0.0] * 4)

@@ -18,8 +18,8 @@ arithmetic. Warm medians of ``--repeats`` interleaved runs.
 Outputs: figures/bench_view_bound.{csv,json,png}.
 
 At 1024^3 (``--size 1024 --suffix _1024``) no lookup table fits the default lookup_memory
-(the memory targets): the render, and these reads, take the packed values (8 a sample, 4
-where the face shift reads one face).
+(the memory targets): the render, and these reads, take the packed values (8 a sample;
+along x the face shift's 4, from words a lane reads once per 4 cells).
 
 Usage: python scripts/bench_view_bound.py [--size 512] [--repeats 5] [--suffix _1024]
 """
@@ -70,25 +70,26 @@ def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
         g = march.point(plan, seg, t_enter + (mi.Float(k) + plan.sample_offset) * plan.unit_step)
         _, _, lower = grid.cell_corner(g)
         terms = grid.lower_terms(words, lower)
-        if dr.hint(plan.reuse == corner_cache.FACES, mode="scalar"):
+        if dr.hint(plan.reuse in (corner_cache.FACES, corner_cache.WORD_FACES), mode="scalar"):
             faces, cache = corner_cache.shifted_faces(
                 cache, lower[0], functools.partial(face_read, grid, words, terms))
         else:
-            faces = [face_read(grid, words, terms, ex) for ex in (0, 1)]
+            faces = [face_read(grid, words, terms, ex)[0] for ex in (0, 1)]
         for face in faces:
             total += face
         k += 1
     return total
 
 
-def face_read(grid, words, terms, ex: int) -> mi.Float:
+def face_read(grid, words, terms, ex: int, rows=None) -> tuple[mi.Float, object]:
     """What a lookup reads of the cell's lower (``ex`` 0) or upper x face, reduced to one
-    float (what the face shift caches): a face word's first value, or without the face
-    words (1024^3: none fits the memory targets) the sum of the face's 4 packed values."""
+    float (what the face shift caches), and the rows' words a lane holds (the face shift
+    over packed words): a face word's first value, or without the face words (1024^3: none
+    fits the memory targets) the sum of the face's 4 packed values."""
     if grid.corners is not None:
-        return mi.Float(grid.corners.read(terms, ex) & 0xFF)
-    return sum(words.fetch(terms[0][ex] + terms[1][ey] + terms[2][ez])
-               for ez in (0, 1) for ey in (0, 1))
+        return mi.Float(grid.corners.read(terms, ex) & 0xFF), rows
+    values, rows = grid._face_values(words, terms, ex, rows)
+    return sum(values), rows
 
 
 def reads_only(scene, index: int):

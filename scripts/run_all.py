@@ -56,6 +56,13 @@ PLAN = [
                          "--oversamplings", "1,2,5", "--views=-z,+x", "--no-vtk",
                          "--no-float32", "--no-reuse", "--repeats", "3",
                          "--suffix", "_shaded_reuse"]),
+    ("bench_user_path", ["--sizes", "1024", "--kinds", "random", "--transfers", "gray",
+                         "--oversamplings", "1,2,5", "--views=+x,-x", "--no-vtk",
+                         "--no-float32", "--no-row-words", "--repeats", "3",
+                         "--suffix", "_row_words"]),
+    ("bench_user_path", ["--sizes", "128,512", "--kinds", "structured", "--oversamplings",
+                         "2,4,8", "--views=+x,-z,oblique", "--no-vtk", "--no-float32",
+                         "--polynomial", "--repeats", "3", "--suffix", "_lacroute"]),
     ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]
