@@ -83,6 +83,9 @@ NO_AXIS = "no_axis"
 #: 1024^3, 16-bit data) reading a face's 4 rows at every new cell instead of keeping the
 #: words that hold their x-neighbours.
 NO_ROW_WORDS = "no_row_words"
+#: ``--uniform``: the packed path with neither corner reuse nor the axis specialization,
+#: every view marched alike: the spread of the views before the axis views' levers.
+UNIFORM = "uniform"
 #: ``--polynomial``: the packed path with Lacroute's correction by the polynomials at every
 #: N (the render takes square roots at N = 2, 4, 8: :func:`mi_opacorr.fastmath.lacroute`).
 POLYNOMIAL = "polynomial"
@@ -97,11 +100,12 @@ LEVERS = {
     "--no-axis": ((NO_AXIS,), "scene without the axis specialization"),
     "--no-row-words": ((NO_ROW_WORDS,), "scene's face shift without kept row words"),
     "--polynomial": ((POLYNOMIAL,), "scene with Lacroute's polynomials at every N"),
+    "--uniform": ((UNIFORM,), "scene without the axis views' levers (reuse, axis)"),
 }
 
 
 #: The levers reported as the packed path's speed over theirs (``packed_over_<lever>``).
-ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL)
+ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL, UNIFORM)
 
 
 def lacroute_polynomial(alphas: list) -> list:
@@ -143,8 +147,8 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
         grid = out[path].integrator().grid
         if path in CORNER_TABLES and grid.corners is not None:
             grid.corners = CORNER_TABLES[path](grid.data())
-        out[path].integrator()._corner_reuse = path != NO_REUSE
-        out[path].integrator()._axis_specialized = path != NO_AXIS
+        out[path].integrator()._corner_reuse = path not in (NO_REUSE, UNIFORM)
+        out[path].integrator()._axis_specialized = path not in (NO_AXIS, UNIFORM)
         out[path].integrator()._row_words = path != NO_ROW_WORDS
     return out
 
@@ -233,7 +237,9 @@ def summarize(rows: list[dict]) -> list[dict]:
                             GOALS["views_within"], at_most=True)
         # the same spread of VTK's own times and of the row order's, for comparison
         out += stat_row("vtk_views_spread", transfer, view_spreads(sub, None, "vtk_ms"))
-        out += stat_row("rows_views_spread", transfer, view_spreads(sub, None, "rows_ms"))
+        for lever in (ROWS, UNIFORM):
+            out += stat_row(f"{lever}_views_spread", transfer,
+                            view_spreads(sub, None, f"{lever}_ms"))
     return out
 
 
