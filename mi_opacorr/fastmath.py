@@ -23,8 +23,8 @@ in [0, 1] with a normal result and N <= 64, against 2.3e-7 for the ``log1p``/``e
 
 Where ``N = 2^k`` (2, 4, 8: :data:`MAX_SQUARE_ROOTS`) the correction is exact algebra
 instead, :math:`a' = a / \prod_{j=1}^{k} (1 + (1 - a)^{1/2^j})`: ``k`` correctly rounded
-square roots and one division, cheaper still (renders 1.01-1.38x faster than with the
-polynomials: bench_user_path ``--polynomial``) and more accurate (relative error <= 2.8e-7
+square roots and one division, cheaper still (renders timed against the polynomials:
+bench_user_path ``--polynomial``, docs/benchmarks.md) and more accurate (relative error <= 2.8e-7
 at N = 8, 1.1e-7 at N = 2; tests/test_fastmath.py).
 
 The polynomials are least-squares Chebyshev fits of ``log2(1 + f) / f`` and ``(2^f - 1) / f``
