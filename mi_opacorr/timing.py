@@ -11,6 +11,22 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+#: The label of the primal ray-march loop (:func:`mi_opacorr.march.primal`) as Dr.Jit
+#: writes it into a kernel's IR.
+MARCH_LOOP = "Symbolic loop: opacorr"
+
+
+def kernel_ir(kernel: dict) -> str:
+    """A kernel-history entry's IR as text."""
+    return kernel["ir"] if isinstance(kernel["ir"], str) else kernel["ir"].getvalue()
+
+
+def march_kernels(history: list[dict], size: int) -> list[dict]:
+    """The kernels of a render's ``dr.kernel_history()`` that march its ``size`` rays (the
+    tiled ray order launches the camera rays in a kernel of their own first)."""
+    return [k for k in history if k["type"] == dr.KernelType.JIT and k["size"] == size
+            and MARCH_LOOP in kernel_ir(k)]
+
 
 def kernel_times() -> tuple[float, float]:
     """``(execution s, compile s)`` of the JIT kernels in the kernel history since it was

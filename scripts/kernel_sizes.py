@@ -19,18 +19,19 @@ import mitsuba as mi
 from mi_opacorr import harness
 from mi_opacorr.corrections import CORRECTIONS
 from mi_opacorr.scenes import default_scene
+from mi_opacorr.timing import march_kernels
 
 NAME = "kernel_sizes"
 RESOLUTION = 16
 
 
 def march_kernel(scene) -> tuple[int, dict]:
-    """(number of JIT kernels over the image, the first of them) of one render."""
+    """(number of ray-march kernels over the image, the first of them) of one render (the
+    tiled ray order launches the camera rays in a kernel of their own first)."""
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
         dr.kernel_history()
         dr.eval(mi.render(scene))
-        kernels = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT
-                   and k["size"] == RESOLUTION * RESOLUTION]
+        kernels = march_kernels(dr.kernel_history(), RESOLUTION * RESOLUTION)
     return len(kernels), kernels[0]
 
 

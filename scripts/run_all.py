@@ -63,7 +63,7 @@ PLAN = [
                          "--suffix", "_row_words"]),
     ("bench_user_path", ["--sizes", "128,512", "--kinds", "structured", "--oversamplings",
                          "2,4,8", "--views=+x,-z,oblique", "--no-vtk", "--no-float32",
-                         "--polynomial", "--repeats", "3", "--suffix", "_lacroute"]),
+                         "--polynomial", "--repeats", "5", "--suffix", "_lacroute"]),
     ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]

@@ -7,6 +7,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr.scenes import camera_rays
+from mi_opacorr.timing import kernel_ir, march_kernels  # noqa: F401 (the tests' helpers)
 
 __all__ = ["camera_rays", "empty_cornered_raw", "kernel_ir", "lanes", "march_kernels",
            "render", "scene_dict", "volume_dict"]
@@ -51,21 +52,6 @@ def scene_dict(volume: dict, *, sensor: str = "orthographic", width: int = 16, h
 def render(scene) -> np.ndarray:
     """(H, W, 4) float64 array: R, G, B, opacity."""
     return np.array(mi.render(scene), np.float64)
-
-
-#: The march's symbolic loop label, as Dr.Jit writes it into the kernel's IR.
-MARCH_LOOP = "Symbolic loop: opacorr"
-
-
-def kernel_ir(kernel: dict) -> str:
-    return kernel["ir"] if isinstance(kernel["ir"], str) else kernel["ir"].getvalue()
-
-
-def march_kernels(history: list[dict], size: int) -> list[dict]:
-    """The kernels of a render's ``dr.kernel_history()`` that march its ``size`` rays (the
-    tiled ray order launches the camera rays in a kernel of their own first)."""
-    return [k for k in history if k["type"] == dr.KernelType.JIT and k["size"] == size
-            and MARCH_LOOP in kernel_ir(k)]
 
 
 def empty_cornered_raw(folder, dims: tuple[int, int, int], seed: int,
