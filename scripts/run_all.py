@@ -41,7 +41,7 @@ PLAN = [
     ("bench_user_path", ["--sizes", "128,512", "--oversamplings", "1,2",
                          "--views=-z,+x,oblique", "--no-vtk", "--no-float32", "--rows",
                          "--repeats", "3", "--suffix", "_ray_order"]),
-    ("bench_user_path", ["--sizes", "1024", "--kinds", "random", "--oversamplings", "1",
+    ("bench_user_path", ["--sizes", "1024", "--kinds", "random", "--oversamplings", "1,2,5",
                          "--views=-z,+x,oblique", "--repeats", "1", "--no-float32",
                          "--suffix", "_1024"]),
     ("bench_user_path", ["--sizes", "128,512", "--kinds", "random", "--oversamplings", "1,5",
