@@ -4,6 +4,8 @@ sample read instead of reading it again (the tiled render's specializations to i
 
 - :class:`CellCache` (rays near a grid axis, N >= 2): the lower corner and the 8 corner values
   of the last cell; a sample in the same cell takes them (about (N - 1) / N of the samples).
+  Shaded renders without gradient words (32 reads a sample) keep the 8 corners' values and
+  differences the same way, in every view.
 - :class:`FaceCache` (rays exactly along x): the lower corner's x and the values (shaded:
   values and gradients) on the two x faces (:class:`~mi_opacorr.lookup.FaceWords`) of the
   last cell at the lane's fixed ``(fy, fz)``; the same cell takes both, the next cell along
@@ -37,6 +39,7 @@ CELLS = "cells"
 FACES = "faces"
 WORD_FACES = "word_faces"
 SHADED_FACES = "shaded_faces"
+SHADED_CELLS = "shaded_cells"
 
 #: A word index no grid has (a Dr.Jit array holds at most 2^32 - 1 words).
 NO_WORD = 2**32 - 1
@@ -83,6 +86,8 @@ def empty(kind: str | None):
                          RowWords(mi.UInt32(NO_WORD), [mi.UInt32(0)] * 4))
     if kind == SHADED_FACES:  # [D, dD/dx, dD/dy, dD/dz] on each face
         return FaceCache(mi.Float(-2.0), [mi.Vector4f(0.0)] * 2)
+    if kind == SHADED_CELLS:  # the 8 corners' D and 3 differences
+        return CellCache([mi.Float(-1.0)] * 3, [mi.Float(0.0)] * (4 * CELL_CORNERS))
     return CellCache([mi.Float(-1.0)] * 3, [mi.Float(0.0)] * CELL_CORNERS)
 
 

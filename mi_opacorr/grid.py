@@ -486,8 +486,26 @@ class Grid:
                 self.cache, lower[0], lambda ex, rows: (
                     self._shaded_face(words, stored, terms, lower, fy, fz, ex), rows))
             return [dr.lerp(faces[0][i], faces[1][i], fx) for i in range(4)]
-        terms, (fx, fy, fz), lower = self.corner_terms(words, g)
+        if isinstance(self.cache, corner_cache.CellCache):  # the last cell's columns
+            _, (fx, fy, fz), lower = self.cell_corner(g)
 
+            def fetch(lower):
+                lower = [mi.UInt32(x0) for x0 in lower]
+                columns = self._corner_columns(words, self.lower_terms(words, lower), lower,
+                                               stored)
+                return [c[e] for c in columns for e in CORNERS]
+
+            values, self.cache = corner_cache.cached_corners(self.cache, lower, fetch)
+            columns = [dict(zip(CORNERS, values[8 * i:8 * i + 8], strict=True))
+                       for i in range(4)]
+            return [_interpolate_corners(c, fx, fy, fz) for c in columns]
+        terms, (fx, fy, fz), lower = self.corner_terms(words, g)
+        columns = self._corner_columns(words, terms, lower, stored)
+        return [_interpolate_corners(c, fx, fy, fz) for c in columns]
+
+    def _corner_columns(self, words: Words, terms, lower, stored) -> list[dict]:
+        """The cell's 8 corner values and their 3 central differences (4 dicts by corner),
+        as :meth:`corner_gradients` interpolates them."""
         def read(e, axis=None, term=None):  # a corner's value, or its neighbour on ``axis``
             parts = [terms[a][e[a]] for a in range(3)]
             if axis is not None:
@@ -496,11 +514,9 @@ class Grid:
 
         value = self.corner_values(words, terms)
         if stored is not None:
-            columns = [value] + self._stored_differences(stored, terms, lower)
-        else:
-            columns = [value] + [self._corner_differences(words, read, value, axis,
-                                                          lower[axis]) for axis in range(3)]
-        return [_interpolate_corners(c, fx, fy, fz) for c in columns]
+            return [value] + self._stored_differences(stored, terms, lower)
+        return [value] + [self._corner_differences(words, read, value, axis, lower[axis])
+                          for axis in range(3)]
 
     def _shaded_face(self, words: Words, stored, terms, lower, fy, fz, ex: int
                      ) -> mi.Vector4f:

@@ -402,15 +402,30 @@ PARAMETER_TABLE
         """A shaded tiled render's plan: the face shift of values and gradients for rays
         exactly along x where each face is one face word and 4 gradient words (the ``grid``
         scheme from the packed grid's lookup tables: every lookup of a sample is its own;
-        measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x)."""
+        measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x); without
+        the tables the last cell's values and gradients (:meth:`_shaded_cells`)."""
         uses_words = (self._corner_reuse and self.grid.compact and self.gradient == "grid"
                       and not self.grid.float_table and self._packed is not None
                       and isinstance(self.grid.corners, FaceWords))
-        if not uses_words or self.grid.ray_axes(ray)[0] != 0:
+        reuse = None
+        if uses_words and self.grid.ray_axes(ray)[0] == 0:
+            reuse = corner_cache.SHADED_FACES
+        elif self._shaded_cells():
+            reuse = corner_cache.SHADED_CELLS
+        if reuse is None:
             return self._plan
         plan = copy.copy(self._plan)
-        plan.reuse = corner_cache.SHADED_FACES
+        plan.reuse = reuse
         return plan
+
+    def _shaded_cells(self) -> bool:
+        """Whether a shaded render reuses the last cell's values and gradients (any view,
+        N >= 2): where its lookups read 32 packed values a sample (the ``grid`` scheme
+        without gradient words, e.g. 1024^3 under the default ``lookup_memory``); measured
+        ad hoc at 1024^3, N = 5: 2.18x along -z, 2.88x along +x, 1.14x obliquely."""
+        return (self._corner_reuse and self.grid.compact and self.gradient == "grid"
+                and not self.grid.float_table and self._packed is None
+                and self.oversampling >= 2)
 
     def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:
         """Whether :meth:`render` marches in tiles: LLVM (where the order's cache benefit

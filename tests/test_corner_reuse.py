@@ -297,7 +297,7 @@ def out_of_cache(monkeypatch):
     ("-x", {"oversampling": 1}, corner_cache.SHADED_FACES),
     ("-z", {"oversampling": 2}, None),  # no face shared along z
     ("+x", {"oversampling": 2, "gradient": "sample"}, None),  # lookups off the sample
-    ("+x", {"oversampling": 2, "lookup_memory": 0.0}, None),  # no gradient words
+    ("+x", {"oversampling": 2, "lookup_memory": 0.0}, corner_cache.SHADED_CELLS),  # no words
 ])
 def test_shaded_face_shift_is_taken_along_x(volume, out_of_cache, view, parameters, reuse):
     plan = render_plan(volume, view, transfer="shaded", **parameters)
@@ -313,6 +313,47 @@ def test_shaded_face_shift_keeps_the_image(volume, out_of_cache, view, oversampl
     assert np.any(read[..., 3] > 0.1)
     np.testing.assert_allclose(reused, read, rtol=0.0, atol=IMAGE_ATOL)
     assert np.abs(reused - read).max() > 0.0 or oversampling == 1
+
+
+@pytest.mark.parametrize("view, parameters, reuse", [
+    ("-z", {"oversampling": 2}, corner_cache.SHADED_CELLS),
+    ("30,20", {"oversampling": 5}, corner_cache.SHADED_CELLS),  # any view: 32 reads saved
+    ("+x", {"oversampling": 3}, corner_cache.SHADED_CELLS),  # no face words either
+    ("-z", {"oversampling": 1}, None),  # one sample a cell
+    ("-z", {"oversampling": 2, "gradient": "sample"}, None),
+])
+def test_shaded_cells_without_gradient_words(volume, out_of_cache, view, parameters, reuse):
+    plan = render_plan(volume, view, transfer="shaded", lookup_memory=0.0, **parameters)
+    assert plan.reuse == reuse
+
+
+@pytest.mark.parametrize("view", ["-z", "+y", "30,20"])
+@pytest.mark.parametrize("oversampling", [2, 5])
+def test_shaded_cells_keep_the_image(volume, out_of_cache, view, oversampling):
+    """The last cell's values and differences are the ones a lookup would read: the same
+    image bit for bit."""
+    reused, read = images(volume, view, transfer="shaded", oversampling=oversampling,
+                          lookup_memory=0.0)
+    assert np.any(read[..., 3] > 0.1)
+    np.testing.assert_array_equal(reused, read)
+
+
+def test_stale_shaded_cells_are_seen(volume, out_of_cache, monkeypatch):
+    """A cache that never reads again after a lane's first cell changes the image: the test
+    above sees the cached columns."""
+    scene = mi.load_dict(volume_scene(volume, "-z", RESOLUTION, transfer="shaded",
+                                      oversampling=2, lookup_memory=0.0))
+    kept = np.asarray(mi.render(scene))
+    cached = corner_cache.cached_corners
+
+    def stale(cache, lower, fetch):  # keep the first cell's key once a lane has one
+        first = cache.key[0] < 0.0
+        key = [dr.select(first, lo, k) for lo, k in zip(lower, cache.key, strict=True)]
+        values, _ = cached(cache, key, fetch)
+        return values, corner_cache.CellCache(key, values)
+
+    monkeypatch.setattr(corner_cache, "cached_corners", stale)
+    assert np.abs(np.asarray(mi.render(scene)) - kept).max() > IMAGE_ATOL
 
 
 def test_shaded_face_values_are_the_corner_gradients_within_rounding(volume, out_of_cache):
