@@ -64,6 +64,10 @@ NAN = float("nan")
 DIFFERENTIAL_A_MAX = 1.0 - 2.0**-24
 
 
+#: The oversampling from which shaded renders without gradient words reuse the last cell's
+#: values and gradients in every view, not only near a grid axis (measured at N = 2 and 5).
+OBLIQUE_SHADED_CELLS = 5
+
 class OpacorrIntegrator(mi.SamplingIntegrator):
     r"""
     .. _integrator-opacorr:
@@ -410,7 +414,7 @@ PARAMETER_TABLE
         reuse = None
         if uses_words and self.grid.ray_axes(ray)[0] == 0:
             reuse = corner_cache.SHADED_FACES
-        elif self._shaded_cells():
+        elif self._shaded_cells(ray):
             reuse = corner_cache.SHADED_CELLS
         if reuse is None:
             return self._plan
@@ -418,14 +422,18 @@ PARAMETER_TABLE
         plan.reuse = reuse
         return plan
 
-    def _shaded_cells(self) -> bool:
-        """Whether a shaded render reuses the last cell's values and gradients (any view,
-        N >= 2): where its lookups read 32 packed values a sample (the ``grid`` scheme
-        without gradient words, e.g. 1024^3 under the default ``lookup_memory``); measured
-        ad hoc at 1024^3, N = 5: 2.18x along -z, 2.88x along +x, 1.14x obliquely."""
-        return (self._corner_reuse and self.grid.compact and self.gradient == "grid"
-                and not self.grid.float_table and self._packed is None
-                and self.oversampling >= 2)
+    def _shaded_cells(self, ray: mi.Ray3f) -> bool:
+        """Whether a shaded render reuses the last cell's values and gradients: where its
+        lookups read 32 packed values a sample (the ``grid`` scheme without gradient words,
+        e.g. 1024^3 under the default ``lookup_memory``), near a grid axis at N >= 2 and in
+        any view at N >= 5 (bench_user_path_shaded_cells, 1024^3: along the axes 1.40-2.40x
+        at N = 2, 5; obliquely 1.23x at N = 5 but 0.87x at N = 2, where a packet's lanes
+        enter new cells apart)."""
+        if not (self._corner_reuse and self.grid.compact and self.gradient == "grid"
+                and not self.grid.float_table and self._packed is None):
+            return False
+        return self.oversampling >= OBLIQUE_SHADED_CELLS or (
+            self.oversampling >= 2 and self.grid.ray_axes(ray)[1] is not None)
 
     def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:
         """Whether :meth:`render` marches in tiles: LLVM (where the order's cache benefit

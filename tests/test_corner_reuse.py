@@ -317,7 +317,8 @@ def test_shaded_face_shift_keeps_the_image(volume, out_of_cache, view, oversampl
 
 @pytest.mark.parametrize("view, parameters, reuse", [
     ("-z", {"oversampling": 2}, corner_cache.SHADED_CELLS),
-    ("30,20", {"oversampling": 5}, corner_cache.SHADED_CELLS),  # any view: 32 reads saved
+    ("30,20", {"oversampling": 5}, corner_cache.SHADED_CELLS),  # any view at N >= 5
+    ("30,20", {"oversampling": 2}, None),  # lanes enter new cells apart
     ("+x", {"oversampling": 3}, corner_cache.SHADED_CELLS),  # no face words either
     ("-z", {"oversampling": 1}, None),  # one sample a cell
     ("-z", {"oversampling": 2, "gradient": "sample"}, None),
@@ -327,8 +328,7 @@ def test_shaded_cells_without_gradient_words(volume, out_of_cache, view, paramet
     assert plan.reuse == reuse
 
 
-@pytest.mark.parametrize("view", ["-z", "+y", "30,20"])
-@pytest.mark.parametrize("oversampling", [2, 5])
+@pytest.mark.parametrize("view, oversampling", [("-z", 2), ("+y", 2), ("-z", 5), ("30,20", 5)])
 def test_shaded_cells_keep_the_image(volume, out_of_cache, view, oversampling):
     """The last cell's values and differences are the ones a lookup would read: the same
     image bit for bit."""
