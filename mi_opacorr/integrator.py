@@ -426,9 +426,9 @@ PARAMETER_TABLE
         """Whether a shaded render reuses the last cell's values and gradients: where its
         lookups read 32 packed values a sample (the ``grid`` scheme without gradient words,
         e.g. 1024^3 under the default ``lookup_memory``), near a grid axis at N >= 2 and in
-        any view at N >= 5 (bench_user_path_shaded_cells, 1024^3: along the axes 1.40-2.40x
-        at N = 2, 5; obliquely 1.23x at N = 5 but 0.87x at N = 2, where a packet's lanes
-        enter new cells apart)."""
+        any view at N >= 5 (bench_user_path_shaded_cells, 1024^3: along the axes faster at
+        N = 2 and 5, obliquely a little faster at N = 5 and, in an earlier run, slower at
+        N = 2, where a packet's lanes enter new cells apart)."""
         if not (self._corner_reuse and self.grid.compact and self.gradient == "grid"
                 and not self.grid.float_table and self._packed is None):
             return False
