@@ -68,6 +68,7 @@ DIFFERENTIAL_A_MAX = 1.0 - 2.0**-24
 #: values and gradients in every view, not only near a grid axis (measured at N = 2 and 5).
 OBLIQUE_SHADED_CELLS = 5
 
+
 class OpacorrIntegrator(mi.SamplingIntegrator):
     r"""
     .. _integrator-opacorr:
@@ -408,14 +409,14 @@ PARAMETER_TABLE
         scheme from the packed grid's lookup tables: every lookup of a sample is its own;
         measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x); without
         the tables the last cell's values and gradients (:meth:`_shaded_cells`)."""
-        uses_words = (self._corner_reuse and self.grid.compact and self.gradient == "grid"
-                      and not self.grid.float_table and self._packed is not None
-                      and isinstance(self.grid.corners, FaceWords))
         reuse = None
-        if uses_words and self.grid.ray_axes(ray)[0] == 0:
-            reuse = corner_cache.SHADED_FACES
-        elif self._shaded_cells(ray):
-            reuse = corner_cache.SHADED_CELLS
+        if (self._corner_reuse and self.grid.compact and self.gradient == "grid"
+                and not self.grid.float_table):  # the grid scheme from the packed words
+            if self._packed is None:  # no gradient words: 32 reads a sample
+                reuse = corner_cache.SHADED_CELLS if self._shaded_cells(ray) else None
+            elif (isinstance(self.grid.corners, FaceWords)
+                  and self.grid.ray_axes(ray)[0] == 0):
+                reuse = corner_cache.SHADED_FACES
         if reuse is None:
             return self._plan
         plan = copy.copy(self._plan)
@@ -423,15 +424,12 @@ PARAMETER_TABLE
         return plan
 
     def _shaded_cells(self, ray: mi.Ray3f) -> bool:
-        """Whether a shaded render reuses the last cell's values and gradients: where its
-        lookups read 32 packed values a sample (the ``grid`` scheme without gradient words,
-        e.g. 1024^3 under the default ``lookup_memory``), near a grid axis at N >= 2 and in
-        any view at N >= 5 (bench_user_path_shaded_cells, 1024^3: along the axes faster at
-        N = 2 and 5, obliquely a little faster at N = 5 and, in an earlier run, slower at
-        N = 2, where a packet's lanes enter new cells apart)."""
-        if not (self._corner_reuse and self.grid.compact and self.gradient == "grid"
-                and not self.grid.float_table and self._packed is None):
-            return False
+        """Whether a shaded render whose lookups read 32 packed values a sample (the
+        ``grid`` scheme without gradient words, e.g. 1024^3 under the default
+        ``lookup_memory``) reuses the last cell's values and gradients: near a grid axis at
+        N >= 2 and in any view at N >= 5 (bench_user_path_shaded_cells, 1024^3: along the
+        axes faster at N = 2 and 5, obliquely a little faster at N = 5 and, in an earlier
+        run, slower at N = 2, where a packet's lanes enter new cells apart)."""
         return self.oversampling >= OBLIQUE_SHADED_CELLS or (
             self.oversampling >= 2 and self.grid.ray_axes(ray)[1] is not None)
 
