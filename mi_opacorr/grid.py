@@ -230,6 +230,8 @@ class Grid:
         # last cell each lane read (loop state the march hands in and takes back; else None)
         self.cache = None
         self.float_table = False  # packed words read through the float32 [D, gradient] table
+        # shaded lookups over packed words read the cell's x rows as words (benchmarks: off)
+        self.row_reads = True
         # a slab of a bricked render (mi_opacorr.bricks): its words hold the layers from
         # z_origin on of the whole grid, whose frame (resolution, box, clamps) this keeps
         self.z_origin = int(getattr(volume, "z_origin", 0))
@@ -506,17 +508,88 @@ class Grid:
     def _corner_columns(self, words: Words, terms, lower, stored) -> list[dict]:
         """The cell's 8 corner values and their 3 central differences (4 dicts by corner),
         as :meth:`corner_gradients` interpolates them."""
-        def read(e, axis=None, term=None):  # a corner's value, or its neighbour on ``axis``
-            parts = [terms[a][e[a]] for a in range(3)]
-            if axis is not None:
-                parts[axis] = term
-            return words.fetch(parts[0] + parts[1] + parts[2])
-
-        value = self.corner_values(words, terms)
         if stored is not None:
-            return [value] + self._stored_differences(stored, terms, lower)
-        return [value] + [self._corner_differences(words, read, value, axis, lower[axis])
+            return [self.corner_values(words, terms)] + self._stored_differences(
+                stored, terms, lower)
+        if self._reads_rows(words):
+            value, far = self._row_columns(words, terms, lower)
+            beyond = lambda e, axis, term: far[axis][e]  # noqa: E731
+        else:
+            value = self.corner_values(words, terms)
+
+            def beyond(e, axis, term):  # the voxel on ``axis`` at ``term`` from corner e
+                parts = [terms[a][e[a]] for a in range(3)]
+                parts[axis] = term
+                return words.fetch(parts[0] + parts[1] + parts[2])
+        return [value] + [self._corner_differences(words, beyond, value, axis, lower[axis])
                           for axis in range(3)]
+
+    def _reads_rows(self, words: Words) -> bool:
+        """Whether a lookup reads the packed words by rows (:meth:`_row_values`): words whose
+        rows start at a word (``rows_share_words``), no corner table, more than one voxel
+        along x, and :attr:`row_reads` (benchmarks turn it off)."""
+        return (self.row_reads and self.corners is None and self.resolution[0] > 1
+                and words.rows_share_words)
+
+    def _row_columns(self, words: Words, terms, lower) -> tuple[dict, list]:
+        """``(value, far)``: the 8 corner values and, per axis, the voxel beyond each corner
+        (``far[axis][e]``, :meth:`_corner_differences`' ``beyond``), read by rows: the
+        cell's 4 x rows ``x0 - 1 .. x0 + 2`` from the words of their ends (4 consecutive x
+        lie in at most 2 words at 8 bits, 3 at 16: the middle one too), the 8 rows beyond
+        in y and z as pairs ``x0, x0 + 1``. The same values as 32 reads."""
+        _, _, before, after = self._beyond(words, 0, lower[0])
+        xs = (before, terms[0][0], terms[0][1], after)  # the x terms of an x row's voxels
+        held = (0, 3) if words.layout.bits == 8 else (0, 2, 3)
+        value, far = {}, [{}, {}, {}]
+        for ey, ez in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            row = self._row_values(words, terms[1][ey] + terms[2][ez], xs, held)
+            value[(0, ey, ez)], value[(1, ey, ez)] = row[1], row[2]
+            far[0][(0, ey, ez)], far[0][(1, ey, ez)] = row[0], row[3]
+        for axis in (1, 2):
+            if self.resolution[axis] == 1:  # no differences along it (0)
+                continue
+            other = 3 - axis  # the row's other axis: y rows' z, z rows' y
+            beyond = self._beyond(words, axis, lower[axis])[2:]
+            for side in (0, 1):
+                for eo in (0, 1):
+                    base = beyond[side] + terms[other][eo]
+                    pair = self._row_values(words, base, xs[1:3], (0, 1))
+                    for ex in (0, 1):
+                        e = [ex, 0, 0]
+                        e[axis], e[other] = side, eo
+                        far[axis][tuple(e)] = pair[ex]
+        return value, far
+
+    @staticmethod
+    def _row_values(words: Words, base, xs, held) -> list:
+        """The values at x terms ``xs`` (increasing x, within 4 voxels) of the row starting
+        at storage index ``base`` (a multiple of a word's values): the words of the voxels
+        ``held`` cover them all; a held word past the first is read only in lanes where it
+        is not the one before (a masked gather: along x, where no lane crosses into the next
+        word, no load), and the others' values come from the word of the held voxel before
+        or after them. The lane of each value from its x term alone, the same for every
+        row (traced once)."""
+        shift = 2 if words.layout.bits == 8 else 1  # log2(values per word)
+        group = [x >> shift for x in xs]  # the word of each voxel, counted along its row
+        held_words = {}
+        for i in held:
+            index = word_index(words.layout, xs[i] + base)
+            if not held_words:
+                held_words[i] = dr.gather(mi.UInt32, words.words, index)
+                continue
+            last = max(held_words)
+            new = group[i] != group[last]
+            held_words[i] = dr.select(new, dr.gather(mi.UInt32, words.words, index, new),
+                                      held_words[last])
+        out = []
+        for i, x in enumerate(xs):
+            word = held_words.get(i)
+            if word is None:  # in the word of the held voxel before it, or after it
+                lo = max(j for j in held if j < i)
+                hi = min(j for j in held if j > i)
+                word = dr.select(group[i] == group[lo], held_words[lo], held_words[hi])
+            out.append(lane_value(word, words.layout, x))
+        return out
 
     def _shaded_face(self, words: Words, stored, terms, lower, fy, fz, ex: int
                      ) -> mi.Vector4f:
@@ -556,25 +629,33 @@ class Grid:
                         for e in CORNERS})
         return out
 
-    def _corner_differences(self, words: Words, read, value: dict, axis: int, c0) -> dict:
-        """The central differences along ``axis`` at the 8 corners of the cell whose lower
-        corner sits at coordinate ``c0``: each corner's other corner on the axis, and the
-        voxel beyond it where there is one (one-sided at the border)."""
+    def _beyond(self, words: Words, axis: int, c0) -> tuple:
+        """``(has_before, has_after, before, after)``: whether the voxels beyond the cell's
+        corners on ``axis`` (lower corner at ``c0``) exist, and their address terms
+        (:meth:`address`), clamped to the corners at the border."""
         n = self.resolution[axis]
-        if n == 1:
-            return {e: 0.0 for e in CORNERS}
-        has_before, has_after = c0 > 0, c0 < n - 2  # voxels beyond the cell's corners
+        has_before, has_after = c0 > 0, c0 < n - 2
         before = self.address(words, axis, dr.select(has_before, c0 - 1, c0))
         after = self.address(words, axis, dr.select(has_after, c0 + 2, c0 + 1))
+        return has_before, has_after, before, after
+
+    def _corner_differences(self, words: Words, beyond, value: dict, axis: int, c0) -> dict:
+        """The central differences along ``axis`` at the 8 corners of the cell whose lower
+        corner sits at coordinate ``c0``: each corner's other corner on the axis, and the
+        voxel beyond it where there is one (one-sided at the border), ``beyond(e, axis,
+        term)``."""
+        if self.resolution[axis] == 1:
+            return {e: 0.0 for e in CORNERS}
+        has_before, has_after, before, after = self._beyond(words, axis, c0)
         out = {}
         for e in CORNERS:
             other = list(e)
             other[axis] = 1 - e[axis]
             neighbour = value[tuple(other)]  # the cell's other corner on this axis
             if e[axis] == 0:
-                out[e] = (neighbour - read(e, axis, before)) * dr.select(has_before, 0.5, 1.0)
+                out[e] = (neighbour - beyond(e, axis, before)) * dr.select(has_before, 0.5, 1.0)
             else:
-                out[e] = (read(e, axis, after) - neighbour) * dr.select(has_after, 0.5, 1.0)
+                out[e] = (beyond(e, axis, after) - neighbour) * dr.select(has_after, 0.5, 1.0)
         return out
 
     def sample_gradient(self, data, g: mi.Point3f, step: float) -> list:

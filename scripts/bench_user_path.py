@@ -83,6 +83,9 @@ NO_AXIS = "no_axis"
 #: 1024^3, 16-bit data) reading a face's 4 rows at every new cell instead of keeping the
 #: words that hold their x-neighbours.
 NO_ROW_WORDS = "no_row_words"
+#: ``--no-row-reads``: the packed path's shaded lookups without lookup tables (1024^3,
+#: 16-bit data) reading their 32 values one word each instead of by rows.
+NO_ROW_READS = "no_row_reads"
 #: ``--uniform``: the packed path with neither corner reuse nor the axis specialization,
 #: every view marched alike: the spread of the views before the axis views' levers.
 UNIFORM = "uniform"
@@ -100,12 +103,13 @@ LEVERS = {
     "--no-axis": ((NO_AXIS,), "scene without the axis specialization"),
     "--no-row-words": ((NO_ROW_WORDS,), "scene's face shift without kept row words"),
     "--polynomial": ((POLYNOMIAL,), "scene with Lacroute's polynomials at every N"),
+    "--no-row-reads": ((NO_ROW_READS,), "scene's shaded lookups reading one word a value"),
     "--uniform": ((UNIFORM,), "scene without the axis views' levers (reuse, axis)"),
 }
 
 
 #: The levers reported as the packed path's speed over theirs (``packed_over_<lever>``).
-ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL, UNIFORM)
+ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL, UNIFORM, NO_ROW_READS)
 
 
 def lacroute_polynomial(alphas: list) -> list:
@@ -150,6 +154,7 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
         out[path].integrator()._corner_reuse = path not in (NO_REUSE, UNIFORM)
         out[path].integrator()._axis_specialized = path not in (NO_AXIS, UNIFORM)
         out[path].integrator()._row_words = path != NO_ROW_WORDS
+        grid.row_reads = path != NO_ROW_READS
     return out
 
 

@@ -11,7 +11,7 @@ import mitsuba as mi
 import nrrd
 import numpy as np
 import pytest
-from helpers import march_kernels
+from helpers import kernel_ir, march_kernels
 
 from mi_opacorr import grid, lookup, storage
 from mi_opacorr.scenefiles import SceneError, load_scene
@@ -182,7 +182,7 @@ def test_packed_grid_renders_the_float32_image_bit_for_bit(llvm, rng, config):
         np.testing.assert_array_equal(images[1], images[0], err_msg=name)
 
 
-@pytest.mark.parametrize("config", CONFIGS[:2], ids=["gray", "shaded"])
+@pytest.mark.parametrize("config", CONFIGS[:3], ids=["gray", "shaded", "shaded by rows"])
 def test_64bit_storage_indices_render_the_same_image(llvm, rng, monkeypatch, config):
     """Grids of more than 2^32 stored elements (8-bit 2048^3) index their words in 64 bits:
     forced on small grids, the images are the 32-bit path's, bit for bit."""
@@ -247,6 +247,45 @@ def test_a_packed_grid_in_cache_is_the_float32_kernel(llvm, rng):
         assert len(kernels) == 1
         hashes.append(kernels[0]["hash"])
     assert hashes[0] == hashes[1]
+
+
+#: Word gathers a shaded lookup over packed words saves by reading them by rows: the 4 x
+#: rows x0 - 1 .. x0 + 2 in 2 words each at 8 bits (not 4), 3 at 16 bits.
+ROW_READS_SAVED = {np.uint8: 8, np.uint16: 4}
+
+
+def march_ir(scene) -> str:
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history()
+        dr.eval(mi.render(scene))
+        (kernel,) = march_kernels(dr.kernel_history(), 16 * 16)
+    return kernel_ir(kernel)
+
+
+@pytest.mark.parametrize("dtype", list(ROW_READS_SAVED), ids=["8-bit", "16-bit"])
+def test_shaded_lookups_read_the_words_by_rows(llvm, rng, dtype):
+    """Without lookup tables (1024^3, 16-bit data) the 32 values of a shaded lookup are read
+    by rows: fewer word gathers, and the same gradients bit for bit as 32 reads at random
+    points, borders included (against the float32 path's image:
+    test_packed_grid_renders_the_float32_image_bit_for_bit)."""
+    high = 256 if dtype == np.uint8 else 65536
+    volume = Volume(rng.integers(0, high, SHAPE).astype(dtype), spacing=(1.0, 2.0, 0.5))
+    scene = mi.load_dict(volume_scene(volume, "30,20", (16, 16), transfer="shaded",
+                                      lookup_memory=0.0))
+    integrator = scene.integrator()
+    assert integrator._packed is None and integrator.grid.corners is None
+    lo, hi = volume.world_corners().min(0), volume.world_corners().max(0)
+    p = mi.Point3f(*(mi.Float(rng.uniform(a - 0.5, b + 0.5, 4000).astype(np.float32))
+                     for a, b in zip(lo, hi, strict=True)))
+    gradients, gathers = [], []
+    for by_rows in (True, False):
+        integrator.grid.row_reads = by_rows
+        gradients.append([np.asarray(c) for c in integrator.eval_gradient(p)])
+        ir = march_ir(scene)
+        gathers.append(ir.count("@llvm.masked.gather.v16i32"))
+    assert gathers[1] - gathers[0] == ROW_READS_SAVED[dtype]
+    for got, want in zip(*gradients, strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("table", [lookup.FaceWords, lookup.CellWords])
