@@ -4,7 +4,7 @@ sample read instead of reading it again (the tiled render's specializations to i
 
 - :class:`CellCache` (rays near a grid axis, N >= 2): the lower corner and the 8 corner values
   of the last cell; a sample in the same cell takes them (about (N - 1) / N of the samples).
-  Shaded renders without gradient words (32 reads a sample) keep the 8 corners' values and
+  Shaded renders without gradient words (32 values a sample) keep the 8 corners' values and
   differences the same way, in every view.
 - :class:`FaceCache` (rays exactly along x): the lower corner's x and the values (shaded:
   values and gradients) on the two x faces (:class:`~mi_opacorr.lookup.FaceWords`) of the

@@ -477,7 +477,8 @@ class Grid:
     def corner_gradients(self, words: Words, g: mi.Point3f, stored=None) -> list:
         """Scheme 1 without a table: ``[D, dD/dx, dD/dy, dD/dz]`` (index units) trilinearly
         interpolated from the 8 cell corners, their central differences (one-sided at the
-        border, 0 along an axis of one voxel) taken from 32 reads of the packed words, or
+        border, 0 along an axis of one voxel) taken from 32 values of the packed words (read
+        by rows where rows start at a word: :meth:`_row_columns`), or
         with ``stored`` (:func:`~mi_opacorr.lookup.gradient_words`) from 8 values and 8
         difference words: the same float operations as :meth:`pack_value_gradient_jit`'s
         table, so the same values."""
