@@ -26,6 +26,7 @@ from .storage import (  # noqa: F401 (MACRO_APRON re-exported)
     Words,
     lane_value,
     macro_ranges,
+    row_values,
     unbrick,
     word_index,
 )
@@ -526,9 +527,9 @@ class Grid:
                           for axis in range(3)]
 
     def _reads_rows(self, words: Words) -> bool:
-        """Whether a lookup reads the packed words by rows (:meth:`_row_values`): words whose
-        rows start at a word (``rows_share_words``), no corner table, more than one voxel
-        along x, and :attr:`row_reads` (benchmarks turn it off)."""
+        """Whether a lookup reads the packed words by rows (:func:`~.storage.row_values`):
+        words whose rows start at a word (``rows_share_words``), no corner table, more than
+        one voxel along x, and :attr:`row_reads` (benchmarks turn it off)."""
         return (self.row_reads and self.corners is None and self.resolution[0] > 1
                 and words.rows_share_words)
 
@@ -543,7 +544,7 @@ class Grid:
         held = (0, 3) if words.layout.bits == 8 else (0, 2, 3)
         value, far = {}, [{}, {}, {}]
         for ey, ez in ((0, 0), (1, 0), (0, 1), (1, 1)):
-            row = self._row_values(words, terms[1][ey] + terms[2][ez], xs, held)
+            row = row_values(words, terms[1][ey] + terms[2][ez], xs, held)
             value[(0, ey, ez)], value[(1, ey, ez)] = row[1], row[2]
             far[0][(0, ey, ez)], far[0][(1, ey, ez)] = row[0], row[3]
         for axis in (1, 2):
@@ -554,43 +555,12 @@ class Grid:
             for side in (0, 1):
                 for eo in (0, 1):
                     base = beyond[side] + terms[other][eo]
-                    pair = self._row_values(words, base, xs[1:3], (0, 1))
+                    pair = row_values(words, base, xs[1:3], (0, 1))
                     for ex in (0, 1):
                         e = [ex, 0, 0]
                         e[axis], e[other] = side, eo
                         far[axis][tuple(e)] = pair[ex]
         return value, far
-
-    @staticmethod
-    def _row_values(words: Words, base, xs, held) -> list:
-        """The values at x terms ``xs`` (increasing x, within 4 voxels) of the row starting
-        at storage index ``base`` (a multiple of a word's values): the words of the voxels
-        ``held`` cover them all; a held word past the first is read only in lanes where it
-        is not the one before (a masked gather: along x, where no lane crosses into the next
-        word, no load), and the others' values come from the word of the held voxel before
-        or after them. The lane of each value from its x term alone, the same for every
-        row (traced once)."""
-        shift = 2 if words.layout.bits == 8 else 1  # log2(values per word)
-        group = [x >> shift for x in xs]  # the word of each voxel, counted along its row
-        held_words = {}
-        for i in held:
-            index = word_index(words.layout, xs[i] + base)
-            if not held_words:
-                held_words[i] = dr.gather(mi.UInt32, words.words, index)
-                continue
-            last = max(held_words)
-            new = group[i] != group[last]
-            held_words[i] = dr.select(new, dr.gather(mi.UInt32, words.words, index, new),
-                                      held_words[last])
-        out = []
-        for i, x in enumerate(xs):
-            word = held_words.get(i)
-            if word is None:  # in the word of the held voxel before it, or after it
-                lo = max(j for j in held if j < i)
-                hi = min(j for j in held if j > i)
-                word = dr.select(group[i] == group[lo], held_words[lo], held_words[hi])
-            out.append(lane_value(word, words.layout, x))
-        return out
 
     def _shaded_face(self, words: Words, stored, terms, lower, fy, fz, ex: int
                      ) -> mi.Vector4f:

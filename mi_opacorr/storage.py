@@ -431,6 +431,37 @@ class Words:
                              nx * ny * nz).reshape(nz, ny, nx)
 
 
+def row_values(words: Words, base, xs, held) -> list:
+    """The values at x terms ``xs`` (increasing x, within 4 voxels) of the row starting
+    at storage index ``base`` (a multiple of a word's values): the words of the voxels
+    ``held`` cover them all; a held word past the first is read only in lanes where it
+    is not the one before (a masked gather: along x, where no lane crosses into the next
+    word, no load), and the others' values come from the word of the held voxel before
+    or after them. The lane of each value from its x term alone, the same for every
+    row (traced once)."""
+    shift = 2 if words.layout.bits == 8 else 1  # log2(values per word)
+    group = [x >> shift for x in xs]  # the word of each voxel, counted along its row
+    held_words = {}
+    for i in held:
+        index = word_index(words.layout, xs[i] + base)
+        if not held_words:
+            held_words[i] = dr.gather(mi.UInt32, words.words, index)
+            continue
+        last = max(held_words)
+        new = group[i] != group[last]
+        held_words[i] = dr.select(new, dr.gather(mi.UInt32, words.words, index, new),
+                                  held_words[last])
+    out = []
+    for i, x in enumerate(xs):
+        word = held_words.get(i)
+        if word is None:  # in the word of the held voxel before it, or after it
+            lo = max(j for j in held if j < i)
+            hi = min(j for j in held if j > i)
+            word = dr.select(group[i] == group[lo], held_words[lo], held_words[hi])
+        out.append(lane_value(word, words.layout, x))
+    return out
+
+
 # --------------------------------------------------------------------------- the plugin's input
 
 
