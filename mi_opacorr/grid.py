@@ -225,7 +225,7 @@ class Grid:
         self.to_grid = np.diag(list(resolution) + [1.0]) @ self.to_local
         self.to_grid[:3, 3] -= 0.5
         self._scalar_data = None
-        # 8-bit packed words: their corner table (lookup.FaceWords; a benchmark's CellWords)
+        # packed words: their corner table (lookup.FaceWords; a benchmark's CellWords)
         self.corners = None
         # inside a march that reuses corners: a corner_cache.CellCache or FaceCache of the
         # last cell each lane read (loop state the march hands in and takes back; else None)

@@ -16,7 +16,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import corner_cache, march, parameters, shading, surfaces, transfer, wavefront
+from . import corner_cache, grid, march, parameters, shading, surfaces, transfer, wavefront
 from .classification import (
     TF_DIRECT_MAX_POINTS,
     Constants,
@@ -225,9 +225,10 @@ PARAMETER_TABLE
                 packed = self.grid.pack_value_gradient_jit(self.grid.unpacked())
             self.grid.float_table = True
             return packed
-        if self.grid.compact:  # 8-bit words: lookup tables within lookup_memory
-            self.grid.corners, packed = lookup_tables(self.grid.data(), self.lookup_memory,
-                                                      grid_scheme)
+        if self.grid.compact:  # packed words: lookup tables within lookup_memory
+            self.grid.corners, packed = lookup_tables(
+                self.grid.data(), self.lookup_memory, grid_scheme,
+                in_cache_bytes=grid.IN_CACHE_TABLE_BYTES)
             return packed
         return self._gradient_table() if grid_scheme else None
 

@@ -1,11 +1,13 @@
-"""Lossless lookup tables of an 8-bit packed grid, built on the device when a scene loads
-(the integrator's ``lookup_memory`` decides which fit):
+"""Lossless lookup tables of a packed grid (8-bit; 16-bit: the face words of gray renders),
+built on the device when a scene loads (the integrator's ``lookup_memory`` decides which
+fit):
 
 - *gradient words*: each voxel's three central differences of the ``grid`` gradient scheme,
   9 bits an axis in one 32-bit word (4 bytes a voxel); a shaded sample reads 8 values and 8
   difference words instead of 32 values;
 - *face words* (the corner table): the 4 values of the cell face at fixed x that each voxel
-  is the lower corner of, in one 32-bit word (4 bytes a voxel); a trilinear lookup is two
+  is the lower corner of, in one 32-bit word (4 bytes a voxel; 16-bit data: one 64-bit word,
+  8 bytes); a trilinear lookup is two
   reads (its lower and upper x face, mostly in one cache line) instead of 8, and along x
   consecutive cells share a face (:mod:`~mi_opacorr.corner_cache`);
 - *cell words* (a benchmark's alternative, bench_user_path ``--corner-tables``): the cell's
@@ -77,6 +79,8 @@ class CellWords:
     BYTES = 8
 
     def __init__(self, words: Words) -> None:
+        if words.layout.bits != 8:
+            raise ValueError(f"cell words hold 8-bit values, got {words.layout.bits}-bit data")
         terms = far_terms(words)
         out = mi.UInt64(0)
         for k, (ex, ey, ez) in enumerate(CORNERS):
@@ -95,41 +99,53 @@ class CellWords:
 
 
 class FaceWords:
-    """One 32-bit word per stored voxel holding the 4 values ``(x, y + ey, z + ez)`` of the
-    cell face whose lower corner it is (byte ``ey + 2 ez``; clamped at the far faces): a
-    lookup reads the faces at ``x0`` and ``x0 + 1``, which lie side by side in a brick row
-    (one cache line but at a brick's last column). Half the cell words' bytes and traffic,
-    the same gather instructions a packet, 16 lanes to a gather."""
+    """One word per stored voxel holding the 4 values ``(x, y + ey, z + ez)`` of the cell
+    face whose lower corner it is (field ``ey + 2 ez``; clamped at the far faces): 32 bits
+    for 8-bit data, 64 for 16-bit data. A lookup reads the faces at ``x0`` and ``x0 + 1``,
+    which lie side by side in a brick row (one cache line but at a brick's last column).
+    8-bit: half the cell words' bytes and traffic, the same gather instructions a packet,
+    16 lanes to a gather; 16-bit: 8 lanes to a gather, 4 instructions a lookup instead of
+    the packed words' 8."""
 
-    #: Bytes a stored voxel takes: its face's 4 corner values, 8 bits each.
+    #: Bytes a stored voxel takes at 8 bits: its face's 4 corner values (16-bit: twice).
     BYTES = 4
 
+    @classmethod
+    def bytes_for(cls, words: Words) -> int:
+        """Bytes a stored voxel of ``words`` takes."""
+        return cls.BYTES * words.layout.bits // 8
+
     def __init__(self, words: Words) -> None:
+        self.bits = words.layout.bits  # a field's bits: the data's
+        self.word_type = mi.UInt32 if self.bits == 8 else mi.UInt64
         x, y, z = far_terms(words)
-        out = mi.UInt32(0)
+        out = self.word_type(0)
         for ez in (0, 1):
             for ey in (0, 1):
-                out |= stored_value(words, x[0] + y[ey] + z[ez]) << (8 * (ey + 2 * ez))
+                value = self.word_type(stored_value(words, x[0] + y[ey] + z[ez]))
+                out |= value << (self.bits * (ey + 2 * ez))
         self.table = written(out, words.lanes)
 
     def reads(self, terms) -> list:
         """The lower and upper x faces' words (``terms``: as :meth:`CellWords.reads`)."""
         return [self.read(terms, ex) for ex in (0, 1)]
 
-    def read(self, terms, ex: int) -> mi.UInt32:
+    def read(self, terms, ex: int):
         """The word of the cell's lower (``ex`` 0) or upper (1) x face."""
-        return dr.gather(mi.UInt32, self.table, terms[0][ex] + terms[1][0] + terms[2][0])
+        return dr.gather(self.word_type, self.table, terms[0][ex] + terms[1][0] + terms[2][0])
 
     def corners(self, words: Words, terms) -> list:
         """The cell's 8 corner values (:data:`CORNERS` order) from its two face words."""
         faces = self.reads(terms)
-        return offset_values(words, [(faces[ex] >> (8 * (ey + 2 * ez))) & 0xFF
+        return offset_values(words, [self._field(faces[ex], ey + 2 * ez)
                                      for ex, ey, ez in CORNERS])
 
-    @staticmethod
-    def decode_face(words: Words, face: mi.UInt32) -> list:
+    def decode_face(self, words: Words, face) -> list:
         """A face word's 4 values, ``(y + ey, z + ez)`` at ``ey + 2 ez``."""
-        return offset_values(words, [(face >> (8 * k)) & 0xFF for k in range(4)])
+        return offset_values(words, [self._field(face, k) for k in range(4)])
+
+    def _field(self, face, k: int) -> mi.UInt32:
+        return mi.UInt32((face >> (self.bits * k)) & ((1 << self.bits) - 1))
 
 
 def far_terms(words: Words) -> list:
@@ -163,16 +179,26 @@ def written(value, lanes: int):
 
 
 def lookup_tables(words: Words, budget_gib: float, shaded: bool,
-                  corner_table: type | None = None) -> tuple:
+                  corner_table: type | None = None, in_cache_bytes: int = 0) -> tuple:
     """``(corners, gradients)``: the lossless lookup tables of an 8-bit grid that fit
-    ``budget_gib`` together, None for each that does not (or for other grids). Shaded
+    ``budget_gib`` together, None for each that does not (or for other grids; 16-bit grids:
+    the 16-bit face words of gray renders within ``in_cache_bytes``, where they were
+    measured faster than the packed words, and not beyond, where they were not (both in
+    bench_user_path_16bit_faces); 16-bit differences would take 8 bytes a voxel: not
+    built, shaded lookups read the packed words by rows). Shaded
     renders take the gradient words first (32 reads a sample become 16), then the corner
     table (16 reads become 10); gray ones only the corner table (8 reads become 2).
     ``corner_table``: :class:`FaceWords` (None), or :class:`CellWords` for a benchmark; the
     face words were measured as fast or faster in every view and N, gray and shaded, at
     half the memory (bench_user_path ``--corner-tables``, docs/benchmarks.md)."""
     corner_table = corner_table or FaceWords
-    if words.scalar or words.layout.bits != 8 or words.wide:  # (wide: tables > 2^32 entries)
+    if words.scalar or words.wide:  # (wide: tables of more than 2^32 entries)
+        return None, None
+    if words.layout.bits == 16:  # gray in cache only: the 16-bit face words
+        size = FaceWords.bytes_for(words) * words.lanes
+        fits = not shaded and size <= min(budget_gib * 2**30, in_cache_bytes)
+        return (FaceWords(words) if fits else None), None
+    if words.layout.bits != 8:
         return None, None
     lanes = words.lanes
     left = budget_gib * 2**30

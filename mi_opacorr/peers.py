@@ -1,7 +1,8 @@
 """The benchmarks' speed peer: VTK's CPU fixed-point ray caster
 (``vtkFixedPointVolumeRayCastMapper``, the ``bench`` extra's ``vtk`` wheel, offscreen, no GPU),
 set up as ``opacorr`` renders a scene: the grid's points on our voxel centres, trilinear, a gray
-linear ramp (colour 0 -> 1, opacity 0 -> ``scale`` over the 8-bit range), Lacroute's
+linear ramp (colour 0 -> 1, opacity 0 -> ``scale`` over ``0 .. value_max``: 8-bit data's
+range, or 16-bit data's own), Lacroute's
 correction per unit step (``ScalarOpacityUnitDistance`` = our unit step) and a fixed sample
 distance. VTK is imported when a caster is made, so the package does not need it.
 """
@@ -19,19 +20,22 @@ class VtkCaster:
     """One VTK volume, its mapper, property and an offscreen ``resolution``² window."""
 
     def __init__(self, data_zyx: np.ndarray, spacing, origin, scale: float, unit: float,
-                 resolution: int) -> None:
+                 resolution: int, value_max: float = 255.0) -> None:
         import vtk  # the optional peer (bench extra)
         from vtk.util import numpy_support
 
         self.vtk, self.numpy_support, self.resolution = vtk, numpy_support, resolution
         self.unit = unit
-        self.data = np.ascontiguousarray(data_zyx, np.uint8)  # VTK borrows the buffer
+        wide = np.asarray(data_zyx).dtype == np.uint16  # 16-bit data stays 16-bit
+        # VTK borrows the buffer
+        self.data = np.ascontiguousarray(data_zyx, np.uint16 if wide else np.uint8)
         image = vtk.vtkImageData()
         image.SetDimensions(*self.data.shape[::-1])
         image.SetSpacing(*spacing)
         image.SetOrigin(*origin)  # voxel (0, 0, 0)'s centre
         image.GetPointData().SetScalars(numpy_support.numpy_to_vtk(
-            self.data.ravel(), deep=False, array_type=vtk.VTK_UNSIGNED_CHAR))
+            self.data.ravel(), deep=False,
+            array_type=vtk.VTK_UNSIGNED_SHORT if wide else vtk.VTK_UNSIGNED_CHAR))
         self.mapper = vtk.vtkFixedPointVolumeRayCastMapper()
         self.mapper.SetInputData(image)
         self.mapper.SetAutoAdjustSampleDistances(0)
@@ -39,10 +43,10 @@ class VtkCaster:
         self.mapper.SetImageSampleDistance(1.0)
         color = vtk.vtkColorTransferFunction()
         color.AddRGBPoint(0.0, 0.0, 0.0, 0.0)
-        color.AddRGBPoint(255.0, 1.0, 1.0, 1.0)
+        color.AddRGBPoint(value_max, 1.0, 1.0, 1.0)
         opacity = vtk.vtkPiecewiseFunction()
         opacity.AddPoint(0.0, 0.0)
-        opacity.AddPoint(255.0, scale)
+        opacity.AddPoint(value_max, scale)
         self.prop = vtk.vtkVolumeProperty()
         self.prop.SetColor(color)
         self.prop.SetScalarOpacity(opacity)

@@ -50,13 +50,21 @@ TARGETS = {"rss_1024_gray_gib": 2.0, "rss_1024_shaded_gib": 4.0,
 LARGE_REPEATS = 1
 
 
+#: ``random16``: noise over a CT's 12-bit range, stored as 16-bit data (2 values a word, no
+#: lookup tables: they are 8-bit grids').
+CT_VALUE_MAX = 4095
+
+
 def benchmark_data(kind: str, size: int) -> np.ndarray:
-    """``size^3`` 8-bit data ``[z, y, x]``: ``random`` noise, or ``structured``, the engine
-    resampled by nearest neighbour."""
+    """``size^3`` data ``[z, y, x]``: ``random`` 8-bit noise, ``random16`` 12-bit noise in
+    16 bits, or ``structured``, the engine (8-bit) resampled by nearest neighbour."""
     from mi_opacorr import datasets
 
     if kind == "random":
         return np.random.default_rng(size).integers(0, 256, (size,) * 3, dtype=np.uint8)
+    if kind == "random16":
+        return np.random.default_rng(size).integers(0, CT_VALUE_MAX + 1, (size,) * 3,
+                                                    dtype=np.uint16)
     engine, _ = datasets.load_dataset("engine")
     index = [np.minimum((np.arange(size) * n) // size, n - 1) for n in engine.shape]
     return engine[np.ix_(*index)].astype(np.uint8)

@@ -6,7 +6,8 @@ path (``plugin_dict(compact=False)``: Mitsuba's ``gridvolume`` and, shaded, the 
 gradient table) and with VTK's ``vtkFixedPointVolumeRayCastMapper`` (the ``bench`` extra), on
 the same volume, image, views, sample distance (voxel / N) and transfer function:
 
-- data: ``random`` 8-bit noise or ``structured`` (the engine resampled to the size, nearest);
+- data: ``random`` 8-bit noise, ``random16`` (12-bit noise in 16 bits: a CT's range, no
+  lookup tables) or ``structured`` (the engine resampled to the size, nearest);
 - ``--sizes`` (default 128, 256, 512; 1024 on request), ``--views`` (default the six axis
   views and 30,20), ``--oversamplings`` (default 1, 2, 5);
 - ``gray`` (Eq 7, C = a) and ``shaded`` (ours: Blinn–Phong, the ``grid`` gradient scheme, one
@@ -14,7 +15,7 @@ the same volume, image, views, sample distance (voxel / N) and transfer function
 - lacroute on both sides (VTK's ``ScalarOpacityUnitDistance`` = the voxel spacing), a thin
   opacity ramp ``a = s D/255`` with ``s = min(0.02, 4 / size)`` so that no ray reaches VTK's
   fixed early-termination threshold (~0.992), and our termination off: both sides sample
-  every ray through the whole box.
+  every ray through the whole box (16-bit data: the ramp over 0 .. 4095).
 
 Per configuration: warm renders interleaved (packed, float32, VTK, packed, ...), medians of
 ``--repeats``; the first render of each (JIT compile for ours, set-up for VTK) is reported
@@ -43,7 +44,7 @@ import drjit as dr
 import matplotlib
 import mitsuba as mi
 import numpy as np
-from bench_scale import benchmark_data  # the same volumes as the real-size benchmark
+from bench_scale import CT_VALUE_MAX, benchmark_data  # the real-size benchmark's volumes
 
 from mi_opacorr import corrections, fastmath, harness, lookup
 from mi_opacorr.outputs import write_csv
@@ -73,6 +74,9 @@ ROWS = "rows"
 CELLS = "cells"
 FACES = "faces"
 CORNER_TABLES = {CELLS: lookup.CellWords, FACES: lookup.FaceWords}
+#: ``--wide-face-words``: 16-bit data's face words (8 bytes a voxel) wherever they fit in
+#: memory; the render takes them in cache only.
+WIDE_FACES = "wide_faces"
 #: ``--no-reuse``: the packed path without the tiled render's corner reuse (gray, N >= 2,
 #: axis views: where the render takes it).
 NO_REUSE = "no_reuse"
@@ -104,12 +108,14 @@ LEVERS = {
     "--no-row-words": ((NO_ROW_WORDS,), "scene's face shift without kept row words"),
     "--polynomial": ((POLYNOMIAL,), "scene with Lacroute's polynomials at every N"),
     "--no-row-reads": ((NO_ROW_READS,), "scene's shaded lookups reading one word a value"),
+    "--wide-face-words": ((WIDE_FACES,), "scene with 16-bit face words at every size"),
     "--uniform": ((UNIFORM,), "scene without the axis views' levers (reuse, axis)"),
 }
 
 
 #: The levers reported as the packed path's speed over theirs (``packed_over_<lever>``).
-ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL, UNIFORM, NO_ROW_READS)
+ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL, UNIFORM, NO_ROW_READS,
+         WIDE_FACES)
 
 
 def lacroute_polynomial(alphas: list) -> list:
@@ -129,15 +135,21 @@ def opacity_scale(size: int) -> float:
     return min(MAX_OPACITY, TERMINATION_FREE_DEPTH / size)
 
 
+def value_max(kind: str) -> float:
+    """The top of the data's range, where the gray ramp reaches its opacity ``scale``."""
+    return float(CT_VALUE_MAX) if kind == "random16" else 255.0
+
+
 def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
-               paths=PATHS) -> dict:
-    """One scene per path (the grid loaded once each), every view a sensor of it."""
+               paths=PATHS, top: float = 255.0) -> dict:
+    """One scene per path (the grid loaded once each), every view a sensor of it; ``top``:
+    the data value where the ramp reaches ``scale``."""
     out = {}
     for path in paths:
         scene = {"type": "scene", "integrator": {
             "type": "opacorr", "volume": volume.plugin_dict(compact=path != "float32"),
             "correction": "lacroute", "oversampling": n, "termination_threshold": 1.0,
-            "max_value": 255.0 / scale, "transfer": transfer},
+            "max_value": top / scale, "transfer": transfer},
             "light": key_light(volume, VIEWS[-1])}
         if path == PLAIN:
             scene["integrator"]["lookup_memory"] = 0.0
@@ -151,6 +163,8 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
         grid = out[path].integrator().grid
         if path in CORNER_TABLES and grid.corners is not None:
             grid.corners = CORNER_TABLES[path](grid.data())
+        if path == WIDE_FACES and grid.compact and grid.data().layout.bits == 16:
+            grid.corners = lookup.FaceWords(grid.data())  # beyond the cache and the budget
         out[path].integrator()._corner_reuse = path not in (NO_REUSE, UNIFORM)
         out[path].integrator()._axis_specialized = path not in (NO_AXIS, UNIFORM)
         out[path].integrator()._row_words = path != NO_ROW_WORDS
@@ -158,10 +172,23 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
     return out
 
 
-def vtk_caster(volume, resolution: int, scale: float) -> VtkCaster:
+def user_volume(folder: Path, kind: str, size: int) -> tuple:
+    """``(file, volume)``: :func:`benchmark_data` written as a user's file (a ``.vol``; 16-bit
+    data as raw) and read back by ``load_volume`` (then packed per scene)."""
+    data = benchmark_data(kind, size)
+    if data.dtype == np.uint16:
+        file = folder / f"{kind}_{size}.raw"
+        data.tofile(file)
+        return file, load_volume(file, dims=data.shape[::-1], dtype="uint16")
+    file = folder / f"{kind}_{size}.vol"
+    write_vol(file, data, uint8=True)
+    return file, load_volume(file)
+
+
+def vtk_caster(volume, resolution: int, scale: float, top: float = 255.0) -> VtkCaster:
     """VTK's caster on the volume's own placement (axis-aligned: points on our centres)."""
     return VtkCaster(volume.data, volume.spacing, volume.origin, scale, min(volume.spacing),
-                     resolution)
+                     resolution, top)
 
 
 def vtk_setup(peer: VtkCaster, volume, view: str, n: int, shaded: bool) -> None:
@@ -365,15 +392,14 @@ def main() -> None:
         for size in (int(s) for s in args.sizes.split(",")):
             scale = opacity_scale(size)
             for kind in args.kinds.split(","):
-                data = benchmark_data(kind, size)
-                file = Path(tmp) / f"{kind}_{size}.vol"
-                write_vol(file, data, uint8=True)
-                volume = load_volume(file)  # the user's path: read, then packed per scene
-                peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale)
+                file, volume = user_volume(Path(tmp), kind, size)
+                top = value_max(kind)
+                peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale, top)
                 for transfer in args.transfers.split(","):
                     for n in (int(v) for v in args.oversamplings.split(",")):
                         paths = PATHS[:1 if args.no_float32 else 2] + levers(args)
-                        scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths)
+                        scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths,
+                                            top)
                         for view in views:
                             row = {"size": size, "kind": kind, "transfer": transfer,
                                    "view": view, "oversampling": n,

@@ -206,6 +206,17 @@ def test_the_rows_words_give_the_face_shifts_values(volume, volume16, bits, view
     np.testing.assert_allclose(kept, read, rtol=0.0, atol=IMAGE_ATOL)
 
 
+def test_16bit_face_words_take_the_face_shift(volume16):
+    """16-bit data's gray renders read 64-bit face words where lookup_memory allows: along
+    x the face shift over them (within rounding of the image that reads every corner)."""
+    scene = mi.load_dict(volume_scene(volume16, "+x", RESOLUTION))
+    assert isinstance(scene.integrator().grid.corners, lookup.FaceWords)
+    assert render_plan(volume16, "+x", oversampling=2).reuse == corner_cache.FACES
+    reused, read = images(volume16, "+x", oversampling=2)
+    assert np.any(read[..., 3] > 0.1)
+    np.testing.assert_allclose(reused, read, rtol=0.0, atol=IMAGE_ATOL)
+
+
 def test_stale_row_words_are_seen(volume, monkeypatch):
     """Words kept past the x they hold (never read again after a ray's first) change the
     image: the test above sees the words a lane keeps."""

@@ -120,8 +120,8 @@ def test_mapped_files_pack_like_arrays(llvm, rng, tmp_path):
 def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
     """1 byte a voxel, plus the lookup tables that fit lookup_memory: shaded, 4 bytes of
     stored gradients first, then 4 of face words; gray, the face words (N >= 2) or 8 of cell
-    words (N = 1); none for 16-bit
-    data or a budget of 0. The float32 path's 16-byte table only in cache (checked last)."""
+    words (N = 1); for 16-bit data the gray face words (8 bytes a voxel) in cache; none
+    for a budget of 0. The float32 path's 16-byte table only in cache (checked last)."""
     data = rng.integers(0, 256, (16, 16, 16)).astype(np.uint8)
     in_cache = grid.IN_CACHE_TABLE_BYTES
     monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", 0)  # out of cache, as at real sizes
@@ -151,8 +151,12 @@ def test_an_8bit_grid_takes_one_byte_a_voxel(llvm, rng, monkeypatch):
     assert tables(integrator(data, **gray, lookup_memory=4 * gib)) == (data.size, None)
     assert tables(integrator(data, **gray, lookup_memory=3.9 * gib)) == (None, None)
     assert isinstance(full.grid.corners, lookup.FaceWords)  # shaded: the face words
-    assert tables(integrator(data.astype(np.uint16) * 256)) == (None, None)  # 16-bit
+    wide = data.astype(np.uint16) * 256  # 16-bit: the 64-bit face words of gray renders,
+    assert tables(integrator(wide)) == (None, None)  # in cache only; shaded: none
+    assert tables(integrator(wide, **gray)) == (None, None)
     monkeypatch.setattr(grid, "IN_CACHE_TABLE_BYTES", in_cache)
+    assert tables(integrator(wide, **gray)) == (wide.size, None)
+    assert tables(integrator(wide, **gray, lookup_memory=7.9 * gib)) == (None, None)
     cached = integrator(data)  # 64 KiB of float table: in cache, the fastest there
     assert cached.grid.float_table and tables(cached) == (None, 4 * data.size)
     assert not integrator(data, lookup_memory=15.9 * gib).grid.float_table  # over budget
@@ -288,13 +292,18 @@ def test_shaded_lookups_read_the_words_by_rows(llvm, rng, dtype):
         np.testing.assert_array_equal(got, want)
 
 
-@pytest.mark.parametrize("table", [lookup.FaceWords, lookup.CellWords])
-def test_corner_tables_hold_the_cells_corner_values(llvm, rng, table):
+@pytest.mark.parametrize("table, low, high, layout", [
+    (lookup.FaceWords, -100, 100, storage.Layout(8, -100.0)),  # 8 bits above an offset
+    (lookup.CellWords, -100, 100, storage.Layout(8, -100.0)),
+    (lookup.FaceWords, -1024, 3072, storage.Layout(16, -1024.0)),  # a CT's, 16 bits
+], ids=["face words", "cell words", "16-bit face words"])
+def test_corner_tables_hold_the_cells_corner_values(llvm, rng, table, low, high, layout):
     """Each stored voxel's face words (or cell word) give the 8 values of the cell whose
     lower corner it is (clamped at the far faces), offset data included, against numpy."""
-    values = rng.integers(-100, 100, SHAPE).astype(np.int16)  # 8 bits above an offset
+    values = rng.integers(low, high, SHAPE).astype(np.int16)
+    values.flat[:2] = (low, high - 1)  # the fields' ends
     words = mi.load_dict(Volume(values).plugin_dict()).words
-    assert words.layout == storage.Layout(8, -100.0)
+    assert words.layout == layout
     corners = table(words)
     z, y, x = np.indices(values.shape)
     lower = (x, y, z)
