@@ -35,6 +35,8 @@ PLAN = [
     ("bench_view_bound", ["--size", "1024", "--repeats", "3", "--suffix", "_1024"]),
     ("bench_scale", ["--sizes", "128,256,512,1024"]),
     ("bench_user_path", ["--views=-z,+x,oblique", "--repeats", "2"]),
+    ("bench_user_path", ["--views=-x,+y,-y,+z", "--repeats", "2", "--no-float32",
+                         "--suffix", "_more_views"]),
     ("bench_user_path", ["--sizes", "512", "--kinds", "random", "--oversamplings", "2",
                          "--rows", "--uniform", "--repeats", "3", "--suffix", "_views"]),
     ("bench_user_path", ["--sizes", "128,512", "--oversamplings", "1,2",
