@@ -183,9 +183,10 @@ def lookup_tables(words: Words, budget_gib: float, shaded: bool,
     """``(corners, gradients)``: the lossless lookup tables of an 8-bit grid that fit
     ``budget_gib`` together, None for each that does not (or for other grids; 16-bit grids:
     the 16-bit face words of gray renders within ``in_cache_bytes``, where they were
-    measured faster than the packed words, and not beyond, where they were not (both in
-    bench_user_path_16bit_faces); 16-bit differences would take 8 bytes a voxel: not
-    built, shaded lookups read the packed words by rows). Shaded
+    measured as fast as the packed words along +x and faster in the other views, and not
+    beyond, where they were slower in some (both in bench_user_path_16bit_faces); 16-bit
+    differences would take 8 bytes a voxel: not built, shaded lookups read the packed
+    words by rows). Shaded
     renders take the gradient words first (32 reads a sample become 16), then the corner
     table (16 reads become 10); gray ones only the corner table (8 reads become 2).
     ``corner_table``: :class:`FaceWords` (None), or :class:`CellWords` for a benchmark; the
