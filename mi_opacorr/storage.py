@@ -114,6 +114,11 @@ class Layout:
         return 32 // self.bits
 
     @property
+    def word_shift(self) -> int:
+        """log2(values per word): a stored element's word index is its index >> this."""
+        return self.per_word.bit_length() - 1
+
+    @property
     def lane_type(self):
         return {8: np.uint8, 16: np.uint16, 32: np.float32}[self.bits]
 
@@ -302,8 +307,7 @@ def fetch(words, layout: Layout, index) -> mi.Float:
 
 def word_index(layout: Layout, index) -> mi.UInt32:
     """The 32-bit word of a packed (8/16-bit) layout holding stored element ``index``."""
-    lane_shift = 2 if layout.bits == 8 else 1  # log2(values per word)
-    return mi.UInt32(index >> lane_shift)
+    return mi.UInt32(index >> layout.word_shift)
 
 
 def lane_value(word: mi.UInt32, layout: Layout, index) -> mi.Float:
@@ -439,8 +443,7 @@ def row_values(words: Words, base, xs, held) -> list:
     word, no load), and the others' values come from the word of the held voxel before
     or after them. The lane of each value from its x term alone, the same for every
     row (traced once)."""
-    shift = 2 if words.layout.bits == 8 else 1  # log2(values per word)
-    group = [x >> shift for x in xs]  # the word of each voxel, counted along its row
+    group = [x >> words.layout.word_shift for x in xs]  # each voxel's word along its row
     held_words = {}
     for i in held:
         index = word_index(words.layout, xs[i] + base)

@@ -9,8 +9,19 @@ import numpy as np
 from mi_opacorr.scenes import camera_rays
 from mi_opacorr.timing import kernel_ir, march_kernels  # noqa: F401 (the tests' helpers)
 
-__all__ = ["camera_rays", "empty_cornered_raw", "kernel_ir", "lanes", "march_kernels",
-           "render", "scene_dict", "volume_dict"]
+__all__ = ["camera_rays", "empty_cornered_raw", "kernel_ir", "lanes", "march_kernel",
+           "march_kernels", "render", "scene_dict", "volume_dict"]
+
+
+def march_kernel(scene) -> dict:
+    """The one kernel that marches the rays of ``mi.render(scene)`` (Dr.Jit's kernel
+    history entry: hash, operation count, IR through :func:`kernel_ir`)."""
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history()
+        dr.eval(mi.render(scene))
+        history = dr.kernel_history()
+    (kernel,) = march_kernels(history, int(np.prod(scene.sensors()[0].film().size())))
+    return kernel
 
 
 def lanes(stack) -> list:

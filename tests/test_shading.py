@@ -4,11 +4,10 @@ trace-time specialization and errors."""
 
 from __future__ import annotations
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from helpers import camera_rays, kernel_ir, march_kernels, render, scene_dict, volume_dict
+from helpers import camera_rays, kernel_ir, march_kernel, render, scene_dict, volume_dict
 
 from mi_opacorr import grid, shading
 from mi_opacorr import twin as R
@@ -289,12 +288,7 @@ def test_no_emitters_renders_ambient_only(llvm, write_grid, rng):
 
 
 def kernel(scene) -> dict:
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-        dr.kernel_history()
-        dr.eval(mi.render(scene))
-        history = dr.kernel_history()
-    size = int(np.prod(scene.sensors()[0].film().size()))
-    (k,) = march_kernels(history, size)
+    k = march_kernel(scene)
     ir = kernel_ir(k)
     return {"hash": k["hash"], "ops": k["operation_count"],
             "gathers": ir.count("call <16 x float> @llvm.masked.gather")

@@ -11,7 +11,7 @@ import mitsuba as mi
 import nrrd
 import numpy as np
 import pytest
-from helpers import kernel_ir, march_kernels
+from helpers import kernel_ir, march_kernel
 
 from mi_opacorr import grid, lookup, storage
 from mi_opacorr.scenefiles import SceneError, load_scene
@@ -245,25 +245,13 @@ def test_a_packed_grid_in_cache_is_the_float32_kernel(llvm, rng):
         scene["integrator"]["volume"] = volume.plugin_dict(compact=compact)
         scene = mi.load_dict(scene)
         assert scene.integrator().grid.float_table == compact
-        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-            dr.eval(mi.render(scene))
-            kernels = march_kernels(dr.kernel_history(), 16 * 16)
-        assert len(kernels) == 1
-        hashes.append(kernels[0]["hash"])
+        hashes.append(march_kernel(scene)["hash"])
     assert hashes[0] == hashes[1]
 
 
 #: Word gathers a shaded lookup over packed words saves by reading them by rows: the 4 x
 #: rows x0 - 1 .. x0 + 2 in 2 words each at 8 bits (not 4), 3 at 16 bits.
 ROW_READS_SAVED = {np.uint8: 8, np.uint16: 4}
-
-
-def march_ir(scene) -> str:
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-        dr.kernel_history()
-        dr.eval(mi.render(scene))
-        (kernel,) = march_kernels(dr.kernel_history(), 16 * 16)
-    return kernel_ir(kernel)
 
 
 @pytest.mark.parametrize("dtype", list(ROW_READS_SAVED), ids=["8-bit", "16-bit"])
@@ -285,7 +273,7 @@ def test_shaded_lookups_read_the_words_by_rows(llvm, rng, dtype):
     for by_rows in (True, False):
         integrator.grid.row_reads = by_rows
         gradients.append([np.asarray(c) for c in integrator.eval_gradient(p)])
-        ir = march_ir(scene)
+        ir = kernel_ir(march_kernel(scene))
         gathers.append(ir.count("@llvm.masked.gather.v16i32"))
     assert gathers[1] - gathers[0] == ROW_READS_SAVED[dtype]
     for got, want in zip(*gradients, strict=True):
