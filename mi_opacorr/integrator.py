@@ -16,7 +16,17 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import corner_cache, grid, march, parameters, shading, surfaces, transfer, wavefront
+from . import (
+    corner_cache,
+    march,
+    parameters,
+    planner,
+    read_strategies,
+    shading,
+    surfaces,
+    transfer,
+    wavefront,
+)
 from .classification import (
     TF_DIRECT_MAX_POINTS,
     Constants,
@@ -28,7 +38,7 @@ from .classification import (
 )
 from .corrections import CORRECTIONS, correction_for
 from .grid import MACRO_CELL, Grid, MacroGrid
-from .lookup import FaceWords, lookup_tables
+from .lookup import FaceWords
 from .parameters import PREINTEGRATED
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
@@ -185,8 +195,13 @@ PARAMETER_TABLE
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
-        # the grid scheme's [D, gradient] table (packed: differences) and the corner table
-        self._packed = self._lookup_tables()
+        # how the grid is read (mi_opacorr.read_strategies): its corner table, and the
+        # grid scheme's [D, gradient] table or differences (self._packed)
+        self._need = read_strategies.Need(self._shaded and self.gradient == "grid",
+                                          self.lookup_memory)
+        strategy, reason, self._reads_settled = self._reads()
+        self._install(strategy)
+        self.read_choice = {"strategy": strategy.name, "reason": reason}  # planner.describe
         # the tiled render's specializations to its rays (benchmarks time them off)
         self._corner_reuse = True
         self._axis_specialized = True
@@ -213,50 +228,82 @@ PARAMETER_TABLE
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
-        self._plan.skip = self._macro_grid(self.grid.macro_ranges())
+        self._empty_space(self.grid.macro_ranges())
 
-    def _lookup_tables(self):
-        """The shaded ``grid`` scheme's table, or None; a packed grid's corner table goes into
-        ``self.grid.corners`` (:func:`mi_opacorr.lookup.lookup_tables`, within lookup_memory)."""
-        grid_scheme = self._shaded and self.gradient == "grid"
-        if self.grid.compact and grid_scheme and self.grid.fits_float_table(
-                self.lookup_memory):  # in cache: the float32 path's table is the fastest
+    def _reads(self) -> tuple[read_strategies.ReadStrategy, str, bool]:
+        """``(strategy, reason, settled)`` at load: the forced one, or (``auto``) the
+        planner's cached choice for a grid like this on this CPU, else the first that
+        applies (not settled where the planner measures at the first render:
+        :meth:`_settle_reads`)."""
+        need = self._need
+        if self.read_strategy != read_strategies.AUTO:
+            return read_strategies.forced(self.read_strategy, self.grid, need), "forced", True
+        if not self._plans_reads():
+            return read_strategies.default(self.grid, need), "the built-in order", True
+        cache = planner.PlanCache()
+        choice = planner.cached_choice(self.grid, need, self._plan_key(), cache)
+        if choice is None:
+            return (read_strategies.default(self.grid, need),
+                    "the built-in order until the first render measures", False)
+        return read_strategies.BY_NAME[choice], f"plan cache ({cache.path})", True
+
+    def _plans_reads(self) -> bool:
+        """Whether ``auto`` measures: JIT variants, a whole grid (not a bricked render's
+        slab) of at least planner.PLANNER_MIN_VOXELS with more than one way to read it."""
+        return (self.read_strategy == read_strategies.AUTO and not IS_SCALAR
+                and self.grid.slab_depth is None
+                and self.grid.voxels >= planner.PLANNER_MIN_VOXELS
+                and len(read_strategies.applicable(self.grid, self._need)) > 1)
+
+    def _plan_key(self) -> str:
+        words = self.grid.data() if self.grid.compact else None
+        bits = f"uint{words.layout.bits}" if words is not None else "float32"
+        kind = f"shaded-{self.gradient}" if self._shaded else "gray"
+        return planner.plan_key(bits, self.grid.voxels, kind, self.oversampling)
+
+    def _install(self, strategy: read_strategies.ReadStrategy) -> None:
+        self._packed = None  # the old tables go before the new ones are built
+        self._packed = strategy.install(self.grid, self._need)
+        self._read = strategy
+
+    def _settle_reads(self, scene: mi.Scene) -> None:
+        """``auto``: the planner's choice, measured once on this machine (or read from its
+        cache), before the first render (:mod:`mi_opacorr.planner`)."""
+        if self._reads_settled:
+            return
+        self._reads_settled = True
+        jitter = mi.Float(0.5) if self.jitter else None
+
+        def march(ray):
             with dr.suspend_grad():
-                packed = self.grid.pack_value_gradient_jit(self.grid.unpacked())
-            self.grid.float_table = True
-            return packed
-        if self.grid.compact:  # packed words: lookup tables within lookup_memory
-            self.grid.corners, packed = lookup_tables(
-                self.grid.data(), self.lookup_memory, grid_scheme,
-                in_cache_bytes=grid.IN_CACHE_TABLE_BYTES)
-            return packed
-        return self._gradient_table() if grid_scheme else None
+                return self._march(self._render_plan(ray), scene, None, ray, mi.Bool(True),
+                                   offset=jitter)
 
-    def _gradient_table(self):
-        """The ``grid`` scheme's ``[D, gradient]`` table, built by Dr.Jit from the grid's own
-        array (float32 central differences: exact for integer data, and a fraction of numpy's
-        float64 time and memory at load); numpy in scalar variants."""
-        if IS_SCALAR:
-            return self.grid.pack_value_gradient(self.grid.values())
-        with dr.suspend_grad():
-            packed = self.grid.pack_value_gradient_jit(self.grid.data())
-        dr.eval(packed)
-        return packed
+        self.read_choice = planner.plan(self.grid, self._need, self._plan_key(),
+                                        self._install, march)
+        mi.Log(mi.LogLevel.Info, "opacorr: " + planner.describe(self.read_choice))
 
-    def _macro_grid(self, ranges: tuple) -> MacroGrid | None:
-        """The empty macro cells under the current transfer function, or None where
-        skipping is off, not lossless (preintegrated segments, registered corrections) or
-        cannot pay (fewer than :func:`min_empty_fraction` of the cells empty)."""
+    def _empty_space(self, ranges: tuple) -> None:
+        """Empty-space skipping under the current transfer function, where it is lossless
+        (not for preintegrated segments, registered corrections or scalar variants, and not
+        where ``empty_space_skipping`` is off): each ray marched only where its box meets
+        the cells that are not empty (``plan.visible``), and the steps over cubes of empty
+        macro cells (``plan.skip``) where at least :func:`min_empty_fraction` of the cells
+        are empty (below, the per-step lookup costs more than it saves)."""
+        self._plan.skip = self._plan.visible = None
         built_in = self.correction in CORRECTIONS
         if (not self.empty_space_skipping or self._preintegrated or not built_in
-                or IS_SCALAR):  # scalar variants: no gathers of the cell flags
-            return None
+                or IS_SCALAR):  # scalar variants: no gathers of the cell distances
+            return
         lo, hi = ranges  # per macro cell
         # a slab of a bricked render: its cells sit at its first layer's cell of the whole
         macro = MacroGrid(transfer.zero_opacity(self._tf, self.max_value, lo, hi),
                           z_origin=self.grid.z_origin // MACRO_CELL,
-                          z_cells=-(-self.resolution[2] // MACRO_CELL))
-        return macro if macro.fraction >= min_empty_fraction(self.oversampling) else None
+                          z_cells=-(-self.resolution[2] // MACRO_CELL),
+                          resolution=self.resolution)
+        self._plan.visible = macro.visible
+        if macro.fraction >= min_empty_fraction(self.oversampling):
+            self._plan.skip = macro
 
     def _segment_table(self):
         """``preintegrated``: Eq 7's analytic table, or the table through the transfer
@@ -312,8 +359,8 @@ PARAMETER_TABLE
             self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
         self.grid.refresh()
         if self._packed is not None and not self.grid.compact:  # they follow the data
-            self._packed = self._gradient_table()  # (packed words are not traversed)
-        self._plan.skip = self._macro_grid(self.grid.macro_ranges())  # data or TF changed
+            self._install(self._read)  # (packed words are not traversed)
+        self._empty_space(self.grid.macro_ranges())  # the data or the TF changed
 
     def to_string(self) -> str:
         shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]
@@ -344,6 +391,7 @@ PARAMETER_TABLE
         numbers Mitsuba's row order gives it). Else Mitsuba's own render."""
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
+        self._settle_reads(scene)
         if not self._renders_in_tiles(scene, sensor, spp):
             return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop,
                                                 evaluate)
@@ -577,7 +625,8 @@ PARAMETER_TABLE
         ``gradient`` scheme: what the shaded transfer function uses (for inspection)."""
         g = self.grid.world_to_grid(p)
         if self.gradient == "grid" and self._packed is None and not self.grid.compact:
-            self._packed = self._gradient_table()  # e.g. a gray integrator
+            self._packed = read_strategies.Values().install(  # e.g. a gray integrator
+                self.grid, read_strategies.Need(True, self.lookup_memory))
         # a NaN coordinate would become an out-of-bounds gather index: NaN in, NaN out
         finite = dr.isfinite(g.x) & dr.isfinite(g.y) & dr.isfinite(g.z)
         value, gradient = self.grid.value_and_gradient(

@@ -193,22 +193,32 @@ def lookup_tables(words: Words, budget_gib: float, shaded: bool,
     face words were measured as fast or faster in every view and N, gray and shaded, at
     half the memory (bench_user_path ``--corner-tables``, docs/benchmarks.md)."""
     corner_table = corner_table or FaceWords
+    wants_corners, wants_gradients = tables_that_fit(words, budget_gib, shaded, corner_table,
+                                                     in_cache_bytes)
+    gradients = gradient_words(words) if wants_gradients else None
+    corners = corner_table(words) if wants_corners else None
+    return corners, gradients
+
+
+def tables_that_fit(words: Words, budget_gib: float, shaded: bool,
+                    corner_table: type | None = None, in_cache_bytes: int = 0
+                    ) -> tuple[bool, bool]:
+    """``(corners, gradients)``: which of :func:`lookup_tables`' tables it builds (without
+    building them)."""
+    corner_table = corner_table or FaceWords
     if words.scalar or words.wide:  # (wide: tables of more than 2^32 entries)
-        return None, None
+        return False, False
     if words.layout.bits == 16:  # gray in cache only: the 16-bit face words
         size = FaceWords.bytes_for(words) * words.lanes
-        fits = not shaded and size <= min(budget_gib * 2**30, in_cache_bytes)
-        return (FaceWords(words) if fits else None), None
+        return not shaded and size <= min(budget_gib * 2**30, in_cache_bytes), False
     if words.layout.bits != 8:
-        return None, None
+        return False, False
     lanes = words.lanes
     left = budget_gib * 2**30
-    gradients = None
-    if shaded and GRADIENT_WORD_BYTES * lanes <= left:
-        gradients = gradient_words(words)
+    gradients = shaded and GRADIENT_WORD_BYTES * lanes <= left
+    if gradients:
         left -= GRADIENT_WORD_BYTES * lanes
-    corners = corner_table(words) if corner_table.BYTES * lanes <= left else None
-    return corners, gradients
+    return corner_table.BYTES * lanes <= left, gradients
 
 
 def decode_difference(word, axis: int) -> mi.Float:

@@ -29,7 +29,7 @@ import mitsuba as mi
 
 from . import corner_cache
 from .classification import PreintegrationTable
-from .grid import Grid
+from .grid import Grid, box_interval
 
 
 class Plan:
@@ -54,6 +54,9 @@ class Plan:
         # preintegrated gray: the table's emission; shaded: the back sample's colour
         self.table_emission = not shaded
         self.skip = None  # a grid.MacroGrid: the primal steps over empty macro cells
+        # (lo, hi) grid box of the cells that are not empty (grid.visible_box): the primal
+        # marches only the unit steps with a sample in it (None: the whole box)
+        self.visible = None
         # a slab of a bricked render (mi_opacorr.bricks): the whole-grid z of its faces
         # (None: unbounded) and each lane's transmittance in front of it (None: 1)
         self.owned = None
@@ -90,12 +93,14 @@ class Segment:
 
 
 def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
-             t_cut: mi.Float | None = None, offset: mi.Float | None = None) -> Segment:
+             t_cut: mi.Float | None = None, offset: mi.Float | None = None,
+             visible: bool = True) -> Segment:
     """The ray in grid coordinates, its clipped interval, its number of unit steps and the
     unit sample's offset in its step; ``t_cut`` (a surface's distance, inf where none) ends
     the march at the last unit step whose first sample lies in front of it. ``offset``: the
     jitter offsets drawn already (the tiled render draws them in Mitsuba's lane order);
-    None: drawn here, or ``plan.sample_offset`` without jitter."""
+    None: drawn here, or ``plan.sample_offset`` without jitter. ``visible``: march only
+    the unit steps that may sample ``plan.visible`` (the primal; the replay marches all)."""
     step = plan.unit_step
     o, d = plan.grid.ray_to_grid(ray)
     t_enter, t_exit = plan.grid.box_interval(o, d)
@@ -126,9 +131,30 @@ def clip_ray(plan: Plan, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
         n_voxels = mi.UInt32(dr.select(ahead > 0.0, dr.minimum(dr.ceil(ahead),
                                                                mi.Float(n_voxels)), 0.0))
     k_begin = 0
+    if visible and plan.visible is not None:
+        k_begin, n_voxels = visible_steps(plan.visible, o, d, t_enter, step, offset, n_voxels)
     if plan.owned is not None:
         k_begin, n_voxels = owned_steps(plan.owned, o.z, d.z, t_enter, step, offset, n_voxels)
     return Segment(o, d, t_enter, n_voxels, offset, t_cut, k_begin)
+
+
+#: Unit steps marched beyond those whose span ``[k, k + 1)`` (in steps, from the unit
+#: sample) meets the visible box: a step's N samples reach (N - 1) / N of a step past its
+#: unit sample, and one whole step more keeps the float rounding of positions safe.
+VISIBLE_MARGIN_STEPS = 1.0
+
+
+def visible_steps(visible: tuple, o, d, t_enter, step: float, offset, n_voxels) -> tuple:
+    """``(k_begin, k_end)``: the unit steps that may hold a sample inside the box
+    ``visible`` (outside it every sample's opacity is 0 and adds exactly nothing), within
+    ``[0, n_voxels)``; ``(0, 0)`` where the ray misses the box."""
+    tv_enter, tv_exit = box_interval(o, d, *visible)
+    first = dr.floor((tv_enter - t_enter) / step - offset) - VISIBLE_MARGIN_STEPS
+    end = dr.ceil((tv_exit - t_enter) / step - offset) + VISIBLE_MARGIN_STEPS
+    n = mi.Float(n_voxels)
+    first, end = dr.maximum(first, 0.0), dr.minimum(end, n)
+    hits = (tv_exit > tv_enter) & (end > first) & (n_voxels > 0)  # (False on NaN)
+    return (mi.UInt32(dr.select(hits, first, 0.0)), mi.UInt32(dr.select(hits, end, 0.0)))
 
 
 def owned_steps(owned: tuple, o_z, d_z, t_enter, step: float, offset, n_voxels) -> tuple:
@@ -239,8 +265,8 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
     L = mi.Spectrum(0.0) if plan.colored else mi.Float(0.0)  # composited intensity
     T = front_transmittance(plan, seg)          # transmittance in front of the sample
     k = mi.UInt32(seg.k_begin)                  # index of the current unit step (voxel)
-    active = mi.Bool(active) & (seg.n_voxels > 0 if plan.owned is None
-                                else k < seg.n_voxels)  # rays still marching
+    active = mi.Bool(active) & (seg.n_voxels > 0 if plan.owned is None and
+                                plan.visible is None else k < seg.n_voxels)  # marching
     if dr.hint(plan.front is not None and plan.terminates, mode="scalar"):
         active &= T > 1.0 - plan.termination_threshold  # stopped in front of the slab
     s_front = mi.Float(0.0)                     # preintegrated: front of the next segment
@@ -302,7 +328,7 @@ def adjoint(plan: Plan, forward: bool, classify, opacity, sampler: mi.Sampler, r
     ``L`` and ``opacity_aov`` include what lies behind the volume (the nested integrator's
     part, a constant; ``behind``: there is one): it stays in ``L_rem`` behind the last voxel,
     as it should, in colour even where the volume is gray."""
-    seg = clip_ray(plan, sampler, ray, active, t_cut)
+    seg = clip_ray(plan, sampler, ray, active, t_cut, visible=False)
     rgb = plan.colored or behind  # what L_rem, dL and the adjoint weights carry
 
     L_rem = mi.Spectrum(dr.detach(L)) if rgb else mi.Float(dr.detach(L).x)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import platform
 import time
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 import OpenEXR
 
 from .backend import llvm_version
+from .cpu import cpu_facts
 
 #: Repository root (scripts write to ROOT / "figures" by default).
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,19 +30,16 @@ RENDER_CHANNELS = ("R", "G", "B", "opacity")
 
 
 def machine_info() -> dict:
-    """CPU, core count, Python/Mitsuba/Dr.Jit/LLVM versions and the active variant."""
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """CPU (model, vendor, LLVM target, vector lanes: :mod:`~mi_opacorr.cpu`), core count,
+    Python/Mitsuba/Dr.Jit/LLVM versions and the active variant."""
+    facts = cpu_facts()
     llvm = llvm_version()
     return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
+        "cpu": facts["model"],
+        "cpu_vendor": facts["vendor"],
+        "llvm_target": facts["llvm_target"],
+        "vector_lanes": facts["vector_lanes"],
+        "cores": facts["cores"],
         "python": platform.python_version(),
         "mitsuba": mi.__version__,
         "drjit": dr.__version__,

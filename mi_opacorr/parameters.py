@@ -33,6 +33,10 @@ TRANSFERS = ("gray", "shaded")
 #: or Mitsuba's row order.
 RAY_ORDERS = ("tiles", "rows")
 
+#: ``read_strategy``'s values: ``auto`` and :data:`mi_opacorr.read_strategies.STRATEGIES`
+#: names (that module checks they agree; this one imports no Mitsuba).
+READ_STRATEGIES = ("auto", "values", "float_table", "face_words", "gradient_words", "words")
+
 #: Default correction mode: the paper's method (irrelevant at the default oversampling of 1).
 DEFAULT_CORRECTION = "newman"
 
@@ -307,6 +311,22 @@ PARAMETERS: tuple[Parameter, ...] = (
         "not fit is read from the packed values; 0 always does. Other grids: none (16-bit "
         "grids read their values, float32 gridvolumes keep their 16-byte gradient table).",
         summary='8-bit packed grids: GiB for lossless lookup tables (gradients, corners)'),
+    Parameter(
+        "read_strategy", "string", READ_STRATEGIES[0], one_of(lambda: READ_STRATEGIES),
+        "How the render reads the grid (every way gives the same image; they differ in speed "
+        "and memory, and which is fastest depends on the CPU and the volume's size). "
+        "``auto``: at the first render of a grid of at least 128^3 voxels on a JIT variant, "
+        "each applicable way times a short calibration march of the render's own kernel on "
+        "this machine and the fastest is kept, remembered per CPU, data type, size class, "
+        "transfer and N in ``~/.cache/mi-opacorr/read_plans.json`` (``MI_OPACORR_CACHE_DIR`` "
+        "moves it), so the next load measures nothing; elsewhere the first that applies of "
+        "``float_table``, ``face_words``, ``gradient_words``, ``words``. ``values``: a "
+        "gridvolume's float32 array; ``words``: a packed grid's words alone; "
+        "``gradient_words``: + 8-bit differences (shaded ``grid`` scheme); ``face_words``: + "
+        "the cell faces' words (with the gradient words where shaded); ``float_table``: a "
+        "packed grid's shaded lookups through a float32 table, in cache. A forced way that "
+        "cannot serve the volume within ``lookup_memory`` is refused in one line.",
+        summary="`auto` (measured on this machine, cached) or a way to read the grid"),
     Parameter("ambient", "float", shading.DEFAULT_AMBIENT, non_negative,
               "Blinn–Phong ambient coefficient ``k_a >= 0``.", differentiable=True,
         summary='Blinn–Phong ambient coefficient ≥ 0'),

@@ -1,0 +1,136 @@
+"""Does the read planner pick the fastest way to read the grid on this machine?
+
+For each volume (real CTs through ``load_volume`` and generated noise), transfer and N, every
+applicable read strategy (:mod:`mi_opacorr.read_strategies`) is forced in turn and full
+frames are timed (512^2, lacroute, the thin ramp of bench_user_path, termination off; warm
+medians of ``--repeats``, interleaved, the views summed), and the planner measures afresh
+(an empty plan cache) and picks one. ``chosen_over_best`` is the chosen strategy's frame
+time over the fastest one's (1: the planner picked the fastest); ``calibration_s`` what its
+measurement cost, its compiling apart. The CPU is in the JSON sidecar and on every row.
+
+Outputs: figures/bench_planner{suffix}.{csv,json}.
+
+Usage: python scripts/bench_planner.py [--volumes foot,engine,random256,random512]
+       [--transfers gray,shaded] [--oversamplings 2] [--repeats 3] [--suffix _amd]
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+from bench_scale import benchmark_data
+from bench_user_path import opacity_scale
+
+from mi_opacorr import cpu, harness, planner, read_strategies
+from mi_opacorr.volume_io import load_volume
+from mi_opacorr.volume_scenes import key_light, sensor
+from mi_opacorr.volumes import write_vol
+
+NAME = "bench_planner"
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+#: Real CTs: file and raw dims (x, y, z), all 8-bit.
+CTS = {"foot": ("foot/foot_256x256x256_uint8_zfplossy.raw", (256, 256, 256)),
+       "engine": ("engine/engine_256x256x128_uint8_aligned.raw", (256, 256, 128)),
+       "lobster": ("lobster/lobster_301x324x56_uint8_zfplossy.raw", (301, 324, 56))}
+VIEWS = ("-z", "+x", "30,20")
+RESOLUTION = 512
+
+
+def volume_of(name: str, folder: Path):
+    """A real CT from ../shared/data, or ``random<size>`` noise written as a .vol file."""
+    if name in CTS:
+        file, dims = CTS[name]
+        return load_volume(DATA / file, dims=dims, dtype="uint8")
+    size = int(name.removeprefix("random"))
+    path = folder / f"{name}.vol"
+    write_vol(path, benchmark_data("random", size), uint8=True)
+    return load_volume(path)
+
+
+def scene_for(volume, transfer: str, n: int, strategy: str):
+    top = 255.0
+    scene = {"type": "scene", "integrator": {
+        "type": "opacorr", "volume": volume.plugin_dict(), "correction": "lacroute",
+        "oversampling": n, "termination_threshold": 1.0, "read_strategy": strategy,
+        "max_value": top / opacity_scale(max(volume.data.shape)), "transfer": transfer},
+        "light": key_light(volume, VIEWS[-1])}
+    for i, view in enumerate(VIEWS):
+        scene[f"view{i}"] = sensor(volume, view, (RESOLUTION, RESOLUTION))
+    return mi.load_dict(scene)
+
+
+def frame(scene, i: int) -> float:
+    start = time.perf_counter()
+    dr.eval(mi.render(scene, sensor=i))
+    dr.sync_thread()
+    return 1e3 * (time.perf_counter() - start)
+
+
+def measure(name: str, volume, transfer: str, n: int, repeats: int) -> dict:
+    """One configuration: every strategy's frame times, then the planner's choice."""
+    probe = scene_for(volume, transfer, n, "words").integrator()
+    strategies = [s.name for s in read_strategies.applicable(probe.grid, probe._need)]
+    del probe
+    scenes = {s: scene_for(volume, transfer, n, s) for s in strategies}
+    times = {s: {i: [] for i in range(len(VIEWS))} for s in strategies}
+    for i in range(len(VIEWS)):
+        for s in strategies:
+            frame(scenes[s], i)  # compile, apart
+        for _ in range(repeats):
+            for s in strategies:
+                times[s][i].append(frame(scenes[s], i))
+    del scenes
+    frame_ms = {s: sum(statistics.median(v) for v in times[s].values()) for s in strategies}
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["MI_OPACORR_CACHE_DIR"] = cache
+        scene = scene_for(volume, transfer, n, read_strategies.AUTO)
+        dr.eval(mi.render(scene, sensor=0))
+        choice = scene.integrator().read_choice
+        del os.environ["MI_OPACORR_CACHE_DIR"]
+    best = min(frame_ms, key=frame_ms.get)
+    row = {"volume": name, "dims": "x".join(map(str, volume.data.shape[::-1])),
+           "transfer": transfer, "oversampling": n, "cpu": cpu.describe()}
+    row.update({f"{s}_ms": f"{frame_ms[s]:.1f}" for s in strategies})
+    row.update({f"{s}_calibration_ms": f"{ms:.2f}" for s, ms in choice["timings_ms"].items()})
+    row.update({"best": best, "chosen": choice["strategy"],
+                "chosen_over_best": f"{frame_ms[choice['strategy']] / frame_ms[best]:.3f}",
+                "default": strategies[0],
+                "default_over_best": f"{frame_ms[strategies[0]] / frame_ms[best]:.3f}",
+                "calibration_s": choice["calibration_s"],
+                "calibration_compile_s": f"{choice['compile_ms'] / 1e3:.2f}"})
+    print(row, flush=True)
+    return row
+
+
+def configure(parser) -> None:
+    parser.add_argument("--volumes", default="foot,engine,lobster,random256,random512")
+    parser.add_argument("--transfers", default="gray,shaded")
+    parser.add_argument("--oversamplings", default="2")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--suffix", default="")
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        for name in args.volumes.split(","):
+            volume = volume_of(name, Path(folder))
+            for transfer in args.transfers.split(","):
+                for n in map(int, args.oversamplings.split(",")):
+                    rows.append(measure(name, volume, transfer, n, args.repeats))
+    columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies
+    rows = [{k: row.get(k, "") for k in columns} for row in rows]
+    run.finish(rows, planner_min_voxels=planner.PLANNER_MIN_VOXELS, views=list(VIEWS),
+               resolution=RESOLUTION)
+
+
+if __name__ == "__main__":
+    main()
