@@ -740,7 +740,7 @@ def empty_distances(empty: np.ndarray, cap: int = MAX_EMPTY_DISTANCE) -> np.ndar
     covered = ~empty
     if not covered.any():
         return distance  # nothing visible: every cell at the cap
-    for r in range(1, cap):
+    for r in range(1, cap + 1):
         grown = covered.copy()
         for axis in range(3):  # a 3^3 maximum filter, one axis at a time
             shifted = grown.copy()

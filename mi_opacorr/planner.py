@@ -17,6 +17,8 @@ line. Every strategy gives the same image, so the choice changes speed only.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import math
 import os
@@ -84,6 +86,10 @@ def choose(timings: dict[str, float], table_bytes: dict[str, int]) -> str:
     return min(tied, key=lambda name: (table_bytes.get(name, 0), name))
 
 
+#: The corrupt contents of each cache file already reported (one log line each).
+_REPORTED: dict[Path, set] = {}
+
+
 class PlanCache:
     """The JSON file of measured plans (key -> entry); unreadable or corrupt: empty, with a
     log line; written atomically (a concurrent reader never sees half a file)."""
@@ -104,8 +110,10 @@ class PlanCache:
             if not isinstance(entries, dict):
                 raise ValueError("not a JSON object")
         except ValueError as error:
-            _log(f"opacorr: plan cache {self.path} is corrupt ({error}); ignoring it and "
-                 "measuring again")
+            if text not in _REPORTED.setdefault(self.path, set()):  # one line a content
+                _REPORTED[self.path].add(text)
+                _log(f"opacorr: plan cache {self.path} is corrupt ({error}); ignoring it "
+                     "and measuring again")
             return {}
         return {k: v for k, v in entries.items() if _valid_entry(v)}
 
@@ -214,6 +222,38 @@ def time_march(march: Callable, rays: list, flush: Callable | None = None
     return compile_ms, total_ms
 
 
+#: Dr.Jit core's C entry points for the LLVM backend's work-block size (lanes a thread takes
+#: at a time; 16384 by default): not exposed in Python, found by their symbols.
+_BLOCK_SIZE_SYMBOLS = ("_Z19jit_llvm_block_sizev", "_Z23jit_llvm_set_block_sizej")
+
+#: Work blocks a core gets in a calibration march (more than one, so both threads of a
+#: 2-core machine and every core of a larger one share the rays as in a full frame).
+BLOCKS_PER_CORE = 2
+
+
+@contextlib.contextmanager
+def blocks_for(lanes: int):
+    """Within: Dr.Jit's LLVM work blocks sized so ``lanes`` rays keep every core busy (a
+    calibration's 8192 rays would be one 16384-lane block: one thread, and a thread alone
+    has the memory bandwidth of two); restored after. Where Dr.Jit's core library lacks
+    the entry points, nothing changes."""
+    try:
+        core = ctypes.CDLL(str(Path(dr.__file__).parent / "libdrjit-core.so"))
+        get, put = (getattr(core, name) for name in _BLOCK_SIZE_SYMBOLS)
+    except (OSError, AttributeError):
+        yield
+        return
+    get.restype = ctypes.c_uint32
+    put.argtypes = [ctypes.c_uint32]
+    before = get()
+    size = max(PACKET**2, lanes // (BLOCKS_PER_CORE * cpu.cpu_facts()["cores"]))
+    put(min(before, size))
+    try:
+        yield
+    finally:
+        put(before)
+
+
 def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], None],
               march: Callable, rays: list, working_set: Callable[[ReadStrategy], int]
               ) -> tuple[dict, float]:
@@ -259,8 +299,9 @@ def plan(grid, need: Need, key: str, install: Callable[[ReadStrategy], None],
     start = time.perf_counter()
     rays = [calibration_rays(grid.to_grid, grid.resolution, d) for d in CALIBRATION_VIEWS]
     data_bytes = grid.data().nbytes if grid.compact else 4 * grid.voxels
-    timings, compile_ms = calibrate(candidates, install, march, rays,
-                                    lambda s: data_bytes + sizes[s.name])
+    with blocks_for(dr.width(rays[0].o)):
+        timings, compile_ms = calibrate(candidates, install, march, rays,
+                                        lambda s: data_bytes + sizes[s.name])
     chosen = choose(timings, sizes)
     install(read_strategies.BY_NAME[chosen])
     seconds = time.perf_counter() - start

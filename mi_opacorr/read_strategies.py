@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import drjit as dr
 
-from .grid import IN_CACHE_TABLE_BYTES, Grid
+from . import grid as grid_module
+from .grid import Grid
 from .lookup import FaceWords, gradient_words, lookup_tables, tables_that_fit
 from .parameters import READ_STRATEGIES
 
@@ -127,7 +128,7 @@ class FaceWordTables(ReadStrategy):
     def install(self, grid: Grid, need: Need):
         _reset(grid)
         grid.corners, packed = lookup_tables(grid.data(), need.budget_gib, need.shaded_grid,
-                                             in_cache_bytes=IN_CACHE_TABLE_BYTES)
+                                             in_cache_bytes=grid_module.IN_CACHE_TABLE_BYTES)
         return packed
 
     def table_bytes(self, grid: Grid, need: Need) -> int:
@@ -138,7 +139,7 @@ class FaceWordTables(ReadStrategy):
     @staticmethod
     def _fits(grid: Grid, need: Need) -> tuple[bool, bool]:
         return tables_that_fit(grid.data(), need.budget_gib, need.shaded_grid,
-                               in_cache_bytes=IN_CACHE_TABLE_BYTES)
+                               in_cache_bytes=grid_module.IN_CACHE_TABLE_BYTES)
 
 
 class FloatTable(ReadStrategy):

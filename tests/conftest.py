@@ -63,3 +63,18 @@ def write_grid(tmp_path):
         return write_vol(tmp_path / f"grid{counter[0]}.vol", np.asarray(data, np.float32))
 
     return write
+
+
+@pytest.fixture(autouse=True, scope="session")
+def plan_cache(tmp_path_factory):
+    """The read planner's cache in a folder of the test run, never the user's ~/.cache."""
+    import os
+
+    folder = tmp_path_factory.mktemp("plan-cache")
+    before = os.environ.get("MI_OPACORR_CACHE_DIR")
+    os.environ["MI_OPACORR_CACHE_DIR"] = str(folder)
+    yield folder
+    if before is None:
+        os.environ.pop("MI_OPACORR_CACHE_DIR", None)
+    else:
+        os.environ["MI_OPACORR_CACHE_DIR"] = before

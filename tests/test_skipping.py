@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from helpers import render, scene_dict, volume_dict
 
-from mi_opacorr.grid import MACRO_APRON, MACRO_CELL, macro_ranges
+from mi_opacorr import load_volume
+from mi_opacorr.grid import MACRO_APRON, MACRO_CELL, empty_distances, macro_ranges, visible_box
 from mi_opacorr.transfer import TransferFunction, zero_opacity
+from mi_opacorr.volume_scenes import volume_scene
 
 LIGHT = [0.3, -0.5, -1.0]
 WINDOW = "60 0 200 0.9"
@@ -100,3 +102,72 @@ def test_macro_grid_follows_the_transfer_function(llvm, sparse):
                                     empty_space_skipping=False))
     # float32 control values round-tripped through traverse: equal to a float32 ulp
     np.testing.assert_allclose(render(scene), render(fresh), atol=1e-6)
+
+
+def chebyshev_distances(empty: np.ndarray, cap: int) -> np.ndarray:
+    """Brute force: each cell's Chebyshev distance to the nearest cell that is not empty."""
+    occupied = np.argwhere(~empty)
+    out = np.full(empty.shape, cap, np.int64)
+    for cell in np.ndindex(empty.shape):
+        if len(occupied):
+            out[cell] = min(cap, int(np.abs(occupied - np.array(cell)).max(axis=1).min()))
+    return out
+
+
+@pytest.mark.parametrize("fill", [0.02, 0.2, 0.0])
+def test_empty_distances_are_the_chebyshev_distances(rng, fill):
+    empty = rng.random((7, 9, 11)) >= fill
+    for cap in (1, 3, 64):
+        np.testing.assert_array_equal(empty_distances(empty, cap),
+                                      chebyshev_distances(empty, cap), err_msg=f"cap {cap}")
+
+
+def test_visible_box_bounds_the_cells_that_are_not_empty():
+    empty = np.ones((4, 5, 6), bool)  # cells [cz, cy, cx] of a 45 x 40 x 30 grid
+    assert visible_box(empty, MACRO_CELL, (45, 40, 30)) == ((0.0,) * 3, (-1.0,) * 3)
+    empty[1, 2, 3] = empty[2, 3, 1] = False
+    lo, hi = visible_box(empty, MACRO_CELL, (45, 40, 30))
+    assert lo == (1 * 8 - 0.5, 2 * 8 - 0.5, 1 * 8 - 0.5)
+    assert hi == (4 * 8 - 0.5, 4 * 8 - 0.5, 3 * 8 - 0.5)
+    empty[0, 0, 0] = empty[3, 4, 5] = False  # the whole box: nothing to clip
+    assert visible_box(empty, MACRO_CELL, (45, 40, 30)) is None
+
+
+@pytest.fixture(scope="module")
+def island(tmp_path_factory):
+    """A 64^3 8-bit volume of air around one small dense island off centre: rays clipped to
+    its box, cubes of empty cells up to 6 cells wide around it."""
+    rng = np.random.default_rng(3535)
+    data = np.zeros((64, 64, 64), np.uint8)
+    data[38:47, 20:30, 41:52] = (60 + 190 * rng.random((9, 10, 11))).astype(np.uint8)
+    path = tmp_path_factory.mktemp("island") / "island.raw"
+    data.tofile(path)
+    return load_volume(path, dims=(64, 64, 64), dtype="uint8")
+
+
+@pytest.mark.parametrize("view", ["-z", "+x", "30,20"])
+@pytest.mark.parametrize("extra", [{"correction": "lacroute", "oversampling": 2},
+                                   {"correction": "newman", "oversampling": 5},
+                                   {"correction": "lacroute", "oversampling": 1,
+                                    "transfer": "shaded"},
+                                   {"correction": "exact", "oversampling": 3, "jitter": True}])
+def test_the_ray_clip_and_the_cubes_are_bit_for_bit(llvm, island, view, extra):
+    images = []
+    for skipping in (False, True):
+        scene = mi.load_dict(volume_scene(island, view, (24, 20), empty_space_skipping=skipping,
+                                          **extra))
+        images.append(np.asarray(mi.render(scene)))
+    plan = scene.integrator()._plan
+    assert plan.visible is not None and plan.skip is not None
+    assert plan.skip.distances.max() >= 4  # skips across cubes, not single cells
+    assert images[0][..., 3].max() > 0.2
+    np.testing.assert_array_equal(images[1], images[0])
+
+
+def test_an_empty_volume_marches_no_step(llvm, tmp_path):
+    path = tmp_path / "air.raw"
+    np.zeros((32, 32, 32), np.uint8).tofile(path)
+    volume = load_volume(path, dims=(32, 32, 32), dtype="uint8")
+    scene = mi.load_dict(volume_scene(volume, "30,20", (16, 16), oversampling=2))
+    assert scene.integrator()._plan.visible == ((0.0,) * 3, (-1.0,) * 3)
+    np.testing.assert_array_equal(np.asarray(mi.render(scene)), 0.0)

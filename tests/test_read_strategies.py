@@ -1,0 +1,223 @@
+"""The ways to read the grid (mi_opacorr.read_strategies) and the planner that picks one
+(mi_opacorr.planner): every strategy renders the same image bit for bit; a forced strategy is
+taken or refused in one line; the planner measures once, caches its choice per machine and
+problem, ignores a corrupt cache with a log line, and chooses deterministically."""
+
+from __future__ import annotations
+
+import json
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_opacorr import load_volume, planner, read_strategies
+from mi_opacorr.volume_scenes import volume_scene
+
+pytestmark = pytest.mark.usefixtures("llvm")
+
+DIMS = (21, 18, 23)  # (x, y, z): odd sizes, so bricks are partly padding
+RESOLUTION = (20, 18)
+VIEWS = ("-z", "+x", "30,20")
+#: Shaded rays exactly along x read the face words by the face shift, which interpolates y
+#: and z before x: a few float32 roundings from the words' trilinear order (tests/
+#: test_corner_reuse.py bounds the lookups themselves).
+FACE_SHIFT_RTOL = 4e-6
+
+
+@pytest.fixture(scope="module")
+def volumes(tmp_path_factory):
+    """An 8-bit and a 16-bit CT-like volume (a smooth blob over noise, air in one corner)."""
+    folder = tmp_path_factory.mktemp("strategies")
+    rng = np.random.default_rng(35)
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n) for n in DIMS[::-1]), indexing="ij")
+    blob = np.exp(-3.0 * (x**2 + y**2 + z**2))
+    out = {}
+    for dtype, top in (("uint8", 255), ("uint16", 4095)):
+        data = (top * (0.7 * blob + 0.3 * rng.random(blob.shape))).astype(dtype)
+        data[:6, :5, :] = 0
+        path = folder / f"volume_{dtype}.raw"
+        data.tofile(path)
+        out[dtype] = load_volume(path, dims=DIMS, dtype=dtype)
+    return out
+
+
+def render(volume, view: str, strategy: str, **parameters) -> np.ndarray:
+    scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, read_strategy=strategy,
+                                      **parameters))
+    assert scene.integrator().read_choice["strategy"] == strategy
+    return np.asarray(mi.render(scene))
+
+
+def applicable(volume, **parameters) -> list[str]:
+    integrator = mi.load_dict(volume_scene(volume, "-z", RESOLUTION, **parameters)).integrator()
+    return [s.name for s in read_strategies.applicable(integrator.grid, integrator._need)]
+
+
+@pytest.mark.parametrize("view", VIEWS)
+@pytest.mark.parametrize("dtype, transfer", [("uint8", "gray"), ("uint8", "shaded"),
+                                             ("uint16", "gray"), ("uint16", "shaded")])
+def test_every_strategy_renders_the_same_image(volumes, view, dtype, transfer):
+    parameters = {"correction": "lacroute", "oversampling": 2, "transfer": transfer,
+                  "transfer_function": "window"}
+    names = applicable(volumes[dtype], **parameters)
+    expected = {("uint8", "gray"): ["face_words", "words"],
+                ("uint8", "shaded"): ["float_table", "face_words", "gradient_words", "words"],
+                ("uint16", "gray"): ["face_words", "words"],
+                ("uint16", "shaded"): ["float_table", "words"]}[dtype, transfer]
+    assert names == expected
+    reference = render(volumes[dtype], view, "words", **parameters)
+    assert reference[..., 3].max() > 0.2  # the volume is seen
+    for name in names[:-1]:
+        image = render(volumes[dtype], view, name, **parameters)
+        if view == "+x" and name == "face_words" and transfer == "shaded":
+            # the face shift of values and gradients interpolates y and z before x
+            np.testing.assert_allclose(image, reference, rtol=FACE_SHIFT_RTOL, atol=1e-9)
+            continue
+        np.testing.assert_array_equal(image, reference, err_msg=f"{name} differs from words")
+
+
+def test_a_gridvolume_reads_its_values(volumes):
+    volume = volumes["uint8"]
+    scene = mi.load_dict(volume_scene(volume, "-z", RESOLUTION, grid=volume.plugin_dict(
+        compact=False), transfer="shaded"))
+    assert scene.integrator().read_choice["strategy"] == "values"
+    with pytest.raises(RuntimeError, match="'read_strategy': 'words' cannot read this volume"
+                       r" \(a float32 gridvolume"):
+        mi.load_dict(volume_scene(volume, "-z", RESOLUTION, grid=volume.plugin_dict(
+            compact=False), read_strategy="words"))
+
+
+def test_a_strategy_that_cannot_serve_is_refused_in_one_line(volumes):
+    with pytest.raises(RuntimeError) as error:
+        mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION, read_strategy="face_words",
+                                  lookup_memory=0.0))
+    message = str(error.value).splitlines()[-1]
+    assert "'read_strategy': 'face_words' cannot read this volume" in message
+    assert "lookup_memory 0 GiB" in message and "one of: words" in message
+    with pytest.raises(ValueError, match="unknown read_strategy 'fastest'; allowed values: "
+                       "auto, values"):  # (checked before the scene is loaded)
+        mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION, read_strategy="fastest"))
+
+
+def test_choose_is_deterministic_and_prefers_smaller_tables_on_a_tie():
+    sizes = {"face_words": 400, "words": 0, "gradient_words": 200}
+    assert planner.choose({"face_words": 10.0, "words": 12.0}, sizes) == "face_words"
+    # within TIE_FRACTION of the fastest: the smaller tables win
+    assert planner.choose({"face_words": 10.0, "words": 10.2}, sizes) == "words"
+    timings = {"face_words": 9.0, "gradient_words": 9.1, "words": 11.0}
+    assert {planner.choose(dict(timings), sizes) for _ in range(5)} == {"gradient_words"}
+
+
+@pytest.fixture
+def planned(monkeypatch, tmp_path):
+    """The planner on for the test's small volumes, its cache in tmp_path, its log kept."""
+    monkeypatch.setattr(planner, "PLANNER_MIN_VOXELS", 1)
+    monkeypatch.setenv("MI_OPACORR_CACHE_DIR", str(tmp_path))
+    logged = []
+    monkeypatch.setattr(planner, "_log", logged.append)
+    return tmp_path, logged
+
+
+def fixed_timings(monkeypatch, timings: dict) -> list:
+    """The calibration march timed as ``timings[strategy]``; returns the strategies timed."""
+    timed = []
+    real = planner.calibrate
+
+    def calibrate(candidates, install, march, rays, working_set):
+        timed.extend(s.name for s in candidates)
+        real(candidates, install, march, rays[:1], working_set)  # every kernel runs
+        return {s.name: timings[s.name] for s in candidates}, 0.0
+
+    monkeypatch.setattr(planner, "calibrate", calibrate)
+    return timed
+
+
+def test_the_planner_measures_once_and_caches_its_choice(volumes, planned, monkeypatch):
+    folder, _ = planned
+    timed = fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0})
+    parameters = {"correction": "lacroute", "oversampling": 2}
+    scene = mi.load_dict(volume_scene(volumes["uint8"], "30,20", RESOLUTION, **parameters))
+    integrator = scene.integrator()
+    assert integrator.read_choice["reason"] == "the built-in order until the first render " \
+        "measures"
+    image = np.asarray(mi.render(scene))
+    assert timed == ["face_words", "words"]
+    assert integrator.read_choice["strategy"] == "face_words"
+    assert integrator.read_choice["reason"] == "measured"
+    entries = json.loads((folder / planner.CACHE_FILE).read_text())
+    (entry,) = entries.values()
+    assert entry["chosen"] == "face_words" and entry["timings_ms"]["words"] == 9.0
+    # the second load takes the cached choice: nothing is measured, the same image
+    timed.clear()
+    again = mi.load_dict(volume_scene(volumes["uint8"], "30,20", RESOLUTION, **parameters))
+    assert again.integrator().read_choice["reason"].startswith("plan cache")
+    np.testing.assert_array_equal(np.asarray(mi.render(again)), image)
+    assert timed == []
+
+
+def test_the_choice_follows_the_timings(volumes, planned, monkeypatch):
+    fixed_timings(monkeypatch, {"face_words": 9.0, "words": 5.0})
+    scene = mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION, oversampling=2))
+    mi.render(scene)
+    assert scene.integrator().read_choice["strategy"] == "words"
+    assert scene.integrator().grid.corners is None  # the face words are gone
+
+
+def test_a_corrupt_cache_is_ignored_with_a_log_line(volumes, planned, monkeypatch):
+    folder, logged = planned
+    (folder / planner.CACHE_FILE).write_text("{ this is not json")
+    fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0})
+    scene = mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION))
+    mi.render(scene)
+    assert scene.integrator().read_choice["reason"] == "measured"
+    assert len(logged) == 1 and "is corrupt" in logged[0] and str(folder) in logged[0]
+    assert json.loads((folder / planner.CACHE_FILE).read_text())  # rewritten whole
+
+
+def test_forced_and_small_grids_measure_nothing(volumes, planned, monkeypatch):
+    timed = fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0})
+    forced = mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION,
+                                       read_strategy="words"))
+    mi.render(forced)
+    assert forced.integrator().read_choice == {"strategy": "words", "reason": "forced"}
+    monkeypatch.setattr(planner, "PLANNER_MIN_VOXELS", int(np.prod(DIMS)) + 1)
+    small = mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION))
+    mi.render(small)
+    assert small.integrator().read_choice == {"strategy": "face_words",
+                                              "reason": "the built-in order"}
+    assert timed == []
+
+
+def test_the_real_calibration_times_every_strategy(volumes, planned):
+    """Unpatched: the calibration marches run and time each applicable strategy."""
+    folder, _ = planned
+    scene = mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION, transfer="shaded",
+                                      oversampling=2))
+    mi.render(scene)
+    choice = scene.integrator().read_choice
+    assert set(choice["timings_ms"]) == {"float_table", "face_words", "gradient_words", "words"}
+    assert all(ms > 0.0 for ms in choice["timings_ms"].values())
+    assert choice["strategy"] == planner.choose(choice["timings_ms"], {
+        s.name: s.table_bytes(scene.integrator().grid, scene.integrator()._need)
+        for s in read_strategies.STRATEGIES if s.name in choice["timings_ms"]})
+    assert planner.describe(choice).startswith(f"read strategy {choice['strategy']} (measured")
+
+
+def test_calibration_rays_cross_the_volume():
+    """The calibration rays of a planned size (>= 128^3) cross the grid's box."""
+    resolution = (160, 140, 130)
+    to_grid = np.diag([2.0, 3.0, 0.5, 1.0])  # anisotropic voxels: world != grid
+    lo, hi = np.full(3, -0.5), np.array(resolution) - 0.5
+    tiles = np.prod(planner.CALIBRATION_TILES) * planner.TILE**2
+    for direction in planner.CALIBRATION_VIEWS:
+        ray = planner.calibration_rays(to_grid, resolution, direction)
+        o = np.stack([np.asarray(c) for c in ray.o], -1) @ to_grid[:3, :3].T + to_grid[:3, 3]
+        d = to_grid[:3, :3] @ np.array([float(c[0]) for c in ray.d])
+        with np.errstate(divide="ignore"):
+            ta, tb = (lo - o) / d, (hi - o) / d
+        t_enter = np.nanmax(np.minimum(ta, tb), axis=1)
+        t_exit = np.nanmin(np.maximum(ta, tb), axis=1)
+        hits = t_exit > np.maximum(t_enter, 0.0)
+        # oblique: the image's corners lie beside the volume's silhouette, as in a render
+        assert len(o) == tiles and hits.mean() >= (1.0 if 0.0 in direction else 0.6), direction
