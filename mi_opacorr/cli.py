@@ -21,6 +21,7 @@ from pathlib import Path
 
 import mitsuba as mi
 
+from . import cpu, planner
 from .backend import BackendError
 from .bricks import BrickError, render_bricked
 from .outputs import write_render
@@ -135,9 +136,12 @@ def cmd_render(args: argparse.Namespace) -> int:
         image, wall, execute_s, compile_s = timed_render(scene, args.spp or 0)
     except (RuntimeError, ValueError) as e:  # e.g. a nested integrator failing to render
         raise UserError(plugin_message(e)) from None
-    return _write(args, image, f"rendered {args.target or 'default scene'} [{args.variant}] "
-                  f"in {wall:.3f} s (kernel compile {compile_s:.3f} s, kernel execution "
-                  f"{execute_s:.3f} s)")
+    summary = (f"rendered {args.target or 'default scene'} [{args.variant}] in {wall:.3f} s "
+               f"(kernel compile {compile_s:.3f} s, kernel execution {execute_s:.3f} s)")
+    choice = getattr(scene.integrator(), "read_choice", None)
+    if choice is not None:  # the opacorr integrator: how it read the grid, and why
+        summary += "\n" + planner.describe(choice)
+    return _write(args, image, summary)
 
 
 def _write(args: argparse.Namespace, image, summary: str) -> int:
@@ -196,6 +200,18 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"  percentile 1: {stats['p1']:g}, 50: {stats['p50']:g}, 99: {stats['p99']:g}, "
           f"99.9: {stats['p99.9']:g}")
     print(f"  zero       {100 * stats['zero_fraction']:.1f} % of the voxels")
+    print(f"  cpu        {cpu.describe()}")
+    # the packed grid's words: 8 or 16 bits, other types as float32 bits
+    bits = f"uint{min(8 * volume.data.dtype.itemsize, 32)}"
+    plans = planner.this_machine_plans(bits, nx * ny * nz)
+    if not plans:
+        print("  reads      no plan measured on this CPU for a grid like this yet (a render "
+              "with read_strategy auto measures one)")
+    for problem, entry in plans:
+        timings = ", ".join(f"{name} {ms:.1f} ms" for name, ms in
+                            sorted(entry["timings_ms"].items(), key=lambda kv: kv[1]))
+        print(f"  reads      {problem}: {entry['chosen']} (measured {entry.get('date', '')}: "
+              f"{timings})")
     return 0
 
 

@@ -34,7 +34,7 @@ TRANSFERS = ("gray", "shaded")
 RAY_ORDERS = ("tiles", "rows")
 
 #: ``read_strategy``'s values: ``auto`` and :data:`mi_opacorr.read_strategies.STRATEGIES`
-#: names (that module checks they agree; this one imports no Mitsuba).
+#: names (tests/test_read_strategies.py checks they agree).
 READ_STRATEGIES = ("auto", "values", "float_table", "face_words", "gradient_words", "words")
 
 #: Default correction mode: the paper's method (irrelevant at the default oversampling of 1).

@@ -37,18 +37,21 @@ from .read_strategies import Need, ReadStrategy
 #: caches and the strategies' times differ less than the calibration costs.
 PLANNER_MIN_VOXELS = 128**3
 
-#: Grid-space directions of the calibration rays: along -z, along +x (the axis-view
-#: specializations) and oblique (the general case; the CLI's ``iso`` view).
-CALIBRATION_VIEWS = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (1.0, 0.8, -0.6))
+#: Grid-space directions of the calibration rays: along -z (the CLI's default view), along
+#: +x (the axis views' specializations) and oblique (the CLI's ``30,20`` view: azimuth 30,
+#: elevation 20 degrees; the general case).
+CALIBRATION_VIEWS = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0),
+                     (-0.81379768, -0.46984631, -0.34202014))
 
-#: Tiles of 32 x 32 rays a view (8192 rays): coherent 4 x 4-pixel packets as the tiled
-#: render marches them, spread over the image so the reads cover the volume.
-CALIBRATION_TILES = (4, 2)
-TILE = 32
+#: Tiles of 8 x 8 rays a view (8192 rays), spread on a lattice over the whole image: the
+#: image's content is sampled evenly (air and object in their share), and each tile's four
+#: 4 x 4-pixel packets share the bricks under them as the packets of a full frame's tile do.
+CALIBRATION_TILES = 128
+TILE = 8
 PACKET = 4
 
 #: Timed runs a strategy and view after the compiling one; the fastest counts.
-CALIBRATION_REPEATS = 2
+CALIBRATION_REPEATS = 3
 
 #: Strategies within this fraction of the fastest count as tied: the one with the smallest
 #: tables wins (less memory for the same speed; well above the 1-2 % run-to-run spread of
@@ -76,6 +79,22 @@ def plan_key(bits: int | str, voxels: int, transfer: str, oversampling: int) -> 
     size_class = round(math.log2(max(voxels, 1)))
     return (f"{facts['model']}|{facts['llvm_target']}|{facts['vector_lanes']}|"
             f"{facts['cores']}|{mi.variant()}|{bits}|2^{size_class}|{transfer}|N{oversampling}")
+
+
+def this_machine_plans(bits: int | str, voxels: int, cache: PlanCache | None = None
+                       ) -> list[tuple[str, dict]]:
+    """``(problem, entry)`` of the cached plans of this CPU for a grid of ``bits`` and
+    ``voxels`` (``problem``: variant, transfer and N), for ``mi-opacorr info``."""
+    facts = cpu.cpu_facts()
+    machine = [facts["model"], facts["llvm_target"], str(facts["vector_lanes"]),
+               str(facts["cores"])]
+    size_class = f"2^{round(math.log2(max(voxels, 1)))}"
+    out = []
+    for key, entry in sorted((cache or PlanCache()).load().items()):
+        fields = key.split("|")
+        if len(fields) == 9 and fields[:4] == machine and fields[5:7] == [str(bits), size_class]:
+            out.append((f"{fields[4]} {fields[7]} {fields[8]}", entry))
+    return out
 
 
 def choose(timings: dict[str, float], table_bytes: dict[str, int]) -> str:
@@ -147,9 +166,10 @@ def _log(message: str) -> None:
 
 
 def calibration_rays(to_grid: np.ndarray, resolution, direction) -> mi.Ray3f:
-    """Orthographic rays along the grid-space ``direction``: :data:`CALIBRATION_TILES` tiles
-    of :data:`TILE`^2 rays spread over an image of the volume at a pixel a voxel, each tile
-    in 4 x 4 packets (the tiled render's lane order), in world space."""
+    """Orthographic rays along the grid-space ``direction``: about :data:`CALIBRATION_TILES`
+    tiles of :data:`TILE`^2 rays on a lattice over an image of the volume at a pixel a voxel
+    (:func:`tile_lattice`), each tile in 4 x 4 packets (the tiled render's lane order), in
+    world space."""
     d = np.asarray(direction, np.float64)
     d /= np.linalg.norm(d)
     helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -172,14 +192,23 @@ def calibration_rays(to_grid: np.ndarray, resolution, direction) -> mi.Ray3f:
     return mi.Ray3f(o, mi.Vector3f(*(float(c) for c in d_world)))
 
 
+def tile_lattice(width: float, height: float) -> tuple[int, int]:
+    """Tiles across and down the image: about :data:`CALIBRATION_TILES` in the image's
+    aspect, at most as many as fit side by side."""
+    spacing = math.sqrt(width * height / CALIBRATION_TILES)
+    across = max(1, min(round(width / spacing), int(width // TILE) or 1))
+    down = max(1, min(round(height / spacing), int(height // TILE) or 1))
+    return across, down
+
+
 def _tile_pixels(width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
     """Pixel centres (a pixel a voxel) of the calibration tiles, in packet order."""
-    tiles_x, tiles_y = CALIBRATION_TILES
+    across, down = tile_lattice(width, height)
     xs, ys = [], []
-    for ty in range(tiles_y):
-        for tx in range(tiles_x):
-            x0 = (tx + 0.5) * width / tiles_x - TILE / 2  # the tile's centre in its cell
-            y0 = (ty + 0.5) * height / tiles_y - TILE / 2
+    for ty in range(down):
+        for tx in range(across):
+            x0 = (tx + 0.5) * width / across - TILE / 2  # the tile's centre in its cell
+            y0 = (ty + 0.5) * height / down - TILE / 2
             for py in range(0, TILE, PACKET):
                 for px in range(0, TILE, PACKET):
                     for j in range(PACKET):
@@ -246,8 +275,10 @@ def blocks_for(lanes: int):
     get.restype = ctypes.c_uint32
     put.argtypes = [ctypes.c_uint32]
     before = get()
-    size = max(PACKET**2, lanes // (BLOCKS_PER_CORE * cpu.cpu_facts()["cores"]))
-    put(min(before, size))
+    # Dr.Jit aborts the process unless the size is a power of two above the packet width
+    smallest = 2 * max(16, cpu.cpu_facts()["vector_lanes"])
+    share = max(smallest, lanes // (BLOCKS_PER_CORE * cpu.cpu_facts()["cores"]))
+    put(min(before, 1 << (share.bit_length() - 1)))
     try:
         yield
     finally:

@@ -29,10 +29,9 @@ import drjit as dr
 from . import grid as grid_module
 from .grid import Grid
 from .lookup import FaceWords, gradient_words, lookup_tables, tables_that_fit
-from .parameters import READ_STRATEGIES
 
 #: ``read_strategy``'s value that lets the planner choose.
-AUTO = READ_STRATEGIES[0]
+AUTO = "auto"
 
 
 @dataclass(frozen=True)
@@ -168,7 +167,6 @@ BY_NAME = {s.name: s for s in STRATEGIES}
 
 #: ``read_strategy``'s values.
 NAMES = (AUTO, *BY_NAME)
-assert NAMES == READ_STRATEGIES, "parameters.READ_STRATEGIES must list the strategies"
 
 
 def applicable(grid: Grid, need: Need) -> list[ReadStrategy]:

@@ -128,7 +128,8 @@ def main() -> None:
                     rows.append(measure(name, volume, transfer, n, args.repeats))
     columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies
     rows = [{k: row.get(k, "") for k in columns} for row in rows]
-    run.finish(rows, planner_min_voxels=planner.PLANNER_MIN_VOXELS, views=list(VIEWS),
+    run.finish(rows, suffix=args.suffix, planner_min_voxels=planner.PLANNER_MIN_VOXELS,
+               views=list(VIEWS), calibration_tiles=planner.CALIBRATION_TILES,
                resolution=RESOLUTION)
 
 

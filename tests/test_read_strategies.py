@@ -11,7 +11,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_opacorr import load_volume, planner, read_strategies
+from mi_opacorr import load_volume, parameters, planner, read_strategies
 from mi_opacorr.volume_scenes import volume_scene
 
 pytestmark = pytest.mark.usefixtures("llvm")
@@ -98,6 +98,10 @@ def test_a_strategy_that_cannot_serve_is_refused_in_one_line(volumes):
     with pytest.raises(ValueError, match="unknown read_strategy 'fastest'; allowed values: "
                        "auto, values"):  # (checked before the scene is loaded)
         mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION, read_strategy="fastest"))
+
+
+def test_the_parameter_lists_every_strategy():
+    assert parameters.READ_STRATEGIES == read_strategies.NAMES
 
 
 def test_choose_is_deterministic_and_prefers_smaller_tables_on_a_tie():
@@ -209,7 +213,7 @@ def test_calibration_rays_cross_the_volume():
     resolution = (160, 140, 130)
     to_grid = np.diag([2.0, 3.0, 0.5, 1.0])  # anisotropic voxels: world != grid
     lo, hi = np.full(3, -0.5), np.array(resolution) - 0.5
-    tiles = np.prod(planner.CALIBRATION_TILES) * planner.TILE**2
+    rays = planner.CALIBRATION_TILES * planner.TILE**2
     for direction in planner.CALIBRATION_VIEWS:
         ray = planner.calibration_rays(to_grid, resolution, direction)
         o = np.stack([np.asarray(c) for c in ray.o], -1) @ to_grid[:3, :3].T + to_grid[:3, 3]
@@ -220,4 +224,5 @@ def test_calibration_rays_cross_the_volume():
         t_exit = np.nanmin(np.maximum(ta, tb), axis=1)
         hits = t_exit > np.maximum(t_enter, 0.0)
         # oblique: the image's corners lie beside the volume's silhouette, as in a render
-        assert len(o) == tiles and hits.mean() >= (1.0 if 0.0 in direction else 0.6), direction
+        assert 0.8 * rays <= len(o) <= 1.2 * rays and len(o) % planner.TILE**2 == 0
+        assert hits.mean() >= (1.0 if 0.0 in direction else 0.6), direction
