@@ -2,7 +2,7 @@
 (``vtkFixedPointVolumeRayCastMapper``, the ``bench`` extra's ``vtk`` wheel, offscreen, no GPU),
 set up as ``opacorr`` renders a scene: the grid's points on our voxel centres, trilinear, a gray
 linear ramp (colour 0 -> 1, opacity 0 -> ``scale`` over ``0 .. value_max``: 8-bit data's
-range, or 16-bit data's own), Lacroute's
+range, or 16-bit data's own) or a transfer function's points, Lacroute's
 correction per unit step (``ScalarOpacityUnitDistance`` = our unit step) and a fixed sample
 distance. VTK is imported when a caster is made, so the package does not need it.
 """
@@ -20,7 +20,8 @@ class VtkCaster:
     """One VTK volume, its mapper, property and an offscreen ``resolution``² window."""
 
     def __init__(self, data_zyx: np.ndarray, spacing, origin, scale: float, unit: float,
-                 resolution: int, value_max: float = 255.0) -> None:
+                 resolution: int, value_max: float = 255.0, opacity_points=None,
+                 color_points=None) -> None:
         import vtk  # the optional peer (bench extra)
         from vtk.util import numpy_support
 
@@ -41,12 +42,13 @@ class VtkCaster:
         self.mapper.SetAutoAdjustSampleDistances(0)
         self.mapper.SetLockSampleDistanceToInputSpacing(0)
         self.mapper.SetImageSampleDistance(1.0)
+        # the ramp, or a transfer function's points (data value, opacity / r, g, b)
         color = vtk.vtkColorTransferFunction()
-        color.AddRGBPoint(0.0, 0.0, 0.0, 0.0)
-        color.AddRGBPoint(value_max, 1.0, 1.0, 1.0)
+        for x, r, g, b in color_points or ((0.0, 0.0, 0.0, 0.0), (value_max, 1.0, 1.0, 1.0)):
+            color.AddRGBPoint(x, r, g, b)
         opacity = vtk.vtkPiecewiseFunction()
-        opacity.AddPoint(0.0, 0.0)
-        opacity.AddPoint(value_max, scale)
+        for x, a in opacity_points or ((0.0, 0.0), (value_max, scale)):
+            opacity.AddPoint(x, a)
         self.prop = vtk.vtkVolumeProperty()
         self.prop.SetColor(color)
         self.prop.SetScalarOpacity(opacity)

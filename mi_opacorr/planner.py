@@ -50,8 +50,18 @@ CALIBRATION_TILES = 128
 TILE = 8
 PACKET = 4
 
-#: Timed runs a strategy and view after the compiling one; the fastest counts.
-CALIBRATION_REPEATS = 3
+#: Timed runs a strategy and view after the compiling one, the fastest counting: at least
+#: :data:`MIN_REPEATS`, more (up to :data:`CALIBRATION_REPEATS`) while they add up to less
+#: than :data:`MIN_TIMED_MS` (short runs are the noisiest on a shared machine).
+CALIBRATION_REPEATS = 6
+MIN_REPEATS = 2
+MIN_TIMED_MS = 30.0
+
+#: Working sets (data and tables) above this many last-level caches are timed from cold
+#: caches (:class:`CacheFlush`); smaller ones warm, as a full frame finds much of them cached
+#: (measured on the engine's 42 MiB in a 32 MiB L3: the warm calibration ranked the
+#: strategies as the full frames did, the cold one not always).
+COLD_WORKING_SET_LLCS = 4
 
 #: Strategies within this fraction of the fastest count as tied: the one with the smallest
 #: tables wins (less memory for the same speed; well above the 1-2 % run-to-run spread of
@@ -234,13 +244,14 @@ class CacheFlush:
 def time_march(march: Callable, rays: list, flush: Callable | None = None
                ) -> tuple[float, float]:
     """``(compile_ms, ms)``: the first run of ``march`` over each ray set (compiling) and
-    the fastest of :data:`CALIBRATION_REPEATS` more (each after ``flush()``, if given),
-    summed over the sets."""
+    the fastest of the timed runs after it (each after ``flush()``, if given; their number
+    as :data:`CALIBRATION_REPEATS` says), summed over the sets."""
     compile_ms = total_ms = 0.0
     for ray in rays:
         runs = []
-        for repeat in range(1 + CALIBRATION_REPEATS):
-            if flush is not None and repeat > 0:
+        while len(runs) < 1 + MIN_REPEATS or (len(runs) < 1 + CALIBRATION_REPEATS
+                                               and sum(runs[1:]) < MIN_TIMED_MS):
+            if flush is not None and runs:
                 flush()
             start = time.perf_counter()
             dr.eval(*march(ray))
@@ -290,12 +301,13 @@ def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], 
               ) -> tuple[dict, float]:
     """``(timings_ms, compile_ms)``: each candidate installed and its calibration march
     timed (:func:`time_march`), from cold caches where its ``working_set(strategy)`` (the
-    data and its tables, bytes) exceeds the last-level cache."""
+    data and its tables, bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
     timings, compile_total = {}, 0.0
     flush = None
     for strategy in candidates:
         install(strategy)
-        cold = working_set(strategy) > cpu.cpu_facts()["last_level_cache"]
+        cold = working_set(strategy) > COLD_WORKING_SET_LLCS * cpu.cpu_facts()[
+            "last_level_cache"]
         if cold and flush is None:
             flush = CacheFlush()
         compile_ms, ms = time_march(march, rays, flush if cold else None)

@@ -41,6 +41,8 @@ SIZE = 256
 RESOLUTION = (512, 512)
 #: Eq 7's ramp thinned so no ray saturates (termination is off anyway): M = 255 / 0.02.
 THIN_MAX_VALUE = 255.0 / 0.02
+#: The per-ray overhead goal: an empty frame at most this share of a dense one.
+GOALS = {"empty_over_dense": 0.15}
 
 
 def volumes(folder: Path) -> dict:
@@ -113,7 +115,7 @@ def main() -> None:
             row["empty_over_dense"] = f"{float(row['on_ms']) / float(dense['on_ms']):.3f}"
     columns = list(dict.fromkeys(k for row in rows for k in row))
     run.finish([{k: row.get(k, "") for k in columns} for row in rows], suffix=run.args.suffix,
-               resolution=list(RESOLUTION), size=SIZE, oversampling=2)
+               resolution=list(RESOLUTION), size=SIZE, oversampling=2, goals=GOALS)
 
 
 if __name__ == "__main__":

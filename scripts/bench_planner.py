@@ -94,12 +94,17 @@ def measure(name: str, volume, transfer: str, n: int, repeats: int) -> dict:
         choice = scene.integrator().read_choice
         del os.environ["MI_OPACORR_CACHE_DIR"]
     best = min(frame_ms, key=frame_ms.get)
+    ranked = sorted(frame_ms.values())
+    # the run-to-run spread of the fastest one's frames (max / min of a view's repeats)
+    spread = max(max(v) / min(v) for v in times[best].values())
     row = {"volume": name, "dims": "x".join(map(str, volume.data.shape[::-1])),
            "transfer": transfer, "oversampling": n, "cpu": cpu.describe()}
     row.update({f"{s}_ms": f"{frame_ms[s]:.1f}" for s in strategies})
     row.update({f"{s}_calibration_ms": f"{ms:.2f}" for s, ms in choice["timings_ms"].items()})
     row.update({"best": best, "chosen": choice["strategy"],
                 "chosen_over_best": f"{frame_ms[choice['strategy']] / frame_ms[best]:.3f}",
+                "second_over_best": f"{ranked[1] / ranked[0]:.3f}" if len(ranked) > 1 else "",
+                "best_repeat_spread": f"{spread:.3f}",
                 "default": strategies[0],
                 "default_over_best": f"{frame_ms[strategies[0]] / frame_ms[best]:.3f}",
                 "calibration_s": choice["calibration_s"],

@@ -7,7 +7,9 @@ gradient table) and with VTK's ``vtkFixedPointVolumeRayCastMapper`` (the ``bench
 the same volume, image, views, sample distance (voxel / N) and transfer function:
 
 - data: ``random`` 8-bit noise, ``random16`` (12-bit noise in 16 bits: a CT's range, no
-  lookup tables) or ``structured`` (the engine resampled to the size, nearest);
+  lookup tables), ``structured`` (the engine resampled to the size, nearest) or a real CT
+  from ``../shared/data`` at its own size (``foot`` 256^3, ``engine`` 256^2 x 128,
+  ``lobster`` 301 x 324 x 56, ``tooth`` 103 x 94 x 161: 8-bit, through ``load_volume``);
 - ``--sizes`` (default 128, 256, 512; 1024 on request), ``--views`` (default the six axis
   views and 30,20), ``--oversamplings`` (default 1, 2, 5);
 - ``gray`` (Eq 7, C = a) and ``shaded`` (ours: Blinn–Phong, the ``grid`` gradient scheme, one
@@ -15,7 +17,10 @@ the same volume, image, views, sample distance (voxel / N) and transfer function
 - lacroute on both sides (VTK's ``ScalarOpacityUnitDistance`` = the voxel spacing), a thin
   opacity ramp ``a = s D/255`` with ``s = min(0.02, 4 / size)`` so that no ray reaches VTK's
   fixed early-termination threshold (~0.992), and our termination off: both sides sample
-  every ray through the whole box (16-bit data: the ramp over 0 .. 4095).
+  every ray through the whole box (16-bit data: the ramp over 0 .. 4095); or, ``--window``,
+  the ``window`` preset on both sides (opacity and gray 0 -> 1 over the data's window: Otsu's
+  threshold to the 99.5th percentile), our termination at its default 0.99 (VTK's is fixed
+  near 0.992).
 
 Per configuration: warm renders interleaved (packed, float32, VTK, packed, ...), medians of
 ``--repeats``; the first render of each (JIT compile for ours, set-up for VTK) is reported
@@ -28,7 +33,8 @@ Outputs: figures/bench_user_path{suffix}.{png,csv,json} and ``_summary.csv`` (wh
 goal stands; ``--redraw`` remakes it and the figure from the CSV).
 
 Usage: python scripts/bench_user_path.py [--sizes 128,256,512] [--views ...]
-       [--oversamplings 1,2,5] [--transfers gray,shaded] [--kinds random,structured]
+       [--oversamplings 1,2,5] [--transfers gray,shaded] [--kinds random,structured,foot]
+       [--window]
        [--resolution 512] [--repeats 3] [--no-vtk] [--suffix _views]
 """
 
@@ -46,9 +52,10 @@ import mitsuba as mi
 import numpy as np
 from bench_scale import CT_VALUE_MAX, benchmark_data  # the real-size benchmark's volumes
 
-from mi_opacorr import corrections, fastmath, harness, lookup
+from mi_opacorr import corrections, cpu, fastmath, harness, lookup
 from mi_opacorr.outputs import write_csv
 from mi_opacorr.peers import VTK_SHADING, VtkCaster
+from mi_opacorr.transfer import resolve_preset
 from mi_opacorr.volume_io import load_volume
 from mi_opacorr.volume_scenes import camera_frame, key_light, sensor
 from mi_opacorr.volumes import write_vol
@@ -57,6 +64,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 NAME = "bench_user_path"
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+#: The real CTs (file in ../shared/data, raw dims x, y, z; all 8-bit).
+CTS = {"foot": ("foot/foot_256x256x256_uint8_zfplossy.raw", (256, 256, 256)),
+       "engine": ("engine/engine_256x256x128_uint8_aligned.raw", (256, 256, 128)),
+       "lobster": ("lobster/lobster_301x324x56_uint8_zfplossy.raw", (301, 324, 56)),
+       "tooth": ("tooth/tooth_103x94x161_uint8_zfplossy.raw", (103, 94, 161))}
 VIEWS = ("+x", "-x", "+y", "-y", "+z", "-z", "30,20")
 #: Issue 24's goals: our speed over VTK's, gray and shaded, and the spread of the views.
 GOALS = {"gray_over_vtk": 4.0, "shaded_over_vtk": 3.0, "views_within": 1.3,
@@ -141,15 +154,17 @@ def value_max(kind: str) -> float:
 
 
 def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
-               paths=PATHS, top: float = 255.0) -> dict:
+               paths=PATHS, top: float = 255.0, window: bool = False) -> dict:
     """One scene per path (the grid loaded once each), every view a sensor of it; ``top``:
-    the data value where the ramp reaches ``scale``."""
+    the data value where the ramp reaches ``scale``; ``window``: the window preset, with
+    early termination."""
     out = {}
+    ramp = ({"transfer_function": "window"} if window else
+            {"termination_threshold": 1.0, "max_value": top / scale})
     for path in paths:
         scene = {"type": "scene", "integrator": {
             "type": "opacorr", "volume": volume.plugin_dict(compact=path != "float32"),
-            "correction": "lacroute", "oversampling": n, "termination_threshold": 1.0,
-            "max_value": top / scale, "transfer": transfer},
+            "correction": "lacroute", "oversampling": n, "transfer": transfer, **ramp},
             "light": key_light(volume, VIEWS[-1])}
         if path == PLAIN:
             scene["integrator"]["lookup_memory"] = 0.0
@@ -174,7 +189,11 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
 
 def user_volume(folder: Path, kind: str, size: int) -> tuple:
     """``(file, volume)``: :func:`benchmark_data` written as a user's file (a ``.vol``; 16-bit
-    data as raw) and read back by ``load_volume`` (then packed per scene)."""
+    data as raw) and read back by ``load_volume`` (then packed per scene); a real CT read
+    from ``../shared/data`` (``file`` None: nothing to delete)."""
+    if kind in CTS:
+        name, dims = CTS[kind]
+        return None, load_volume(DATA / name, dims=dims, dtype="uint8")
     data = benchmark_data(kind, size)
     if data.dtype == np.uint16:
         file = folder / f"{kind}_{size}.raw"
@@ -185,10 +204,16 @@ def user_volume(folder: Path, kind: str, size: int) -> tuple:
     return file, load_volume(file)
 
 
-def vtk_caster(volume, resolution: int, scale: float, top: float = 255.0) -> VtkCaster:
-    """VTK's caster on the volume's own placement (axis-aligned: points on our centres)."""
+def vtk_caster(volume, resolution: int, scale: float, top: float = 255.0,
+               window: bool = False) -> VtkCaster:
+    """VTK's caster on the volume's own placement (axis-aligned: points on our centres),
+    with the ramp or (``window``) the window preset's points."""
+    points = {}
+    if window:
+        tf = resolve_preset("window", volume.data)
+        points = {"opacity_points": tf.opacity, "color_points": tf.color}
     return VtkCaster(volume.data, volume.spacing, volume.origin, scale, min(volume.spacing),
-                     resolution, top)
+                     resolution, top, **points)
 
 
 def vtk_setup(peer: VtkCaster, volume, view: str, n: int, shaded: bool) -> None:
@@ -311,7 +336,8 @@ def plot(rows: list[dict], path) -> None:
     sizes = sorted({int(r["size"]) for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True, sharey=True)
     for ax, transfer in zip(axes, ("gray", "shaded"), strict=True):
-        for kind, marker in (("random", "o"), ("structured", "s")):
+        kinds = sorted({r["kind"] for r in rows})
+        for kind, marker in zip(kinds, "osD^v<>pPX*", strict=False):
             for n, color in zip((1, 2, 5), ("C0", "C1", "C2"), strict=True):
                 sub = [r for r in rows if r["transfer"] == transfer and r["kind"] == kind
                        and int(r["oversampling"]) == n and r.get("packed_over_vtk")]
@@ -355,6 +381,35 @@ def plot_views(rows: list[dict], path) -> None:
     fig.savefig(path, dpi=120)
 
 
+def measure_volume(args, volume, kind: str, size: int, views: list[str]) -> list[dict]:
+    """Every transfer, N and view of one volume (``size``: its largest dimension)."""
+    scale = opacity_scale(size)
+    top = value_max(kind)
+    peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale, top,
+                                               args.window)
+    rows = []
+    for transfer in args.transfers.split(","):
+        for n in (int(v) for v in args.oversamplings.split(",")):
+            paths = PATHS[:1 if args.no_float32 else 2] + levers(args)
+            scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths, top,
+                                args.window)
+            for view in views:
+                row = {"size": size, "kind": kind, "dims": "x".join(map(str, volume.dims)),
+                       "tf": "window" if args.window else "thin ramp", "transfer": transfer,
+                       "view": view, "oversampling": n,
+                       **measure(volume, scenes, peer, view, VIEWS.index(view), n, transfer,
+                                 args.repeats, 1.0 if args.window else scale),
+                       "read_strategy": scenes["packed"].integrator().read_choice["strategy"]}
+                samples = args.resolution**2 * size * n
+                row["packed_msamples_per_s"] = f"{samples / float(row['packed_ms']) / 1e3:.0f}"
+                row["opacity_scale"] = "" if args.window else f"{scale:g}"
+                row["cpu"] = cpu.describe()
+                rows.append(row)
+                print(row, flush=True)
+            del scenes
+    return rows
+
+
 def configure(parser) -> None:
     parser.add_argument("--sizes", default="128,256,512")
     parser.add_argument("--kinds", default="random,structured")
@@ -363,6 +418,8 @@ def configure(parser) -> None:
                         help="comma-separated; 'oblique' is the 30,20 view")
     parser.add_argument("--oversamplings", default="1,2,5")
     parser.add_argument("--resolution", type=int, default=512)
+    parser.add_argument("--window", action="store_true",
+                        help="the window preset on both sides, with early termination")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-vtk", action="store_true", help="ours only (packed vs float32)")
     parser.add_argument("--suffix", default="",
@@ -388,31 +445,19 @@ def main() -> None:
         return
     views = [v.replace("oblique", "30,20") for v in args.views.split(",")]
     rows = []
+    done_cts = set()  # a real CT has its own size: measured once
     with tempfile.TemporaryDirectory(prefix="bench-user-path-") as tmp:
         for size in (int(s) for s in args.sizes.split(",")):
-            scale = opacity_scale(size)
             for kind in args.kinds.split(","):
+                if kind in done_cts:
+                    continue
                 file, volume = user_volume(Path(tmp), kind, size)
-                top = value_max(kind)
-                peer = None if args.no_vtk else vtk_caster(volume, args.resolution, scale, top)
-                for transfer in args.transfers.split(","):
-                    for n in (int(v) for v in args.oversamplings.split(",")):
-                        paths = PATHS[:1 if args.no_float32 else 2] + levers(args)
-                        scenes = our_scenes(volume, transfer, n, args.resolution, scale, paths,
-                                            top)
-                        for view in views:
-                            row = {"size": size, "kind": kind, "transfer": transfer,
-                                   "view": view, "oversampling": n,
-                                   **measure(volume, scenes, peer, view, VIEWS.index(view),
-                                             n, transfer, args.repeats, scale)}
-                            samples = args.resolution**2 * size * n
-                            row["packed_msamples_per_s"] = (
-                                f"{samples / float(row['packed_ms']) / 1e3:.0f}")
-                            row["opacity_scale"] = f"{scale:g}"
-                            rows.append(row)
-                            print(row, flush=True)
-                        del scenes
-                file.unlink()
+                if kind in CTS:
+                    done_cts.add(kind)
+                    size = max(volume.dims)
+                rows += measure_volume(args, volume, kind, size, views)
+                if file is not None:
+                    file.unlink()
     vtk_version = None
     if not args.no_vtk:
         import vtk
