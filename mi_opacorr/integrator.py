@@ -37,7 +37,8 @@ from .classification import (
     tabulate,
 )
 from .corrections import CORRECTIONS, correction_for
-from .grid import MACRO_CELL, Grid, MacroGrid
+from .empty_space import MacroGrid
+from .grid import MACRO_CELL, Grid
 from .lookup import FaceWords
 from .parameters import PREINTEGRATED
 
@@ -195,13 +196,13 @@ PARAMETER_TABLE
         self._tf = transfer.from_properties(self.opacity_points, self.color_points,
                                             self.transfer_function, values, window, counts)
         self._colored = self._shaded or self._tf.color is not None
-        # how the grid is read (mi_opacorr.read_strategies): its corner table, and the
-        # grid scheme's [D, gradient] table or differences (self._packed)
+        # how the grid is read (mi_opacorr.read_strategies, chosen by mi_opacorr.planner):
+        # its corner table, and the grid scheme's [D, gradient] table or differences
         self._need = read_strategies.Need(self._shaded and self.gradient == "grid",
                                           self.lookup_memory)
-        strategy, reason, self._reads_settled = self._reads()
-        self._install(strategy)
-        self.read_choice = {"strategy": strategy.name, "reason": reason}  # planner.describe
+        self._reads = planner.Reads(self.grid, self._need, self.read_strategy, not IS_SCALAR,
+                                    f"shaded-{self.gradient}" if self._shaded else "gray",
+                                    self.oversampling)
         # the tiled render's specializations to its rays (benchmarks time them off)
         self._corner_reuse = True
         self._axis_specialized = True
@@ -230,48 +231,9 @@ PARAMETER_TABLE
                                 self._colored, correct, table, self._shaded)
         self._empty_space(self.grid.macro_ranges())
 
-    def _reads(self) -> tuple[read_strategies.ReadStrategy, str, bool]:
-        """``(strategy, reason, settled)`` at load: the forced one, or (``auto``) the
-        planner's cached choice for a grid like this on this CPU, else the first that
-        applies (not settled where the planner measures at the first render:
-        :meth:`_settle_reads`)."""
-        need = self._need
-        if self.read_strategy != read_strategies.AUTO:
-            return read_strategies.forced(self.read_strategy, self.grid, need), "forced", True
-        if not self._plans_reads():
-            return read_strategies.default(self.grid, need), "the built-in order", True
-        cache = planner.PlanCache()
-        choice = planner.cached_choice(self.grid, need, self._plan_key(), cache)
-        if choice is None:
-            return (read_strategies.default(self.grid, need),
-                    "the built-in order until the first render measures", False)
-        return read_strategies.BY_NAME[choice], f"plan cache ({cache.path})", True
-
-    def _plans_reads(self) -> bool:
-        """Whether ``auto`` measures: JIT variants, a whole grid (not a bricked render's
-        slab) of at least planner.PLANNER_MIN_VOXELS with more than one way to read it."""
-        return (self.read_strategy == read_strategies.AUTO and not IS_SCALAR
-                and self.grid.slab_depth is None
-                and self.grid.voxels >= planner.PLANNER_MIN_VOXELS
-                and len(read_strategies.applicable(self.grid, self._need)) > 1)
-
-    def _plan_key(self) -> str:
-        words = self.grid.data() if self.grid.compact else None
-        bits = f"uint{words.layout.bits}" if words is not None else "float32"
-        kind = f"shaded-{self.gradient}" if self._shaded else "gray"
-        return planner.plan_key(bits, self.grid.voxels, kind, self.oversampling)
-
-    def _install(self, strategy: read_strategies.ReadStrategy) -> None:
-        self._packed = None  # the old tables go before the new ones are built
-        self._packed = strategy.install(self.grid, self._need)
-        self._read = strategy
-
     def _settle_reads(self, scene: mi.Scene) -> None:
         """``auto``: the planner's choice, measured once on this machine (or read from its
-        cache), before the first render (:mod:`mi_opacorr.planner`)."""
-        if self._reads_settled:
-            return
-        self._reads_settled = True
+        cache), before the first render, with the render's own march."""
         jitter = mi.Float(0.5) if self.jitter else None
 
         def march(ray):
@@ -279,9 +241,21 @@ PARAMETER_TABLE
                 return self._march(self._render_plan(ray), scene, None, ray, mi.Bool(True),
                                    offset=jitter)
 
-        self.read_choice = planner.plan(self.grid, self._need, self._plan_key(),
-                                        self._install, march)
-        mi.Log(mi.LogLevel.Info, "opacorr: " + planner.describe(self.read_choice))
+        self._reads.settle(march)
+
+    @property
+    def read_choice(self) -> dict:
+        """How the grid is read and why (:func:`mi_opacorr.planner.describe`)."""
+        return self._reads.choice
+
+    @property
+    def _packed(self):
+        """The shaded ``grid`` scheme's table or gradient words of the read strategy."""
+        return self._reads.packed
+
+    @_packed.setter
+    def _packed(self, table) -> None:
+        self._reads.packed = table
 
     def _empty_space(self, ranges: tuple) -> None:
         """Empty-space skipping under the current transfer function, where it is lossless
@@ -359,7 +333,7 @@ PARAMETER_TABLE
             self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
         self.grid.refresh()
         if self._packed is not None and not self.grid.compact:  # they follow the data
-            self._install(self._read)  # (packed words are not traversed)
+            self._reads.install(self._reads.strategy)  # (packed words are not traversed)
         self._empty_space(self.grid.macro_ranges())  # the data or the TF changed
 
     def to_string(self) -> str:

@@ -53,8 +53,8 @@ class Plan:
         self.table = table  # preintegrated: the segment table
         # preintegrated gray: the table's emission; shaded: the back sample's colour
         self.table_emission = not shaded
-        self.skip = None  # a grid.MacroGrid: the primal steps over empty macro cells
-        # (lo, hi) grid box of the cells that are not empty (grid.visible_box): the primal
+        self.skip = None  # an empty_space.MacroGrid: the primal steps over empty macro cells
+        # (lo, hi) grid box of the cells that are not empty (empty_space.visible_box): the primal
         # marches only the unit steps with a sample in it (None: the whole box)
         self.visible = None
         # a slab of a bricked render (mi_opacorr.bricks): the whole-grid z of its faces

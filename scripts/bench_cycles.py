@@ -143,8 +143,11 @@ def main() -> None:
     renders = render_rows(rows_path, hz, cores) if rows_path.exists() else []
     if renders:
         write_csv(run.path(f"{run.args.suffix}_render"), renders)
+    # the bound: a sample's 8 gathers at the most favourable rate measured
+    bound = GATHERS_PER_SAMPLE * min(float(g["cycles_per_gather"]) for g in gathers)
     run.finish(gathers, plot=lambda p: plot(gathers, renders, p), suffix=run.args.suffix,
-               clock_hz=hz, lanes=LANES, rows=str(rows_path) if renders else None)
+               clock_hz=hz, lanes=LANES, rows=str(rows_path) if renders else None,
+               gather_bound_cycles=round(bound, 3))
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ import mitsuba as mi
 from bench_scale import benchmark_data
 from bench_user_path import opacity_scale
 
-from mi_opacorr import cpu, harness, planner, read_strategies
+from mi_opacorr import calibration, cpu, harness, planner, read_strategies
 from mi_opacorr.volume_io import load_volume
 from mi_opacorr.volume_scenes import key_light, sensor
 from mi_opacorr.volumes import write_vol
@@ -134,7 +134,7 @@ def main() -> None:
     columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies
     rows = [{k: row.get(k, "") for k in columns} for row in rows]
     run.finish(rows, suffix=args.suffix, planner_min_voxels=planner.PLANNER_MIN_VOXELS,
-               views=list(VIEWS), calibration_tiles=planner.CALIBRATION_TILES,
+               views=list(VIEWS), calibration_tiles=calibration.CALIBRATION_TILES,
                resolution=RESOLUTION)
 
 

@@ -11,7 +11,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_opacorr import load_volume, parameters, planner, read_strategies
+from mi_opacorr import calibration, load_volume, parameters, planner, read_strategies
 from mi_opacorr.volume_scenes import volume_scene
 
 pytestmark = pytest.mark.usefixtures("llvm")
@@ -126,14 +126,14 @@ def planned(monkeypatch, tmp_path):
 def fixed_timings(monkeypatch, timings: dict) -> list:
     """The calibration march timed as ``timings[strategy]``; returns the strategies timed."""
     timed = []
-    real = planner.calibrate
+    real = calibration.calibrate
 
-    def calibrate(candidates, install, march, rays, working_set):
+    def calibrate(candidates, install, march, grid, working_set):
         timed.extend(s.name for s in candidates)
-        real(candidates, install, march, rays[:1], working_set)  # every kernel runs
+        real(candidates, install, march, grid, working_set)  # every kernel runs
         return {s.name: timings[s.name] for s in candidates}, 0.0
 
-    monkeypatch.setattr(planner, "calibrate", calibrate)
+    monkeypatch.setattr(calibration, "calibrate", calibrate)
     return timed
 
 
@@ -213,9 +213,9 @@ def test_calibration_rays_cross_the_volume():
     resolution = (160, 140, 130)
     to_grid = np.diag([2.0, 3.0, 0.5, 1.0])  # anisotropic voxels: world != grid
     lo, hi = np.full(3, -0.5), np.array(resolution) - 0.5
-    rays = planner.CALIBRATION_TILES * planner.TILE**2
-    for direction in planner.CALIBRATION_VIEWS:
-        ray = planner.calibration_rays(to_grid, resolution, direction)
+    rays = calibration.CALIBRATION_TILES * calibration.TILE**2
+    for direction in calibration.CALIBRATION_VIEWS:
+        ray = calibration.calibration_rays(to_grid, resolution, direction)
         o = np.stack([np.asarray(c) for c in ray.o], -1) @ to_grid[:3, :3].T + to_grid[:3, 3]
         d = to_grid[:3, :3] @ np.array([float(c[0]) for c in ray.d])
         with np.errstate(divide="ignore"):
@@ -224,5 +224,5 @@ def test_calibration_rays_cross_the_volume():
         t_exit = np.nanmin(np.maximum(ta, tb), axis=1)
         hits = t_exit > np.maximum(t_enter, 0.0)
         # oblique: the image's corners lie beside the volume's silhouette, as in a render
-        assert 0.8 * rays <= len(o) <= 1.2 * rays and len(o) % planner.TILE**2 == 0
+        assert 0.8 * rays <= len(o) <= 1.2 * rays and len(o) % calibration.TILE**2 == 0
         assert hits.mean() >= (1.0 if 0.0 in direction else 0.6), direction

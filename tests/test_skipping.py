@@ -10,7 +10,8 @@ import pytest
 from helpers import render, scene_dict, volume_dict
 
 from mi_opacorr import load_volume
-from mi_opacorr.grid import MACRO_APRON, MACRO_CELL, empty_distances, macro_ranges, visible_box
+from mi_opacorr.empty_space import empty_distances, visible_box
+from mi_opacorr.grid import MACRO_APRON, MACRO_CELL, macro_ranges
 from mi_opacorr.transfer import TransferFunction, zero_opacity
 from mi_opacorr.volume_scenes import volume_scene
 

@@ -1,0 +1,118 @@
+"""Empty space under the transfer function: which macro cells of 8^3 voxels (and their
+apron) can hold no sample with opacity, how far each lies from one that can, and the box of
+those that can. The march uses them to step over empty space without changing a single
+sample (:mod:`mi_opacorr.march`: the ray clip to :attr:`MacroGrid.visible` and the steps of
+:meth:`MacroGrid.empty_steps`)."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .grid import INF, is_scalar_variant
+from .storage import MACRO_CELL
+
+#: The largest empty-cube radius, in macro cells, a skip looks up (64 cells: 512 voxels): a
+#: cell's stored distance is capped there, which bounds the load-time dilations.
+MAX_EMPTY_DISTANCE = 64
+
+
+def empty_distances(empty: np.ndarray, cap: int = MAX_EMPTY_DISTANCE) -> np.ndarray:
+    """Per macro cell ``[cz, cy, cx]``, its Chebyshev distance in cells to the nearest cell
+    that is not empty, capped at ``cap`` (0: the cell is not empty; ``r >= 1``: every cell
+    within ``r - 1`` of it is empty, a cube a ray may cross in one skip). Cells beyond the
+    grid count as empty (no sample lies there). Exact, by repeated 3^3 dilations."""
+    empty = np.asarray(empty, bool)
+    distance = np.where(empty, cap, 0).astype(np.uint32)
+    covered = ~empty
+    if not covered.any():
+        return distance  # nothing visible: every cell at the cap
+    for r in range(1, cap + 1):
+        grown = covered.copy()
+        for axis in range(3):  # a 3^3 maximum filter, one axis at a time
+            shifted = grown.copy()
+            lead = [slice(None)] * 3
+            lag = [slice(None)] * 3
+            lead[axis], lag[axis] = slice(1, None), slice(None, -1)
+            shifted[tuple(lead)] |= grown[tuple(lag)]
+            shifted[tuple(lag)] |= grown[tuple(lead)]
+            grown = shifted
+        distance[~covered] = r
+        if grown.all():
+            break
+        covered = grown
+    return distance
+
+
+class MacroGrid:
+    """The empty macro cells of a grid under the current transfer function, on the device:
+    per cell ``[cz, cy, cx]`` its distance to the nearest cell that is not empty
+    (:func:`empty_distances`; 0: not empty), for the march to step over whole unit steps
+    whose samples all lie in a cube of empty cells; and the box of the cells that are not,
+    outside which no sample has opacity (:attr:`visible`, in grid coordinates)."""
+
+    def __init__(self, empty: np.ndarray, cell: int = MACRO_CELL, z_origin: int = 0,
+                 z_cells: int | None = None, resolution=None) -> None:
+        self.cell = cell
+        self.dims = tuple(int(n) for n in empty.shape[::-1])  # (cx, cy, cz)
+        # a slab's cells start at cell layer z_origin of a grid of z_cells layers
+        self.z_origin = z_origin
+        self.z_cells = self.dims[2] if z_cells is None else z_cells
+        self.fraction = float(np.mean(empty))
+        # a slab's cubes stop at its cells (cap 1: its neighbours' cells are not known here)
+        slab = z_origin != 0 or self.z_cells != self.dims[2]
+        self.distances = empty_distances(empty, 1 if slab else MAX_EMPTY_DISTANCE)
+        self.visible = None if slab or resolution is None else visible_box(
+            empty, cell, resolution)
+        flat = np.ascontiguousarray(self.distances, np.uint32).ravel()
+        self.flags = flat if is_scalar_variant() else mi.UInt32(flat)
+
+    def empty_steps(self, o: mi.Point3f, d: mi.Vector3f, t_first, t_last, step: float):
+        """Whole unit steps, from the one whose first sample is at ``t_first`` (its last at
+        ``t_last``), whose samples all lie in the cube of empty cells around the cell
+        holding ``t_first``'s sample: 0 where that cell is not empty or the step leaves
+        the cube."""
+        g = o + t_first * d
+        index = mi.UInt32(0)
+        stride = 1
+        cells = []
+        for axis, n in enumerate(self.dims):
+            whole = self.z_cells if axis == 2 else n
+            c = dr.clip(dr.floor((g[axis] + 0.5) * (1.0 / self.cell)), 0.0, whole - 1.0)
+            local = c if axis < 2 or whole == n else dr.clip(c - self.z_origin, 0.0, n - 1.0)
+            index += mi.UInt32(local) * stride
+            stride *= n
+            cells.append(c)
+        radius = mi.Float(dr.gather(mi.UInt32, self.flags, index))  # 0: not empty
+        t_exit = mi.Float(INF)
+        for axis in range(3):
+            # the cube's face the ray leaves through, in grid coordinates
+            c = cells[axis]
+            face = dr.select(d[axis] > 0.0, (c + radius) * self.cell - 0.5,
+                             (c - radius + 1.0) * self.cell - 0.5)
+            along = d[axis] != 0.0
+            t_axis = (face - o[axis]) / dr.select(along, d[axis], 1.0)
+            t_exit = dr.minimum(t_exit, dr.select(along, t_axis, INF))
+        inside = t_last <= t_exit
+        steps = dr.floor((t_exit - t_last) * (1.0 / step)) + 1.0
+        return dr.select((radius > 0.0) & inside, mi.UInt32(dr.minimum(steps, 2.0**31)), 0)
+
+
+def visible_box(empty: np.ndarray, cell: int, resolution) -> tuple | None:
+    """``(lo, hi)`` per axis (x, y, z) in grid coordinates: the box of the macro cells that
+    are not empty, within the grid's box ``[-1/2, n - 1/2]``; ``((0,)*3, (-1,)*3)`` (an
+    empty box) where every cell is; None where it is the grid's whole box (nothing to
+    clip)."""
+    full = np.asarray(empty, bool)
+    if full.all():
+        return (0.0, 0.0, 0.0), (-1.0, -1.0, -1.0)
+    lo, hi = [], []
+    for axis, n in enumerate(resolution):  # grid axis x, y, z = array axis 2, 1, 0
+        others = tuple(a for a in range(3) if a != 2 - axis)
+        occupied = np.flatnonzero(~full.all(axis=others))
+        lo.append(max(-0.5, occupied[0] * cell - 0.5))
+        hi.append(min(n - 0.5, (occupied[-1] + 1) * cell - 0.5))
+    if all(lo[a] <= -0.5 and hi[a] >= n - 0.5 for a, n in enumerate(resolution)):
+        return None
+    return tuple(lo), tuple(hi)
