@@ -18,6 +18,7 @@ import numpy as np
 
 from . import (
     corner_cache,
+    light_paths,
     march,
     parameters,
     planner,
@@ -300,7 +301,9 @@ PARAMETER_TABLE
     # ------------------------------------------------------------------ Mitsuba API
 
     def aov_names(self) -> list[str]:
-        return [OPACITY_AOV, *(self.nested.aov_names() if self.nested is not None else [])]
+        # traced light paths give the opacity alone; the composite adds the nested AOVs
+        composited = self.nested is not None and self._path_depths(self.nested) is None
+        return [OPACITY_AOV, *(self.nested.aov_names() if composited else [])]
 
     def _nested_for(self, scene: mi.Scene) -> mi.SamplingIntegrator | None:
         """The integrator behind the volume: the nested one, Mitsuba's default for a scene
@@ -481,6 +484,13 @@ PARAMETER_TABLE
         # the march (one symbolic loop, @dr.syntax) lives in mi_opacorr.march, the scene
         # around the volume in mi_opacorr.surfaces
         nested = self._nested_for(scene)
+        depths = self._path_depths(nested)
+        if depths is not None:  # opacorr traces the light paths (mi_opacorr.light_paths)
+            L, A = light_paths.trace(
+                scene, sampler, ray, active, depths,
+                lambda r, t_cut, a: self._segment(scene, sampler, r, a, t_cut),
+                lambda r, a: self._transmittance(scene, sampler, r, a))
+            return L, mi.Bool(True), [A]
         t_cut = None if nested is None else surfaces.first_surface(scene, ray, active)
         L, T = self._march(self._plan, scene, sampler, ray, active, t_cut)
         if nested is None:
@@ -501,6 +511,30 @@ PARAMETER_TABLE
         plan.owned, plan.front = owned, front
         L, T = self._march(plan, scene, sampler, ray, mi.Bool(True))
         return mi.Spectrum(L), T
+
+    def _path_depths(self, nested) -> tuple[int, int] | None:
+        """The nested integrator's depths where opacorr traces its light paths
+        (``scene_light = paths`` and a path tracer nested), else None (the composite)."""
+        if nested is None or self.scene_light != "paths":
+            return None
+        return light_paths.path_depths(nested)
+
+    def _segment(self, scene, sampler, ray, active, t_cut) -> tuple[mi.Spectrum, mi.Float]:
+        """One path segment through the volume, in front of its surface: ``(L, T)``."""
+        L, T = self._march(self._plan, scene, sampler, ray, active, t_cut)
+        return mi.Spectrum(L), T
+
+    def _transmittance(self, scene, sampler, ray, active) -> mi.Float:
+        """The volume's transmittance along a shadow ray (:func:`march.transmittance`)."""
+        constants = self._constants(attached=False)
+        data = self.grid.data()
+        gray = classifier(dataclasses.replace(self._model(), shaded=False), self.grid, data,
+                          constants)
+        try:
+            return march.transmittance(self._plan, gray, self._opacity(constants, data),
+                                       sampler, ray, active)
+        finally:
+            self.grid.cache = None
 
     def _march(self, plan: march.Plan, scene, sampler, ray, active, t_cut=None,
                offset=None) -> tuple:

@@ -303,6 +303,39 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
     return L, T
 
 
+#: A shadow ray's march stops where its transmittance falls to this: what it still adds
+#: is below a 16-bit image's step (2^-16 = 1.5e-5 after the light's 1 / 2^-13 at most).
+SHADOW_MIN_TRANSMITTANCE = 1e-4
+
+
+@dr.syntax
+def transmittance(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
+                  active: mi.Bool) -> mi.Float:
+    """The volume's transmittance along ``ray`` up to ``ray.maxt`` (a shadow ray): the
+    primal's voxel step and corrections, opacity only (``classify`` gray), early exit at
+    :data:`SHADOW_MIN_TRANSMITTANCE` whatever the render's ``termination_threshold``."""
+    seg = clip_ray(plan, sampler, ray, active)
+    T = mi.Float(1.0)
+    k = mi.UInt32(seg.k_begin)
+    active = mi.Bool(active) & (k < seg.n_voxels)
+    s_front = mi.Float(0.0)
+    if dr.hint(plan.preintegrated, mode="scalar"):
+        s_front = first_front(plan, opacity, seg, active)
+    while dr.hint(active, label="opacorr_shadow"):
+        parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
+        steps = mi.UInt32(0)
+        if dr.hint(plan.skip is not None, mode="scalar"):
+            steps = skippable_steps(plan, seg, k)  # empty macro cells: T stays
+        keep = steps == 0
+        for part in parts:
+            T = dr.select(keep, T * (1.0 - part[0]), T)
+        k += dr.select(keep, 1, steps)
+        if dr.hint(plan.preintegrated, mode="scalar"):
+            s_front = s_back
+        active &= (k < seg.n_voxels) & (T > SHADOW_MIN_TRANSMITTANCE)
+    return T
+
+
 def front_transmittance(plan: Plan, seg: Segment) -> mi.Float:
     """1, or a slab's per-lane transmittance in front of it (``plan.front``, one value per
     lane of the wavefront, in lane order)."""

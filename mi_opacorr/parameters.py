@@ -32,6 +32,9 @@ TRANSFERS = ("gray", "shaded")
 #: The primal render's ray orders (the first is the default): mi_opacorr.wavefront.tile_order,
 #: or Mitsuba's row order.
 RAY_ORDERS = ("tiles", "rows")
+#: How the volume meets a scene with shapes (the first is the default): mi_opacorr.light_paths,
+#: or mi_opacorr.surfaces' composite.
+SCENE_LIGHTS = ("paths", "composite")
 
 #: ``read_strategy``'s values: ``auto`` and :data:`mi_opacorr.read_strategies.STRATEGIES`
 #: names (tests/test_read_strategies.py checks they agree).
@@ -388,6 +391,18 @@ PARAMETERS: tuple[Parameter, ...] = (
         "variants, with neither ``samples_per_pass`` nor ``timeout``; elsewhere Mitsuba's "
         "order is used.",
         summary="primal ray order: `tiles` (4x4-pixel packets, the same image) or `rows`"),
+    Parameter(
+        "scene_light", "string", SCENE_LIGHTS[0], one_of(lambda: SCENE_LIGHTS),
+        "How the volume meets a scene with shapes. ``paths``: opacorr traces the light paths "
+        "of a nested ``path`` or ``prb`` integrator itself (its ``max_depth`` and "
+        "``rr_depth``; BSDF and emitter sampling with MIS), marching every path segment "
+        "through the volume and every shadow ray's transmittance: the volume casts shadows "
+        "on the surfaces from every emitter and is seen in mirrors and through glass. "
+        "``composite``: the nested integrator renders the surfaces alone and the volume is "
+        "composited in front, ``L = L_volume + T L_nested`` (no shadows, no reflections; "
+        "what other nested integrators, e.g. ``direct`` or ``aov``, always get). A scene "
+        "without shapes traces the volume alone either way.",
+        summary="`paths` (shadows, mirrors: opacorr traces the light paths) or `composite`"),
     Parameter(
         "termination_threshold", "float", DEFAULT_TERMINATION_THRESHOLD,
         in_interval(0.0, 1.0, False, True, "1 disables early ray termination"),

@@ -22,6 +22,8 @@ def good_volume(write_grid):
     [
         ({"correction": "bogus"}, r"unknown correction 'bogus'; allowed values: none, lacroute"),
         ({"transfer": "rainbow"}, r"unknown transfer 'rainbow'; allowed values: gray"),
+        ({"scene_light": "mirror"},
+         r"unknown scene_light 'mirror'; allowed values: paths, composite"),
         ({"oversampling": 0}, r"'oversampling' must be an integer >= 1"),
         ({"oversampling": -3}, r"'oversampling' must be an integer >= 1"),
         ({"oversampling": 2.5}, r"'oversampling' must be an integer >= 1"),
