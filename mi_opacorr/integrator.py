@@ -123,19 +123,27 @@ PARAMETER_TABLE
     traversed (not differentiable). Not supported: multi-channel grids, other volume
     plugins, participating media.
 
-    The scene around the volume (:mod:`mi_opacorr.surfaces`): a nested sampling integrator
-    (a child ``<integrator>``, dict key ``nested``: ``path``, ``direct``, ``aov``, ``prb``,
-    ...) renders everything that is not the volume. Each ray is marched only in front of its
-    first surface and the nested radiance composited behind the volume's transmittance,
-    ``L = L_volume + T L_nested``; the opacity AOV becomes ``1 - T + T coverage`` (coverage
-    1 where the nested sample is valid) and the nested AOVs follow it. Where a surface cuts
+    The scene around the volume: a nested sampling integrator (a child ``<integrator>``,
+    dict key ``nested``: ``path``, ``prb``, ``direct``, ``aov``, ...) says how everything
+    that is not the volume is rendered. With ``scene_light = paths`` (the default) and a
+    path tracer nested (``path``, ``prb``, ``prb_basic``), opacorr traces the light paths
+    itself (:mod:`mi_opacorr.light_paths`): BSDF and emitter sampling with MIS and Russian
+    roulette as ``prb.py``, the nested integrator's ``max_depth`` and ``rr_depth``; every
+    path segment is marched through the volume up to its surface (``L += beta L_segment``,
+    ``beta *= T_segment``) and every shadow ray multiplied by the volume's transmittance
+    along it (the same corrected step, opacity only): the volume shadows the surfaces from
+    every emitter and is seen in mirrors and through glass. Otherwise
+    (:mod:`mi_opacorr.surfaces`, ``scene_light = composite`` or another nested kind) the
+    nested integrator renders the surfaces alone and the volume is composited in front,
+    ``L = L_volume + T L_nested``, the nested AOVs following. Either way each ray is marched
+    only in front of its first surface and the opacity AOV is ``1 - T + T coverage``
+    (coverage 1 where the camera ray meets a surface or an environment). Where a surface cuts
     a voxel, the samples at or behind it add nothing and those in front keep the
     corrections of the whole voxel (pre-integrated segments count when their back lies in
     front). A scene with shapes or an environment emitter and no nested integrator gets
     Mitsuba's default ``path``; a scene with neither traces no intersection. Delta emitters
-    (directional, point, spot) light the volume's shading; area and environment emitters
-    light the surfaces only. The volume casts no shadows and is not seen in reflections
-    (the nested integrator does not see it).
+    (directional, point, spot) light the volume's shading (unshadowed: the volume does not
+    shadow itself); every emitter lights the surfaces.
 
     Differentiable rendering (JIT variants): ``mi.render(scene, params)`` differentiates in
     reverse (``dr.backward``) and forward (``dr.forward``) mode with respect to the grid data
@@ -150,8 +158,9 @@ PARAMETER_TABLE
     ``1 - 2^-24`` in the differential passes only, where Lacroute's correction and the
     table's warp have infinite slopes at 1. Gradients are those of the render as computed,
     early termination included: voxels behind a ray's stop get none from that ray. Behind
-    a nested integrator the volume's parameters stay differentiable; the nested radiance
-    is a constant (surfaces, emitters and BSDFs are not differentiated through opacorr).
+    a nested integrator the volume's parameters stay differentiable along the camera
+    segment; what lies behind it is a constant (surfaces, emitters, BSDFs and, with
+    ``paths``, the volume's shadows and reflections are not differentiated).
     The primal render (``mi.render`` without ``params``) traces the same kernel as before.
 
     Every choice above is fixed at trace time: the ray loop is one symbolic loop, the N

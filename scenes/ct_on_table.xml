@@ -1,10 +1,13 @@
 <!-- ct_on_table: the volvis engine CT (256x256x128 8-bit, exact but one column) standing on a
-     diffuse table under an area light, in a constant sky, path traced behind the
-     opacity-corrected volume. The scene is an ordinary Mitsuba scene for 'path' (table,
-     lights, sky, camera); 'opacorr' is wrapped around its integrator: the volume is marched
-     up to the first surface and the nested 'path' renders what lies behind it,
-     L = L_volume + T L_path. The sun (a directional emitter) lights the volume's Blinn-Phong
-     shading and the table; the area light and the sky light the table only.
+     diffuse table before a mirror, under an area light, in a constant sky. The scene is an
+     ordinary Mitsuba scene for 'path' (table, mirror, lights, sky, camera); 'opacorr' is
+     wrapped around its integrator and traces its light paths itself (scene_light = paths,
+     mi_opacorr.light_paths): every path segment is marched through the volume up to its
+     surface and every shadow ray through the volume's transmittance, so the engine shadows
+     the table from the sun and the area light and stands in the mirror.
+     scene_light = composite renders the old way: the nested 'path' alone behind the volume,
+     L = L_volume + T L_path (no shadow, an empty mirror). The sun (a directional emitter)
+     also lights the volume's Blinn-Phong shading.
      The volume is read from the data folder in place (opacorr_grid; no copy):
      python -m mi_opacorr render scenes/ct_on_table.xml -D volume=$MI_OPACORR_DATA/engine/...raw
      or python scripts/ct_on_table.py (which finds the data folder itself). -->
@@ -17,6 +20,7 @@
     <default name="max_depth" value="6"/>
     <default name="termination_threshold" value="0.99"/>
     <default name="sample_offset" value="0.5"/>
+    <default name="scene_light" value="paths"/>
     <default name="transfer" value="shaded"/>
     <default name="opacity_points" value="0 0 70 0 110 0.06 180 0.5 255 0.9"/>
     <default name="color_points" value="70 0.75 0.4 0.2 140 0.85 0.65 0.45 255 0.95 0.95 0.95"/>
@@ -27,6 +31,7 @@
         <integer name="oversampling" value="$oversampling"/>
         <float name="termination_threshold" value="$termination_threshold"/>
         <float name="sample_offset" value="$sample_offset"/>
+        <string name="scene_light" value="$scene_light"/>
         <string name="transfer" value="$transfer"/>
         <string name="opacity_points" value="$opacity_points"/>
         <string name="color_points" value="$color_points"/>
@@ -60,6 +65,19 @@
         </bsdf>
     </shape>
 
+    <!-- a mirror standing on the table behind the engine, facing the camera's side -->
+    <shape type="rectangle">
+        <transform name="to_world">
+            <scale value="0.9 0.6 1"/>
+            <rotate x="1" angle="90"/>
+            <rotate z="1" angle="45"/>
+            <translate value="-1.4 1.4 0.1"/>
+        </transform>
+        <bsdf type="conductor">
+            <string name="material" value="none"/>
+        </bsdf>
+    </shape>
+
     <!-- an area light above and behind the engine, facing down -->
     <shape type="rectangle">
         <transform name="to_world">
@@ -74,7 +92,7 @@
 
     <!-- the sun: lights the table and the volume's shading -->
     <emitter type="directional">
-        <vector name="direction" value="-0.4, 0.5, -1.0"/>
+        <vector name="direction" value="0.6, 0.75, -0.75"/>
         <rgb name="irradiance" value="1.2, 1.1, 1.0"/>
     </emitter>
 

@@ -1,12 +1,14 @@
-"""The README's gallery scene: a CT volume on a table, path traced behind the volume (issue 25).
+"""The README's gallery scene: a CT volume on a table before a mirror, in its light (issues 25, 36).
 
 ``scenes/ct_on_table.xml``: the engine CT (read from the data folder in place by
-``opacorr_grid``) standing on a diffuse table, an area light, a sun and a constant sky;
-``opacorr`` (newman, N = 2, shaded, a piecewise-linear transfer function) nests the scene's
-``path`` integrator. Renders it at ``--spp`` and times, warm (medians of ``--repeats``;
-the first render's time, compile included, apart): the composite, the nested ``path`` alone
-on the same scene (``mi.render(scene, integrator=nested)``) and their difference, the
-volume's share.
+``opacorr_grid``) standing on a diffuse table before a mirror, an area light, a sun and a
+constant sky; ``opacorr`` (newman, N = 2, shaded, a piecewise-linear transfer function)
+nests the scene's ``path`` integrator and traces its light paths (``scene_light = paths``:
+the engine's shadow on the table, the engine in the mirror). Renders it at ``--spp`` and
+times, warm (medians of ``--repeats``, interleaved; the first render's time, compile
+included, apart): the traced paths, the composite (``scene_light = composite``: the nested
+``path`` behind the volume, no shadow), the nested ``path`` alone on the same scene
+(``mi.render(scene, integrator=nested)``).
 
 Outputs: figures/ct_on_table.{png,csv,json} (the PNG is the render, tone mapped by Mitsuba's
 sRGB conversion).
@@ -52,10 +54,13 @@ def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     args = run.args
     volume = data_dir(args.data_dir) / DATASETS[DATASET].path
-    scene = mi.load_file(str(scene_path(NAME)), volume=str(volume), spp=args.spp,
-                         resolution=args.width, height=args.height)
+    scenes = {light: mi.load_file(str(scene_path(NAME)), volume=str(volume), spp=args.spp,
+                                  resolution=args.width, height=args.height, scene_light=light)
+              for light in ("paths", "composite")}
+    scene = scenes["paths"]
     nested = scene.integrator().nested
-    renders = {"composite": lambda: mi.render(scene),
+    renders = {"paths": lambda: mi.render(scene),
+               "composite": lambda: mi.render(scenes["composite"]),
                "nested_alone": lambda: mi.render(scene, integrator=nested)}
     first = {key: timed(render) for key, render in renders.items()}
     times = {key: [] for key in renders}
@@ -63,7 +68,7 @@ def main() -> None:
         for key, render in renders.items():
             times[key].append(timed(render))
     median = {key: statistics.median(v) for key, v in times.items()}
-    median["volume_share"] = median["composite"] - median["nested_alone"]
+    median["paths_over_composite"] = median["paths"] / median["composite"]
     rows = [{"part": key, "median_s": f"{value:.3f}",
              "first_s": f"{first[key]:.3f}" if key in first else ""}
             for key, value in median.items()]
@@ -72,8 +77,7 @@ def main() -> None:
     mi.util.write_bitmap(str(run.path("", "png")), image[..., :3])
     print(rows)
     run.finish(rows, dataset=DATASET, spp=args.spp, width=args.width, height=args.height,
-               repeats=args.repeats, scene=f"scenes/{NAME}.xml",
-               volume_share="composite minus the nested path alone")
+               repeats=args.repeats, scene=f"scenes/{NAME}.xml")
 
 
 if __name__ == "__main__":
