@@ -137,10 +137,11 @@ Classify = Callable[..., tuple]
 
 
 def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=None, ray=None,
-               packed=None, a_max: float = 1.0, on_no_lights=None) -> Classify:
+               packed=None, a_max: float = 1.0, on_no_lights=None, shadow=None) -> Classify:
     """``classify(g, t) -> (a, C)`` for this trace: opacity ``clip(D / M, 0, a_max)``
     (``a_max < 1`` only in the differential passes) and colour ``a`` (gray) or the shaded
-    colour (``packed``: the ``grid`` scheme's ``[D, gradient]`` table)."""
+    colour (``packed``: the ``grid`` scheme's ``[D, gradient]`` table; ``shadow``: a
+    :data:`mi_opacorr.self_shadows.Shadow` that attenuates each delta light)."""
     plain = model.opacity_x is None and model.color_x is None  # Eq 7: today's kernel
     if not model.shaded:
         def classify_gray(g, t):
@@ -169,12 +170,14 @@ def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=No
             return a, base * constants.ambient
 
         return classify_ambient
-    return _shaded(model, grid, data, constants, ray, packed, a_max, directional, positional)
+    return _shaded(model, grid, data, constants, ray, packed, a_max, directional, positional,
+                   shadow)
 
 
 def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a_max: float,
-            directional: list, positional: list) -> Classify:
-    """The Blinn–Phong classifier of a lit scene."""
+            directional: list, positional: list, shadow=None) -> Classify:
+    """The Blinn–Phong classifier of a lit scene (``shadow``: each light's irradiance times
+    the volume's transmittance toward it, detached)."""
     it = dr.zeros(mi.Interaction3f)
     it.p = ray.o
     it.time = ray.time
@@ -194,17 +197,38 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
                 base = base * color
         normal = shading.outward_normal(world_gradient, model.min_gradient_sq)
         lights = list(fixed_lights)
-        if positional:
+        if positional or shadow is not None:
             at = dr.zeros(mi.Interaction3f)
             at.p = ray(t)
             at.time = ray.time
+        if positional:
             lights += [light_at(emitter, at) for emitter in positional]
+        if shadow is not None:
+            lights = shadowed(lights, shadow, at, positional)
         color = shading.blinn_phong(normal, view, lights, base, constants.ambient,
                                     constants.diffuse, constants.specular, model.shininess,
                                     model.two_sided)
         return a, color
 
     return classify_shaded
+
+
+def shadowed(lights: list, shadow, at: mi.Interaction3f, positional: list) -> list:
+    """``lights`` (directional ones first, then ``positional``) with each irradiance times
+    the transmittance from ``at`` toward its light (a constant for the derivatives)."""
+    n_directional = len(lights) - len(positional)
+    out = []
+    for index, (w, E, *half) in enumerate(lights):
+        if index < n_directional:
+            dist = mi.Float(dr.inf)
+        else:
+            ds, _ = positional[index - n_directional].sample_direction(at, mi.Point2f(0.5),
+                                                                       False)
+            dist = ds.dist
+        with dr.suspend_grad():
+            T = dr.detach(shadow(at.p, w, dist, index))
+        out.append((w, E * T, *half))
+    return out
 
 
 def scene_lights(scene: mi.Scene) -> tuple[list, list]:

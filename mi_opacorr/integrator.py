@@ -23,6 +23,7 @@ from . import (
     parameters,
     planner,
     read_strategies,
+    self_shadows,
     shading,
     surfaces,
     transfer,
@@ -35,6 +36,7 @@ from .classification import (
     PreintegrationTable,
     TransferTable,
     classifier,
+    scene_lights,
     tabulate,
 )
 from .corrections import CORRECTIONS, correction_for
@@ -240,6 +242,32 @@ PARAMETER_TABLE
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
         self._empty_space(self.grid.macro_ranges())
+        if self.self_shadows != "off" and not self._shaded:
+            raise ValueError(f"opacorr: self_shadows '{self.self_shadows}' shades the samples "
+                             f"of transfer 'shaded' only; set transfer = shaded or "
+                             f"self_shadows = off")
+        self._self_shadows = self_shadows.SelfShadows(self.self_shadows, self.shadow_step)
+
+    def _prepare_light(self, scene: mi.Scene) -> None:
+        """``self_shadows = light_volume``: the directional lights' volumes, built before the
+        render's trace (a build is a kernel of its own)."""
+        if self._shaded:
+            with dr.suspend_grad():
+                self._self_shadows.prepare(self._plan, scene_lights(scene)[0],
+                                           self._march_toward)
+
+    def _march_toward(self, plan: march.Plan, ray: mi.Ray3f) -> mi.Float:
+        """A self-shadow ray's transmittance with ``plan`` (self_shadows.shadow_plan): the
+        transfer function's opacity, no table, no corner cache."""
+        constants = self._constants(attached=False)
+        data = self.grid.data()
+        model = dataclasses.replace(self._model(), shaded=False, segment_domain=None)
+        gray = classifier(model, self.grid, data, constants)
+        cache, self.grid.cache = self.grid.cache, None  # the render's cache stays its own
+        try:
+            return march.transmittance(plan, gray, None, None, ray, mi.Bool(True))
+        finally:
+            self.grid.cache = cache
 
     def _settle_reads(self, scene: mi.Scene) -> None:
         """``auto``: the planner's choice, measured once on this machine (or read from its
@@ -347,6 +375,7 @@ PARAMETER_TABLE
         if self._packed is not None and not self.grid.compact:  # they follow the data
             self._reads.install(self._reads.strategy)  # (packed words are not traversed)
         self._empty_space(self.grid.macro_ranges())  # the data or the TF changed
+        self._self_shadows.forget()
 
     def to_string(self) -> str:
         shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]
@@ -378,6 +407,7 @@ PARAMETER_TABLE
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self._settle_reads(scene)
+        self._prepare_light(scene)
         if not self._renders_in_tiles(scene, sensor, spp):
             return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop,
                                                 evaluate)
@@ -619,8 +649,13 @@ PARAMETER_TABLE
 
     def _classifier(self, scene, ray, constants: Constants, data, packed,
                     a_max: float = 1.0):
+        shadow = None
+        if self._shaded and scene is not None:
+            shadow = self._self_shadows.shadow(self._plan, scene_lights(scene)[0],
+                                               self._march_toward)
         return classifier(self._model(), self.grid, data, constants, scene=scene, ray=ray,
-                          packed=packed, a_max=a_max, on_no_lights=self._warn_no_lights)
+                          packed=packed, a_max=a_max, on_no_lights=self._warn_no_lights,
+                          shadow=shadow)
 
     def _opacity(self, constants: Constants, data, a_max: float = 1.0):
         """The pre-integrated segments' front values: Eq 7's ramp, or the value normalized
@@ -675,6 +710,7 @@ PARAMETER_TABLE
                                "(llvm_ad_rgb or cuda_ad_rgb), not " + VARIANT)
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
+        self._prepare_light(scene)
         film = sensor.film()
         with dr.suspend_grad():
             sampler, spp, ray, weight, pos = wavefront.camera_rays(scene, sensor, seed, spp,

@@ -35,6 +35,10 @@ RAY_ORDERS = ("tiles", "rows")
 #: How the volume meets a scene with shapes (the first is the default): mi_opacorr.light_paths,
 #: or mi_opacorr.surfaces' composite.
 SCENE_LIGHTS = ("paths", "composite")
+#: How the shaded transfer function's samples see their delta lights through the volume (the
+#: first is the default): unshadowed, a march toward each light, a light volume
+#: (mi_opacorr.self_shadows).
+SELF_SHADOWS = ("off", "exact", "light_volume")
 
 #: ``read_strategy``'s values: ``auto`` and :data:`mi_opacorr.read_strategies.STRATEGIES`
 #: names (tests/test_read_strategies.py checks they agree).
@@ -301,6 +305,22 @@ PARAMETERS: tuple[Parameter, ...] = (
         "schemes are the same function inside the volume (trilinear interpolation commutes "
         "with differencing); they differ in the outer voxel layer.",
         summary='step of the `sample` scheme in voxels'),
+    Parameter(
+        "self_shadows", "string", SELF_SHADOWS[0], one_of(lambda: SELF_SHADOWS),
+        "Whether the shaded transfer function's samples are lit through the volume (``transfer "
+        "= shaded``). ``off``: every delta light reaches every sample unattenuated. "
+        "``exact``: each sample marches toward each delta light (steps of ``shadow_step`` unit "
+        "steps, Lacroute's correction to that length, the sample's own step left out) and "
+        "multiplies the light's irradiance by that transmittance. ``light_volume``: per "
+        "directional light a transmittance grid at half the volume's resolution (each of its "
+        "points marched toward the light once, as ``exact``), looked up trilinearly at each "
+        "sample; rebuilt when the light, the transfer function or the data change; point and "
+        "spot lights take ``exact``.",
+        summary="`off`, `exact` (march to each light) or `light_volume` (a grid per sun)"),
+    Parameter(
+        "shadow_step", "float", 1.0, positive("a finite number", "a step in unit steps"),
+        "Step of the self-shadow marches in unit steps (> 0): larger is faster and coarser.",
+        summary="step of the self-shadow marches, in unit steps"),
     Parameter(
         "lookup_memory", "float", DEFAULT_LOOKUP_MEMORY_GIB, non_negative,
         "GiB the integrator may spend on lossless lookup tables of an 8-bit ``opacorr_grid`` "

@@ -204,9 +204,12 @@ def render_rays(
         p = o[None] + t[..., None] * d[None]
         return classify(grid.trilinear(p), max_value, opacity_points, color_points)
 
+    def opacity_local(p):
+        return classify(grid.trilinear(p), max_value, opacity_points, color_points)[0]
+
     shaded_at = None if shading is None else shaded_colours(
         grid, o, d, origins, directions, shading, max_value, march_options["unit_step"],
-        classified, color_points)
+        classified, color_points, opacity_local)
     if march_options.get("correction") == "preintegrated" and (
             opacity_points is not None or color_points is not None):
         # segments between data values, integrated exactly through the TF
@@ -233,9 +236,10 @@ def render_rays(
 
 
 def shaded_colours(grid: Grid, o, d, origins, directions, shading: Shading, max_value: float,
-                   unit_step: float, classified, color_points):
+                   unit_step: float, classified, color_points, opacity_local=None):
     """``color_at(t)`` of the shaded transfer function along the rays (grid coordinates
-    ``o + t d``; the TF's colour, if any, times the base colour)."""
+    ``o + t d``; the TF's colour, if any, times the base colour; ``opacity_local(p)``: the
+    opacity at local points, for the self-shadow march)."""
 
     def color_at(t):
         p = o[None] + t[..., None] * d[None]
@@ -246,7 +250,10 @@ def shaded_colours(grid: Grid, o, d, origins, directions, shading: Shading, max_
         # zero test on the normalized data's change per unit step, as the integrator does
         min_length = shading.zero_gradient * max_value / unit_step
         normal = outward_normal(world_gradient(grid, index_gradient), min_length)
-        lights = lights_at(origins + t[..., None] * directions, shading)
+        points = origins + t[..., None] * directions
+        lights = lights_at(points, shading)
+        if shading.shadow_step is not None:
+            lights = shadowed_lights(grid, points, lights, shading, unit_step, opacity_local)
         per_sample = shading
         if color_points is not None:  # the transfer function's colour times the base colour
             base = classified(t)[1] * np.asarray(shading.base_color, np.float64)
@@ -254,6 +261,52 @@ def shaded_colours(grid: Grid, o, d, origins, directions, shading: Shading, max_
         return blinn_phong(normal, -directions[None], lights, per_sample)
 
     return color_at
+
+
+#: The self-shadow march stops once its transmittance is at or below this
+#: (mi_opacorr.march.SHADOW_MIN_TRANSMITTANCE).
+SHADOW_MIN_TRANSMITTANCE = 1e-4
+
+
+def shadowed_lights(grid: Grid, points, lights: list, shading: Shading, unit_step: float,
+                    opacity_local) -> list:
+    """``lights`` (directional, then point lights) with each irradiance times the volume's
+    transmittance from world ``points`` toward it: steps of ``shading.shadow_step`` unit
+    steps, the first half a step out, each sample's opacity under Lacroute's correction to
+    the step's length, stopped after the step where T first falls to 1e-4."""
+    M = np.asarray(grid.to_local, np.float64)
+    out = []
+    for index, (w, E) in enumerate(lights):
+        w = np.broadcast_to(w, np.shape(points))
+        if index < len(shading.lights):
+            dist = np.full(np.shape(points)[:-1], np.inf)
+        else:
+            position = np.asarray(shading.point_lights[index - len(shading.lights)][0])
+            dist = np.linalg.norm(position - points, axis=-1)
+        T = transmittance_toward(points @ M[:3, :3].T + M[:3, 3], w @ M[:3, :3].T, dist,
+                                 unit_step * shading.shadow_step, shading.shadow_step,
+                                 opacity_local)
+        out.append((w, E * T[..., None]))
+    return out
+
+
+def transmittance_toward(o, d, dist, step: float, power: float, opacity_local) -> np.ndarray:
+    """Transmittance along local rays ``o + t d`` (``t`` in world units) up to ``dist``."""
+    shape = np.shape(o)[:-1]
+    o, d, dist = o.reshape(-1, 3), d.reshape(-1, 3), dist.reshape(-1)
+    t0, t1 = unit_box_interval(o, d)
+    t_enter, t_exit = np.maximum(t0, 0.0), np.minimum(t1, dist)
+    n = np.where(t_exit > t_enter, np.floor((t_exit - t_enter) / step + 0.5), 0.0)
+    T = np.ones(len(o))
+    alive = np.ones(len(o), bool)
+    for k in range(int(n.max()) if len(n) else 0):
+        live = alive & (k < n)
+        t = t_enter + (k + 0.5) * step
+        p = o + np.where(live, t, 0.0)[:, None] * d
+        a = np.clip(opacity_local(p), 0.0, 1.0)
+        T = np.where(live, T * (1.0 - a) ** power, T)
+        alive = live & (T > SHADOW_MIN_TRANSMITTANCE)
+    return T.reshape(shape)
 
 
 #: Steps of the twin's brute-force integration of one segment through a transfer function.

@@ -32,6 +32,8 @@ class Shading:
     base_color: tuple = (1.0, 1.0, 1.0)
     two_sided: bool = True
     zero_gradient: float = 1e-6
+    #: ``self_shadows = exact``: the shadow march's step in unit steps (None: off)
+    shadow_step: float | None = None
 
 
 def lights_at(points: np.ndarray, shading: Shading) -> list:

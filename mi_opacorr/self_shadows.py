@@ -1,0 +1,146 @@
+r"""Self-shadowing of the shaded transfer function: the delta lights seen through the volume.
+
+``self_shadows = exact``: each sample of the shaded march marches toward each delta light
+(:func:`mi_opacorr.march.transmittance` with :func:`shadow_plan`: steps of ``shadow_step``
+unit steps, the first half a step from the sample, one sample a step under Lacroute's
+correction to its length, ``a' = 1 - (1 - a)^shadow_step``) and that light's irradiance is
+multiplied by the transmittance. Its cost grows with the samples times the steps to the
+light.
+
+``self_shadows = light_volume``: per directional light a transmittance grid
+(:class:`LightVolume`) at :data:`LIGHT_VOLUME_DOWNSAMPLE` times coarser than the volume,
+each of its points marched toward the light once as ``exact`` does (deep-shadow-map style,
+Hadwiger et al. 2006), looked up trilinearly (cell-centred, clamped) at every sample. Built
+at the first render that needs it and rebuilt when the light's direction, the transfer
+function or the data change. Point and spot lights take ``exact``.
+
+Both are constants in the differential passes (the shadows are not differentiated). The
+float64 twin of the march is :mod:`mi_opacorr.twin.march`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import march
+from .grid import Grid
+
+#: The light volume's points per voxel of the grid, per axis: half the resolution.
+LIGHT_VOLUME_DOWNSAMPLE = 2
+
+#: The first shadow sample lies half a step from the shaded sample (a midpoint rule: the
+#: sample's own step is left out, as a ray's first sample sees nothing in front of it).
+SHADOW_SAMPLE_OFFSET = 0.5
+
+#: ``shadow(p, w, dist, light) -> T``: the transmittance from world points ``p`` toward
+#: delta light number ``light`` along ``w`` (``dist``: the light's distance, inf for a sun).
+Shadow = Callable[[mi.Point3f, mi.Vector3f, mi.Float, int], mi.Float]
+
+
+def shadow_plan(plan: march.Plan, shadow_step: float) -> march.Plan:
+    """The self-shadow march: the render's grid and empty space, ``shadow_step`` unit steps
+    a step, one sample a step corrected to the step's length, no termination threshold
+    (:func:`mi_opacorr.march.transmittance` stops at its own)."""
+    if shadow_step == 1.0:
+        def correct(alphas):
+            return alphas
+    else:
+        def correct(alphas):  # Lacroute's correction to shadow_step unit steps
+            return [1.0 - dr.power(1.0 - dr.clip(a, 0.0, 1.0), shadow_step) for a in alphas]
+    out = march.Plan(plan.grid, plan.unit_step * shadow_step, 1, SHADOW_SAMPLE_OFFSET,
+                     False, 1.0, False, correct, None)
+    out.skip, out.visible = plan.skip, plan.visible
+    return out
+
+
+def light_volume_resolution(resolution: tuple[int, int, int]) -> tuple[int, int, int]:
+    """Points of the light volume per axis (x, y, z): at least 2 where the grid has 2."""
+    return tuple(max(min(n, 2), -(-n // LIGHT_VOLUME_DOWNSAMPLE)) for n in resolution)
+
+
+class LightVolume:
+    """The transmittance toward one directional light on a lattice over the grid's box
+    (cell-centred in the box's local frame), looked up trilinearly."""
+
+    def __init__(self, grid: Grid, toward_light: tuple[float, float, float],
+                 transmittance: Callable[[mi.Ray3f], mi.Float]) -> None:
+        self.grid = grid
+        self.toward_light = toward_light
+        self.resolution = light_volume_resolution(grid.resolution)
+        mx, my, mz = self.resolution
+        i = dr.arange(mi.UInt32, mx * my * mz)
+        local = [(mi.Float(c) + 0.5) / m for c, m in
+                 ((i % mx, mx), ((i // mx) % my, my), (i // (mx * my), mz))]
+        to_world = np.linalg.inv(grid.to_local)
+        p = mi.Point3f(*(sum(float(to_world[r, c]) * local[c] for c in range(3))
+                         + float(to_world[r, 3]) for r in range(3)))
+        with dr.suspend_grad():
+            T = transmittance(mi.Ray3f(p, mi.Vector3f(*toward_light)))
+            dr.eval(T)
+        self.texture = mi.Texture3f(mi.TensorXf(T, shape=(mz, my, mx, 1)),
+                                    filter_mode=dr.FilterMode.Linear,
+                                    wrap_mode=dr.WrapMode.Clamp)
+
+    def lookup(self, g: mi.Point3f) -> mi.Float:
+        """The transmittance at grid coordinates ``g`` (voxel centres at integers)."""
+        n = self.grid.resolution
+        local = mi.Point3f(*((g[a] + 0.5) / n[a] for a in range(3)))
+        return self.texture.eval(local)[0]
+
+
+def direction_of(emitter: mi.Emitter) -> tuple[float, float, float]:
+    """The unit direction toward a directional emitter (one evaluation, a Python tuple)."""
+    it = dr.zeros(mi.Interaction3f)
+    ds, _ = emitter.sample_direction(it, mi.Point2f(0.5), False)
+    return tuple(float(dr.slice(c)) for c in ds.d)
+
+
+class SelfShadows:
+    """The integrator's self-shadowing: its mode and step, and the light volumes built for
+    the current transfer function and data (keyed by the light's direction)."""
+
+    def __init__(self, mode: str, shadow_step: float) -> None:
+        self.mode = mode
+        self.shadow_step = shadow_step
+        self._volumes: dict[tuple, LightVolume] = {}
+
+    def forget(self) -> None:
+        """The transfer function or the data changed: every light volume is stale."""
+        self._volumes = {}
+
+    def prepare(self, plan: march.Plan, directional: list, march_toward) -> list:
+        """The light volumes of the directional lights, built where missing (outside any
+        symbolic loop: a build evaluates its own kernel)."""
+        if self.mode != "light_volume":
+            return []
+        toward = self._toward(plan, march_toward)
+        volumes = []
+        for emitter in directional:
+            key = direction_of(emitter)
+            if key not in self._volumes:
+                self._volumes[key] = LightVolume(plan.grid, key, toward)
+            volumes.append(self._volumes[key])
+        return volumes
+
+    def shadow(self, plan: march.Plan, directional: list, march_toward) -> Shadow | None:
+        """The :data:`Shadow` of this trace (None: ``off``). ``march_toward(plan, ray)``
+        marches a shadow ray with ``plan``."""
+        if self.mode == "off":
+            return None
+        volumes = self.prepare(plan, directional, march_toward)
+        toward = self._toward(plan, march_toward)
+
+        def shadow(p, w, dist, light):
+            if light < len(volumes):
+                return volumes[light].lookup(plan.grid.world_to_grid(p))
+            return toward(mi.Ray3f(p, w, dist))
+
+        return shadow
+
+    def _toward(self, plan: march.Plan, march_toward):
+        step = shadow_plan(plan, self.shadow_step)
+        return lambda ray: march_toward(step, ray)
