@@ -1,0 +1,105 @@
+"""Self-shadowing of the shaded transfer function: what ``exact`` and ``light_volume`` cost
+against ``off`` and how far the light volume lies from ``exact`` (issue 36).
+
+Real CTs through ``load_volume`` (the foot 256^3 and the engine 256^2 x 128, 8-bit, their
+``window`` preset), shaded, lacroute N = 2, the CLI's framing and key light (a directional
+emitter), ``--resolution`` square, warm medians of ``--repeats`` interleaved (the first
+render, compile and, for ``light_volume``, its build included, apart). Errors are the mean
+absolute difference of the RGB images against ``exact`` (``light_volume``; ``off``: the
+size of the shadow itself), on images in [0, 1].
+
+Outputs: figures/bench_self_shadows{suffix}.{csv,json,png} (the PNG: the foot off, exact,
+light volume).
+
+Usage: python scripts/bench_self_shadows.py [--resolution 256] [--repeats 3] [--suffix _amd]
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from mi_opacorr import cpu, harness
+from mi_opacorr.datasets import DATASETS, data_dir
+from mi_opacorr.volume_io import load_volume
+from mi_opacorr.volume_scenes import volume_scene
+
+NAME = "bench_self_shadows"
+KINDS = ("foot", "engine")
+MODES = ("off", "exact", "light_volume")
+VIEW = "30,20"
+#: The issue's goals: the light volume at most this times ``off`` at 256^3, its mean error.
+GOALS = {"light_volume_over_off": 1.3, "mean_error": 0.005}
+
+
+def frame(scene) -> tuple[float, np.ndarray]:
+    start = time.perf_counter()
+    image = mi.render(scene)
+    dr.eval(image)
+    dr.sync_thread()
+    return 1e3 * (time.perf_counter() - start), np.asarray(image)
+
+
+def measure(kind: str, volume, resolution: int, repeats: int) -> tuple[list, dict]:
+    scenes = {mode: mi.load_dict(volume_scene(
+        volume, VIEW, (resolution, resolution), transfer="shaded", correction="lacroute",
+        oversampling=2, transfer_function="window", self_shadows=mode)) for mode in MODES}
+    first = {mode: frame(scene)[0] for mode, scene in scenes.items()}
+    times = {mode: [] for mode in MODES}
+    for _ in range(repeats):
+        for mode, scene in scenes.items():
+            times[mode].append(frame(scene)[0])
+    images = {mode: frame(scene)[1][..., :3] for mode, scene in scenes.items()}
+    off = statistics.median(times["off"])
+    rows = []
+    for mode in MODES:
+        ms = statistics.median(times[mode])
+        rows.append({"kind": kind, "dims": "x".join(map(str, volume.dims)), "mode": mode,
+                     "ms": f"{ms:.1f}", "first_ms": f"{first[mode]:.0f}",
+                     "over_off": f"{ms / off:.3f}",
+                     "mean_error_vs_exact": f"{np.abs(images[mode] - images['exact']).mean():.5f}",
+                     "max_error_vs_exact": f"{np.abs(images[mode] - images['exact']).max():.4f}",
+                     "cpu": cpu.describe()})
+    return rows, images
+
+
+def plot(images: dict, path) -> None:
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(MODES), figsize=(4 * len(MODES), 4.2))
+    for ax, mode in zip(axes, MODES, strict=True):
+        ax.imshow(np.clip(images[mode], 0.0, 1.0) ** (1 / 2.2))
+        ax.set_title(f"self_shadows = {mode}")
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def configure(parser) -> None:
+    parser.add_argument("--resolution", type=int, default=256)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--suffix", default="")
+    parser.add_argument("--data-dir", default=None)
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    folder = data_dir(run.args.data_dir)
+    rows, shown = [], None
+    for kind in KINDS:
+        entry = DATASETS[kind]
+        volume = load_volume(folder / entry.path, dims=entry.dims, dtype=entry.dtype,
+                             spacing=entry.spacing)
+        measured, images = measure(kind, volume, run.args.resolution, run.args.repeats)
+        rows += measured
+        shown = shown or images
+        print(measured, flush=True)
+    run.finish(rows, plot=lambda path: plot(shown, path), suffix=run.args.suffix,
+               resolution=run.args.resolution, oversampling=2, view=VIEW, goals=GOALS)
+
+
+if __name__ == "__main__":
+    main()
