@@ -18,6 +18,7 @@ PLUGIN_NAME = "opacorr"
 
 _INTEGRATOR_MODULE = "mi_opacorr.integrator"
 _GRID_MODULE = "mi_opacorr.compact_grid"
+_MEDIUM_MODULE = "mi_opacorr.medium"
 
 
 def register() -> None:
@@ -37,6 +38,8 @@ def register() -> None:
     mi.register_texture(grid.PLUGIN_NAME, lambda props: grid.OpacorrGrid(props))
     module = _module_for(_INTEGRATOR_MODULE, variant)
     mi.register_integrator(PLUGIN_NAME, lambda props: module.OpacorrIntegrator(props))
+    medium = _module_for(_MEDIUM_MODULE, variant)
+    mi.register_medium(medium.PLUGIN_NAME, lambda props: medium.OpacorrMedium(props))
 
 
 def _module_for(name: str, variant: str):
