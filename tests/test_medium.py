@@ -25,7 +25,6 @@ from test_light_paths import (
     unshadowed,
 )
 
-
 SPP = 64
 WIDTH = 16
 
