@@ -1,6 +1,6 @@
 """The march's corner reuse: loop state that lets a lookup take what its lane's previous
 sample read instead of reading it again (the tiled render's specializations to its rays,
-:meth:`mi_opacorr.integrator.OpacorrIntegrator._render_plan`).
+:func:`mi_opacorr.plans.render_plan`).
 
 - :class:`CellCache` (rays near a grid axis, N >= 2): the lower corner and the 8 corner values
   of the last cell; a sample in the same cell takes them (about (N - 1) / N of the samples).

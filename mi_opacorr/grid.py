@@ -721,3 +721,34 @@ def check_table_size(voxels: int) -> None:
             f"of {voxels} voxels needs {4 * voxels} entries, more than one Dr.Jit array holds "
             f"({MAX_ARRAY_ENTRIES}); read the volume as an opacorr_grid "
             "(mi_opacorr.load_volume(...).plugin_dict()), or use gradient = 'sample'")
+
+
+def read_plugin_volume(props: mi.Properties) -> tuple[mi.Volume, tuple[int, int, int]]:
+    """The nested gridvolume or opacorr_grid and its resolution ``(nx, ny, nz)``, checked
+    once at load (an opacorr_grid checked its data when it was packed)."""
+    volume = props.get("volume", None)
+    if volume is None:
+        raise ValueError(
+            "opacorr: parameter 'volume' is required: nest a <volume type=\"gridvolume\" "
+            "name=\"volume\"> or a <texture type=\"opacorr_grid\" name=\"volume\"> (dict "
+            "key 'volume', e.g. mi_opacorr.load_volume(path).plugin_dict()) in the integrator"
+        )
+    if getattr(volume, "is_opacorr_grid", False):
+        return volume, tuple(volume.resolution)
+    if not isinstance(volume, mi.Volume) or "data" not in mi.traverse(volume):
+        raise ValueError(f"opacorr: parameter 'volume' must be a gridvolume or an "
+                         f"opacorr_grid, got {volume!r}")
+    values = np.asarray(mi.traverse(volume)["data"], np.float32)
+    if values.ndim != 4 or values.shape[-1] != 1:
+        raise ValueError(
+            "opacorr: parameter 'volume' must hold a single-channel grid, got data of "
+            f"shape {values.shape} (z, y, x, channels)"
+        )
+    bad = ~np.isfinite(values)
+    if bad.any():
+        z, y, x, _ = np.argwhere(bad)[0]
+        raise ValueError(
+            f"opacorr: parameter 'volume' holds {int(bad.sum())} NaN/Inf values "
+            f"(first at z={z}, y={y}, x={x}); the data must be finite"
+        )
+    return volume, tuple(int(n) for n in values.shape[2::-1])

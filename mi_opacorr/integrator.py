@@ -17,32 +17,27 @@ import mitsuba as mi
 import numpy as np
 
 from . import (
-    corner_cache,
+    differential,
     light_paths,
     march,
     parameters,
     planner,
+    plans,
     read_strategies,
     self_shadows,
-    shading,
     surfaces,
+    trace_constants,
     transfer,
     wavefront,
 )
 from .classification import (
-    TF_DIRECT_MAX_POINTS,
     Constants,
     Model,
-    PreintegrationTable,
-    TransferTable,
     classifier,
     scene_lights,
-    tabulate,
 )
-from .corrections import CORRECTIONS, correction_for
-from .empty_space import MacroGrid
-from .grid import MACRO_CELL, Grid
-from .lookup import FaceWords
+from .corrections import correction_for
+from .grid import Grid, read_plugin_volume
 from .parameters import PREINTEGRATED
 
 #: Variant this module's class was defined for (Mitsuba binds Python plugins to one variant).
@@ -51,36 +46,13 @@ VARIANT = mi.variant()
 #: ``sample()`` runs per pixel on plain Python floats in ``scalar_*`` variants.
 IS_SCALAR = VARIANT.startswith("scalar")
 
-#: Empty-space skipping is turned off where fewer macro cells than this are empty: its
-#: per-step cell lookup would cost more than it saves (Marschner-Lobb has none).
-MIN_EMPTY_FRACTION = 0.05
-
-#: ... and where fewer than this fraction over N are: the lookup is paid once a unit step
-#: and saves its N samples. At N = 1 (bench_skipping.csv, CT data, every fraction measured
-#: with skipping forced on) 29 % empty cells ran at 1.00x, 15-23 % slower; at N = 2, 15 %
-#: about even.
-SKIP_BREAK_EVEN_AT_UNIT_SAMPLING = 0.30
-
-
-def min_empty_fraction(oversampling: int) -> float:
-    """The share of empty macro cells from which empty-space skipping is taken."""
-    return max(MIN_EMPTY_FRACTION, SKIP_BREAK_EVEN_AT_UNIT_SAMPLING / oversampling)
-
-
 #: Name of the accumulated-opacity AOV (an extra film channel after R, G, B).
 OPACITY_AOV = "opacity"
 
 NAN = float("nan")
 
-#: Upper clamp of sample opacities in the differential passes only: 1 - 2^-24, the largest
-#: float32 below 1. Lacroute's ``1 - (1 - a)^(1/N)`` and the pre-integration warp
-#: ``(1 - s)^(1/3)`` have infinite slopes at 1, so their derivatives are taken there.
-DIFFERENTIAL_A_MAX = 1.0 - 2.0**-24
 
 
-#: The oversampling from which shaded renders without gradient words reuse the last cell's
-#: values and gradients in every view, not only near a grid axis (measured at N = 2 and 5).
-OBLIQUE_SHADED_CELLS = 5
 
 
 class OpacorrIntegrator(mi.SamplingIntegrator):
@@ -109,7 +81,10 @@ PARAMETER_TABLE
     (evaluated once per ray) and ``point``/``spot`` (evaluated at every sample); other
     emitters raise an error. Without emitters only the ambient term is traced (and a warning
     logged). Where the gradient vanishes (a change of the normalized data below 1e-6 per
-    unit step) the normal is zero and the sample gets the ambient term only.
+    unit step) the normal is zero and the sample gets the ambient term only. With
+    ``self_shadows`` (``exact``, ``light_volume``: :mod:`mi_opacorr.self_shadows`) each delta
+    light's irradiance is multiplied by the volume's transmittance from the sample toward
+    it; ``off`` (the default) lights every sample unattenuated, as the paper.
 
     Degenerate voxels of ``newman`` and ``exact``: a zero unit sample gives ``p = 0`` (the voxel is
     skipped: a property of the method), an all-zero voxel gives ``p = 0``, and a voxel whose
@@ -123,7 +98,8 @@ PARAMETER_TABLE
     lossless: the same images); its ``grid`` gradients come from lossless lookup tables
     within ``lookup_memory`` (in cache the float32 path's table), else on the fly; it is not
     traversed (not differentiable). Not supported: multi-channel grids, other volume
-    plugins, participating media.
+    plugins, participating media in the scene (the volume itself becomes one for
+    ``volpath`` as ``opacorr_medium``: :mod:`mi_opacorr.medium`).
 
     The scene around the volume: a nested sampling integrator (a child ``<integrator>``,
     dict key ``nested``: ``path``, ``prb``, ``direct``, ``aov``, ...) says how everything
@@ -161,8 +137,9 @@ PARAMETER_TABLE
     table's warp have infinite slopes at 1. Gradients are those of the render as computed,
     early termination included: voxels behind a ray's stop get none from that ray. Behind
     a nested integrator the volume's parameters stay differentiable along the camera
-    segment; what lies behind it is a constant (surfaces, emitters, BSDFs and, with
-    ``paths``, the volume's shadows and reflections are not differentiated).
+    segment and, with ``paths``, along every shadow ray (the paths replayed with the
+    primal's random numbers); the rest is a constant (surfaces, emitters, BSDFs, the volume
+    seen in a mirror, and self-shadows are not differentiated).
     The primal render (``mi.render`` without ``params``) traces the same kernel as before.
 
     Every choice above is fixed at trace time: the ray loop is one symbolic loop, the N
@@ -183,10 +160,13 @@ PARAMETER_TABLE
 
     #: Recognized by :func:`mi_opacorr.surfaces.read_nested` (no opacorr inside opacorr).
     is_opacorr = True
+    # the transfer function's constants and model of a trace (mi_opacorr.trace_constants)
+    _constants = trace_constants.constants
+    _model = trace_constants.model
 
     def __init__(self, props: mi.Properties) -> None:
         super().__init__(props)
-        self.volume, self.resolution = _read_volume(props)
+        self.volume, self.resolution = read_plugin_volume(props)
         self.nested = surfaces.read_nested(props)  # what renders the rest of the scene
         self._default_nested = None  # surfaces.DEFAULT_NESTED, made when a scene needs it
         self.grid = Grid(self.volume, self.resolution)
@@ -223,25 +203,15 @@ PARAMETER_TABLE
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
             name in props for name in ("samples_per_pass", "timeout"))
-        # Traversable copies of the transfer-function parameters (JIT variants): the primal
-        # kernel bakes the Python floats in, the differential passes read these.
-        self._parameters = {} if IS_SCALAR else {
-            name: mi.Color3f(*self.base_color) if name == "base_color"
-            else mi.Float(getattr(self, name)) for name in parameters.DIFFERENTIABLE}
-        if not IS_SCALAR:  # the transfer function's control values
-            if self._tf.opacity is not None:
-                self._parameters["opacity_values"] = mi.Float([a for _, a in self._tf.opacity])
-            if self._tf.color is not None:
-                self._parameters["color_values"] = mi.Float(
-                    [c for row in self._tf.color for c in row[1:]])
-        table = self._segment_table() if self._preintegrated else None
+        self._parameters = trace_constants.traversable(self)  # what mi.traverse shows
+        table = plans.segment_table(self) if self._preintegrated else None
         # Correction code is only traced where it changes something (none, N = 1).
         correct = None if self._preintegrated else correction_for(self.correction,
                                                                    self.oversampling)
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
-        self._empty_space(self.grid.macro_ranges())
+        plans.install_empty_space(self, self.grid.macro_ranges())
         if self.self_shadows != "off" and not self._shaded:
             raise ValueError(f"opacorr: self_shadows '{self.self_shadows}' shades the samples "
                              f"of transfer 'shaded' only; set transfer = shaded or "
@@ -254,18 +224,24 @@ PARAMETER_TABLE
         if self._shaded:
             with dr.suspend_grad():
                 self._self_shadows.prepare(self._plan, scene_lights(scene)[0],
-                                           self._march_toward)
+                                           self._shadow_march)
 
-    def _march_toward(self, plan: march.Plan, ray: mi.Ray3f) -> mi.Float:
-        """A self-shadow ray's transmittance with ``plan`` (self_shadows.shadow_plan): the
-        transfer function's opacity, no table, no corner cache."""
+    def _shadow_march(self, plan: march.Plan, ray: mi.Ray3f, sampler=None, active=True,
+                      segments: bool = False, offset=None) -> mi.Float:
+        """The volume's transmittance along a shadow ray with ``plan``
+        (:func:`march.transmittance`): the transfer function's opacity, no shading, no corner
+        cache (a self-shadow march inside the render keeps the render's own). ``segments``:
+        read as ``plan``'s pre-integration table reads it (the render's own plan)."""
         constants = self._constants(attached=False)
         data = self.grid.data()
-        model = dataclasses.replace(self._model(), shaded=False, segment_domain=None)
+        model = dataclasses.replace(self._model(), shaded=False)
+        if not segments:
+            model = dataclasses.replace(model, segment_domain=None)
         gray = classifier(model, self.grid, data, constants)
-        cache, self.grid.cache = self.grid.cache, None  # the render's cache stays its own
+        cache, self.grid.cache = self.grid.cache, None
         try:
-            return march.transmittance(plan, gray, None, None, ray, mi.Bool(True))
+            return march.transmittance(plan, gray, self._opacity(constants, data), sampler, ray,
+                                       mi.Bool(active), offset)
         finally:
             self.grid.cache = cache
 
@@ -276,7 +252,7 @@ PARAMETER_TABLE
 
         def march(ray):
             with dr.suspend_grad():
-                return self._march(self._render_plan(ray), scene, None, ray, mi.Bool(True),
+                return self._march(plans.render_plan(self, ray), scene, None, ray, mi.Bool(True),
                                    offset=jitter)
 
         self._reads.settle(march)
@@ -294,46 +270,6 @@ PARAMETER_TABLE
     @_packed.setter
     def _packed(self, table) -> None:
         self._reads.packed = table
-
-    def _empty_space(self, ranges: tuple) -> None:
-        """Empty-space skipping under the current transfer function, where it is lossless
-        (not for preintegrated segments, registered corrections or scalar variants, and not
-        where ``empty_space_skipping`` is off): each ray marched only where its box meets
-        the cells that are not empty (``plan.visible``), and the steps over cubes of empty
-        macro cells (``plan.skip``) where at least :func:`min_empty_fraction` of the cells
-        are empty (below, the per-step lookup costs more than it saves)."""
-        self._plan.skip = self._plan.visible = None
-        built_in = self.correction in CORRECTIONS
-        if (not self.empty_space_skipping or self._preintegrated or not built_in
-                or IS_SCALAR):  # scalar variants: no gathers of the cell distances
-            return
-        lo, hi = ranges  # per macro cell
-        # a slab of a bricked render: its cells sit at its first layer's cell of the whole
-        macro = MacroGrid(transfer.zero_opacity(self._tf, self.max_value, lo, hi),
-                          z_origin=self.grid.z_origin // MACRO_CELL,
-                          z_cells=-(-self.resolution[2] // MACRO_CELL),
-                          resolution=self.resolution)
-        self._plan.visible = macro.visible
-        if macro.fraction >= min_empty_fraction(self.oversampling):
-            self._plan.skip = macro
-
-    def _segment_table(self):
-        """``preintegrated``: Eq 7's analytic table, or the table through the transfer
-        function over its domain (its points' data values, and [0, M] where Eq 7 fills in)."""
-        if self._tf.empty:
-            return PreintegrationTable(self.oversampling, self.preintegration_resolution)
-        tf = self._tf
-        xs = [x for rows in (tf.opacity, tf.color) if rows for x, *_ in rows]
-        if tf.opacity is None or tf.color is None:  # Eq 7 varies over [0, M]
-            xs += [0.0, self.max_value]
-        low, high = min(xs), max(xs)
-        high = high if high > low else low + 1.0
-
-        def classify(s):  # over the table's normalized domain
-            return transfer.evaluate(tf, low + s * (high - low), self.max_value)
-
-        return TransferTable(classify, (low, high), self.oversampling,
-                             self.preintegration_resolution, gray=tf.color is None)
 
     # ------------------------------------------------------------------ Mitsuba API
 
@@ -365,16 +301,16 @@ PARAMETER_TABLE
         for name, value in self._parameters.items():
             current = [float(c) for c in np.ravel(np.asarray(dr.detach(value)))]
             if name in ("opacity_values", "color_values"):
-                self._tf = self._tf_with(name, current)
+                self._tf = trace_constants.tf_with(self, name, current)
                 continue
             check = parameters.BY_NAME[name].check
             setattr(self, name, check(name, current if name == "base_color" else current[0]))
         if self._preintegrated and not self._tf.empty and (self._tf, self.max_value) != before:
-            self._plan.table = self._segment_table()  # the TF table follows the TF (and M)
+            self._plan.table = plans.segment_table(self)  # the TF table follows the TF (and M)
         self.grid.refresh()
         if self._packed is not None and not self.grid.compact:  # they follow the data
             self._reads.install(self._reads.strategy)  # (packed words are not traversed)
-        self._empty_space(self.grid.macro_ranges())  # the data or the TF changed
+        plans.install_empty_space(self, self.grid.macro_ranges())  # the data or the TF changed
         self._self_shadows.forget()
 
     def to_string(self) -> str:
@@ -408,7 +344,7 @@ PARAMETER_TABLE
             sensor = scene.sensors()[sensor]
         self._settle_reads(scene)
         self._prepare_light(scene)
-        if not self._renders_in_tiles(scene, sensor, spp):
+        if not plans.renders_in_tiles(self, scene, sensor, spp):
             return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop,
                                                 evaluate)
         film = sensor.film()
@@ -420,7 +356,7 @@ PARAMETER_TABLE
             offset = [sampler.next_1d()] if self.jitter else []
             lanes = wavefront.lanes_in_tiles(*wavefront.film_pixels(film), spp)
             ray, weight, pos, *offset = wavefront.permute(lanes, ray, weight, pos, *offset)
-            L, T = self._march(self._render_plan(ray), scene, sampler, ray, mi.Bool(True),
+            L, T = self._march(plans.render_plan(self, ray), scene, sampler, ray, mi.Bool(True),
                                offset=offset[0] if offset else None)
             value, aovs = mi.Spectrum(L) * weight, [1.0 - T]
             if wavefront.splats_each_pixel(film, spp):
@@ -434,82 +370,6 @@ PARAMETER_TABLE
             if evaluate:
                 dr.eval(image)
             return image
-
-    def _render_plan(self, ray: mi.Ray3f) -> march.Plan:
-        """The plan of a tiled render, specialized to its rays where that was measured to
-        pay (bench_user_path --no-axis, --no-reuse): gray renders (shaded ones:
-        :meth:`_shaded_plan`) the axis the rays run exactly along, if
-        any (their other coordinates stay constant), and corner reuse
-        (:mod:`~mi_opacorr.corner_cache`) for a packed grid: along x the face shift (a step
-        to the next cell reads one face: one face word, or 4 values from words read once
-        per word along x), along another axis at
-        N >= 2 the last cell's corners, where a packet's lanes cross cells together and
-        about (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the
-        lanes rarely skip a read together and the branch costs more than it saves)."""
-        if self._shaded:
-            return self._shaded_plan(ray)
-        exact, near = self.grid.ray_axes(ray)
-        along = exact if self._axis_specialized else None
-        # a face is one face word, or 4 packed values (a benchmark's cell words have none)
-        reads_faces = self.grid.corners is None or isinstance(self.grid.corners, FaceWords)
-        reuse = None
-        if self._corner_reuse and self.grid.compact:
-            if exact == 0 and reads_faces:
-                # the rows' words where no face words are (measured where they are too:
-                # 0.95-1.15x of them at 256^3-512^3, +x, N = 1, 2, 5; in cache 0.86-1.00x)
-                shares = (self._row_words and self.grid.corners is None
-                          and self.grid.data().rows_share_words)
-                reuse = corner_cache.WORD_FACES if shares else corner_cache.FACES
-            elif self.oversampling >= 2 and near is not None:
-                reuse = corner_cache.CELLS
-        if along is None and reuse is None:
-            return self._plan
-        plan = copy.copy(self._plan)
-        plan.along, plan.reuse = along, reuse
-        return plan
-
-    def _shaded_plan(self, ray: mi.Ray3f) -> march.Plan:
-        """A shaded tiled render's plan: the face shift of values and gradients for rays
-        exactly along x where each face is one face word and 4 gradient words (the ``grid``
-        scheme from the packed grid's lookup tables: every lookup of a sample is its own;
-        measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x); without
-        the tables the last cell's values and gradients (:meth:`_shaded_cells`)."""
-        reuse = None
-        if (self._corner_reuse and self.grid.compact and self.gradient == "grid"
-                and not self.grid.float_table):  # the grid scheme from the packed words
-            if self._packed is None:  # no gradient words: 32 reads a sample
-                reuse = corner_cache.SHADED_CELLS if self._shaded_cells(ray) else None
-            elif (isinstance(self.grid.corners, FaceWords)
-                  and self.grid.ray_axes(ray)[0] == 0):
-                reuse = corner_cache.SHADED_FACES
-        if reuse is None:
-            return self._plan
-        plan = copy.copy(self._plan)
-        plan.reuse = reuse
-        return plan
-
-    def _shaded_cells(self, ray: mi.Ray3f) -> bool:
-        """Whether a shaded render whose lookups read 32 packed values a sample (the
-        ``grid`` scheme without gradient words, e.g. 1024^3 under the default
-        ``lookup_memory``) reuses the last cell's values and gradients: near a grid axis at
-        N >= 2 and in any view at N >= 5 (bench_user_path_shaded_cells, 1024^3: along the
-        axes faster at N = 2 and 5, obliquely a little faster at N = 5 and, in an earlier
-        run, slower at N = 2, where a packet's lanes enter new cells apart)."""
-        return self.oversampling >= OBLIQUE_SHADED_CELLS or (
-            self.oversampling >= 2 and self.grid.ray_axes(ray)[1] is not None)
-
-    def _renders_in_tiles(self, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:
-        """Whether :meth:`render` marches in tiles: LLVM (where the order's cache benefit
-        was measured), no scene around the volume (its integrator draws random numbers per
-        lane), one wavefront (Mitsuba splits larger ones into passes) and no render
-        properties Mitsuba's own render handles (``samples_per_pass``, ``timeout``)."""
-        if not VARIANT.startswith("llvm") or self._mitsuba_render:
-            return False
-        if self._nested_for(scene) is not None:
-            return False
-        width, height = wavefront.film_pixels(sensor.film())
-        spp = spp or sensor.sampler().sample_count()
-        return width * height * spp < wavefront.MAX_WAVEFRONT
 
     def sample(
         self,
@@ -525,10 +385,10 @@ PARAMETER_TABLE
         nested = self._nested_for(scene)
         depths = self._path_depths(nested)
         if depths is not None:  # opacorr traces the light paths (mi_opacorr.light_paths)
-            L, A = light_paths.trace(
+            L, A, _ = light_paths.trace(
                 scene, sampler, ray, active, depths,
                 lambda r, t_cut, a: self._segment(scene, sampler, r, a, t_cut),
-                lambda r, a: self._transmittance(scene, sampler, r, a))
+                lambda r, a: self._shadow_march(self._plan, r, sampler, a, segments=True))
             return L, mi.Bool(True), [A]
         t_cut = None if nested is None else surfaces.first_surface(scene, ray, active)
         L, T = self._march(self._plan, scene, sampler, ray, active, t_cut)
@@ -563,18 +423,6 @@ PARAMETER_TABLE
         L, T = self._march(self._plan, scene, sampler, ray, active, t_cut)
         return mi.Spectrum(L), T
 
-    def _transmittance(self, scene, sampler, ray, active) -> mi.Float:
-        """The volume's transmittance along a shadow ray (:func:`march.transmittance`)."""
-        constants = self._constants(attached=False)
-        data = self.grid.data()
-        gray = classifier(dataclasses.replace(self._model(), shaded=False), self.grid, data,
-                          constants)
-        try:
-            return march.transmittance(self._plan, gray, self._opacity(constants, data),
-                                       sampler, ray, active)
-        finally:
-            self.grid.cache = None
-
     def _march(self, plan: march.Plan, scene, sampler, ray, active, t_cut=None,
                offset=None) -> tuple:
         """The primal march of ``plan`` with the scene's transfer function (constants baked
@@ -588,71 +436,12 @@ PARAMETER_TABLE
         finally:  # a trace that failed inside the loop must not leave its corner cache
             self.grid.cache = None
 
-    def _tf_with(self, name: str, values: list[float]) -> transfer.TransferFunction:
-        """The transfer function with traversed control values (checked like the points)."""
-        if name == "opacity_values":
-            xs = [x for x, _ in self._tf.opacity]
-            rows = transfer.parse_points(name, [v for pair in zip(xs, values, strict=True)
-                                                for v in pair], 2)
-            return transfer.TransferFunction(rows, self._tf.color)
-        xs = [row[0] for row in self._tf.color]
-        flat = [v for k, x in enumerate(xs) for v in (x, *values[3 * k:3 * k + 3])]
-        return transfer.TransferFunction(self._tf.opacity, transfer.parse_points(name, flat, 4))
-
-    def _constants(self, attached: bool) -> Constants:
-        tf = self._tf
-        if not attached:
-            opacity = None if tf.opacity is None else [a for _, a in tf.opacity]
-            color = None if tf.color is None else [mi.Color3f(*row[1:]) for row in tf.color]
-            return Constants(1.0 / self.max_value, self.ambient, self.diffuse, self.specular,
-                             mi.Color3f(*self.base_color), *self._tabulated(opacity, color))
-        p = self._parameters
-
-        def value(name, i):
-            return dr.gather(mi.Float, p[name], mi.UInt32(i))
-
-        opacity = None if tf.opacity is None else [value("opacity_values", i)
-                                                   for i in range(len(tf.opacity))]
-        color = None if tf.color is None else [
-            mi.Color3f(*(value("color_values", 3 * i + c) for c in range(3)))
-            for i in range(len(tf.color))]
-        return Constants(dr.rcp(p["max_value"]), p["ambient"], p["diffuse"], p["specular"],
-                         p["base_color"], *self._tabulated(opacity, color))
-
-    def _tabulated(self, opacity, color) -> tuple:
-        """Long transfer functions as tables (classification.TF_DIRECT_MAX_POINTS); scalar
-        variants keep the direct code (no arrays to tabulate into)."""
-        tf = self._tf
-        if IS_SCALAR:
-            return opacity, color
-        if opacity is not None and len(opacity) > TF_DIRECT_MAX_POINTS:
-            opacity = tabulate(tuple(x for x, _ in tf.opacity), opacity)
-            dr.make_opaque(opacity)  # a kernel input, not code
-        if color is not None and len(color) > TF_DIRECT_MAX_POINTS:
-            color = tabulate(tuple(row[0] for row in tf.color), color)
-            dr.make_opaque(color)
-        return opacity, color
-
-    def _model(self) -> Model:
-        # a gradient whose normalized data change by less than ZERO_GRADIENT per unit step
-        # has no direction
-        min_gradient = shading.ZERO_GRADIENT * self.max_value / self.unit_step
-        tf = self._tf
-        domain = None
-        if self._preintegrated and not tf.empty:
-            low, high = self._plan.table.domain
-            domain = (low, 1.0 / (high - low))
-        return Model(self._shaded, self.gradient, self.gradient_step, self.shininess,
-                     self.two_sided, min_gradient**2,
-                     None if tf.opacity is None else tuple(x for x, _ in tf.opacity),
-                     None if tf.color is None else tuple(row[0] for row in tf.color), domain)
-
     def _classifier(self, scene, ray, constants: Constants, data, packed,
                     a_max: float = 1.0):
         shadow = None
         if self._shaded and scene is not None:
             shadow = self._self_shadows.shadow(self._plan, scene_lights(scene)[0],
-                                               self._march_toward)
+                                               self._shadow_march)
         return classifier(self._model(), self.grid, data, constants, scene=scene, ray=ray,
                           packed=packed, a_max=a_max, on_no_lights=self._warn_no_lights,
                           shadow=shadow)
@@ -692,108 +481,16 @@ PARAMETER_TABLE
                        seed: int = 0, spp: int = 0) -> mi.TensorXf:
         """Forward-mode derivative image (channels R, G, B, opacity) of a render with respect
         to the parameters with gradients set (``mi.render`` calls this)."""
-        return self._render_differential(dr.ADMode.Forward, scene, sensor, seed, spp)
+        return differential.render(self, dr.ADMode.Forward, scene, sensor, seed, spp)
 
     def render_backward(self, scene: mi.Scene, params, grad_in: mi.TensorXf,
                         sensor: int | mi.Sensor = 0, seed: int = 0, spp: int = 0) -> None:
         """Reverse mode: accumulates ``grad_in`` (an image adjoint) into the gradients of the
         parameters with gradients enabled (``mi.render`` calls this)."""
-        self._render_differential(dr.ADMode.Backward, scene, sensor, seed, spp, grad_in)
-
-    def _render_differential(self, mode: dr.ADMode, scene: mi.Scene, sensor, seed: int,
-                             spp: int, grad_in=None):
-        """Path replay: a primal pass without AD gives each ray's radiance and opacity, then
-        :func:`mi_opacorr.march.adjoint` re-marches the ray and differentiates one voxel at a
-        time, so memory does not grow with the ray length."""
-        if IS_SCALAR:
-            raise RuntimeError("opacorr: differentiable rendering needs a JIT variant "
-                               "(llvm_ad_rgb or cuda_ad_rgb), not " + VARIANT)
-        if isinstance(sensor, int):
-            sensor = scene.sensors()[sensor]
-        self._prepare_light(scene)
-        film = sensor.film()
-        with dr.suspend_grad():
-            sampler, spp, ray, weight, pos = wavefront.camera_rays(scene, sensor, seed, spp,
-                                                                   self.aov_names())
-
-            def develop(value, aovs):
-                # as SamplingIntegrator::render: the ray weight scales the colour, not the AOV;
-                # the nested integrator's AOVs are constants (derivative 0)
-                aovs = aovs + [mi.Float(0.0)] * (len(self.aov_names()) - len(aovs))
-                wavefront.splat(film, pos, value, aovs, ray.wavelengths, spp)
-                return film.develop()
-
-            δL, δA = None, None
-            if mode == dr.ADMode.Backward:
-                δL, δA = _ray_adjoints(develop, dr.width(ray), weight, grad_in)
-                film.clear()
-            L, _, aovs = self.sample(scene, sampler.clone(), ray, None, mi.Bool(True))
-            dL, dA = self._replay(mode, scene, sampler, ray, L, aovs[0], δL, δA)
-            if mode == dr.ADMode.Forward:
-                return develop(dL * weight, [dA])
-            dr.eval()
-            return None
-
-    def _replay(self, mode: dr.ADMode, scene, sampler, ray, L, opacity_aov, δL, δA) -> tuple:
-        """The adjoint march with every voxel recomputed under AD from the grid data and the
-        traversed transfer parameters: each correction is differentiated as evaluated."""
-        forward = mode == dr.ADMode.Forward
-        data = self.grid.data()
-        nested = self._nested_for(scene)  # its radiance is a constant behind the volume
-        t_cut = None if nested is None else surfaces.first_surface(scene, ray, mi.Bool(True))
-        with dr.resume_grad():  # the constants and the grid scheme's table carry AD
-            constants = self._constants(attached=True)
-            packed = None
-            if self._shaded and self.gradient == "grid" and not self.grid.compact:
-                packed = self.grid.pack_value_gradient_jit(data)
-            classify = self._classifier(scene, ray, constants, data, packed,
-                                        DIFFERENTIAL_A_MAX)
-            opacity = self._opacity(constants, data, DIFFERENTIAL_A_MAX)
-            if forward:
-                # derivatives of what is computed outside the loop must exist before it:
-                # forward propagation may not cross into the loop's isolated AD scope
-                tf_values = [v for values in (constants.opacity_values, constants.color_values)
-                             if values is not None
-                             for v in (values if isinstance(values, list) else [values])]
-                dr.forward_to(constants.inv_max, *([] if packed is None else [packed]),
-                              *tf_values, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-        return march.adjoint(self._plan, forward, classify, opacity, sampler, ray, L,
-                             opacity_aov, δL, δA, mi.Bool(True), t_cut, nested is not None)
-
+        differential.render(self, dr.ADMode.Backward, scene, sensor, seed, spp, grad_in)
 
 OpacorrIntegrator.__doc__ = OpacorrIntegrator.__doc__.replace(
     "PARAMETER_TABLE", parameters.rst_table())
-
-
-def _read_volume(props: mi.Properties) -> tuple[mi.Volume, tuple[int, int, int]]:
-    """The nested gridvolume or opacorr_grid and its resolution ``(nx, ny, nz)``, checked
-    once at load (an opacorr_grid checked its data when it was packed)."""
-    volume = props.get("volume", None)
-    if volume is None:
-        raise ValueError(
-            "opacorr: parameter 'volume' is required: nest a <volume type=\"gridvolume\" "
-            "name=\"volume\"> or a <texture type=\"opacorr_grid\" name=\"volume\"> (dict "
-            "key 'volume', e.g. mi_opacorr.load_volume(path).plugin_dict()) in the integrator"
-        )
-    if getattr(volume, "is_opacorr_grid", False):
-        return volume, tuple(volume.resolution)
-    if not isinstance(volume, mi.Volume) or "data" not in mi.traverse(volume):
-        raise ValueError(f"opacorr: parameter 'volume' must be a gridvolume or an "
-                         f"opacorr_grid, got {volume!r}")
-    values = np.asarray(mi.traverse(volume)["data"], np.float32)
-    if values.ndim != 4 or values.shape[-1] != 1:
-        raise ValueError(
-            "opacorr: parameter 'volume' must hold a single-channel grid, got data of "
-            f"shape {values.shape} (z, y, x, channels)"
-        )
-    bad = ~np.isfinite(values)
-    if bad.any():
-        z, y, x, _ = np.argwhere(bad)[0]
-        raise ValueError(
-            f"opacorr: parameter 'volume' holds {int(bad.sum())} NaN/Inf values "
-            f"(first at z={z}, y={y}, x={x}); the data must be finite"
-        )
-    return volume, tuple(int(n) for n in values.shape[2::-1])
 
 
 def _show(value) -> str:
@@ -802,17 +499,3 @@ def _show(value) -> str:
     if isinstance(value, float):
         return f"{value:g}"
     return str(list(value) if isinstance(value, tuple) else value)
-
-
-def _ray_adjoints(develop, width: int, weight, grad_in) -> tuple:
-    """Adjoint radiance and opacity per ray: the image adjoint ``grad_in`` pulled back
-    through the splatting and the film's weight division."""
-    with dr.resume_grad():
-        L1 = dr.full(mi.Spectrum, 1.0, width)
-        A1 = dr.ones(mi.Float, width)
-        dr.enable_grad(L1, A1)
-        image = develop(L1 * weight, [A1])
-        dr.set_grad(image, grad_in)
-        dr.enqueue(dr.ADMode.Backward, image)
-        dr.traverse(dr.ADMode.Backward)
-        return dr.grad(L1), dr.grad(A1)

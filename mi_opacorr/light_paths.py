@@ -15,8 +15,10 @@ multiplied by the volume's transmittance along it (:func:`mi_opacorr.march.trans
 the same corrected voxel step, opacity only, stopped at T <= 1e-4): the volume shadows the
 surfaces from every kind of emitter. The opacity AOV is that of the camera segment,
 ``1 - T + T coverage`` (coverage 1 where the camera ray hits a surface or an environment
-emitter is there). Differentiable renders differentiate the camera segment; what lies behind
-it (shadows and reflections of the volume included) is a constant there.
+emitter is there). Differentiable renders differentiate the camera segment and every shadow
+ray's transmittance (the paths replayed with the same random numbers,
+:func:`mi_opacorr.march.transmittance_adjoint`); the volume seen along a bounce (in a
+mirror) is a constant there.
 
 The nested integrator's own ``sample`` is not called in this mode: it chooses the depths and
 the light transport (``path``, ``prb``); ``direct``, ``aov`` and other kinds keep the
@@ -78,15 +80,20 @@ def coverage(scene: mi.Scene, si: mi.SurfaceInteraction3f) -> mi.Float:
 
 @dr.syntax
 def trace(scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
-          depths: tuple[int, int], segment: Callable, transmittance: Callable) -> tuple:
-    """``(L, A)``: the radiance of each camera path through the scene and the volume, and the
-    camera segment's opacity. ``segment(ray, t_cut, active) -> (L, T)`` marches the volume
-    in front of ``t_cut``; ``transmittance(ray, active) -> T`` along a shadow ray."""
+          depths: tuple[int, int], segment: Callable, transmittance: Callable,
+          on_shadow: Callable | None = None) -> tuple:
+    """``(L, A, dL)``: the radiance of each camera path through the scene and the volume, the
+    camera segment's opacity and what ``on_shadow`` returned summed over the path.
+    ``segment(ray, t_cut, active) -> (L, T)`` marches the volume in front of ``t_cut``;
+    ``transmittance(ray, active) -> T`` along a shadow ray; ``on_shadow(ray, active, c) ->
+    Spectrum`` (the differential passes) sees each shadow ray and its contribution ``c``
+    (None: ``dL`` is 0 and traces nothing)."""
     max_depth, rr_depth = depths
     bsdf_ctx = mi.BSDFContext()
     ray = mi.Ray3f(dr.detach(ray))
     depth = mi.UInt32(0)
     L = mi.Spectrum(0.0)
+    dL = mi.Spectrum(0.0)
     A = mi.Float(0.0)
     β = mi.Spectrum(1.0)
     η = mi.Float(1.0)
@@ -122,7 +129,10 @@ def trace(scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
         wo = si.to_local(ds.d)
         bsdf_value_em, bsdf_pdf_em = bsdf.eval_pdf(bsdf_ctx, si, wo, active_em)
         mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf_em))
-        L += dr.select(active_em, β * mis_em * T_shadow * bsdf_value_em * em_weight, 0.0)
+        shadowed = dr.select(active_em, β * mis_em * T_shadow * bsdf_value_em * em_weight, 0.0)
+        L += shadowed
+        if dr.hint(on_shadow is not None, mode="scalar"):
+            dL += on_shadow(shadow, active_em, dr.detach(shadowed))
 
         bsdf_sample, bsdf_weight = bsdf.sample(bsdf_ctx, si, sampler.next_1d(),
                                                sampler.next_2d(), active_next)
@@ -143,4 +153,4 @@ def trace(scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool,
         active_next &= ~rr_active | rr_continue
         depth[si.is_valid()] += 1
         active = active_next
-    return L, A
+    return L, A, dL

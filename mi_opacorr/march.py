@@ -310,11 +310,12 @@ SHADOW_MIN_TRANSMITTANCE = 1e-4
 
 @dr.syntax
 def transmittance(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
-                  active: mi.Bool) -> mi.Float:
+                  active: mi.Bool, offset: mi.Float | None = None) -> mi.Float:
     """The volume's transmittance along ``ray`` up to ``ray.maxt`` (a shadow ray): the
     primal's voxel step and corrections, opacity only (``classify`` gray), early exit at
-    :data:`SHADOW_MIN_TRANSMITTANCE` whatever the render's ``termination_threshold``."""
-    seg = clip_ray(plan, sampler, ray, active)
+    :data:`SHADOW_MIN_TRANSMITTANCE` whatever the render's ``termination_threshold``
+    (``offset``: as :func:`clip_ray`)."""
+    seg = clip_ray(plan, sampler, ray, active, offset=offset)
     T = mi.Float(1.0)
     k = mi.UInt32(seg.k_begin)
     active = mi.Bool(active) & (k < seg.n_voxels)
@@ -334,6 +335,41 @@ def transmittance(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ra
             s_front = s_back
         active &= (k < seg.n_voxels) & (T > SHADOW_MIN_TRANSMITTANCE)
     return T
+
+
+@dr.syntax
+def transmittance_adjoint(plan: Plan, forward: bool, classifiers: Callable,
+                          sampler: mi.Sampler, ray: mi.Ray3f, active: mi.Bool, weight=None,
+                          offset: mi.Float | None = None) -> mi.Float:
+    """The replay of :func:`transmittance`: each voxel recomputed under AD and its share of
+    ``d ln T = sum_v d ln(1 - alpha_v)`` propagated at once (``forward``: returns
+    ``d ln T`` per ray; backward: accumulates ``weight d ln T`` into the parameters, ``weight``
+    the adjoint of ``ln T``, and returns 0). It stops where the primal stopped (``offset``:
+    the primal's jitter offset). ``classifiers() -> (classify, opacity)`` reading attached
+    values is called in the loop's body: inside a loop nested in another, the adjoints reach
+    the traversed constants only through reads made there."""
+    seg = clip_ray(plan, sampler, ray, active, offset=offset, visible=False)
+    d_log = mi.Float(0.0)
+    T = mi.Float(1.0)
+    k = mi.UInt32(0)
+    active = mi.Bool(active) & (k < seg.n_voxels)
+    while dr.hint(active, label="opacorr_shadow_adjoint"):
+        with dr.resume_grad():
+            classify, opacity = classifiers()
+            parts, _ = voxel(plan, classify, opacity, seg, k)
+            log_t = mi.Float(0.0)
+            for part in parts:
+                log_t += dr.log(1.0 - part[0])
+            if dr.hint(forward, mode="scalar"):
+                d_log += dr.forward_to(log_t)
+            else:
+                dr.backward_from(weight * log_t,
+                                 flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        for part in parts:
+            T *= 1.0 - dr.detach(part[0])
+        k += 1
+        active &= (k < seg.n_voxels) & (T > SHADOW_MIN_TRANSMITTANCE)
+    return d_log
 
 
 def front_transmittance(plan: Plan, seg: Segment) -> mi.Float:

@@ -7,7 +7,7 @@ newman at N = 5: warm renders with ``empty_space_skipping`` false and true timed
 (``--repeats``), the fraction of empty macro cells, the speed-up (median plain / median
 skipping) and the largest pixel difference (0 means bit for bit). Skipping is forced on
 wherever a cell is empty, so that every fraction is measured; ``auto`` says whether the
-integrator takes it by itself (:func:`mi_opacorr.integrator.min_empty_fraction`).
+integrator takes it by itself (:func:`mi_opacorr.plans.min_empty_fraction`).
 
 Outputs: figures/bench_skipping.{csv,json}.
 
@@ -65,10 +65,10 @@ def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     # measure every fraction: the integrator's own rule, kept for the `auto` column, is
     # replaced by "any empty cell" while the scenes load
-    from mi_opacorr import integrator  # needs the variant harness.start set
+    from mi_opacorr import plans  # needs the variant harness.start set
 
-    rule = integrator.min_empty_fraction
-    integrator.min_empty_fraction = lambda oversampling: 1e-9
+    rule = plans.min_empty_fraction
+    plans.min_empty_fraction = lambda oversampling: 1e-9
     rows = [r for name in DATASETS
             for r in rows_for(name, run.args.resolution, run.args.repeats, rule)]
     run.finish(rows, resolution=run.args.resolution, repeats=run.args.repeats,

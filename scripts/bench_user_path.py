@@ -452,10 +452,11 @@ def main() -> None:
                 if kind in done_cts:
                     continue
                 file, volume = user_volume(Path(tmp), kind, size)
-                if kind in CTS:
+                row_size = size
+                if kind in CTS:  # its own size (the loop's size stays for the next kinds)
                     done_cts.add(kind)
-                    size = max(volume.dims)
-                rows += measure_volume(args, volume, kind, size, views)
+                    row_size = max(volume.dims)
+                rows += measure_volume(args, volume, kind, row_size, views)
                 if file is not None:
                     file.unlink()
     vtk_version = None

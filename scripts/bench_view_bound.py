@@ -37,7 +37,7 @@ import matplotlib
 import mitsuba as mi
 import numpy as np
 
-from mi_opacorr import corner_cache, harness, march, wavefront
+from mi_opacorr import corner_cache, harness, march, plans, wavefront
 from mi_opacorr.volume_io import load_volume
 from mi_opacorr.volume_scenes import sensor
 from mi_opacorr.volumes import write_vol
@@ -56,7 +56,7 @@ def read_cells(integrator, ray: mi.Ray3f) -> mi.Float:
     """The render's samples of each ray, reduced to their corner-table reads: the face words
     of each sample's cell, or along x the one the face shift reads (the render's own plan
     for these rays: its axis specialization and corner reuse)."""
-    plan, grid = integrator._render_plan(ray), integrator.grid
+    plan, grid = plans.render_plan(integrator, ray), integrator.grid
     words = grid.data()
     o, d = grid.ray_to_grid(ray)
     t_enter, t_exit = grid.box_interval(o, d)

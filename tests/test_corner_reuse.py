@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from helpers import empty_cornered_raw
 
-from mi_opacorr import corner_cache, load_volume, lookup, storage, wavefront
+from mi_opacorr import corner_cache, load_volume, lookup, plans, storage, wavefront
 from mi_opacorr import grid as grid_module
 from mi_opacorr.grid import Grid
 from mi_opacorr.volume_scenes import volume_scene
@@ -58,7 +58,7 @@ def render_plan(volume, view: str, fov=None, **parameters):
     scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, fov, **parameters))
     sensor = scene.sensors()[0]
     _, _, ray, _, _ = wavefront.camera_rays(scene, sensor, 0, 1, [])
-    return scene.integrator()._render_plan(mi.Ray3f(ray))
+    return plans.render_plan(scene.integrator(), mi.Ray3f(ray))
 
 
 #: Float32 roundings between the face shift's value and the trilinear lookup's: each
@@ -144,7 +144,7 @@ def test_the_cell_words_reuse_the_last_cells_corners(volume):
     grid = scene.integrator().grid
     grid.corners = lookup.CellWords(grid.data())
     _, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], 0, 1, [])
-    assert scene.integrator()._render_plan(mi.Ray3f(ray)).reuse == corner_cache.CELLS
+    assert plans.render_plan(scene.integrator(), mi.Ray3f(ray)).reuse == corner_cache.CELLS
     reused = np.asarray(mi.render(scene))
     scene.integrator()._corner_reuse = False
     np.testing.assert_array_equal(reused, np.asarray(mi.render(scene)))

@@ -29,7 +29,8 @@ NON_DEFAULTS = {
     "two_sided": False, "termination_threshold": 0.5, "opacity_points": "0 0 3 0.5",
     "color_points": "0 1 0 0 3 0 0 1", "transfer_function": "window", "window_low": 0.5,
     "window_high": 2.5, "empty_space_skipping": False, "ray_order": "rows",
-    "read_strategy": "values",
+    "read_strategy": "values", "scene_light": "composite", "self_shadows": "exact",
+    "shadow_step": 0.5,
 }
 
 

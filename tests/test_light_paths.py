@@ -134,3 +134,106 @@ def test_scene_without_shapes_traces_the_same_kernel(llvm, write_grid, rng):
                                                     scene_light=mode)))
                for mode in ("paths", "composite")]
     assert kernels[0]["hash"] == kernels[1]["hash"]
+
+
+#: An area light above the slab's edge: the floor at the origin sees it partly through the
+#: slab (its rays cross the underside or the side face: the penumbra of a soft shadow).
+AREA_CENTRE, AREA_HALF, AREA_RADIANCE = (1.5, 0.0, 3.0), 0.5, 4.0
+AREA_LANES = 1 << 16
+QUADRATURE = 160
+
+
+def area_light() -> dict:
+    return {"type": "rectangle", "emitter": {"type": "area", "radiance": {
+        "type": "rgb", "value": AREA_RADIANCE}},
+        "to_world": mi.ScalarTransform4f().translate(list(AREA_CENTRE)).scale(AREA_HALF)
+        @ mi.ScalarTransform4f().rotate([1, 0, 0], 180.0)}  # facing down
+
+
+def twin_area_shadow(opacity: float = SLAB_OPACITY) -> float:
+    """The floor's radiance at the origin, (rho / pi) int L_e cos cos' / r^2 T dA, by the
+    midpoint rule over the light, T from the float64 twin's march toward each point."""
+    from mi_opacorr.twin.march import transmittance_toward
+    u = (np.arange(QUADRATURE) + 0.5) / QUADRATURE * 2.0 - 1.0
+    x, y = np.meshgrid(AREA_CENTRE[0] + AREA_HALF * u, AREA_CENTRE[1] + AREA_HALF * u)
+    points = np.stack([x.ravel(), y.ravel(), np.full(x.size, AREA_CENTRE[2])], axis=1)
+    r = np.linalg.norm(points, axis=1)
+    w = points / r[:, None]
+    # the slab in its local [0, 1]^3 frame: x' = (x - x0) / size
+    size = np.array([n * DELTA for n in SLAB_VOXELS])
+    o_local = (np.zeros(3) - SLAB_ORIGIN) / size
+    T = transmittance_toward(np.tile(o_local, (len(w), 1)), w / size, r, DELTA, 1.0,
+                             lambda p: np.full(len(p), opacity))
+    cos_floor = cos_light = w[:, 2]
+    dA = (2.0 * AREA_HALF / QUADRATURE) ** 2
+    return float(ALBEDO / math.pi * AREA_RADIANCE
+                 * np.sum(cos_floor * cos_light / r**2 * T) * dA)
+
+
+def test_area_light_shadow_against_the_twin(llvm, write_grid):
+    data = np.full(SLAB_VOXELS[::-1], SLAB_OPACITY, np.float32)
+    scene = slab_scene(write_grid, data, {
+        "floor": floor({"type": "diffuse", "reflectance": {"type": "rgb", "value": ALBEDO}}),
+        "light": area_light()}, correction="lacroute", oversampling=2, color_points=BLACK,
+        nested={"type": "path", "max_depth": 2})
+    origins = np.tile([0.0, 0.0, 3.0], (AREA_LANES, 1))
+    directions = np.tile([0.0, 0.0, -1.0], (AREA_LANES, 1))
+    L, _ = sample(scene, origins, directions)
+    sun = unshadowed() * (1.0 - SLAB_OPACITY) ** 8  # the slab scene's own directional light
+    estimate, error = L.mean() - sun, L.std(ddof=1) / math.sqrt(L.size)
+    want, without = twin_area_shadow(), twin_area_shadow(0.0)
+    assert abs(estimate - want) < 3.0 * error + 1e-4 * want
+    assert without - want > 10.0 * error  # the test tells the penumbra from no shadow
+
+
+#: Finite differences of the floor's shadow: a central step in the data (normalized by
+#: max_value = 1) and in max_value; their O(step^2) error and float32 sums stay below this.
+SHADOW_FD_STEP = 1e-2
+SHADOW_GRADIENT_RTOL = 2e-3
+
+
+@pytest.mark.parametrize("name", ["volume.data", "max_value", "opacity_values"])
+def test_shadow_gradient_matches_finite_differences(llvm, write_grid, rng, name):
+    """A random slab over the floor in the sun: the camera sees part of it directly and the
+    rest of the image through its shadow, so the derivatives come from the camera segments
+    and the shadow rays' transmittance (forward, reverse and finite differences agree)."""
+    import drjit as dr
+    data = (rng.random(SLAB_VOXELS[::-1]) * 0.5 + 0.1).astype(np.float32)
+    tf = {"opacity_points": "0 0.05 0.5 0.3 1 0.6"} if name == "opacity_values" else {}
+    scene = slab_scene(write_grid, data, {"floor": floor({"type": "diffuse", "reflectance": {
+        "type": "rgb", "value": ALBEDO}})}, correction="lacroute", oversampling=2,
+        color_points=BLACK, nested={"type": "path", "max_depth": 2}, **tf)
+    params = mi.traverse(scene)
+    key = f"integrator.{name}"
+    x = np.array(params[key], np.float64).ravel()
+    v = rng.standard_normal(x.shape)
+    weights = mi.TensorXf(rng.random((8, 8, 4)).astype(np.float32))
+    as_param = type(params[key])
+
+    def set_to(values):
+        params[key] = as_param(np.asarray(values, np.float32).reshape(
+            np.array(params[key]).shape))
+        params.update()
+
+    def loss(image):
+        return dr.sum(image * weights, axis=None)
+
+    def loss_at(values) -> float:
+        set_to(values)
+        with dr.suspend_grad():
+            return float(np.array(loss(mi.render(scene))).ravel()[0])
+
+    finite = (loss_at(x + SHADOW_FD_STEP * v) - loss_at(x - SHADOW_FD_STEP * v)) / (
+        2.0 * SHADOW_FD_STEP)
+    set_to(x)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.backward(loss(mi.render(scene, params)))
+    reverse = float(np.array(dr.grad(params[key]), np.float64).ravel() @ v)
+    dr.set_grad(params[key], as_param(np.asarray(v, np.float32).reshape(
+        np.array(params[key]).shape)))
+    forward = float(np.sum(np.array(dr.forward_to(mi.render(scene, params)), np.float64)
+                           * np.array(weights)))
+    assert abs(finite) > 1e-3
+    assert reverse == pytest.approx(finite, rel=SHADOW_GRADIENT_RTOL)
+    assert forward == pytest.approx(reverse, rel=1e-4)

@@ -1,0 +1,164 @@
+"""The plans of a render: how its rays are marched, chosen at load and per wavefront.
+
+:func:`render_plan` specializes the integrator's base plan (:class:`mi_opacorr.march.Plan`)
+to a tiled render's rays where that was measured to pay (the axis they run along, corner
+reuse); :func:`install_empty_space` gives the base plan its empty-space clip and skips under
+the transfer function; :func:`segment_table` builds ``preintegrated``'s table. Functions of
+the ``opacorr`` integrator's state (its properties and grid), not methods: the class stays
+the plugin's face.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import mitsuba as mi
+
+from . import corner_cache, march, transfer, wavefront
+from .classification import PreintegrationTable, TransferTable
+from .corrections import CORRECTIONS
+from .empty_space import MacroGrid
+from .grid import MACRO_CELL
+from .lookup import FaceWords
+
+#: Empty-space skipping is turned off where fewer macro cells than this are empty: its
+#: per-step cell lookup would cost more than it saves (Marschner-Lobb has none).
+MIN_EMPTY_FRACTION = 0.05
+
+#: ... and where fewer than this fraction over N are: the lookup is paid once a unit step
+#: and saves its N samples. At N = 1 (bench_skipping.csv, CT data, every fraction measured
+#: with skipping forced on) 29 % empty cells ran at 1.00x, 15-23 % slower; at N = 2, 15 %
+#: about even.
+SKIP_BREAK_EVEN_AT_UNIT_SAMPLING = 0.30
+
+
+def min_empty_fraction(oversampling: int) -> float:
+    """The share of empty macro cells from which empty-space skipping is taken."""
+    return max(MIN_EMPTY_FRACTION, SKIP_BREAK_EVEN_AT_UNIT_SAMPLING / oversampling)
+
+
+#: The oversampling from which shaded renders without gradient words reuse the last cell's
+#: values and gradients in every view, not only near a grid axis (measured at N = 2 and 5).
+OBLIQUE_SHADED_CELLS = 5
+
+
+def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
+    """The plan of a tiled render, specialized to its rays where that was measured to
+    pay (bench_user_path --no-axis, --no-reuse): gray renders (shaded ones:
+    :func:`shaded_plan`) the axis the rays run exactly along, if
+    any (their other coordinates stay constant), and corner reuse
+    (:mod:`~mi_opacorr.corner_cache`) for a packed grid: along x the face shift (a step
+    to the next cell reads one face: one face word, or 4 values from words read once
+    per word along x), along another axis at
+    N >= 2 the last cell's corners, where a packet's lanes cross cells together and
+    about (N - 1) / N of the samples lie in their predecessor's cell (elsewhere the
+    lanes rarely skip a read together and the branch costs more than it saves)."""
+    if integrator._shaded:
+        return shaded_plan(integrator, ray)
+    exact, near = integrator.grid.ray_axes(ray)
+    along = exact if integrator._axis_specialized else None
+    # a face is one face word, or 4 packed values (a benchmark's cell words have none)
+    reads_faces = integrator.grid.corners is None or isinstance(integrator.grid.corners, FaceWords)
+    reuse = None
+    if integrator._corner_reuse and integrator.grid.compact:
+        if exact == 0 and reads_faces:
+            # the rows' words where no face words are (measured where they are too:
+            # 0.95-1.15x of them at 256^3-512^3, +x, N = 1, 2, 5; in cache 0.86-1.00x)
+            shares = (integrator._row_words and integrator.grid.corners is None
+                      and integrator.grid.data().rows_share_words)
+            reuse = corner_cache.WORD_FACES if shares else corner_cache.FACES
+        elif integrator.oversampling >= 2 and near is not None:
+            reuse = corner_cache.CELLS
+    if along is None and reuse is None:
+        return integrator._plan
+    plan = copy.copy(integrator._plan)
+    plan.along, plan.reuse = along, reuse
+    return plan
+
+
+def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
+    """A shaded tiled render's plan: the face shift of values and gradients for rays
+    exactly along x where each face is one face word and 4 gradient words (the ``grid``
+    scheme from the packed grid's lookup tables: every lookup of a sample is its own;
+    measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x); without
+    the tables the last cell's values and gradients (:func:`shaded_cells`)."""
+    reuse = None
+    if (integrator._corner_reuse and integrator.grid.compact and integrator.gradient == "grid"
+            and not integrator.grid.float_table):  # the grid scheme from the packed words
+        if integrator._packed is None:  # no gradient words: 32 reads a sample
+            reuse = corner_cache.SHADED_CELLS if shaded_cells(integrator, ray) else None
+        elif (isinstance(integrator.grid.corners, FaceWords)
+              and integrator.grid.ray_axes(ray)[0] == 0):
+            reuse = corner_cache.SHADED_FACES
+    if reuse is None:
+        return integrator._plan
+    plan = copy.copy(integrator._plan)
+    plan.reuse = reuse
+    return plan
+
+
+def shaded_cells(integrator, ray: mi.Ray3f) -> bool:
+    """Whether a shaded render whose lookups read 32 packed values a sample (the
+    ``grid`` scheme without gradient words, e.g. 1024^3 under the default
+    ``lookup_memory``) reuses the last cell's values and gradients: near a grid axis at
+    N >= 2 and in any view at N >= 5 (bench_user_path_shaded_cells, 1024^3: along the
+    axes faster at N = 2 and 5, obliquely a little faster at N = 5 and, in an earlier
+    run, slower at N = 2, where a packet's lanes enter new cells apart)."""
+    return integrator.oversampling >= OBLIQUE_SHADED_CELLS or (
+        integrator.oversampling >= 2 and integrator.grid.ray_axes(ray)[1] is not None)
+
+
+def install_empty_space(integrator, ranges: tuple) -> None:
+    """Empty-space skipping under the current transfer function, where it is lossless
+    (not for preintegrated segments, registered corrections or scalar variants, and not
+    where ``empty_space_skipping`` is off): each ray marched only where its box meets
+    the cells that are not empty (``plan.visible``), and the steps over cubes of empty
+    macro cells (``plan.skip``) where at least :func:`min_empty_fraction` of the cells
+    are empty (below, the per-step lookup costs more than it saves)."""
+    integrator._plan.skip = integrator._plan.visible = None
+    built_in = integrator.correction in CORRECTIONS
+    if (not integrator.empty_space_skipping or integrator._preintegrated or not built_in
+            or integrator.grid.scalar):  # scalar variants: no gathers of the cell distances
+        return
+    lo, hi = ranges  # per macro cell
+    # a slab of a bricked render: its cells sit at its first layer's cell of the whole
+    macro = MacroGrid(transfer.zero_opacity(integrator._tf, integrator.max_value, lo, hi),
+                      z_origin=integrator.grid.z_origin // MACRO_CELL,
+                      z_cells=-(-integrator.resolution[2] // MACRO_CELL),
+                      resolution=integrator.resolution)
+    integrator._plan.visible = macro.visible
+    if macro.fraction >= min_empty_fraction(integrator.oversampling):
+        integrator._plan.skip = macro
+
+
+def segment_table(integrator):
+    """``preintegrated``: Eq 7's analytic table, or the table through the transfer
+    function over its domain (its points' data values, and [0, M] where Eq 7 fills in)."""
+    if integrator._tf.empty:
+        return PreintegrationTable(integrator.oversampling, integrator.preintegration_resolution)
+    tf = integrator._tf
+    xs = [x for rows in (tf.opacity, tf.color) if rows for x, *_ in rows]
+    if tf.opacity is None or tf.color is None:  # Eq 7 varies over [0, M]
+        xs += [0.0, integrator.max_value]
+    low, high = min(xs), max(xs)
+    high = high if high > low else low + 1.0
+
+    def classify(s):  # over the table's normalized domain
+        return transfer.evaluate(tf, low + s * (high - low), integrator.max_value)
+
+    return TransferTable(classify, (low, high), integrator.oversampling,
+                         integrator.preintegration_resolution, gray=tf.color is None)
+
+
+def renders_in_tiles(integrator, scene: mi.Scene, sensor: mi.Sensor, spp: int) -> bool:
+    """Whether :meth:`render` marches in tiles: LLVM (where the order's cache benefit
+    was measured), no scene around the volume (its integrator draws random numbers per
+    lane), one wavefront (Mitsuba splits larger ones into passes) and no render
+    properties Mitsuba's own render handles (``samples_per_pass``, ``timeout``)."""
+    if not mi.variant().startswith("llvm") or integrator._mitsuba_render:
+        return False
+    if integrator._nested_for(scene) is not None:
+        return False
+    width, height = wavefront.film_pixels(sensor.film())
+    spp = spp or sensor.sampler().sample_count()
+    return width * height * spp < wavefront.MAX_WAVEFRONT
