@@ -65,9 +65,11 @@ def path_depths(nested: mi.SamplingIntegrator) -> tuple[int, int] | None:
 
 
 def mis_weight(pdf_a, pdf_b):
-    """The power heuristic of two sampling densities (as prb.py's, detached)."""
+    """The power heuristic of two sampling densities (as prb.py's, detached): 0 where it is
+    not finite (a grazing area-light direction's density overflows: inf / inf)."""
     a2 = dr.square(dr.detach(pdf_a))
-    return dr.detach(dr.select(pdf_a > 0.0, a2 / (a2 + dr.square(dr.detach(pdf_b))), 0.0))
+    w = a2 / (a2 + dr.square(dr.detach(pdf_b)))
+    return dr.detach(dr.select(dr.isfinite(w), w, 0.0))
 
 
 def coverage(scene: mi.Scene, si: mi.SurfaceInteraction3f) -> mi.Float:

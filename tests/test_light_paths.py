@@ -237,3 +237,11 @@ def test_shadow_gradient_matches_finite_differences(llvm, write_grid, rng, name)
     assert abs(finite) > 1e-3
     assert reverse == pytest.approx(finite, rel=SHADOW_GRADIENT_RTOL)
     assert forward == pytest.approx(reverse, rel=1e-4)
+
+
+def test_mis_weight_is_finite_where_a_density_overflows(llvm):
+    """A grazing direction toward an area light has an infinite density: the weight is 0
+    there, as prb.py's (a NaN would blot out the pixel's filter footprint)."""
+    from mi_opacorr.light_paths import mis_weight
+    w = np.array(mis_weight(mi.Float([math.inf, 2.0, 0.0, 3.0]), mi.Float([1.0, 2.0, 1.0, 0.0])))
+    np.testing.assert_allclose(w, [0.0, 0.5, 0.0, 1.0])
