@@ -61,7 +61,8 @@ def clock_hz() -> float:
 def gather_rate(table_bytes: int, coherent: bool, repeats: int) -> float:
     """Gathers per second: 8 float32 gathers a lane, summed."""
     entries = table_bytes // 4
-    table = dr.zeros(mi.Float, entries) + 1.0
+    # a table in memory: ``zeros + 1`` would stay a literal, whose gathers fold away
+    table = dr.arange(mi.Float, entries) * 1e-9
     rng = np.random.default_rng(8)
     if coherent:
         base = rng.integers(0, entries - PACKET * 8, LANES // PACKET) * 1
@@ -146,7 +147,7 @@ def main() -> None:
     # the bound: a sample's 8 gathers at the most favourable rate measured
     bound = GATHERS_PER_SAMPLE * min(float(g["cycles_per_gather"]) for g in gathers)
     run.finish(gathers, plot=lambda p: plot(gathers, renders, p), suffix=run.args.suffix,
-               clock_hz=hz, lanes=LANES, rows=str(rows_path) if renders else None,
+               clock_hz=hz, lanes=LANES, render_rows_from=str(rows_path) if renders else None,
                gather_bound_cycles=round(bound, 3))
 
 
