@@ -100,8 +100,12 @@ def test_default_scene_and_scene_files_offer_table_keys():
         root = ET.parse(path).getroot()
         declared = {d.get("name") for d in root.iter("default")}
         integrator = root.find("integrator")
+        own = {"volume"}
+        if integrator.get("type") != "opacorr":  # volpath over the volume as a medium
+            integrator = root.find(".//medium[@type='opacorr_medium']")
+            own |= {"albedo"}
         used = {e.get("name") for e in integrator  # the nested integrator is a child object
-                if e.get("name") != "volume" and e.tag != "integrator"}
+                if e.get("name") not in own and e.tag != "integrator"}
         assert used <= set(parameters.SCENE_KEYS), (path.name, used - set(parameters.SCENE_KEYS))
         for e in integrator:  # every $reference is a declared <default>
             value = e.get("value", "")
