@@ -204,7 +204,7 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
         if positional:
             lights += [light_at(emitter, at) for emitter in positional]
         if shadow is not None:
-            lights = shadowed(lights, shadow, at, positional)
+            lights = shadowed(lights, shadow, at, positional, a > 0.0)
         color = shading.blinn_phong(normal, view, lights, base, constants.ambient,
                                     constants.diffuse, constants.specular, model.shininess,
                                     model.two_sided)
@@ -213,9 +213,11 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
     return classify_shaded
 
 
-def shadowed(lights: list, shadow, at: mi.Interaction3f, positional: list) -> list:
+def shadowed(lights: list, shadow, at: mi.Interaction3f, positional: list,
+             visible: mi.Bool) -> list:
     """``lights`` (directional ones first, then ``positional``) with each irradiance times
-    the transmittance from ``at`` toward its light (a constant for the derivatives)."""
+    the transmittance from ``at`` toward its light (a constant for the derivatives), looked
+    up or marched only for ``visible`` samples (opacity > 0: the others add nothing)."""
     n_directional = len(lights) - len(positional)
     out = []
     for index, (w, E, *half) in enumerate(lights):
@@ -226,7 +228,7 @@ def shadowed(lights: list, shadow, at: mi.Interaction3f, positional: list) -> li
                                                                        False)
             dist = ds.dist
         with dr.suspend_grad():
-            T = dr.detach(shadow(at.p, w, dist, index))
+            T = dr.detach(shadow(at.p, w, dist, index, visible))
         out.append((w, E * T, *half))
     return out
 

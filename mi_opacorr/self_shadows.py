@@ -36,9 +36,10 @@ LIGHT_VOLUME_DOWNSAMPLE = 2
 #: sample's own step is left out, as a ray's first sample sees nothing in front of it).
 SHADOW_SAMPLE_OFFSET = 0.5
 
-#: ``shadow(p, w, dist, light) -> T``: the transmittance from world points ``p`` toward
-#: delta light number ``light`` along ``w`` (``dist``: the light's distance, inf for a sun).
-Shadow = Callable[[mi.Point3f, mi.Vector3f, mi.Float, int], mi.Float]
+#: ``shadow(p, w, dist, light, active) -> T``: the transmittance from world points ``p``
+#: toward delta light number ``light`` along ``w`` (``dist``: the light's distance, inf for
+#: a sun), for the ``active`` lanes.
+Shadow = Callable[..., mi.Float]
 
 
 def shadow_plan(plan: march.Plan, shadow_step: float) -> march.Plan:
@@ -85,11 +86,12 @@ class LightVolume:
                                     filter_mode=dr.FilterMode.Linear,
                                     wrap_mode=dr.WrapMode.Clamp)
 
-    def lookup(self, g: mi.Point3f) -> mi.Float:
-        """The transmittance at grid coordinates ``g`` (voxel centres at integers)."""
+    def lookup(self, g: mi.Point3f, active=True) -> mi.Float:
+        """The transmittance at grid coordinates ``g`` (voxel centres at integers; 0 where
+        not ``active``)."""
         n = self.grid.resolution
         local = mi.Point3f(*((g[a] + 0.5) / n[a] for a in range(3)))
-        return self.texture.eval(local)[0]
+        return self.texture.eval(local, active)[0]
 
 
 def direction_of(emitter: mi.Emitter) -> tuple[float, float, float]:
@@ -134,13 +136,13 @@ class SelfShadows:
         volumes = self.prepare(plan, directional, march_toward)
         toward = self._toward(plan, march_toward)
 
-        def shadow(p, w, dist, light):
+        def shadow(p, w, dist, light, active=True):
             if light < len(volumes):
-                return volumes[light].lookup(plan.grid.world_to_grid(p))
-            return toward(mi.Ray3f(p, w, dist))
+                return volumes[light].lookup(plan.grid.world_to_grid(p), active)
+            return toward(mi.Ray3f(p, w, dist), active)
 
         return shadow
 
     def _toward(self, plan: march.Plan, march_toward):
         step = shadow_plan(plan, self.shadow_step)
-        return lambda ray: march_toward(step, ray)
+        return lambda ray, active=True: march_toward(step, ray, active=active)

@@ -38,6 +38,9 @@ def test_all_scene_files_parse_their_defaults():
     assert {"marschner_lobb", "lobster", "engine", "foot"} <= set(names)
     for name in names:
         text = scene_path(name).read_text()
+        if '<integrator type="opacorr"' not in text:  # volpath over opacorr_medium: no march
+            assert '<default name="resolution"' in text, name
+            continue
         for key in ("correction", "oversampling", "resolution", "sample_offset"):
             assert f'<default name="{key}"' in text, (name, key)
 
