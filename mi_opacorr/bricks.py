@@ -23,6 +23,7 @@ voxels. A dead actor is restarted (it rereads its slab) and its call retried by 
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import os
@@ -161,8 +162,8 @@ class SlabRenderer:
         with dr.suspend_grad():
             sampler, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], seed,
                                                           spp, integrator.aov_names())
-            L, T = integrator.sample_share(scene, sampler, ray, self.slab.faces(self.depth),
-                                           None if front is None else mi.Float(front))
+            L, T = slab_share(integrator, scene, sampler, ray, self.slab.faces(self.depth),
+                              None if front is None else mi.Float(front))
             dr.eval(L, T)
         return np.asarray(L, np.float32).reshape(3, -1), np.asarray(T, np.float32).ravel()
 
@@ -357,3 +358,15 @@ def _ray(address: str | None):
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING)
     return ray
+
+
+def slab_share(integrator, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f, owned: tuple,
+               front=None) -> tuple[mi.Spectrum, mi.Float]:
+    """One slab's share of each ray: ``(L, T)`` of the unit steps whose unit sample lies
+    between the whole-grid z faces ``owned`` (``None``: unbounded), marched by the slab's
+    ``opacorr`` behind the per-lane transmittance ``front`` (None: 1), with every sample where
+    the whole grid's render puts it. The volume alone: no nested integrator, no surfaces."""
+    plan = copy.copy(integrator._plan)  # the slab's ownership is a trace-time choice
+    plan.owned, plan.front = owned, front
+    L, T = integrator._march(plan, scene, sampler, ray, mi.Bool(True))
+    return mi.Spectrum(L), T

@@ -9,7 +9,6 @@ volume) and :mod:`mi_opacorr.classification` (the transfer function).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 
 import drjit as dr
@@ -314,23 +313,7 @@ PARAMETER_TABLE
         self._self_shadows.forget()
 
     def to_string(self) -> str:
-        shown = [p.name for p in parameters.PARAMETERS if self._shows(p.name)]
-        fields = [f"{name} = {_show(getattr(self, name))}" for name in shown]
-        fields.append(f"resolution = {list(self.resolution)}")
-        if self.nested is not None:
-            fields.append("nested = " + str(self.nested).replace("\n", "\n  "))
-        return "OpacorrIntegrator[\n" + "".join(f"  {f},\n" for f in fields) + "]"
-
-    def _shows(self, name: str) -> bool:
-        """Shading parameters matter only when shaded, the table's size when preintegrated."""
-        if name in ("gradient", "gradient_step", "ambient", "diffuse", "specular",
-                    "shininess", "base_color", "two_sided"):
-            return self._shaded
-        if name in ("opacity_points", "color_points", "transfer_function"):
-            return bool(getattr(self, name))
-        if name in ("window_low", "window_high"):
-            return getattr(self, name) is not None
-        return name != "preintegration_resolution" or self._preintegrated
+        return parameters.describe(self)
 
     # ------------------------------------------------------------------ the primal render
 
@@ -347,29 +330,13 @@ PARAMETER_TABLE
         if not plans.renders_in_tiles(self, scene, sensor, spp):
             return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop,
                                                 evaluate)
-        film = sensor.film()
-        with dr.suspend_grad():
-            sampler, spp, ray, weight, pos = wavefront.camera_rays(scene, sensor, seed, spp,
-                                                                   self.aov_names())
-            ray = mi.Ray3f(ray.o, ray.d, ray.maxt, ray.time, ray.wavelengths)
-            # the jitter draws as sample() would make them, in Mitsuba's lane order
-            offset = [sampler.next_1d()] if self.jitter else []
-            lanes = wavefront.lanes_in_tiles(*wavefront.film_pixels(film), spp)
-            ray, weight, pos, *offset = wavefront.permute(lanes, ray, weight, pos, *offset)
-            L, T = self._march(plans.render_plan(self, ray), scene, sampler, ray, mi.Bool(True),
-                               offset=offset[0] if offset else None)
-            value, aovs = mi.Spectrum(L) * weight, [1.0 - T]
-            if wavefront.splats_each_pixel(film, spp):
-                block = wavefront.splat_each_pixel(
-                    film, lanes, wavefront.channels(film, value, aovs, ray.wavelengths))
-            else:
-                block = wavefront.splat(film, pos, value, aovs, ray.wavelengths, spp)
-            if not develop:
-                return mi.TensorXf()
-            image = wavefront.develop(film, block)
-            if evaluate:
-                dr.eval(image)
-            return image
+
+        def march_rays(ray, sampler, offset):
+            return self._march(plans.render_plan(self, ray), scene, sampler, ray,
+                               mi.Bool(True), offset=offset)
+
+        return wavefront.render_in_tiles(march_rays, scene, sensor, seed, spp,
+                                         self.aov_names(), self.jitter, develop, evaluate)
 
     def sample(
         self,
@@ -398,18 +365,6 @@ PARAMETER_TABLE
                                                           active)
         L, A = surfaces.composite(L, T, L_nested, coverage)
         return L, mi.Bool(True), [A, *aovs]
-
-    def sample_share(self, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
-                     owned: tuple, front=None) -> tuple[mi.Spectrum, mi.Float]:
-        """One slab's share of each ray (:mod:`mi_opacorr.bricks`): ``(L, T)`` of the unit
-        steps whose unit sample lies between the whole-grid z faces ``owned`` (``None``:
-        unbounded), marched behind the per-lane transmittance ``front`` (None: 1), with
-        every sample where the whole grid's render puts it. The volume alone: no nested
-        integrator, no surfaces."""
-        plan = copy.copy(self._plan)  # the slab's ownership is a trace-time choice
-        plan.owned, plan.front = owned, front
-        L, T = self._march(plan, scene, sampler, ray, mi.Bool(True))
-        return mi.Spectrum(L), T
 
     def _path_depths(self, nested) -> tuple[int, int] | None:
         """The nested integrator's depths where opacorr traces its light paths
@@ -491,11 +446,3 @@ PARAMETER_TABLE
 
 OpacorrIntegrator.__doc__ = OpacorrIntegrator.__doc__.replace(
     "PARAMETER_TABLE", parameters.rst_table())
-
-
-def _show(value) -> str:
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(list(value) if isinstance(value, tuple) else value)

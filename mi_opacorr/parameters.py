@@ -531,3 +531,40 @@ def convert(value: str) -> object:
 
 if __name__ == "__main__":  # python -m mi_opacorr.parameters: the markdown table
     print(markdown_table())
+
+
+#: Parameters that matter only for the shaded transfer function (to_string leaves them out
+#: of a gray integrator).
+SHADING_ONLY = ("gradient", "gradient_step", "ambient", "diffuse", "specular", "shininess",
+                "base_color", "two_sided")
+
+
+def shown(integrator, name: str) -> bool:
+    """Whether ``to_string`` shows parameter ``name``: shading parameters only when shaded,
+    the transfer function's only where given, the table's size only when preintegrated."""
+    if name in SHADING_ONLY:
+        return integrator.transfer == "shaded"
+    if name in ("opacity_points", "color_points", "transfer_function"):
+        return bool(getattr(integrator, name))
+    if name in ("window_low", "window_high"):
+        return getattr(integrator, name) is not None
+    return name != "preintegration_resolution" or integrator.correction == PREINTEGRATED
+
+
+def describe(integrator) -> str:
+    """The integrator's ``to_string``: the parameters that matter, its grid's resolution and
+    the nested integrator."""
+    fields = [f"{p.name} = {_show(getattr(integrator, p.name))}" for p in PARAMETERS
+              if shown(integrator, p.name)]
+    fields.append(f"resolution = {list(integrator.resolution)}")
+    if integrator.nested is not None:
+        fields.append("nested = " + str(integrator.nested).replace("\n", "\n  "))
+    return "OpacorrIntegrator[\n" + "".join(f"  {f},\n" for f in fields) + "]"
+
+
+def _show(value) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(list(value) if isinstance(value, tuple) else value)

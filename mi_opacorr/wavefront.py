@@ -184,3 +184,32 @@ def permute(lanes: mi.UInt32, *values) -> tuple:
     (the values evaluated first, in one kernel: gathers read memory)."""
     dr.eval(*values)
     return tuple(dr.gather(type(v), v, lanes) for v in values)
+
+
+def render_in_tiles(march_rays, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int,
+                    aov_names: list[str], jitter: bool, developed: bool = True,
+                    evaluate: bool = True) -> mi.TensorXf:
+    """A primal render with Mitsuba's camera rays, sampler draws and film, the rays marched
+    in the tile order (:func:`lanes_in_tiles`): ``march_rays(ray, sampler, offset) -> (L, T)``
+    (``offset``: the jitter draws as ``sample()`` would make them, in Mitsuba's lane order,
+    or None); channels R, G, B and the opacity ``1 - T`` (``developed`` False: the film
+    keeps the block, an empty tensor is returned; Mitsuba's ``develop``)."""
+    film = sensor.film()
+    with dr.suspend_grad():
+        sampler, spp, ray, weight, pos = camera_rays(scene, sensor, seed, spp, aov_names)
+        ray = mi.Ray3f(ray.o, ray.d, ray.maxt, ray.time, ray.wavelengths)
+        offset = [sampler.next_1d()] if jitter else []
+        lanes = lanes_in_tiles(*film_pixels(film), spp)
+        ray, weight, pos, *offset = permute(lanes, ray, weight, pos, *offset)
+        L, T = march_rays(ray, sampler, offset[0] if offset else None)
+        value, aovs = mi.Spectrum(L) * weight, [1.0 - T]
+        if splats_each_pixel(film, spp):
+            block = splat_each_pixel(film, lanes, channels(film, value, aovs, ray.wavelengths))
+        else:
+            block = splat(film, pos, value, aovs, ray.wavelengths, spp)
+        if not developed:
+            return mi.TensorXf()
+        image = develop(film, block)
+        if evaluate:
+            dr.eval(image)
+        return image

@@ -110,3 +110,13 @@ def test_default_scene_and_scene_files_offer_table_keys():
         for e in integrator:  # every $reference is a declared <default>
             value = e.get("value", "")
             assert not value.startswith("$") or value[1:] in declared, (path.name, value)
+
+
+def test_to_string_shows_the_parameters_that_matter(llvm, write_grid):
+    volume = volume_dict(write_grid(np.ones((4, 4, 4))))
+    gray = str(mi.load_dict(scene_dict(volume, correction="lacroute")).integrator())
+    assert "correction = 'lacroute'" in gray and "resolution = [4, 4, 4]" in gray
+    assert "ambient" not in gray and "preintegration_resolution" not in gray
+    shaded = str(mi.load_dict(scene_dict(volume, transfer="shaded",
+                                         nested={"type": "path"})).integrator())
+    assert "ambient = " in shaded and "nested = " in shaded
