@@ -1,6 +1,7 @@
 """Command line: ``mi-opacorr render [SCENE.xml | VOLUME] [-D name=value ...] [-o out.exr]
 [--png out.png]``, ``mi-opacorr info VOLUME``, ``mi-opacorr scene VOLUME -o scene.xml`` and
-``mi-opacorr sweep EXPERIMENT.toml`` (see :mod:`mi_opacorr.sweep`).
+``mi-opacorr sweep EXPERIMENT.toml`` (see :mod:`mi_opacorr.sweep`) and ``mi-opacorr view
+VOLUME`` (see :mod:`mi_opacorr.viewer`).
 
 A VOLUME is any file :func:`mi_opacorr.load_volume` reads (``--dims``, ``--dtype``,
 ``--spacing``, ``--byte-order`` describe raw data); it is rendered framed by a camera in world
@@ -247,6 +248,46 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    """``mi-opacorr view VOLUME``: the URL (with its token) on the first line, then serve
+    until Ctrl-C or SIGTERM (:mod:`mi_opacorr.viewer.server`)."""
+    import errno
+    import webbrowser
+    try:
+        from .viewer.server import Viewer
+    except ImportError as e:
+        raise UserError(f"view needs the viewer extra ({e.name} is missing): pip install "
+                        f"'mi-opacorr[viewer]' or bash scripts/setup.sh") from None
+    if Path(args.target).suffix.lower() == ".xml":
+        raise UserError(f"{args.target}: view reads volume files (a scene file: render it, or "
+                        f"view its volume)")
+    volume = _volume(args)  # an unreadable volume: the one line render gives, no server
+    try:
+        resolution = parse_resolution(args.resolution)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if not 0 <= args.port <= 65535:
+        raise UserError(f"--port must lie in [0, 65535], got {args.port}")
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"mi-opacorr: warning: listening on {args.host}: anyone who can reach it and "
+              f"has the URL's token can use the viewer", file=sys.stderr)
+    viewer = Viewer(volume, args.target, args.host, args.port, resolution, args.variant)
+
+    def ready(v):
+        print(v.url, flush=True)
+        if not args.no_browser:
+            webbrowser.open(v.url)
+
+    try:
+        viewer.run(on_ready=ready)
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            raise UserError(f"port {args.port} on {args.host} is in use: pass --port 0 for a "
+                            f"free one, or another port") from None
+        raise
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mi-opacorr", description="Opacity-corrected volume ray casting (Mitsuba 3): render "
@@ -282,6 +323,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_framing(scene)
     _add_layout(scene)
     scene.set_defaults(func=cmd_scene)
+    view = sub.add_parser("view", help="explore a volume in the browser (a local server)")
+    view.add_argument("target", metavar="VOLUME")
+    view.add_argument("--port", type=int, default=8765, help="port (0: a free one)")
+    view.add_argument("--host", default="127.0.0.1",
+                      help="address to listen on (default 127.0.0.1: this machine only)")
+    view.add_argument("--no-browser", action="store_true", help="print the URL only")
+    view.add_argument("--resolution", default="512", metavar="W[xH]", help="full frame size")
+    view.add_argument("--variant", default=DEFAULT_VARIANT, help="Mitsuba variant")
+    _add_layout(view)
+    view.set_defaults(func=cmd_view)
     sweep = sub.add_parser("sweep", help="render every cell of an experiment file (TOML)")
     sweep.add_argument("experiment", help="experiment file, see mi_opacorr.sweep")
     sweep.add_argument("--out", help="output folder (default: sweeps/ next to the file)")

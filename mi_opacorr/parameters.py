@@ -412,6 +412,16 @@ PARAMETERS: tuple[Parameter, ...] = (
         "order is used.",
         summary="primal ray order: `tiles` (4x4-pixel packets, the same image) or `rows`"),
     Parameter(
+        "dynamic", "boolean", False, boolean,
+        "The transfer function, its window, ``max_value`` and the shading constants as kernel "
+        "inputs instead of constants baked into the trace, so that changing them "
+        "(:meth:`~mi_opacorr.integrator.OpacorrIntegrator.set_transfer`, or through "
+        "``mi.traverse``) compiles nothing new: what ``mi-opacorr view`` renders with. The "
+        "transfer function is then read from a table of 4096 entries over the data's range "
+        "(opacity and colour: RGB samples even for gray data), empty-space skipping is off "
+        "and ``preintegrated`` is refused.",
+        summary="TF, window and shading as kernel inputs (the viewer: no recompiling)"),
+    Parameter(
         "scene_light", "string", SCENE_LIGHTS[0], one_of(lambda: SCENE_LIGHTS),
         "How the volume meets a scene with shapes. ``paths``: opacorr traces the light paths "
         "of a nested ``path`` or ``prb`` integrator itself (its ``max_depth`` and "

@@ -118,6 +118,7 @@ def install_empty_space(integrator, ranges: tuple) -> None:
     integrator._plan.skip = integrator._plan.visible = None
     built_in = integrator.correction in CORRECTIONS
     if (not integrator.empty_space_skipping or integrator._preintegrated or not built_in
+            or integrator.dynamic  # its cells follow the TF: no trace-time choice
             or integrator.grid.scalar):  # scalar variants: no gathers of the cell distances
         return
     lo, hi = ranges  # per macro cell

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import parameters, shading, transfer
-from .classification import TF_DIRECT_MAX_POINTS, Constants, Model, tabulate
+from .classification import TF_DIRECT_MAX_POINTS, TF_TABLE_SIZE, Constants, Model, tabulate
 
 
 def tf_with(integrator, name: str, values: list[float]) -> transfer.TransferFunction:
@@ -33,6 +34,8 @@ def constants(integrator, attached: bool, gathered: bool = False) -> Constants:
     """The transfer function's constants: Python floats, literals in the primal kernel, or
     (``attached``) the traversed values the differential passes differentiate."""
     tf, it = integrator._tf, integrator
+    if not attached and it.dynamic:
+        return dynamic_constants(it)
     if not attached:
         opacity = None if tf.opacity is None else [a for _, a in tf.opacity]
         color = None if tf.color is None else [mi.Color3f(*row[1:]) for row in tf.color]
@@ -84,6 +87,10 @@ def model(integrator) -> Model:
         low, high = integrator._plan.table.domain
         domain = (low, 1.0 / (high - low))
     it = integrator
+    if it.dynamic:  # tables over the data's range (dynamic_constants), whatever the TF
+        domain_x = it._data_range
+        return Model(it._shaded, it.gradient, it.gradient_step, it.shininess, it.two_sided,
+                     it._dynamic_min_gradient**2, domain_x, domain_x, None)
     return Model(it._shaded, it.gradient, it.gradient_step, it.shininess, it.two_sided,
                  min_gradient**2,
                  None if tf.opacity is None else tuple(x for x, _ in tf.opacity),
@@ -104,3 +111,26 @@ def traversable(integrator) -> dict:
     if tf.color is not None:
         out["color_values"] = mi.Float([c for row in tf.color for c in row[1:]])
     return out
+
+
+def opaque(value):
+    """A value as a kernel input, not a literal of the trace."""
+    value = type(value)(value)
+    dr.make_opaque(value)
+    return value
+
+
+def dynamic_constants(integrator) -> Constants:
+    """``dynamic``: every constant a kernel input, the transfer function's opacity and colour
+    as tables of TF_TABLE_SIZE entries over the data's range (numpy's float64 evaluation of
+    the function, Eq 7 included): a new function or window is new table values, the same
+    kernel."""
+    it = integrator
+    low, high = it._data_range
+    xs = np.linspace(low, high, TF_TABLE_SIZE)
+    a, rgb = transfer.evaluate(it._tf, xs, it.max_value)
+    return Constants(opaque(mi.Float(1.0 / it.max_value)), opaque(mi.Float(it.ambient)),
+                     opaque(mi.Float(it.diffuse)), opaque(mi.Float(it.specular)),
+                     opaque(mi.Color3f(*it.base_color)),
+                     mi.Float(np.clip(a, 0.0, 1.0).astype(np.float32)),
+                     mi.Float(np.ascontiguousarray(rgb, np.float32).ravel()))

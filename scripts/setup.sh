@@ -20,6 +20,8 @@ if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! have_llvm; then
 fi
 command -v python3 >/dev/null 2>&1 || missing+=(python3)
 python3 -c "import ensurepip, venv" >/dev/null 2>&1 || missing+=(python3-venv)
+# the viewer's page is tested in a real browser: Debian's chromium (no downloads at run time)
+command -v chromium >/dev/null 2>&1 || missing+=(chromium)
 
 if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" != 0 ]; then
@@ -33,4 +35,4 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv
-.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test,figures,distributed,io]"
+.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test,figures,distributed,io,viewer]"

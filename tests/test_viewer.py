@@ -1,0 +1,233 @@
+"""``mi-opacorr view`` (mi_opacorr.viewer): the page's messages validated, frames that reuse
+their kernel when the camera or the transfer function change and equal the plain render,
+the server's token, origin and error replies, the page in a real browser, the CLI's errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import threading
+import urllib.error
+import urllib.request
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_opacorr import volume_scenes
+from mi_opacorr.viewer import state as S
+from mi_opacorr.volume_io import load_volume
+
+#: The dynamic table (4096 entries over the data's range) against the direct transfer
+#: function: a piecewise-linear function is exact at the table's nodes and linear between,
+#: so only the kinks move, by at most 1/4095 of the range.
+TABLE_ATOL = 2e-3
+
+
+@pytest.fixture
+def volume(tmp_path):
+    rng = np.random.default_rng(37)
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, 24),) * 3, indexing="ij")
+    data = np.clip(200 * np.exp(-3 * (x**2 + y**2 + z**2)) + rng.normal(0, 5, x.shape), 0, 255)
+    path = tmp_path / "blob.raw"
+    data.astype(np.uint8).tofile(path)
+    return path, load_volume(path, dims=(24, 24, 24), dtype="uint8")
+
+
+def state(params=None, **camera):
+    return S.state_from({"type": "state", "camera": camera, "params": params or {}})
+
+
+# --------------------------------------------------------------------------- messages
+
+@pytest.mark.parametrize(("message", "error"), [
+    ('{"type": "state", "params": {"volume": "/etc/passwd"}}', "cannot be set from the page"),
+    ('{"type": "state", "params": {"transfer_function": "/tmp/tf.json"}}', "no files"),
+    ('{"type": "state", "params": {"oversampling": 0}}', "'oversampling' must be an integer"),
+    ('{"type": "state", "params": {"correction": "magic"}}', "unknown correction 'magic'"),
+    ('{"type": "state", "camera": {"elevation": 95}}', r"camera.elevation must lie in"),
+    ('{"type": "state", "camera": {"zoom": "far"}}', "camera.zoom must be a finite number"),
+    ('{"type": "state", "camera": {"fov": 30}}', "unknown camera field"),
+    ('{"type": "exec", "code": "1"}', "message type must be one of"),
+    ("not json", "message is not JSON"),
+])
+def test_bad_messages_are_one_line(message, error):
+    with pytest.raises(S.MessageError, match=error):
+        S.state_from(S.parse(message))
+
+
+def test_large_messages_are_refused():
+    with pytest.raises(S.MessageError, match="larger than"):
+        S.parse("x" * (S.MAX_MESSAGE_BYTES + 1))
+
+
+def test_a_state_keeps_checked_values():
+    s = state({"oversampling": 3, "opacity_points": "0 0 255 1", "transfer_function": "ramp",
+               "jitter": True}, azimuth=400.0, elevation=-30.0)
+    assert s.options == {"oversampling": 3, "opacity_points": "0 0 255 1", "jitter": True}
+    assert s.camera.azimuth == pytest.approx(40.0) and s.camera.view == "40,-30"
+
+
+# --------------------------------------------------------------------------- frames
+
+def test_drags_reuse_the_kernel_and_frames_equal_the_plain_render(llvm, volume):
+    from mi_opacorr.viewer.renderer import Renderer, camera_to_world
+    _, vol = volume
+    renderer = Renderer(vol, (32, 32))
+    states = [state({"correction": "lacroute", "oversampling": 2}, azimuth=30, elevation=20),
+              state({"correction": "lacroute", "oversampling": 2}, azimuth=75, elevation=-10,
+                    zoom=1.5),
+              state({"correction": "lacroute", "oversampling": 2,
+                     "opacity_points": "0 0 80 0.05 255 0.6"}, azimuth=75, elevation=-10),
+              state({"correction": "lacroute", "oversampling": 2, "transfer_function": "window",
+                     "window_low": 40.0, "window_high": 180.0}, azimuth=10, elevation=5)]
+    renderer.frame(states[0])  # the first frame traces and compiles
+    for s in states[1:]:
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            dr.kernel_history()
+            image, _ = renderer.frame(s)
+            history = dr.kernel_history()
+        kernels = [k for k in history if "cache_hit" in k]  # launches of compiled code
+        assert kernels and [k for k in kernels if not k["cache_hit"]] == [], s  # none new
+        # the same view rendered plainly (constants baked in, the TF's own ramps)
+        plain = mi.load_dict(volume_scenes.volume_scene(vol, s.camera.view, (32, 32),
+                                                        **s.options))
+        params = mi.traverse(plain)
+        params["sensor.to_world"] = camera_to_world(vol, s.camera, (32, 32))
+        params.update()
+        want = np.asarray(mi.render(plain))
+        assert want[..., :3].max() > 0.05
+        np.testing.assert_allclose(image, want, atol=TABLE_ATOL)
+
+
+# --------------------------------------------------------------------------- the server
+
+@pytest.fixture
+def server(llvm, volume):
+    from mi_opacorr.viewer.server import Viewer
+    path, vol = volume
+    viewer = Viewer(vol, str(path), port=0, resolution=(32, 32))
+    started = threading.Event()
+    thread = threading.Thread(target=viewer.run, kwargs={"on_ready": lambda v: started.set()},
+                              daemon=True)
+    thread.start()
+    assert started.wait(30) and viewer.ready.wait(60)
+    yield viewer
+    viewer.stop()
+    thread.join(10)
+
+
+def get(url: str) -> tuple[int, bytes]:
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def test_the_page_needs_the_token(server):
+    status, body = get(server.url)
+    assert status == 200 and b"<canvas id=\"tf\"" in body
+    assert get(server.url.replace(server.token, "wrong"))[0] == 403
+    assert get(f"http://{server.host}:{server.port}/")[0] == 403
+
+
+def socket(server, origin=None):
+    from websockets.sync.client import connect
+    return connect(f"ws://{server.host}:{server.port}/socket?token={server.token}",
+                   origin=origin or f"http://{server.host}:{server.port}")
+
+
+def test_the_socket_checks_origin_and_serves_frames(server):
+    from websockets.exceptions import InvalidStatus
+    with pytest.raises(InvalidStatus):
+        socket(server, origin="http://evil.example").recv()
+    with socket(server) as ws:
+        hello = json.loads(ws.recv(timeout=30))
+        assert hello["type"] == "hello" and hello["dims"] == [24, 24, 24]
+        ws.send(json.dumps({"type": "state", "params": {"oversampling": 0}}))
+        error = json.loads(ws.recv(timeout=30))
+        assert error["type"] == "error" and "oversampling" in error["message"]
+        ws.send(json.dumps({"type": "state", "camera": {"azimuth": 10},
+                            "params": {"correction": "newman", "oversampling": 2}}))
+        png = ws.recv(timeout=60)
+        assert isinstance(png, bytes) and png[:8] == b"\x89PNG\r\n\x1a\n"
+        info = json.loads(ws.recv(timeout=30))
+        assert info["type"] == "frame" and info["size"] == [32, 32] and not info["coarse"]
+        ws.send(json.dumps({"type": "command"}))
+        command = json.loads(ws.recv(timeout=30))["text"]
+        assert "--view=10,20" in command and "correction=newman" in command
+
+
+# --------------------------------------------------------------------------- a real browser
+
+def test_the_page_in_a_real_browser(server):
+    """Chromium loads the page, shows a frame, a drag orbits (a coarse frame, then the full
+    one) and a click on the transfer-function editor renders with the new point."""
+    playwright = pytest.importorskip("playwright.sync_api")
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("Debian's chromium is not installed (scripts/setup.sh installs it)")
+    def full_frame(page, after: int = 0, timeout: float = 60.0) -> str:
+        """The status line once a full frame newer than the ``after``-th has arrived (polled
+        from here: the page's CSP forbids evaluating strings in it)."""
+        import time
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            text = page.locator("#status").text_content() or ""
+            if "full" in text and server.frames > after:
+                return text
+            page.wait_for_timeout(50)
+        raise AssertionError(f"no full frame: {text!r}")
+
+    with playwright.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, headless=True,
+                                    args=["--no-sandbox"])
+        page = browser.new_page()
+        page.goto(server.url)
+        full_frame(page)
+        box = page.locator("#frame").bounding_box()
+        page.mouse.move(box["x"] + 10, box["y"] + 10)
+        page.mouse.down()
+        page.mouse.move(box["x"] + 30, box["y"] + 20, steps=4)
+        before = server.frames
+        page.mouse.up()
+        full_frame(page, before)
+        before = server.frames
+        page.locator("#tf").click(position={"x": 120, "y": 100})  # two points: a ramp
+        page.locator("#tf").click(position={"x": 260, "y": 30})
+        full_frame(page, before)
+        assert page.locator("#error").text_content() == ""
+        assert server.state.camera.azimuth != 30.0  # the drag reached the server
+        assert "opacity_points" in server.state.options
+        browser.close()
+
+
+# --------------------------------------------------------------------------- the CLI
+
+def cli(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "mi_opacorr", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_view_of_an_unreadable_volume_is_one_line(tmp_path):
+    result = cli("view", str(tmp_path / "missing.nrrd"), "--no-browser")
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "missing.nrrd" in result.stderr
+
+
+def test_view_on_a_port_in_use_is_one_line(volume):
+    import socket as sockets
+    path, _ = volume
+    with sockets.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = cli("view", str(path), "--dims", "24,24,24", "--dtype", "uint8",
+                     "--no-browser", "--port", str(port))
+    assert result.returncode == 2, result.stderr
+    assert f"port {port}" in result.stderr and "in use" in result.stderr
+    assert result.stderr.strip().count("\n") == 0
