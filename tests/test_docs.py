@@ -30,7 +30,7 @@ NON_DEFAULTS = {
     "color_points": "0 1 0 0 3 0 0 1", "transfer_function": "window", "window_low": 0.5,
     "window_high": 2.5, "empty_space_skipping": False, "ray_order": "rows",
     "read_strategy": "values", "scene_light": "composite", "self_shadows": "exact",
-    "shadow_step": 0.5,
+    "shadow_step": 0.5, "dynamic": True,
 }
 
 
