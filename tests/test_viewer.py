@@ -231,3 +231,20 @@ def test_view_on_a_port_in_use_is_one_line(volume):
     assert result.returncode == 2, result.stderr
     assert f"port {port}" in result.stderr and "in use" in result.stderr
     assert result.stderr.strip().count("\n") == 0
+
+
+def test_view_prints_its_url_first_and_ends_on_sigterm(volume):
+    import signal
+    path, _ = volume
+    process = subprocess.Popen([sys.executable, "-m", "mi_opacorr", "view", str(path), "--dims",
+                                "24,24,24", "--dtype", "uint8", "--no-browser", "--port", "0",
+                                "--resolution", "32"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        url = process.stdout.readline().strip()
+        assert url.startswith("http://127.0.0.1:") and "?token=" in url
+        assert get(url)[0] == 200
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=30) == 0
+    finally:
+        process.kill()
