@@ -27,6 +27,7 @@ import copy
 import logging
 import math
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -355,9 +356,61 @@ def _ray(address: str | None):
         raise BrickError("--bricks needs Ray: pip install 'ray[default]' (or pip install -e "
                          ".[distributed])") from None
     if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 logging_level=logging.WARNING)
+        if address not in (None, "auto", "local"):
+            _probe(address)
+        _init_within(ray, address)
     return ray
+
+
+#: Seconds to wait for a cluster's address to answer, and for Ray to join it.
+PROBE_TIMEOUT_S = 5.0
+JOIN_TIMEOUT_S = 25.0
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    text = address.split("://", 1)[-1]
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit():
+        raise BrickError(f"--ray-address {address!r}: expected HOST:PORT (a Ray head's GCS "
+                         f"address, e.g. 10.0.0.5:6379) or ray://HOST:PORT")
+    return host or "127.0.0.1", int(port)
+
+
+def _probe(address: str) -> None:
+    """An address where nothing listens is one line at once, not minutes of Ray's retries."""
+    import socket
+    host, port = _host_port(address)
+    try:
+        with socket.create_connection((host, port), timeout=PROBE_TIMEOUT_S):
+            pass
+    except OSError as e:
+        raise BrickError(f"--ray-address {address}: nothing answers there ({e.strerror or e}); "
+                         f"start a head there (ray start --head --port {port}) or leave "
+                         f"--ray-address out for a local cluster") from None
+
+
+def _init_within(ray, address: str | None) -> None:
+    """``ray.init`` that gives up after :data:`JOIN_TIMEOUT_S` (an address that answers but
+    is no Ray head), quietly (no Ray log lines on the terminal)."""
+    outcome = {}
+
+    def join():
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                     logging_level=logging.ERROR)
+        except Exception as e:  # reported below, in the caller's thread
+            outcome["error"] = e
+
+    thread = threading.Thread(target=join, daemon=True)
+    thread.start()
+    thread.join(JOIN_TIMEOUT_S)
+    if thread.is_alive():
+        raise BrickError(f"--ray-address {address}: no Ray cluster joined within "
+                         f"{JOIN_TIMEOUT_S:.0f} s (is it a Ray head's GCS port?)")
+    if "error" in outcome:
+        first = str(outcome["error"]).strip().splitlines()[0] if str(outcome["error"]) else \
+            type(outcome["error"]).__name__
+        raise BrickError(f"--ray-address {address}: Ray could not join it: {first}")
 
 
 def slab_share(integrator, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f, owned: tuple,

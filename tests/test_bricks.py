@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 
@@ -152,3 +153,23 @@ def test_cli_bricks_writes_the_same_exr(llvm, volume_file, tmp_path):
     assert result.stderr.strip().splitlines() == [
         "mi-opacorr: error: --bricks 9: a grid 44 voxels deep splits into 1 to 6 slabs of "
         "whole 8-voxel layers"]
+
+
+@pytest.mark.parametrize(("address", "message"), [
+    ("127.0.0.1:1", r"--ray-address 127\.0\.0\.1:1: nothing answers there"),
+    ("no-port-here", r"--ray-address 'no-port-here': expected HOST:PORT"),
+])
+def test_an_unreachable_cluster_is_one_line_at_once(llvm, volume_file, address, message):
+    """An address where no Ray head listens: one line within seconds (Ray itself retries
+    for minutes), exit status 2, no Ray log lines."""
+    import time
+
+    from test_cli import cli
+    start = time.monotonic()
+    result = cli("render", str(volume_file), "--dims", ",".join(map(str, DIMS)), "--dtype",
+                 "uint8", "--resolution", "8", "--bricks", "2", "--ray-address", address,
+                 "-o", "x.exr")
+    assert time.monotonic() - start < 30.0
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and re.search(message, lines[0]), result.stderr
