@@ -39,7 +39,8 @@ from . import storage, transfer, wavefront
 from .parameters import DEFAULT_TERMINATION_THRESHOLD
 from .registration import set_variant
 from .shading import DEFAULT_GRADIENT_STEP
-from .volume_io import Volume, VolumeError, load_volume
+from .slab_files import open_slabs
+from .volume_io import Volume, VolumeError
 from .volume_scenes import DEFAULT_RESOLUTION, DEFAULT_VIEW, sensor, volume_scene
 
 #: Slab faces lie on brick layers: a slab's words and macro cells are then the whole grid's.
@@ -71,21 +72,14 @@ class Source:
     options: dict = field(default_factory=dict)  # format, dims, dtype, spacing, byte_order
 
     def header(self) -> Volume:
-        """The volume with its data memory-mapped (nothing read): placement and dims."""
-        volume = load_volume(self.path, mapped=True, **self.options)
-        if not isinstance(volume.data, np.memmap):
-            raise BrickError(f"{self.path}: a bricked render reads each slab from the file "
-                             "itself, which needs uncompressed native-order data: raw, .vol, "
-                             ".dat or .vvd (e.g. np.save the array's bytes as raw with --dims)")
-        return volume
+        """The volume's dims, type and placement (its data not read:
+        :func:`mi_opacorr.slab_files.open_slabs`)."""
+        return open_slabs(self.path, self.options).header()
 
-    def slab(self, first: int, last: int) -> np.memmap:
-        """Layers ``first:last`` of the file, mapped (the packer reads them in file reads)."""
-        data = self.header().data
-        plane = data.shape[1] * data.shape[2]
-        return np.memmap(data.filename, data.dtype, "r",
-                         offset=data.offset + first * plane * data.itemsize,
-                         shape=(last - first, *data.shape[1:]))
+    def slab(self, first: int, last: int) -> np.ndarray:
+        """Layers ``first:last`` of the file, and nothing else of it: mapped where the data
+        are uncompressed, streamed where compressed, pages of a TIFF stack."""
+        return open_slabs(self.path, self.options).read(first, last)
 
 
 @dataclass(frozen=True)
@@ -356,9 +350,12 @@ def _ray(address: str | None):
         raise BrickError("--bricks needs Ray: pip install 'ray[default]' (or pip install -e "
                          ".[distributed])") from None
     if not ray.is_initialized():
-        if address not in (None, "auto", "local"):
+        if address in (None, "auto", "local"):  # a local cluster starts from this thread
+            ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                     logging_level=logging.ERROR)
+        else:
             _probe(address)
-        _init_within(ray, address)
+            _init_within(ray, address)
     return ray
 
 

@@ -163,7 +163,8 @@ def _render_bricked(args: argparse.Namespace, defines: dict) -> int:
     """``render VOLUME --bricks K``: sort-last on Ray (:mod:`mi_opacorr.bricks`), the same
     EXR/PNG as without ``--bricks``."""
     if _is_scene_file(args.target):
-        raise UserError("--bricks renders a volume file (raw, .vol, .dat, .vvd), not a scene "
+        raise UserError("--bricks renders a volume file (raw, .vol, .dat, .vvd, .npy, NRRD, "
+                        "MetaImage, NIfTI, TIFF), not a scene "
                         "file or the default scene")
     args.view = args.view or DEFAULT_VIEW
     args.resolution = args.resolution or "x".join(map(str, DEFAULT_RESOLUTION))

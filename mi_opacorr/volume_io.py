@@ -263,6 +263,12 @@ def _read_nrrd(path: Path) -> Volume:
         raise VolumeError(f"{path}: not a readable NRRD file ({e})") from None
     if data.ndim != 3:
         raise VolumeError(f"{path}: NRRD dimension {data.ndim}; a scalar 3D volume is needed")
+    return Volume(data, *nrrd_placement(path, header), path)
+
+
+def nrrd_placement(path: Path, header: dict) -> tuple:
+    """``(spacing, origin, direction)`` of an NRRD header (``space directions`` or
+    ``spacings``, ``space origin``)."""
     directions = header.get("space directions")
     if directions is not None:
         axes = np.asarray(directions, np.float64)  # one row per index axis (x, y, z)
@@ -277,7 +283,7 @@ def _read_nrrd(path: Path) -> Volume:
         spacing = np.asarray(header.get("spacings", [1.0, 1.0, 1.0]), np.float64)
         direction = np.eye(3)
     origin = np.asarray(header.get("space origin", [0.0, 0.0, 0.0]), np.float64)
-    return Volume(data, tuple(spacing), tuple(origin), direction, path)
+    return tuple(spacing), tuple(origin), direction
 
 
 def _read_itk(path: Path) -> Volume:

@@ -125,12 +125,98 @@ def test_a_slab_reads_only_its_layers(tmp_path):
     assert int(result.stdout.split()[-1]) < 1024  # MiB: the slab is 16 MiB, the file 2 GiB
 
 
-def test_a_compressed_file_is_one_clear_line(llvm, tmp_path):
-    nrrd = pytest.importorskip("nrrd")
-    path = tmp_path / "v.nrrd"
-    nrrd.write(str(path), np.zeros((8, 8, 8), np.uint8), {"encoding": "gzip"})
-    with pytest.raises(BrickError, match=r"v\.nrrd: a bricked render reads each slab"):
-        render_bricked(path, 1)
+def write_formats(folder, data: np.ndarray, spacing=(0.9, 1.1, 1.3)) -> dict:
+    """The same [z, y, x] uint8 volume in every format a bricked render reads in slabs."""
+    import nrrd
+    import SimpleITK as sitk  # noqa: N813
+    import tifffile
+    out = {}
+    header = {"spacings": list(spacing)}
+    for name, encoding in (("raw.nrrd", "raw"), ("gzip.nrrd", "gzip"), ("bz2.nrrd", "bzip2")):
+        path = folder / name
+        nrrd.write(str(path), data, {**header, "encoding": encoding}, index_order="C")
+        out[name] = path
+    detached = folder / "detached.nhdr"
+    nrrd.write(str(detached), data, {**header, "encoding": "gzip"}, index_order="C",
+               detached_header=True)
+    out["detached.nhdr"] = detached
+    image = sitk.GetImageFromArray(data)
+    image.SetSpacing(spacing)
+    image.SetOrigin((1.0, -2.0, 0.5))
+    for name, compress in (("zlib.mha", True), ("plain.mhd", False), ("v.nii", False),
+                           ("v.nii.gz", True)):
+        path = folder / name
+        sitk.WriteImage(image, str(path), useCompression=compress)
+        out[name] = path
+    tifffile.imwrite(str(folder / "pages.tif"), data)
+    out["pages.tif"] = folder / "pages.tif"
+    stack = folder / "stack"
+    stack.mkdir()
+    for k, plane in enumerate(data):
+        tifffile.imwrite(str(stack / f"z{k:03d}.tif"), plane)
+    out["stack"] = stack
+    np.save(folder / "v.npy", data)
+    out["v.npy"] = folder / "v.npy"
+    return out
+
+
+@pytest.fixture(scope="module")
+def format_files(tmp_path_factory):
+    pytest.importorskip("SimpleITK")
+    raw = np.fromfile(empty_cornered_raw(tmp_path_factory.mktemp("fmt"), DIMS, 38, (16, 8)),
+                      np.uint8).reshape(DIMS[::-1])
+    return write_formats(tmp_path_factory.mktemp("formats"), raw)
+
+
+@pytest.mark.parametrize("name", ["raw.nrrd", "gzip.nrrd", "bz2.nrrd", "detached.nhdr",
+                                  "zlib.mha", "plain.mhd", "v.nii", "v.nii.gz", "pages.tif",
+                                  "stack", "v.npy"])
+def test_every_format_renders_bricked(llvm, cluster, format_files, name):
+    """Each slab read from the file itself (mapped, streamed or by pages) gives the image of
+    the single-process render of load_volume's volume, placement included."""
+    path = format_files[name]
+    want = np.asarray(mi.render(mi.load_dict(volume_scene(load_volume(path), "30,20",
+                                                          RESOLUTION, None))), np.float64)
+    got = render_bricked(path, 3, view="30,20", resolution=RESOLUTION)
+    assert want[..., 3].max() > 0.5
+    np.testing.assert_allclose(got, want, atol=BRICKED_ATOL)
+
+
+def test_a_streamed_slab_holds_only_its_layers(tmp_path):
+    """A gzip NRRD larger than one chunk: a slab's read returns its layers and keeps no more
+    than the slab and one chunk of decompressed data (peak RSS of its own process)."""
+    code = f"""
+import resource, numpy as np, nrrd
+from mi_opacorr import slab_files
+rng = np.random.default_rng(5)
+data = rng.integers(0, 255, (96, 256, 256), dtype=np.uint8)  # 6 MiB a layer block of 16
+nrrd.write("{tmp_path}/big.nrrd", data, {{"encoding": "gzip"}}, index_order="C")
+del data
+slab_files.CHUNK_BYTES = 2**20
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+f = slab_files.open_slabs("{tmp_path}/big.nrrd")
+part = f.read(80, 88)
+grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+rng = np.random.default_rng(5)
+whole = rng.integers(0, 255, (96, 256, 256), dtype=np.uint8)
+assert np.array_equal(part, whole[80:88])
+print(grown)
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    grown_kib = int(result.stdout.strip().splitlines()[-1])
+    slab_kib = 8 * 256 * 256 // 1024
+    assert grown_kib < 3 * slab_kib + 8 * 1024, grown_kib  # the slab, a chunk, no volume
+
+
+def test_a_dicom_series_is_one_clear_line(llvm, tmp_path):
+    from mi_opacorr.slab_files import open_slabs
+    from mi_opacorr.volume_io import VolumeError
+    folder = tmp_path / "series"
+    folder.mkdir()
+    with pytest.raises(VolumeError, match=r"reads dicom data slab by slab only for"):
+        open_slabs(folder, {"format": "dicom"})
 
 
 def test_cli_bricks_writes_the_same_exr(llvm, volume_file, tmp_path):
