@@ -259,3 +259,11 @@ def test_an_unreachable_cluster_is_one_line_at_once(llvm, volume_file, address, 
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and re.search(message, lines[0]), result.stderr
+
+
+def test_an_apron_beyond_one_layer(llvm, cluster, volume_file):
+    """A unit step of 10 voxels and a gradient step of 9 reach past one 8-voxel layer of the
+    slab's neighbour: the apron grows to cover them (a too small one shows in shaded views)."""
+    check(volume_file, 3, "30,20", None, transfer="shaded", unit_step=10.0,
+          gradient="sample", gradient_step=9.0, correction="lacroute", oversampling=2,
+          termination_threshold=1.0)
