@@ -23,11 +23,19 @@ def variant_available(variant: str) -> tuple[bool, str]:
     return True, ""
 
 
+#: Variants whose absence skips a test (a machine without a GPU); any other variant missing
+#: fails it: a machine whose LLVM backend does not load must not pass by skipping.
+OPTIONAL_VARIANT_PREFIXES = ("cuda",)
+
+
 def require_variant(variant: str) -> str:
-    """Activate ``variant`` or skip the test with the reason it is unavailable."""
+    """Activate ``variant``; where it is unavailable, skip a CUDA test with the reason and
+    fail any other."""
     ok, why = variant_available(variant)
     if not ok:
-        pytest.skip(why)
+        if variant.startswith(OPTIONAL_VARIANT_PREFIXES):
+            pytest.skip(why)
+        pytest.fail(f"{why} (the LLVM and scalar variants are required; see scripts/setup.sh)")
     return variant
 
 

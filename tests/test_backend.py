@@ -71,3 +71,14 @@ def test_new_llvm_works():
     result = run_with_llvm(str(path), SNIPPETS["set_variant"])
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.strip().endswith("45.0")
+
+
+def test_a_missing_llvm_backend_fails_the_suite_and_cuda_skips(monkeypatch):
+    """conftest: an unavailable LLVM variant fails a test (CI must not pass by skipping);
+    CUDA, absent where there is no GPU, skips."""
+    import conftest
+    monkeypatch.setattr(conftest, "variant_available", lambda v: (False, f"{v} broken here"))
+    with pytest.raises(pytest.fail.Exception, match="llvm_ad_rgb broken here"):
+        conftest.require_variant("llvm_ad_rgb")
+    with pytest.raises(pytest.skip.Exception, match="cuda_ad_rgb broken here"):
+        conftest.require_variant("cuda_ad_rgb")

@@ -57,11 +57,21 @@ def test_missing_volume_file(llvm, tmp_path):
         load(volume_dict(tmp_path / "nowhere.vol"))
 
 
-@pytest.mark.parametrize("content", [b"", b"VOL\x03garbage", b"not a volume at all"])
-def test_corrupt_volume_file(llvm, tmp_path, content):
+#: Mitsuba's own gridvolume loader reports a bad .vol file: the node and the plugin, then why.
+GRIDVOLUME_FAILED = r'At dictionary node "(integrator\.)?volume": failed to instantiate ' \
+                    r'volume plugin of ' \
+                    r'type "gridvolume": '
+
+
+@pytest.mark.parametrize(("content", "why"), [
+    (b"", r'"[^"]*corrupt\.vol": read 0 out of 3 bytes'),
+    (b"VOL\x03garbage", r"\[VolumeGrid\] Wrong type"),
+    (b"not a volume at all", r"\[VolumeGrid\] Invalid volume file!"),
+])
+def test_corrupt_volume_file(llvm, tmp_path, content, why):
     path = tmp_path / "corrupt.vol"
     path.write_bytes(content)
-    with pytest.raises(Exception, match=r"volume"):
+    with pytest.raises(RuntimeError, match=GRIDVOLUME_FAILED + why):
         load(volume_dict(path))
 
 
@@ -69,7 +79,8 @@ def test_truncated_volume_file(llvm, write_grid, tmp_path):
     path = write_grid(np.ones((4, 4, 4)))
     truncated = tmp_path / "truncated.vol"
     truncated.write_bytes(path.read_bytes()[:100])
-    with pytest.raises(Exception, match=r"volume"):
+    with pytest.raises(RuntimeError,
+                       match=GRIDVOLUME_FAILED + r'"[^"]*truncated\.vol": read 0 out of'):
         load(volume_dict(truncated))
 
 

@@ -95,12 +95,9 @@ def test_special_voxels_float32(llvm, rng, mode, n):
 @pytest.mark.parametrize("mode", MODES)
 def test_special_voxels_float64(rng, mode, n):
     for name, stack in special_voxels(n, rng).items():
-        with np.errstate(all="raise"):  # the twin may not rely on inf/NaN silently either
-            try:
-                corrected = R.correct(mode, stack)
-            except FloatingPointError:
-                with np.errstate(all="ignore"):
-                    corrected = R.correct(mode, stack)
+        # the twin may not rely on inf/NaN silently either (underflow to 0 is harmless)
+        with np.errstate(all="raise", under="ignore"):
+            corrected = R.correct(mode, stack)
         check_voxel_properties(stack, corrected, f"{mode} N={n} {name}")
 
 

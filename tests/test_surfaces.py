@@ -213,3 +213,24 @@ def test_example_scene_renders_the_ct_on_its_table(llvm):
     np.testing.assert_allclose(img[..., 3], 1.0, atol=1e-6)  # table or sky everywhere
     assert img[0, :, 2].mean() > img[0, :, 0].mean()  # the sky at the top is blue
     assert img[12, 16, :3].mean() > 0.2  # the engine at the centre is lit
+
+
+@pytest.mark.parametrize("scene_light", ["paths", "composite"])
+def test_opacity_under_partial_coverage(llvm, write_grid, rng, scene_light):
+    """A small emissive square behind part of the volume: the opacity AOV is
+    ``(1 - T) + T coverage`` with coverage 1 where the camera ray meets the square and 0
+    elsewhere (no environment), against the twin's T and the square's own outline."""
+    half = 0.45
+    back = {"back": rectangle(-1.5, RECTANGLE_RADIANCE, half_size=half)}
+    scene, data = volume_scene(write_grid, rng, extra=back, correction="lacroute",
+                               oversampling=2, scene_light=scene_light)
+    img = render(scene)
+    _, A = twin_render(scene, data, correction="lacroute", oversampling=2)
+    origins, directions, shape = camera_rays(scene)
+    hit = origins + plane_distance(-1.5)(origins, directions)[:, None] * (
+        directions / np.linalg.norm(directions, axis=-1, keepdims=True))
+    coverage = ((np.abs(hit[:, 0]) < half) & (np.abs(hit[:, 1]) < half)).reshape(shape)
+    assert 0 < coverage.sum() < coverage.size  # part of the image only
+    want = A + (1.0 - A) * coverage
+    np.testing.assert_allclose(img[..., 3], want, atol=RENDER_ATOL)
+    assert (A[~coverage] < 0.999).any()  # T > 0 where the square is missing: it shows
