@@ -63,7 +63,7 @@ def gradient_words(words: Words) -> mi.UInt32:
 #: Default GiB an integrator may spend on the lookup tables of an 8-bit grid (on top of its
 #: 1 byte a voxel): 512^3 takes them (shaded: gradient and face words, 1 GiB; gray: the face
 #: or cell words, 0.5 or 1 GiB), 1024^3 none (shaded 8 GiB; gray 4 or 8 GiB), so a 1024^3
-#: render keeps issue 18's 2 GiB gray / 4 GiB shaded.
+#: render keeps its 2 GiB gray / 4 GiB shaded target.
 DEFAULT_LOOKUP_MEMORY_GIB = 2.0
 
 #: The 8 corners of a cell, (ex, ey, ez) in {0, 1}^3, x fastest (a cell word's byte order).

@@ -1,4 +1,4 @@
-"""Sort-last bricks at scale (issue 26): one volume rendered as K slabs on a local Ray cluster.
+"""Sort-last bricks at scale: one volume rendered as K slabs on a local Ray cluster.
 
 A generated ``--size``^3 8-bit volume (2048^3: 8 GiB; smooth structure, written once to
 ``scenes/generated/``), gray Eq 7 with a thin ramp (no ray terminates, so every slab

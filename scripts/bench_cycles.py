@@ -42,7 +42,7 @@ NAME = "bench_cycles"
 TABLES = {"256 KiB": 256 * 2**10, "16 MiB": 16 * 2**20, "1 GiB": 2**30}
 LANES = 2**22  # lanes of one gather kernel (4 M: many work blocks on every core)
 GATHERS_PER_SAMPLE = 8  # a trilinear sample's corners
-#: Issue 35's goal: a gray sample at N >= 2 in at most this many cycles, on every view.
+#: The goal: a gray sample at N >= 2 in at most this many cycles, on every view.
 GOALS = {"gray_cycles_per_sample": 1.3}
 #: Coherent indices: each packet of 16 lanes reads 16 neighbouring entries (a ray packet's
 #: corners lie side by side), packets spread at random over the table.

@@ -4,20 +4,20 @@ For each grid size (``--sizes``, default 128, 256, 512; 1024 on request), kind o
 (``random`` 8-bit noise, ``structured``: the engine resampled to the size) and lighting
 (``gray``, ``shaded``), one fresh process loads the volume from an 8-bit ``.vol`` file (into
 the packed 1-byte-a-voxel ``opacorr_grid``; ``--float32`` for a float32 ``.vol`` and Mitsuba's
-``gridvolume``, as before issue 18),
+``gridvolume``, the float32 storage),
 renders it along +x, -x, +y, -y, +z, -z and an oblique view at N = 1 and 5 (lacroute,
 ``--resolution``^2, termination off, thin opacity ``max_value = 255 / 0.02`` so every ray
 crosses the box), and reports per view and N the warm median render time and the samples per
 second (rays x voxels along the ray x N, nominal), plus the process's peak RSS and the load
 time (file read + scene load, incl. any precomputation). Empty-space skipping stays at its
 default: the structured kind skips empty cells, and its nominal samples count the skipped ones.
-The targets of issue #18 are recorded
+The memory and load targets are recorded
 in the JSON sidecar.
 
 Outputs: figures/bench_scale.{png,csv,json} (``--float32``: bench_scale_float32.*).
 
 Above 512^3 each view is rendered warm ``LARGE_REPEATS`` times. ``--float32`` measures the
-storage before issue 18 (float32 .vol, Mitsuba's gridvolume, the 16-byte gradient table).
+float32 storage (a .vol, Mitsuba's gridvolume, the 16-byte gradient table).
 
 Usage: python scripts/bench_scale.py [--sizes 128,256,512] [--resolution 512] [--repeats 3]
 """
@@ -43,7 +43,7 @@ OVERSAMPLINGS = (1, 5)
 OPACITY_SCALE = 0.02
 KINDS = ("random", "structured")
 TRANSFERS = ("gray", "shaded")
-#: Issue 18's targets on this machine.
+#: The memory and load-time targets on this machine.
 TARGETS = {"rss_1024_gray_gib": 2.0, "rss_1024_shaded_gib": 4.0,
            "throughput_1024_over_128": 0.7, "views_within": 1.3, "load_s_per_gib": 2.0}
 #: Warm renders per view above 512^3 (a shaded N = 5 render of 1024^3 takes seconds).
@@ -177,7 +177,7 @@ def configure(parser) -> None:
     parser.add_argument("--kinds", default=",".join(KINDS))
     parser.add_argument("--transfers", default=",".join(TRANSFERS))
     parser.add_argument("--float32", action="store_true",
-                        help="float32 .vol and gridvolume (the storage before issue 18)")
+                        help="float32 .vol and gridvolume (the float32 storage)")
     parser.add_argument("--child", nargs=3, metavar=("VOL", "TRANSFER", "N"),
                         help="internal: one measuring process")
 

@@ -1,5 +1,5 @@
 """Self-shadowing of the shaded transfer function: what ``exact`` and ``light_volume`` cost
-against ``off`` and how far the light volume lies from ``exact`` (issue 36).
+against ``off`` and how far the light volume lies from ``exact``.
 
 Real CTs through ``load_volume`` (the foot 256^3 and the engine 256^2 x 128, 8-bit, their
 ``window`` preset), shaded, lacroute N = 2, the CLI's framing and key light (a directional

@@ -5,7 +5,7 @@ render and the shaded renders with gradient scheme 1 (``grid``: value + precompu
 gathered per corner) and scheme 2 (``sample``: 7 trilinear lookups), each correction in
 ``--modes``, timed round-robin ``--repeats`` times after one compiling render (compile time
 reported apart). Reported: median wall time and the ratio shaded / gray at equal mode and N
-(issue #6's target: at most 2.5).
+(the target: at most 2.5).
 
 Outputs: figures/bench_shading.{csv,json}.
 

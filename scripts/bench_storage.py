@@ -1,6 +1,6 @@
 """Storage type of the grid: float32 gathers against uint8 and float16 gathers, measured.
 
-Issue 18 asks for storage in the data's own type. This measures what the gathers themselves
+Storage in the data's own type: this measures what the gathers themselves
 cost before that is built: random 8-bit data at 256^3 and 512^3, lacroute N = 2, 512^2,
 termination off, views -z and -x; the integrator's trilinear gathers read its float32 grid,
 or (swapped in for this benchmark, as bench_optimizations swaps in volume.eval_1) a uint8 or

@@ -71,7 +71,7 @@ CTS = {"foot": ("foot/foot_256x256x256_uint8_zfplossy.raw", (256, 256, 256)),
        "lobster": ("lobster/lobster_301x324x56_uint8_zfplossy.raw", (301, 324, 56)),
        "tooth": ("tooth/tooth_103x94x161_uint8_zfplossy.raw", (103, 94, 161))}
 VIEWS = ("+x", "-x", "+y", "-y", "+z", "-z", "30,20")
-#: Issue 24's goals: our speed over VTK's, gray and shaded, and the spread of the views.
+#: The goals: our speed over VTK's, gray and shaded, and the spread of the views.
 GOALS = {"gray_over_vtk": 4.0, "shaded_over_vtk": 3.0, "views_within": 1.3,
          "packed_over_float32_in_cache": 1.0}
 MAX_OPACITY = 0.02  # the thin ramp of bench_vtk/bench_scale, lowered for large sizes below

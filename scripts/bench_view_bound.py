@@ -1,7 +1,7 @@
 """How far apart the views must stay: the march's memory reads alone, per view, against the
 whole render.
 
-Issue 24 asks for every view within 1.3x of the fastest. The packed gray march at N = 1 reads
+The goal: every view within 1.3x of the fastest. The packed gray march at N = 1 reads
 two face words (4 bytes each: a cell's 8 corner values) a sample, along x one (the face
 shift: consecutive cells share a face); the rest is arithmetic on values in registers. This
 script marches the very rays of the render

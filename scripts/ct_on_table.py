@@ -1,4 +1,4 @@
-"""The README's gallery scene: a CT volume on a table before a mirror, in its light (issues 25, 36).
+"""The README's gallery scene: a CT volume on a table before a mirror, in its light.
 
 ``scenes/ct_on_table.xml``: the engine CT (read from the data folder in place by
 ``opacorr_grid``) standing on a diffuse table before a mirror, an area light, a sun and a

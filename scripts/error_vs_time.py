@@ -2,7 +2,7 @@
 
 Marschner–Lobb (scenes/marschner_lobb.xml, 256^2, view along -z, termination off): mean
 absolute pixel error against the analytic gold standard (mi_opacorr.gold) versus the median
-warm render time, for every correction mode and N (plus the baselines of issue #10:
+warm render time, for every correction mode and N (plus the field's baselines:
 pre-integration at N = 1, 2 and jittered ray starts at several samples per pixel), with the
 unit samples on voxel centres
 (sample_offset 0.5, the default) and at the start of each unit step (0). Engine
@@ -37,7 +37,7 @@ NAME = "error_vs_time"
 MODES = CORRECTIONS
 OVERSAMPLINGS = (1, 2, 3, 5, 8, 10, 16)
 
-#: The field's baselines (issue #10): pre-integration at N = 1, 2 and jittered ray starts
+#: The field's baselines: pre-integration at N = 1, 2 and jittered ray starts
 #: (lacroute, several samples per pixel averaging the ray offsets), as (mode, N, spp, jitter).
 BASELINES = [("preintegrated", 1, 1, False), ("preintegrated", 2, 1, False),
              ("lacroute", 1, 4, True), ("lacroute", 1, 16, True), ("lacroute", 2, 4, True),

@@ -1,4 +1,4 @@
-"""Wood-grain banding at the unit step, and jittered ray starts averaging it out (issue #10).
+"""Wood-grain banding at the unit step, and jittered ray starts averaging it out.
 
 The CT scenes (foot and lobster: orthographic views along a grid axis; engine: oblique),
 gray transfer function, lacroute at N = 1: the fixed sample positions of neighbouring rays

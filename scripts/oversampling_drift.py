@@ -54,7 +54,7 @@ def compute(resolution: int) -> list[dict]:
     return rows
 
 
-#: The peers' drift target (../shared/PEERS.md): image mean within 0.2 % of N = 1.
+#: The drift target of a plain Dr.Jit marcher: image mean within 0.2 % of N = 1.
 DRIFT_GOAL_PERCENT = 0.2
 
 

@@ -1,4 +1,4 @@
-"""Issue #8: can a per-voxel correction converge like Lacroute's at a lower cost?
+"""Can a per-voxel correction converge like Lacroute's at a lower cost?
 
 For N in {2, 3, 5, 8, 10, 16}, every candidate's mean absolute error and warm render time as
 ratios to ``lacroute`` (the acceptance asks for an error within 5% of lacroute's and a time
@@ -58,7 +58,7 @@ BUILT_IN = tuple(m for m in CORRECTIONS if m != "exact")
 CANDIDATES = ("extinction_scaled", "taylor_scaled", "taylor_split", "taylor_split_fast",
               "lacroute_precise")
 REFERENCE_N = 64
-#: Acceptance of issue #8: error within 5% of lacroute's, time below lacroute's.
+#: Acceptance: error within 5% of lacroute's, time below lacroute's.
 ERROR_RATIO_MAX = 1.05
 TIME_RATIO_MAX = 1.0
 #: The float64 continuous reference: numpy twin at these N, extrapolated (order measured).

@@ -1,4 +1,4 @@
-"""A surface through the volume: each correction's error at the voxel the surface cuts (issue 25).
+"""A surface through the volume: each correction's error at the voxel the surface cuts .
 
 Marschner–Lobb 64^3 (8-bit, the paper's test volume), gray Eq 7, orthographic along -z at
 ``--resolution``^2, early termination off, unit samples at the start of each unit step

@@ -36,7 +36,7 @@ from mi_opacorr.volumes import marschner_lobb_grid, write_vol
 NAME = "table1_speedup"
 MODES = CORRECTIONS
 
-#: Whole renders also time the field's baselines: pre-integration (issue #10) and Lacroute
+#: Whole renders also time the field's baselines: pre-integration and Lacroute
 #: with jittered ray starts (one sampler draw per ray on top of lacroute), both at N = 5.
 OVERALL_CONFIGS = {m: {"correction": m} for m in MODES} | {
     "preintegrated": {"correction": "preintegrated"},

@@ -1,4 +1,4 @@
-"""Ray-sample throughput, on the peers' workload (../shared/PEERS.md).
+"""Ray-sample throughput, on the workload of a plain Dr.Jit marcher (the peer).
 
 256^3 Marschner–Lobb grid (8-bit), 512^2 orthographic view along -z, N = 5 (sample distance
 voxel/5), thin gray transfer function (opacity and colour x 0.02), early termination off so

@@ -120,3 +120,25 @@ def test_to_string_shows_the_parameters_that_matter(llvm, write_grid):
     shaded = str(mi.load_dict(scene_dict(volume, transfer="shaded",
                                          nested={"type": "path"})).integrator())
     assert "ambient = " in shaded and "nested = " in shaded
+
+
+#: Words for the project's builders, not its users: issue and session numbers, process notes,
+#: the builders' own notes.
+PROCESS_WORDS = re.compile(r"\bissues? #?\d+|\bsession \d+|\bnot committed\b|"
+                           r"\.\./shared/(PEERS|STYLE|MITSUBA_NOTES|BROWSER_NOTES)\.md",
+                           re.IGNORECASE)
+
+
+def test_docs_help_and_scripts_speak_to_users():
+    root = Path(__file__).resolve().parents[1]
+    files = [root / "README.md", *(root / "docs").rglob("*.md"), *(root / "scripts").glob("*.py"),
+             *(root / "mi_opacorr").rglob("*.py")]
+    found = [f"{f.relative_to(root)}:{n}: {m.group(0)}" for f in files
+             for n, line in enumerate(f.read_text().splitlines(), 1)
+             for m in [PROCESS_WORDS.search(line)] if m]
+    assert found == []
+    from mi_opacorr.cli import build_parser
+    parser = build_parser()
+    texts = [parser.format_help(), *(a.format_help() for a in parser._subparsers._group_actions[0]
+                                      .choices.values())]
+    assert not any(PROCESS_WORDS.search(t) for t in texts)
