@@ -17,7 +17,8 @@ A tag is ``{{FILE : WHAT : FILTERS : FORMAT}}`` (the last two optional):
 
 ``{{parameters}}`` is the parameter table (:func:`mi_opacorr.parameters.markdown_table`).
 Run ``python -m mi_opacorr.docgen`` after rerunning a script; a tag that matches no row, or
-several without an aggregate, is an error naming the tag.
+several without an aggregate, is an error naming the tag. ``--stale`` lists the quoted
+figures whose producing code changed after their run (:mod:`mi_opacorr.provenance`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import sys
 from functools import cache
 from pathlib import Path
 
+from . import provenance
 from .parameters import markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -173,8 +175,28 @@ def build(check: bool = False) -> list[Path]:
     return stale
 
 
+def stale_runs() -> dict[str, list[str]]:
+    """Figures the documents quote whose producing code changed after their run (or that
+    predate the records): JSON sidecar name -> the changed files."""
+    quoted = {name.split(".")[0] for template in outputs() for name in
+              re.findall(r"\{\{\s*([\w.-]+\.(?:csv|json))\s*:", template.read_text())}
+    out = {}
+    for stem in sorted(quoted):
+        sidecar = FIGURES / f"{stem}.json"
+        if not sidecar.is_file():
+            continue
+        changed = provenance.changed(json.loads(sidecar.read_text()).get("provenance"))
+        if changed:
+            out[sidecar.name] = changed
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if "--stale" in argv:  # the runs to redo: their numbers predate their code
+        for name, changed in stale_runs().items():
+            print(f"{name}: {', '.join(changed)}")
+        return 0
     check = "--check" in argv
     try:
         stale = build(check=check)
@@ -186,5 +208,5 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if check and stale else 0
 
 
-if __name__ == "__main__":  # python -m mi_opacorr.docgen [--check]
+if __name__ == "__main__":  # python -m mi_opacorr.docgen [--check | --stale]
     sys.exit(main())

@@ -18,6 +18,7 @@ import mitsuba as mi
 import numpy as np
 import OpenEXR
 
+from . import provenance
 from .backend import llvm_version
 from .cpu import cpu_facts
 
@@ -59,8 +60,10 @@ def write_csv(path: Path, rows: list[dict]) -> Path:
 
 
 def write_sidecar(path: Path, wall_time: float, **info) -> Path:
-    """JSON next to a figure: machine facts, wall time and whatever the script adds."""
-    data = {"machine": machine_info(), "wall_time_s": round(wall_time, 3), **info}
+    """JSON next to a figure: machine facts, wall time, the code that ran
+    (:func:`mi_opacorr.provenance.record`) and whatever the script adds."""
+    data = {"machine": machine_info(), "wall_time_s": round(wall_time, 3),
+            "provenance": provenance.record(), **info}
     path.write_text(json.dumps(data, indent=2, default=float) + "\n")
     return path
 

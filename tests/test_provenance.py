@@ -1,0 +1,40 @@
+"""Every figure records the code that produced it (mi_opacorr.provenance), and a change to
+that code after the run is found."""
+
+from __future__ import annotations
+
+import json
+
+from mi_opacorr import docgen, provenance
+
+
+def test_a_record_names_the_package_modules_and_finds_their_changes(tmp_path, monkeypatch):
+    record = provenance.record()
+    assert "mi_opacorr/provenance.py" in record["files"]
+    assert record["revision"] is None or len(record["revision"]) == 40
+    assert provenance.changed(record) == []
+    # a module edited after the run: its file is named
+    monkeypatch.setattr(provenance, "ROOT", tmp_path)
+    (tmp_path / "mi_opacorr").mkdir()
+    module = tmp_path / "mi_opacorr" / "m.py"
+    module.write_text("A = 1\n")
+    recorded = {"files": {"mi_opacorr/m.py": provenance.file_hash(module)}}
+    assert provenance.changed(recorded) == []
+    module.write_text("A = 2\n")
+    assert provenance.changed(recorded) == ["mi_opacorr/m.py"]
+    assert provenance.changed(None) == ["(no record)"]
+
+
+def test_docgen_lists_the_quoted_runs_whose_code_changed(tmp_path, monkeypatch):
+    figures, sources = tmp_path / "figures", tmp_path / "docs" / "src"
+    figures.mkdir()
+    sources.mkdir(parents=True)
+    (sources / "x.md").write_text("{{a.csv : v}} and {{b.json : wall_time_s}}\n")
+    fresh = provenance.record()
+    (figures / "a.json").write_text(json.dumps({"provenance": fresh}))
+    old = {"files": {**fresh["files"], "mi_opacorr/provenance.py": "0" * 16}}
+    (figures / "b.json").write_text(json.dumps({"provenance": old}))
+    monkeypatch.setattr(docgen, "FIGURES", figures)
+    monkeypatch.setattr(docgen, "SOURCES", sources)
+    monkeypatch.setattr(docgen, "OUTPUTS", {})
+    assert docgen.stale_runs() == {"b.json": ["mi_opacorr/provenance.py"]}
