@@ -35,7 +35,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import storage, transfer, wavefront
+from . import storage, surfaces, transfer, wavefront
 from .parameters import DEFAULT_TERMINATION_THRESHOLD
 from .registration import set_variant
 from .shading import DEFAULT_GRADIENT_STEP
@@ -145,8 +145,10 @@ class SlabRenderer:
         return float(data.max()), values, counts
 
     def render(self, camera: tuple, parameters: dict, seed: int, spp: int,
-               front: np.ndarray | None) -> tuple:
-        """The slab's share of every lane: ``(L[3, lanes], T[lanes])``, float32."""
+               front: np.ndarray | None, rays: tuple | None = None) -> tuple:
+        """The slab's share of every lane: ``(L[3, lanes], T[lanes])``, float32. ``rays``:
+        the lanes' ``(origins[3, n], directions[3, n], t_cut[n])`` of a scene around the
+        volume (the march stops at each ray's first surface), else the camera's own rays."""
         marker = os.environ.get(FAULT_ENV)
         if marker and not os.path.exists(marker):
             open(marker, "w").close()
@@ -155,10 +157,16 @@ class SlabRenderer:
                                           **parameters))
         integrator = scene.integrator()
         with dr.suspend_grad():
-            sampler, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], seed,
-                                                          spp, integrator.aov_names())
+            if rays is None:
+                sampler, _, ray, _, _ = wavefront.camera_rays(
+                    scene, scene.sensors()[0], seed, spp, integrator.aov_names())
+                t_cut = None
+            else:
+                origins, directions, cuts = rays
+                ray = mi.Ray3f(mi.Point3f(*origins), mi.Vector3f(*directions))
+                t_cut, sampler = mi.Float(cuts), None  # no jitter inside a scene
             L, T = slab_share(integrator, scene, sampler, ray, self.slab.faces(self.depth),
-                              None if front is None else mi.Float(front))
+                              None if front is None else mi.Float(front), t_cut)
             dr.eval(L, T)
         return np.asarray(L, np.float32).reshape(3, -1), np.asarray(T, np.float32).ravel()
 
@@ -216,19 +224,66 @@ class BrickedRenderer:
         splat."""
         timings = {} if timings is None else timings
         camera = (view, tuple(resolution), fov)
-        parameters = self.parameters
-        threshold = float(parameters.get("termination_threshold",
-                                         DEFAULT_TERMINATION_THRESHOLD))
         scene = mi.load_dict({"type": "scene", "sensor": sensor(self.volume, *camera)})
         film_sensor = scene.sensors()[0]
         with dr.suspend_grad():
             _, spp, rays, weight, pos = wavefront.camera_rays(scene, film_sensor, seed, spp,
                                                               ["opacity"])
-        order = _slab_order(self.volume, rays, dr.width(pos), len(self.slabs))
+        L, T = self._shares(camera, seed, spp, rays, dr.width(pos), timings)
+        clock = time.perf_counter()
+        film = film_sensor.film()
+        block = wavefront.splat(film, pos, mi.Spectrum(*(mi.Float(c) for c in L)) * weight,
+                                [mi.Float(1.0 - T)], rays.wavelengths, spp)
+        image = np.asarray(wavefront.develop(film, block), np.float32)
+        timings["composite_s"] += time.perf_counter() - clock
+        return image
+
+    def render_in(self, scene: mi.Scene, spp: int = 0, seed: int = 0) -> np.ndarray:
+        """The image ``(H, W, 4)`` of the volume inside ``scene`` (its sensor, shapes and
+        emitters; its integrator renders everything that is not the volume), as ``opacorr``
+        with ``scene_light = composite`` renders it: the slabs march each ray in front of its
+        first surface and the scene's radiance comes behind the volume's transmittance,
+        ``L = L_volume + T L_scene``, opacity ``1 - T + T coverage``. Gray transfer
+        functions without jitter (the slabs do not see the scene's lights or its sampler)."""
+        parameters = self.parameters
+        if parameters.get("transfer", "gray") != "gray" or parameters.get("jitter"):
+            raise BrickError("a bricked volume inside a scene renders gray transfer functions "
+                             "without jitter (its slabs see neither the scene's lights nor "
+                             "its sampler)")
+        film_sensor = scene.sensors()[0]
+        with dr.suspend_grad():
+            sampler, spp, rays, weight, pos = wavefront.camera_rays(scene, film_sensor, seed,
+                                                                    spp, ["opacity"])
+            t_cut = surfaces.first_surface(scene, rays, mi.Bool(True))
+            t_cut = dr.full(mi.Float, dr.inf, dr.width(pos)) if t_cut is None else t_cut
+            arrays = self.ray.put((np.array(rays.o, np.float32), np.array(rays.d, np.float32),
+                                   np.array(t_cut, np.float32)))
+        timings = {}
+        L, T = self._shares((DEFAULT_VIEW, (8, 8), None), seed, spp, rays, dr.width(pos),
+                            timings, arrays)
+        with dr.suspend_grad():
+            L_scene, coverage, _ = surfaces.nested_sample(scene.integrator(), scene, sampler,
+                                                          rays, None, mi.Bool(True))
+            T_lanes = mi.Float(T)
+            L_total = mi.Spectrum(*(mi.Float(c) for c in L)) + T_lanes * L_scene
+            film = film_sensor.film()
+            block = wavefront.splat(film, pos, L_total * weight,
+                                    [(1.0 - T_lanes) + T_lanes * coverage], rays.wavelengths,
+                                    spp)
+            return np.asarray(wavefront.develop(film, block), np.float32)
+
+    def _shares(self, camera: tuple, seed: int, spp: int, rays, lanes: int, timings: dict,
+                scene_rays=None) -> tuple:
+        """The slabs' shares of every lane composited front to back: ``(L[3], T)``."""
+        parameters = self.parameters
+        threshold = float(parameters.get("termination_threshold",
+                                         DEFAULT_TERMINATION_THRESHOLD))
+        order = _slab_order(self.volume, rays, lanes, len(self.slabs))
 
         def shares(params, fronts=None):
             return self._gather([a.render.remote(camera, params, seed, spp,
-                                                 None if fronts is None else fronts[b])
+                                                 None if fronts is None else fronts[b],
+                                                 scene_rays)
                                  for b, a in enumerate(self.actors)])
 
         clock = time.perf_counter()
@@ -242,12 +297,8 @@ class BrickedRenderer:
             parts = shares(parameters, fronts)
             timings["shares_s"] = time.perf_counter() - clock
             L, T = stopped_composite(parts, fronts, order, threshold)
-        film = film_sensor.film()
-        block = wavefront.splat(film, pos, mi.Spectrum(*(mi.Float(c) for c in L)) * weight,
-                                [mi.Float(1.0 - T)], rays.wavelengths, spp)
-        image = np.asarray(wavefront.develop(film, block), np.float32)
         timings["composite_s"] = time.perf_counter() - clock - timings["shares_s"]
-        return image
+        return L, T
 
     def _whole_grid_values(self, parameters: dict) -> dict:
         """The parameters with what the whole grid decides made explicit: the default
@@ -411,12 +462,13 @@ def _init_within(ray, address: str | None) -> None:
 
 
 def slab_share(integrator, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f, owned: tuple,
-               front=None) -> tuple[mi.Spectrum, mi.Float]:
+               front=None, t_cut=None) -> tuple[mi.Spectrum, mi.Float]:
     """One slab's share of each ray: ``(L, T)`` of the unit steps whose unit sample lies
     between the whole-grid z faces ``owned`` (``None``: unbounded), marched by the slab's
     ``opacorr`` behind the per-lane transmittance ``front`` (None: 1), with every sample where
-    the whole grid's render puts it. The volume alone: no nested integrator, no surfaces."""
+    the whole grid's render puts it, in front of ``t_cut`` (each ray's first surface; None:
+    the volume alone)."""
     plan = copy.copy(integrator._plan)  # the slab's ownership is a trace-time choice
     plan.owned, plan.front = owned, front
-    L, T = integrator._march(plan, scene, sampler, ray, mi.Bool(True))
+    L, T = integrator._march(plan, scene, sampler, ray, mi.Bool(True), t_cut)
     return mi.Spectrum(L), T

@@ -267,3 +267,38 @@ def test_an_apron_beyond_one_layer(llvm, cluster, volume_file):
     check(volume_file, 3, "30,20", None, transfer="shaded", unit_step=10.0,
           gradient="sample", gradient_step=9.0, correction="lacroute", oversampling=2,
           termination_threshold=1.0)
+
+
+def surroundings(volume) -> dict:
+    """A camera on the volume, an emissive floor behind it and a constant sky (exact
+    whatever the sampler), rendered by path."""
+    from mi_opacorr.volume_scenes import sensor
+    corners = volume.world_corners()
+    below = float(corners[:, 2].min()) - 1.0
+    return {"type": "scene", "sensor": sensor(volume, "30,20", RESOLUTION),
+            "floor": {"type": "rectangle",
+                      "to_world": mi.ScalarTransform4f().translate([0.0, 0.0, below]).scale(
+                          [8.0 * float(np.ptp(corners[:, 0])), 8.0 * float(np.ptp(corners[:, 1])),
+                           1.0]),
+                      "emitter": {"type": "area", "radiance": {"type": "rgb",
+                                                               "value": [0.2, 0.4, 0.8]}}},
+            "integrator": {"type": "path", "max_depth": 2}}
+
+
+def test_bricks_inside_a_scene_equal_the_single_process_render(llvm, cluster, volume_file):
+    """The slabs march in front of each ray's first surface, the scene's radiance behind the
+    composite: the single-process opacorr (scene_light = composite) image to 1e-5."""
+    volume = load_volume(volume_file, **OPTIONS)
+    parameters = {"correction": "newman", "oversampling": 2}
+    around = surroundings(volume)
+    whole = dict(around)
+    whole["integrator"] = {"type": "opacorr", "volume": volume.plugin_dict(),
+                           "scene_light": "composite", "nested": around["integrator"],
+                           **parameters}
+    want = np.asarray(mi.render(mi.load_dict(whole)), np.float64)
+    with bricks.BrickedRenderer(volume_file, 3, load_options=OPTIONS,
+                                **parameters) as renderer:
+        got = renderer.render_in(mi.load_dict(around))
+    assert want[..., 3].min() > 0.99  # the floor or the volume everywhere
+    assert (want[..., 2] - want[..., 0]).max() > 0.1  # the floor shows through
+    np.testing.assert_allclose(got, want, atol=BRICKED_ATOL)
