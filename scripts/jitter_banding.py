@@ -31,7 +31,7 @@ import numpy as np
 
 from mi_opacorr import harness
 from mi_opacorr.plots import Panel, show
-from mi_opacorr.scenes import scene_path
+from mi_opacorr.scenes import ensure_generated, scene_path
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
@@ -49,8 +49,7 @@ def box_blur(image: np.ndarray, size: int) -> np.ndarray:
 
 
 def compute(scene_name: str, resolution: int) -> tuple[list[dict], dict]:
-
-
+    ensure_generated(scene_name)  # the scene file's volume, made on a new machine
     path = str(scene_path(scene_name))
     rows, images = [], {}
     for spp in SPPS:
