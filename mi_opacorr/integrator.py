@@ -24,10 +24,8 @@ from . import (
     plans,
     read_strategies,
     self_shadows,
-    shading,
     surfaces,
     trace_constants,
-    transfer,
     wavefront,
 )
 from .classification import (
@@ -180,16 +178,10 @@ PARAMETER_TABLE
             setattr(self, name, value)
         self._preintegrated = self.correction == PREINTEGRATED
         self._shaded = self.transfer == "shaded"
-        window = (self.window_low, self.window_high)
-        # the data's histogram only where a preset's window comes from it
-        values, counts = (self.grid.histogram()
-                          if transfer.needs_histogram(self.transfer_function, window)
-                          else (None, None))
-        self._tf = transfer.from_properties(self.opacity_points, self.color_points,
-                                            self.transfer_function, values, window, counts)
+        self._tf = trace_constants.build_transfer_function(self)
         self._colored = self._shaded or self._tf.color is not None or self.dynamic
         if self.dynamic:
-            self._dynamic_set_up()
+            trace_constants.dynamic_set_up(self)
         # how the grid is read (mi_opacorr.read_strategies, chosen by mi_opacorr.planner):
         # its corner table, and the grid scheme's [D, gradient] table or differences
         self._need = read_strategies.Need(self._shaded and self.gradient == "grid",
@@ -220,42 +212,17 @@ PARAMETER_TABLE
                              f"self_shadows = off")
         self._self_shadows = self_shadows.SelfShadows(self.self_shadows, self.shadow_step)
 
-    def _dynamic_set_up(self) -> None:
-        """``dynamic``: the data's range (the tables' domain) and the zero-gradient test at
-        the load's ``max_value`` (fixed at trace time)."""
-        if self._preintegrated:
-            raise ValueError("opacorr: dynamic = true reads the transfer function from a "
-                             "table; use a correction other than 'preintegrated'")
-        lo, hi = self.grid.macro_ranges()
-        low, high = float(np.min(lo)), float(np.max(hi))
-        self._data_range = (low, high if high > low else low + 1.0)
-        self._dynamic_min_gradient = shading.ZERO_GRADIENT * self.max_value / self.unit_step
-
     def set_transfer(self, opacity_points: str | None = None, color_points: str | None = None,
                      transfer_function: str | None = None, window_low: float | None = None,
                      window_high: float | None = None, max_value: float | None = None) -> None:
         """A new transfer function (as the properties of the same names: None is the
         default), checked by the parameter table. With ``dynamic`` the next render reuses
         its kernel; without, it traces one for the new constants."""
-        values = {"opacity_points": opacity_points or "", "color_points": color_points or "",
-                  "transfer_function": transfer_function or "", "window_low": window_low,
-                  "window_high": window_high}
-        for name, value in values.items():
-            if value not in ("", None):
-                value = parameters.BY_NAME[name].check(name, value)
-            setattr(self, name, value)
-        if max_value is not None:
-            self.max_value = parameters.BY_NAME["max_value"].check("max_value", max_value)
-        window = (self.window_low, self.window_high)
-        counts = (self.grid.histogram() if transfer.needs_histogram(self.transfer_function,
-                                                                     window) else (None, None))
-        self._tf = transfer.from_properties(self.opacity_points, self.color_points,
-                                            self.transfer_function, counts[0], window,
-                                            counts[1])
-        if not self.dynamic:
-            self._parameters = trace_constants.traversable(self)
+        trace_constants.set_transfer(self, opacity_points, color_points, transfer_function,
+                                     window_low, window_high, max_value)
+        if not self.dynamic:  # its empty cells follow the new function
             plans.install_empty_space(self, self.grid.macro_ranges())
-        self._self_shadows.forget()
+        self._self_shadows.forget()  # the light volumes are stale either way
 
     def _prepare_light(self, scene: mi.Scene) -> None:
         """``self_shadows = light_volume``: the directional lights' volumes, built before the

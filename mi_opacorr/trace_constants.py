@@ -134,3 +134,45 @@ def dynamic_constants(integrator) -> Constants:
                      opaque(mi.Color3f(*it.base_color)),
                      mi.Float(np.clip(a, 0.0, 1.0).astype(np.float32)),
                      mi.Float(np.ascontiguousarray(rgb, np.float32).ravel()))
+
+
+def build_transfer_function(integrator) -> transfer.TransferFunction:
+    """The integrator's transfer function from its properties (the data's histogram only
+    where a preset's window comes from it)."""
+    it = integrator
+    window = (it.window_low, it.window_high)
+    values, counts = (it.grid.histogram() if transfer.needs_histogram(it.transfer_function,
+                                                                      window) else (None, None))
+    return transfer.from_properties(it.opacity_points, it.color_points, it.transfer_function,
+                                    values, window, counts)
+
+
+def set_transfer(integrator, opacity_points, color_points, transfer_function, window_low,
+                 window_high, max_value) -> None:
+    """:meth:`OpacorrIntegrator.set_transfer`'s values: the properties checked by the table,
+    the transfer function rebuilt, the traversed copies following it."""
+    values = {"opacity_points": opacity_points or "", "color_points": color_points or "",
+              "transfer_function": transfer_function or "", "window_low": window_low,
+              "window_high": window_high}
+    for name, value in values.items():
+        if value not in ("", None):
+            value = parameters.BY_NAME[name].check(name, value)
+        setattr(integrator, name, value)
+    if max_value is not None:
+        integrator.max_value = parameters.BY_NAME["max_value"].check("max_value", max_value)
+    integrator._tf = build_transfer_function(integrator)
+    if not integrator.dynamic:
+        integrator._parameters = traversable(integrator)
+
+
+def dynamic_set_up(integrator) -> None:
+    """``dynamic``: the data's range (the tables' domain) and the zero-gradient test at the
+    load's ``max_value`` (fixed at trace time)."""
+    it = integrator
+    if it._preintegrated:
+        raise ValueError("opacorr: dynamic = true reads the transfer function from a table; "
+                         "use a correction other than 'preintegrated'")
+    lo, hi = it.grid.macro_ranges()
+    low, high = float(np.min(lo)), float(np.max(hi))
+    it._data_range = (low, high if high > low else low + 1.0)
+    it._dynamic_min_gradient = shading.ZERO_GRADIENT * it.max_value / it.unit_step
