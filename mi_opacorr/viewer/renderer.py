@@ -62,6 +62,7 @@ class Renderer:
         self.volume = volume
         self.resolution = resolution
         self._scenes: dict[tuple, dict] = {}
+        self._traversed: dict[int, mi.SceneParameters] = {}  # per scene, made once
         self._grid = volume.plugin_dict()
 
     def _scenes_for(self, state: ViewState) -> dict:
@@ -85,7 +86,9 @@ class Renderer:
         """``(image[H, W, 4] float32, render seconds)`` of the state."""
         scene = self._scenes_for(state)["coarse" if coarse else "full"]
         resolution = tuple(scene.sensors()[0].film().size())
-        params = mi.traverse(scene)
+        if id(scene) not in self._traversed:
+            self._traversed[id(scene)] = mi.traverse(scene)
+        params = self._traversed[id(scene)]
         params["sensor.to_world"] = camera_to_world(self.volume, state.camera, resolution)
         params["key_light.to_world"] = light_to_world(self.volume, state.camera)
         params.update()
@@ -98,8 +101,3 @@ class Renderer:
         dr.eval(image)
         dr.sync_thread()
         return np.asarray(image, np.float32), time.perf_counter() - start
-
-    def histogram(self, bins: int = 128) -> dict:
-        """The data's histogram for the page's transfer-function editor (log counts)."""
-        counts, edges = np.histogram(np.asarray(self.volume.data), bins)
-        return {"edges": [float(v) for v in edges], "counts": [int(c) for c in counts]}

@@ -14,6 +14,7 @@ progressively. Frames go out as PNG (binary messages), each followed by a JSON s
 from __future__ import annotations
 
 import asyncio
+import functools
 import http
 import io
 import json
@@ -157,11 +158,16 @@ class Viewer:
         except view_state.MessageError as e:
             await websocket.send(json.dumps({"type": "error", "message": str(e)}))
 
-    def hello(self) -> dict:
+    @functools.cached_property
+    def histogram(self) -> dict:
+        """The data's histogram for the page's editor (computed once, not per connection)."""
         counts, edges = np.histogram(np.asarray(self.volume.data), 128)
+        return {"edges": edges.tolist(), "counts": counts.tolist()}
+
+    def hello(self) -> dict:
         return {"dims": list(self.volume.dims), "file": Path(self.volume_file).name,
                 "resolution": list(self.resolution), "presets": list(view_state.PRESETS),
-                "histogram": {"edges": edges.tolist(), "counts": counts.tolist()},
+                "histogram": self.histogram,
                 "parameters": list(view_state.PAGE_PARAMETERS)}
 
     def command(self, state: view_state.ViewState) -> str:
