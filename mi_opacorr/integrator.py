@@ -16,6 +16,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import (
+    axis_views,
     differential,
     light_paths,
     march,
@@ -193,6 +194,7 @@ PARAMETER_TABLE
         self._corner_reuse = True
         self._axis_specialized = True
         self._row_words = True  # the face shift over packed words keeps its rows' words
+        self._axis_twins = True  # renders along y or z march the grid re-stored along them
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -211,6 +213,7 @@ PARAMETER_TABLE
                              f"of transfer 'shaded' only; set transfer = shaded or "
                              f"self_shadows = off")
         self._self_shadows = self_shadows.SelfShadows(self.self_shadows, self.shadow_step)
+        self._axis_views = axis_views.AxisViews()  # the grid re-stored along y or z rays
 
     def set_transfer(self, opacity_points: str | None = None, color_points: str | None = None,
                      transfer_function: str | None = None, window_low: float | None = None,
@@ -222,6 +225,7 @@ PARAMETER_TABLE
                                      window_low, window_high, max_value)
         if not self.dynamic:  # its empty cells follow the new function
             plans.install_empty_space(self, self.grid.macro_ranges())
+            self._axis_views.transfer_changed(self)
         self._self_shadows.forget()  # the light volumes are stale either way
 
     def _prepare_light(self, scene: mi.Scene) -> None:
@@ -317,6 +321,7 @@ PARAMETER_TABLE
         if self._packed is not None and not self.grid.compact:  # they follow the data
             self._reads.install(self._reads.strategy)  # (packed words are not traversed)
         plans.install_empty_space(self, self.grid.macro_ranges())  # the data or the TF changed
+        self._axis_views.transfer_changed(self)
         self._self_shadows.forget()
 
     def to_string(self) -> str:
@@ -339,8 +344,9 @@ PARAMETER_TABLE
                                                 evaluate)
 
         def march_rays(ray, sampler, offset):
-            return self._march(plans.render_plan(self, ray), scene, sampler, ray,
-                               mi.Bool(True), offset=offset)
+            with self._axis_views.along(self, ray):
+                return self._march(plans.render_plan(self, ray), scene, sampler, ray,
+                                   mi.Bool(True), offset=offset)
 
         return wavefront.render_in_tiles(march_rays, scene, sensor, seed, spp,
                                          self.aov_names(), self.jitter, develop, evaluate)

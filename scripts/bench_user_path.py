@@ -106,6 +106,9 @@ NO_ROW_READS = "no_row_reads"
 #: ``--uniform``: the packed path with neither corner reuse nor the axis specialization,
 #: every view marched alike: the spread of the views before the axis views' levers.
 UNIFORM = "uniform"
+#: ``--no-twins``: the packed path's renders along y or z marching the grid as stored, not
+#: its twin re-stored along the rays (:mod:`mi_opacorr.axis_views`).
+NO_TWINS = "no_twins"
 #: ``--polynomial``: the packed path with Lacroute's correction by the polynomials at every
 #: N (the render takes square roots at N = 2, 4, 8: :func:`mi_opacorr.fastmath.lacroute`).
 POLYNOMIAL = "polynomial"
@@ -122,13 +125,14 @@ LEVERS = {
     "--polynomial": ((POLYNOMIAL,), "scene with Lacroute's polynomials at every N"),
     "--no-row-reads": ((NO_ROW_READS,), "scene's shaded lookups reading one word a value"),
     "--wide-face-words": ((WIDE_FACES,), "scene with 16-bit face words at every size"),
-    "--uniform": ((UNIFORM,), "scene without the axis views' levers (reuse, axis)"),
+    "--uniform": ((UNIFORM,), "scene without the axis views' levers (reuse, axis, twins)"),
+    "--no-twins": ((NO_TWINS,), "scene marching y and z views in the grid as stored"),
 }
 
 
 #: The levers reported as the packed path's speed over theirs (``packed_over_<lever>``).
 ALONE = (PLAIN, ROWS, NO_REUSE, NO_AXIS, NO_ROW_WORDS, POLYNOMIAL, UNIFORM, NO_ROW_READS,
-         WIDE_FACES)
+         WIDE_FACES, NO_TWINS)
 
 
 def lacroute_polynomial(alphas: list) -> list:
@@ -183,6 +187,7 @@ def our_scenes(volume, transfer: str, n: int, resolution: int, scale: float,
         out[path].integrator()._corner_reuse = path not in (NO_REUSE, UNIFORM)
         out[path].integrator()._axis_specialized = path not in (NO_AXIS, UNIFORM)
         out[path].integrator()._row_words = path != NO_ROW_WORDS
+        out[path].integrator()._axis_twins = path not in (NO_TWINS, UNIFORM)
         grid.row_reads = path != NO_ROW_READS
     return out
 

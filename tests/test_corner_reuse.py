@@ -44,8 +44,10 @@ def volume(tmp_path_factory):
 
 
 def images(volume, view: str, **parameters) -> tuple:
-    """The image with corner reuse where the render takes it, and with it switched off."""
+    """The image with corner reuse where the render takes it, and with it switched off
+    (the grid as stored: the twins of y and z views are tests/test_axis_views.py's)."""
     scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, **parameters))
+    scene.integrator()._axis_twins = False
     out = []
     for reuse in (True, False):
         scene.integrator()._corner_reuse = reuse

@@ -70,8 +70,9 @@ def test_every_strategy_renders_the_same_image(volumes, view, dtype, transfer):
     assert reference[..., 3].max() > 0.2  # the volume is seen
     for name in names[:-1]:
         image = render(volumes[dtype], view, name, **parameters)
-        if view == "+x" and name == "face_words" and transfer == "shaded":
-            # the face shift of values and gradients interpolates y and z before x
+        if view in ("+x", "-z") and name == "face_words" and transfer == "shaded":
+            # the face shift of values and gradients interpolates y and z before x (along -z:
+            # in the grid re-stored along z, mi_opacorr.axis_views)
             np.testing.assert_allclose(image, reference, rtol=FACE_SHIFT_RTOL, atol=1e-9)
             continue
         np.testing.assert_array_equal(image, reference, err_msg=f"{name} differs from words")

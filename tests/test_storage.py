@@ -244,6 +244,7 @@ def test_a_packed_grid_in_cache_is_the_float32_kernel(llvm, rng):
                              transfer="shaded")
         scene["integrator"]["volume"] = volume.plugin_dict(compact=compact)
         scene = mi.load_dict(scene)
+        scene.integrator()._axis_twins = False  # the grid as stored (not re-stored along z)
         assert scene.integrator().grid.float_table == compact
         hashes.append(march_kernel(scene)["hash"])
     assert hashes[0] == hashes[1]
@@ -274,7 +275,7 @@ def test_shaded_lookups_read_the_words_by_rows(llvm, rng, dtype):
         integrator.grid.row_reads = by_rows
         gradients.append([np.asarray(c) for c in integrator.eval_gradient(p)])
         ir = kernel_ir(march_kernel(scene))
-        gathers.append(ir.count("@llvm.masked.gather.v16i32"))
+        gathers.append(len(re.findall(r"@llvm\.masked\.gather\.v\d+i32", ir)))
     assert gathers[1] - gathers[0] == ROW_READS_SAVED[dtype]
     for got, want in zip(*gradients, strict=True):
         np.testing.assert_array_equal(got, want)
@@ -347,6 +348,7 @@ def test_scene_file_reads_a_volume_file_in_its_own_type(llvm, rng, tmp_path):
     (tmp_path / "packed.xml").write_text(text.replace(transform, ""))  # placed by the header
     want = np.asarray(mi.render(load_scene(tmp_path / "float32.xml", {"volume": "ct.vol"})))
     packed = load_scene(tmp_path / "packed.xml", {})
+    packed.integrator()._axis_twins = False  # the grid as stored (not re-stored along y)
     assert packed.integrator().volume.words.layout == storage.Layout(16, float(values.min()))
     assert want.max() > 0.0
     np.testing.assert_array_equal(np.asarray(mi.render(packed)), want)
