@@ -30,13 +30,14 @@ import os
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import storage, surfaces, transfer, wavefront
-from .parameters import DEFAULT_TERMINATION_THRESHOLD
+from . import scene_volume, storage, surfaces, transfer, wavefront
+from .parameters import DEFAULT_TERMINATION_THRESHOLD, SCENE_LIGHTS
 from .registration import set_variant
 from .shading import DEFAULT_GRADIENT_STEP
 from .slab_files import open_slabs
@@ -70,11 +71,13 @@ class Source:
 
     path: str
     options: dict = field(default_factory=dict)  # format, dims, dtype, spacing, byte_order
+    to_world: tuple | None = None  # a scene's placement (4 rows), else the file's
 
     def header(self) -> Volume:
         """The volume's dims, type and placement (its data not read:
         :func:`mi_opacorr.slab_files.open_slabs`)."""
-        return open_slabs(self.path, self.options).header()
+        volume = open_slabs(self.path, self.options).header()
+        return volume if self.to_world is None else volume.placed_by(np.array(self.to_world))
 
     def slab(self, first: int, last: int) -> np.ndarray:
         """Layers ``first:last`` of the file, and nothing else of it: mapped where the data
@@ -186,12 +189,13 @@ class BrickedRenderer:
     integrator's ``parameters`` are fixed (as for :func:`~mi_opacorr.volume_scene`); what
     the whole grid decides is resolved once, from the slabs."""
 
-    def __init__(self, path, bricks: int, *, load_options=None,
+    def __init__(self, path, bricks: int, *, load_options=None, to_world=None,
                  ray_address: str | None = None, **parameters) -> None:
         if mi.variant() is None or mi.variant().startswith("scalar"):
             raise BrickError(f"--bricks needs a JIT variant (llvm_ad_rgb, cuda_ad_rgb), not "
                              f"{mi.variant()}")
-        self.source = Source(str(path), dict(load_options or {}))
+        placement = None if to_world is None else tuple(map(tuple, np.asarray(to_world)))
+        self.source = Source(str(path), dict(load_options or {}), placement)
         self.volume = self.source.header()
         self.slabs = plan_slabs(self.volume.dims[2], bricks,
                                 apron_layers(self.volume, parameters))
@@ -340,6 +344,26 @@ def render_bricked(path, bricks: int, *, view: str = DEFAULT_VIEW,
     with BrickedRenderer(path, bricks, load_options=load_options, ray_address=ray_address,
                          **parameters) as renderer:
         return renderer.render(view, resolution, fov, spp, seed)
+
+
+def render_scene_bricked(scene_path, bricks: int, overrides: dict, *, spp: int = 0,
+                         seed: int = 0, ray_address: str | None = None) -> np.ndarray:
+    """The image ``(H, W, 4)`` of the scene file at ``scene_path`` (``overrides`` of its
+    declared parameters) with its volume rendered as ``bricks`` slabs on Ray: the slabs read
+    the file its ``opacorr_grid`` names, placed as there, and composite in front of each
+    ray's first surface (:meth:`BrickedRenderer.render_in`; ``scene_light = composite``)."""
+    found = scene_volume.split(scene_path, overrides)
+    scene = found.scene_without_volume()
+    light = found.parameters.get("scene_light", SCENE_LIGHTS[0])
+    if surfaces.needs_surfaces(scene) and light != "composite":
+        raise BrickError(f"{Path(scene_path).name}: a bricked volume is composited in front of "
+                         f"the scene's surfaces (no shadows or reflections of it), but opacorr's "
+                         f"scene_light is {light!r}: set scene_light = composite in the scene "
+                         f"(or -D scene_light=composite where it is a <default>)")
+    with BrickedRenderer(found.path, bricks, load_options=found.options,
+                         to_world=found.to_world, ray_address=ray_address,
+                         **found.parameters) as renderer:
+        return renderer.render_in(scene, spp, seed)
 
 
 def pick(per_slab: list, slab: np.ndarray) -> np.ndarray:

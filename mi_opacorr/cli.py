@@ -22,9 +22,9 @@ from pathlib import Path
 
 import mitsuba as mi
 
-from . import cpu, planner
+from . import cpu, planner, scene_volume
 from .backend import BackendError
-from .bricks import BrickError, render_bricked
+from .bricks import BrickError, render_bricked, render_scene_bricked
 from .outputs import write_render
 from .registration import set_variant
 from .scenefiles import SceneError, load_scene, plugin_message
@@ -101,13 +101,17 @@ def _camera(args: argparse.Namespace) -> tuple:
         raise UserError(str(e)) from None
 
 
+def _refuse_framing(args: argparse.Namespace) -> None:
+    framing = [f for f in ("view", "resolution", "perspective") if getattr(args, f)]
+    if framing:
+        raise UserError(f"--{framing[0]} frames a volume file; for a scene file set its "
+                        "<default>s with -D")
+
+
 def _load_target(args: argparse.Namespace, defines: dict):
     """The scene to render: a scene file, the default scene, or one around a volume file."""
     if _is_scene_file(args.target):
-        framing = [f for f in ("view", "resolution", "perspective") if getattr(args, f)]
-        if framing:
-            raise UserError(f"--{framing[0]} frames a volume file; for a scene file set its "
-                            "<default>s with -D")
+        _refuse_framing(args)
         try:
             return load_scene(Path(args.target) if args.target else None, defines)
         except SceneError as e:
@@ -162,10 +166,11 @@ def _write(args: argparse.Namespace, image, summary: str) -> int:
 def _render_bricked(args: argparse.Namespace, defines: dict) -> int:
     """``render VOLUME --bricks K``: sort-last on Ray (:mod:`mi_opacorr.bricks`), the same
     EXR/PNG as without ``--bricks``."""
+    if args.target is None:
+        raise UserError("--bricks renders a volume file or a scene file whose opacorr reads "
+                        "one through opacorr_grid, not the default scene")
     if _is_scene_file(args.target):
-        raise UserError("--bricks renders a volume file (raw, .vol, .dat, .vvd, .npy, NRRD, "
-                        "MetaImage, NIfTI, TIFF), not a scene "
-                        "file or the default scene")
+        return _render_scene_bricked(args, defines)
     args.view = args.view or DEFAULT_VIEW
     args.resolution = args.resolution or "x".join(map(str, DEFAULT_RESOLUTION))
     view, resolution, fov = _camera(args)
@@ -186,6 +191,21 @@ def _render_bricked(args: argparse.Namespace, defines: dict) -> int:
         raise UserError(f"{args.target}: {plugin_message(e)}") from None
     return _write(args, image, f"rendered {args.target} [{args.variant}] as {args.bricks} "
                   f"bricks on Ray in {time.perf_counter() - start:.3f} s")
+
+
+def _render_scene_bricked(args: argparse.Namespace, defines: dict) -> int:
+    """``render scene.xml --bricks K``: the scene's volume as slabs on Ray, in the scene."""
+    _refuse_framing(args)
+    start = time.perf_counter()
+    try:
+        image = render_scene_bricked(Path(args.target), args.bricks, defines,
+                                     spp=args.spp or 0, ray_address=args.ray_address)
+    except (BrickError, SceneError, VolumeError) as e:
+        raise UserError(str(e)) from None
+    except (RuntimeError, ValueError) as e:
+        raise UserError(f"{args.target}: {plugin_message(e)}") from None
+    return _write(args, image, f"rendered {args.target} [{args.variant}] with its volume as "
+                  f"{args.bricks} bricks on Ray in {time.perf_counter() - start:.3f} s")
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -249,6 +269,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view_target(args: argparse.Namespace) -> tuple[Volume, str, dict]:
+    """``(volume, its file, opacorr's parameters)`` of ``view``'s target: a volume file, or
+    the volume a scene file's opacorr reads, placed and parametrized as there."""
+    if Path(args.target).suffix.lower() != ".xml":
+        return _volume(args), args.target, {}
+    _set_variant(args.variant)  # Mitsuba's parser reads the scene
+    try:
+        found = scene_volume.split(Path(args.target), {})
+        volume = load_volume(found.path, **found.options)
+    except (SceneError, VolumeError) as e:
+        raise UserError(str(e)) from None
+    if found.to_world is not None:
+        volume = volume.placed_by(found.to_world)
+    return volume, str(found.path), found.parameters
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     """``mi-opacorr view VOLUME``: the URL (with its token) on the first line, then serve
     until Ctrl-C or SIGTERM (:mod:`mi_opacorr.viewer.server`)."""
@@ -259,10 +295,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     except ImportError as e:
         raise UserError(f"view needs the viewer extra ({e.name} is missing): pip install "
                         f"'mi-opacorr[viewer]' or bash scripts/setup.sh") from None
-    if Path(args.target).suffix.lower() == ".xml":
-        raise UserError(f"{args.target}: view reads volume files (a scene file: render it, or "
-                        f"view its volume)")
-    volume = _volume(args)  # an unreadable volume: the one line render gives, no server
+    volume, volume_file, scene_parameters = _view_target(args)  # one line, no server
     try:
         resolution = parse_resolution(args.resolution)
     except ValueError as e:
@@ -272,7 +305,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"mi-opacorr: warning: listening on {args.host}: anyone who can reach it and "
               f"has the URL's token can use the viewer", file=sys.stderr)
-    viewer = Viewer(volume, args.target, args.host, args.port, resolution, args.variant)
+    viewer = Viewer(volume, volume_file, args.host, args.port, resolution, args.variant,
+                    parameters=scene_parameters)
 
     def ready(v):
         print(v.url, flush=True)
@@ -305,8 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--variant", default=DEFAULT_VARIANT, help="Mitsuba variant")
     render.add_argument("--spp", type=int, default=None, help="samples per pixel override")
     render.add_argument("--bricks", type=int, default=None, metavar="K",
-                        help="render a volume file as K slabs on Ray (sort-last: the same "
-                             "image; no process holds the whole volume)")
+                        help="render a volume file, or a scene file's volume in its scene, as "
+                             "K slabs on Ray (sort-last: the same image; no process holds the "
+                             "whole volume)")
     render.add_argument("--ray-address", default=None, metavar="ADDRESS",
                         help="with --bricks: the Ray cluster (default: start a local one)")
     _add_framing(render)
@@ -325,7 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_layout(scene)
     scene.set_defaults(func=cmd_scene)
     view = sub.add_parser("view", help="explore a volume in the browser (a local server)")
-    view.add_argument("target", metavar="VOLUME")
+    view.add_argument("target", metavar="VOLUME",
+                      help="a volume file, or a scene file (the volume its opacorr reads, with "
+                           "its parameters)")
     view.add_argument("--port", type=int, default=8765, help="port (0: a free one)")
     view.add_argument("--host", default="127.0.0.1",
                       help="address to listen on (default 127.0.0.1: this machine only)")

@@ -16,6 +16,7 @@ the identity direction and the given spacing (default 1). Every bad file is one
 from __future__ import annotations
 
 import contextvars
+import dataclasses
 import struct
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -108,6 +109,18 @@ class Volume:
         local_to_index[:3, :3] = np.diag(self.dims)
         local_to_index[:3, 3] = -0.5
         return self.index_to_world() @ local_to_index
+
+    def placed_by(self, to_world: np.ndarray) -> Volume:
+        """This volume placed by a gridvolume's ``to_world`` (its unit cube) instead of its
+        header: the inverse of :meth:`to_world` (spacing the index axes' lengths)."""
+        local_to_index = np.eye(4)
+        local_to_index[:3, :3] = np.diag(self.dims)
+        local_to_index[:3, 3] = -0.5
+        index_to_world = np.asarray(to_world, np.float64) @ np.linalg.inv(local_to_index)
+        axes = index_to_world[:3, :3]
+        spacing = np.linalg.norm(axes, axis=0)
+        return dataclasses.replace(self, origin=index_to_world[:3, 3], spacing=spacing,
+                                   direction=axes / spacing)
 
     def world_corners(self) -> np.ndarray:
         """The 8 corners of the grid box (outer voxel faces) in world units, ``[8, 3]``."""

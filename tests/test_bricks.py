@@ -302,3 +302,102 @@ def test_bricks_inside_a_scene_equal_the_single_process_render(llvm, cluster, vo
     assert want[..., 3].min() > 0.99  # the floor or the volume everywhere
     assert (want[..., 2] - want[..., 0]).max() > 0.1  # the floor shows through
     np.testing.assert_allclose(got, want, atol=BRICKED_ATOL)
+
+
+SCENE_XML = """<scene version="3.0.0">
+    <default name="scene_light" value="composite"/>
+    <integrator type="opacorr">
+        <string name="correction" value="newman"/>
+        <integer name="oversampling" value="2"/>
+        <string name="scene_light" value="$scene_light"/>
+        <texture type="opacorr_grid" name="volume">
+            <string name="filename" value="{file}"/>
+            <string name="dims" value="{dims}"/>
+            <string name="dtype" value="uint8"/>
+            <transform name="to_world">
+                <translate value="-0.6 -0.4 -1.2"/>
+                <scale value="1.2 1.0 2.4"/>
+            </transform>
+        </texture>
+        <integrator type="path"><integer name="max_depth" value="2"/></integrator>
+    </integrator>
+    <shape type="rectangle">
+        <transform name="to_world"><translate value="0 0 -1.5"/><scale value="60 60 1"/>
+        </transform>
+        <emitter type="area"><rgb name="radiance" value="0.2 0.4 0.8"/></emitter>
+    </shape>
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="2.5 -3.5 2.5" target="0 0 -0.2"
+            up="0 0 1"/></transform>
+        <film type="hdrfilm"><integer name="width" value="24"/>
+            <integer name="height" value="20"/></film>
+        <sampler type="independent"><integer name="sample_count" value="1"/></sampler>
+    </sensor>
+</scene>
+"""
+
+
+def write_scene_file(folder, volume_file) -> str:
+    path = folder / "scene.xml"
+    path.write_text(SCENE_XML.format(file=volume_file.name,
+                                     dims=" ".join(map(str, DIMS))))  # relative to the scene
+    return path
+
+
+def test_a_scene_files_volume_in_bricks_equals_its_render(llvm, cluster, volume_file):
+    """``render_scene_bricked``: the file its opacorr_grid names, placed by the scene's
+    to_world (not the file's header), in slabs in front of the floor: the scene's own
+    render to 1e-5; a scene whose opacorr traces light paths is one line."""
+    from mi_opacorr.scenefiles import load_scene
+
+    path = write_scene_file(volume_file.parent, volume_file)
+    want = np.asarray(mi.render(load_scene(path, {})), np.float64)
+    got = bricks.render_scene_bricked(path, 3, {})
+    assert want[..., 3].min() > 0.99 and (want[..., 2] - want[..., 0]).max() > 0.1
+    assert np.abs(want[..., :3] - [0.2, 0.4, 0.8]).max() > 0.2  # the volume is seen
+    np.testing.assert_allclose(got, want, atol=BRICKED_ATOL)
+    with pytest.raises(BrickError, match=r"^scene.xml: a bricked volume is composited .* "
+                       r"scene_light is 'paths': set scene_light = composite"):
+        bricks.render_scene_bricked(path, 3, {"scene_light": "paths"})
+
+
+def test_cli_bricks_of_a_scene_file(llvm, volume_file, tmp_path):
+    """``mi-opacorr render scene.xml --bricks 2`` writes the scene's EXR; framing flags are
+    refused in one line."""
+    from test_cli import cli, read_exr
+
+    path = write_scene_file(volume_file.parent, volume_file)
+    for name, extra in (("bricked", ["--bricks", "2"]), ("single", [])):
+        result = cli("render", str(path), *extra, "-o", str(tmp_path / f"{name}.exr"))
+        assert result.returncode == 0, result.stderr
+    bricked, whole = read_exr(tmp_path / "bricked.exr"), read_exr(tmp_path / "single.exr")
+    for channel in whole:
+        np.testing.assert_allclose(bricked[channel], whole[channel], atol=BRICKED_ATOL)
+    result = cli("render", str(path), "--bricks", "2", "--view", "+x")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "mi-opacorr: error: --view frames a volume file; for a scene file set its "
+        "<default>s with -D"]
+
+
+def test_scene_files_without_a_volume_file_are_one_line(llvm, volume_file, tmp_path):
+    """A scene with no opacorr, or whose opacorr reads a gridvolume, cannot be bricked."""
+    from mi_opacorr import scene_volume
+    from mi_opacorr.scenefiles import SceneError
+
+    plain = tmp_path / "plain.xml"
+    plain.write_text('<scene version="3.0.0"><integrator type="path"/></scene>')
+    with pytest.raises(SceneError, match=r"^plain.xml: the scene has no 'opacorr' integrator$"):
+        scene_volume.split(plain, {})
+    grid = tmp_path / "grid.xml"
+    grid.write_text('<scene version="3.0.0"><integrator type="opacorr"><volume '
+                    'type="gridvolume" name="volume"><string name="filename" value="v.vol"/>'
+                    '</volume></integrator></scene>')
+    with pytest.raises(SceneError, match=r"^grid.xml: opacorr's volume is not an 'opacorr_grid'"):
+        scene_volume.split(grid, {})
+    found = scene_volume.split(write_scene_file(volume_file.parent, volume_file), {})
+    assert found.path == volume_file.parent / volume_file.name
+    assert found.options == {"dims": DIMS, "dtype": "uint8"}
+    assert found.parameters == {"correction": "newman", "oversampling": 2,
+                                "scene_light": "composite"}

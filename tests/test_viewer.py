@@ -37,6 +37,23 @@ def volume(tmp_path):
     return path, load_volume(path, dims=(24, 24, 24), dtype="uint8")
 
 
+SCENE = """<scene version="3.0.0"><integrator type="opacorr">
+    <string name="correction" value="newman"/><integer name="oversampling" value="3"/>
+    <string name="opacity_points" value="0 0 90 0.1 255 0.7"/>
+    <float name="termination_threshold" value="0.6"/>
+    <texture type="opacorr_grid" name="volume"><string name="filename" value="blob.raw"/>
+        <string name="dims" value="24 24 24"/><string name="dtype" value="uint8"/>
+        <transform name="to_world"><scale value="2 2 3"/></transform></texture>
+</integrator></scene>"""
+
+
+@pytest.fixture
+def scene_file(volume):
+    path, _ = volume
+    (path.parent / "blob.xml").write_text(SCENE)
+    return path.parent / "blob.xml"
+
+
 def state(params=None, **camera):
     return S.state_from({"type": "state", "camera": camera, "params": params or {}})
 
@@ -103,6 +120,31 @@ def test_drags_reuse_the_kernel_and_frames_equal_the_plain_render(llvm, volume):
         np.testing.assert_allclose(image, want, atol=TABLE_ATOL)
 
 
+def test_a_scene_files_parameters_start_the_page_or_stay_fixed(llvm, volume):
+    """A scene's page parameters are the page's first state (a preset only); the others
+    are kept in every frame: the frame equals the plain render with them."""
+    from mi_opacorr.viewer.renderer import Renderer, camera_to_world
+    initial, fixed = S.split_scene_parameters(
+        {"correction": "newman", "transfer_function": "tf.json", "dynamic": False,
+         "termination_threshold": 0.6, "opacity_points": "0 0 255 0.9"})
+    assert initial == {"correction": "newman", "opacity_points": "0 0 255 0.9"}
+    assert fixed == {"transfer_function": "tf.json", "termination_threshold": 0.6}
+    _, vol = volume
+    s = state({"opacity_points": "0 0 255 0.9"})
+    kept = {"termination_threshold": 0.4}
+    image, _ = Renderer(vol, (32, 32), kept).frame(s)
+    images = []
+    for extra in (kept, {}):
+        plain = mi.load_dict(volume_scenes.volume_scene(vol, s.camera.view, (32, 32),
+                                                        **s.options, **extra))
+        params = mi.traverse(plain)
+        params["sensor.to_world"] = camera_to_world(vol, s.camera, (32, 32))
+        params.update()
+        images.append(np.asarray(mi.render(plain)))
+    np.testing.assert_allclose(image, images[0], atol=TABLE_ATOL)
+    assert np.abs(images[0] - images[1]).max() > 0.05  # the kept parameter shows
+
+
 # --------------------------------------------------------------------------- the server
 
 @pytest.fixture
@@ -164,6 +206,20 @@ def test_the_socket_checks_origin_and_serves_frames(server):
 
 # --------------------------------------------------------------------------- a real browser
 
+def full_frame(page, server, after: int = 0, timeout: float = 60.0) -> str:
+    """The status line once a full frame newer than the ``after``-th has arrived (polled
+    from here: the page's CSP forbids evaluating strings in it)."""
+    import time
+    end = time.monotonic() + timeout
+    text = ""
+    while time.monotonic() < end:
+        text = page.locator("#status").text_content() or ""
+        if "full" in text and server.frames > after:
+            return text
+        page.wait_for_timeout(50)
+    raise AssertionError(f"no full frame: {text!r}")
+
+
 def test_the_page_in_a_real_browser(server):
     """Chromium loads the page, shows a frame, a drag orbits (a coarse frame, then the full
     one) and a click on the transfer-function editor renders with the new point."""
@@ -171,39 +227,64 @@ def test_the_page_in_a_real_browser(server):
     chromium = shutil.which("chromium")
     if chromium is None:
         pytest.skip("Debian's chromium is not installed (scripts/setup.sh installs it)")
-    def full_frame(page, after: int = 0, timeout: float = 60.0) -> str:
-        """The status line once a full frame newer than the ``after``-th has arrived (polled
-        from here: the page's CSP forbids evaluating strings in it)."""
-        import time
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            text = page.locator("#status").text_content() or ""
-            if "full" in text and server.frames > after:
-                return text
-            page.wait_for_timeout(50)
-        raise AssertionError(f"no full frame: {text!r}")
-
     with playwright.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, headless=True,
                                     args=["--no-sandbox"])
         page = browser.new_page()
         page.goto(server.url)
-        full_frame(page)
+        full_frame(page, server)
         box = page.locator("#frame").bounding_box()
         page.mouse.move(box["x"] + 10, box["y"] + 10)
         page.mouse.down()
         page.mouse.move(box["x"] + 30, box["y"] + 20, steps=4)
         before = server.frames
         page.mouse.up()
-        full_frame(page, before)
+        full_frame(page, server, before)
         before = server.frames
         page.locator("#tf").click(position={"x": 120, "y": 100})  # two points: a ramp
         page.locator("#tf").click(position={"x": 260, "y": 30})
-        full_frame(page, before)
+        full_frame(page, server, before)
         assert page.locator("#error").text_content() == ""
         assert server.state.camera.azimuth != 30.0  # the drag reached the server
         assert "opacity_points" in server.state.options
         browser.close()
+
+
+def test_the_page_starts_from_a_scene_files_parameters(llvm, scene_file):
+    """``view scene.xml``: the volume placed by the scene's to_world, and the page's first
+    state is the scene's (in a real browser); the command keeps what the page cannot edit."""
+    playwright = pytest.importorskip("playwright.sync_api")
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("Debian's chromium is not installed (scripts/setup.sh installs it)")
+    import argparse
+
+    from mi_opacorr import cli as cli_module
+    from mi_opacorr.viewer.server import Viewer
+    vol, file, parameters = cli_module._view_target(argparse.Namespace(
+        target=str(scene_file), variant="llvm_ad_rgb"))
+    assert np.allclose(vol.world_corners().max(0) - vol.world_corners().min(0), [2, 2, 3])
+    viewer = Viewer(vol, file, port=0, resolution=(32, 32), parameters=parameters)
+    started = threading.Event()
+    thread = threading.Thread(target=viewer.run, kwargs={"on_ready": lambda v: started.set()},
+                              daemon=True)
+    thread.start()
+    try:
+        assert started.wait(30) and viewer.ready.wait(60)
+        with playwright.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, headless=True,
+                                        args=["--no-sandbox"])
+            page = browser.new_page()
+            page.goto(viewer.url)
+            full_frame(page, viewer)
+            browser.close()
+        options = viewer.state.options
+        assert options["correction"] == "newman" and options["oversampling"] == 3
+        assert [float(v) for v in options["opacity_points"].split()] == [0, 0, 90, 0.1, 255, 0.7]
+        assert "-D termination_threshold=0.6" in viewer.command(viewer.state)
+    finally:
+        viewer.stop()
+        thread.join(10)
 
 
 # --------------------------------------------------------------------------- the CLI
@@ -233,16 +314,18 @@ def test_view_on_a_port_in_use_is_one_line(volume):
     assert result.stderr.strip().count("\n") == 0
 
 
-def test_view_prints_its_url_first_and_ends_on_sigterm(volume):
+@pytest.mark.parametrize("target", ["volume file", "scene file"])
+def test_view_prints_its_url_first_and_ends_on_sigterm(volume, scene_file, target):
     import signal
     path, _ = volume
-    process = subprocess.Popen([sys.executable, "-m", "mi_opacorr", "view", str(path), "--dims",
-                                "24,24,24", "--dtype", "uint8", "--no-browser", "--port", "0",
-                                "--resolution", "32"], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+    what = ([str(path), "--dims", "24,24,24", "--dtype", "uint8"] if target == "volume file"
+            else [str(scene_file)])
+    process = subprocess.Popen([sys.executable, "-m", "mi_opacorr", "view", *what,
+                                "--no-browser", "--port", "0", "--resolution", "32"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = process.stdout.readline().strip()
-        assert url.startswith("http://127.0.0.1:") and "?token=" in url
+        assert url.startswith("http://127.0.0.1:") and "?token=" in url, process.stderr.read()
         assert get(url)[0] == 200
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=30) == 0

@@ -58,9 +58,11 @@ def light_to_world(volume: Volume, camera: Camera):
 class Renderer:
     """Frames of one volume for a stream of view states."""
 
-    def __init__(self, volume: Volume, resolution: tuple[int, int] = (512, 512)) -> None:
+    def __init__(self, volume: Volume, resolution: tuple[int, int] = (512, 512),
+                 fixed: dict | None = None) -> None:
         self.volume = volume
         self.resolution = resolution
+        self.fixed = dict(fixed or {})  # parameters the page does not edit (a scene's)
         self._scenes: dict[tuple, dict] = {}
         self._traversed: dict[int, mi.SceneParameters] = {}  # per scene, made once
         self._grid = volume.plugin_dict()
@@ -79,7 +81,8 @@ class Renderer:
 
     def _load(self, traced: dict, resolution: tuple[int, int]) -> mi.Scene:
         d = volume_scenes.volume_scene(self.volume, Camera().view, resolution,
-                                       grid=self._grid, dynamic=True, **traced)
+                                       grid=self._grid, dynamic=True,
+                                       **{**self.fixed, **traced})
         return mi.load_dict(d)
 
     def frame(self, state: ViewState, coarse: bool = False, seed: int = 0) -> tuple:

@@ -84,8 +84,10 @@ class Viewer:
 
     def __init__(self, volume, volume_file: str, host: str = "127.0.0.1", port: int = 0,
                  resolution: tuple[int, int] = (512, 512), variant: str = "llvm_ad_rgb",
-                 token: str | None = None) -> None:
+                 token: str | None = None, parameters: dict | None = None) -> None:
         self.volume, self.volume_file = volume, volume_file
+        # a scene's opacorr parameters: the page's first state and what it keeps as is
+        self.initial, self.fixed = view_state.split_scene_parameters(parameters or {})
         self.host, self.port = host, port
         self.resolution, self.variant = resolution, variant
         self.token = token or secrets.token_urlsafe(24)
@@ -167,7 +169,7 @@ class Viewer:
     def hello(self) -> dict:
         return {"dims": list(self.volume.dims), "file": Path(self.volume_file).name,
                 "resolution": list(self.resolution), "presets": list(view_state.PRESETS),
-                "histogram": self.histogram,
+                "histogram": self.histogram, "initial": self.initial,
                 "parameters": list(view_state.PAGE_PARAMETERS)}
 
     def command(self, state: view_state.ViewState) -> str:
@@ -175,14 +177,16 @@ class Viewer:
         import shlex
         parts = ["mi-opacorr", "render", self.volume_file, f"--view={state.camera.view}",
                  f"--resolution={self.resolution[0]}x{self.resolution[1]}"]
-        for name, value in state.params:
+        for name, value in [*self.fixed.items(), *state.params]:
+            if isinstance(value, tuple):  # an RGB value
+                value = " ".join(f"{v:g}" for v in value)
             parts += ["-D", f"{name}={str(value).lower() if isinstance(value, bool) else value}"]
         return " ".join(shlex.quote(p) for p in parts)
 
     def scene_xml(self, state: view_state.ViewState) -> str:
         from ..volume_scenes import scene_xml
         return scene_xml(self.volume, self.volume_file, state.camera.view, self.resolution,
-                         **state.options)
+                         **{**self.fixed, **state.options})
 
     # ------------------------------------------------------------------ rendering
     def _broadcast(self, payload) -> None:
@@ -194,7 +198,7 @@ class Viewer:
         from ..registration import set_variant
         from .renderer import Renderer
         set_variant(self.variant)
-        renderer = Renderer(self.volume, self.resolution)
+        renderer = Renderer(self.volume, self.resolution, self.fixed)
         self.ready.set()
         while not self.latest.closed:
             item = self.latest.take(timeout=0.5)

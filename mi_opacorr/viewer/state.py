@@ -89,6 +89,20 @@ def camera_from(message: dict) -> Camera:
         pan_y=_number("camera.pan_y", message.get("pan_y", 0.0), -PAN_RANGE, PAN_RANGE))
 
 
+def split_scene_parameters(values: dict) -> tuple[dict, dict]:
+    """A scene's ``opacorr`` parameters as ``(initial, fixed)``: those the page edits (its
+    first state; a ``transfer_function`` only where it is a preset) and those it does not
+    (kept as they are in every frame, the command and the scene XML)."""
+    initial, fixed = {}, {}
+    for name, value in values.items():
+        if name == "dynamic":
+            continue  # the viewer's own
+        editable = name in PAGE_PARAMETERS and (name != "transfer_function"
+                                                or value in PRESETS)
+        (initial if editable else fixed)[name] = value
+    return initial, fixed
+
+
 def params_from(message: dict) -> tuple:
     """The page's parameters, checked by the table (the check's one line on error)."""
     if not isinstance(message, dict):
