@@ -247,6 +247,21 @@ def test_the_page_in_a_real_browser(server):
         assert page.locator("#error").text_content() == ""
         assert server.state.camera.azimuth != 30.0  # the drag reached the server
         assert "opacity_points" in server.state.options
+        # a preset, then a click in the editor: its points (over the data's window) and its
+        # colours are edited from there, with the new point
+        before = server.frames
+        page.select_option("#preset", "window")
+        full_frame(page, server, before)
+        assert server.state.options["transfer_function"] == "window"
+        before = server.frames
+        page.locator("#tf").click(position={"x": 300, "y": 10})
+        full_frame(page, server, before)
+        low, high = server.presets["window"]
+        points = [float(v) for v in server.state.options["opacity_points"].split()]
+        assert points[:4] == pytest.approx([low, 0.0, high, 1.0], rel=1e-4)
+        assert len(points) == 6 and "transfer_function" not in server.state.options
+        colors = [float(v) for v in server.state.options["color_points"].split()]
+        assert colors == pytest.approx([low, 0, 0, 0, high, 1, 1, 1], rel=1e-4)
         browser.close()
 
 

@@ -166,9 +166,23 @@ class Viewer:
         counts, edges = np.histogram(np.asarray(self.volume.data), 128)
         return {"edges": edges.tolist(), "counts": counts.tolist()}
 
+    @functools.cached_property
+    def presets(self) -> dict:
+        """The page's presets: each one's opacity and colour points over the window as
+        fractions of it (drawn in the editor, editable from there) and the data's default
+        window (computed once)."""
+        from ..transfer import resolve_preset, window_defaults
+        shapes = {}
+        for name in view_state.PRESETS:
+            tf = resolve_preset(name, None, 0.0, 1.0)
+            shapes[name] = {"opacity": tf.opacity, "color": tf.color}
+        low, high = window_defaults(np.asarray(self.volume.data))
+        return {"shapes": shapes, "window": [float(low), float(high)]}
+
     def hello(self) -> dict:
         return {"dims": list(self.volume.dims), "file": Path(self.volume_file).name,
                 "resolution": list(self.resolution), "presets": list(view_state.PRESETS),
+                "preset_shapes": self.presets["shapes"], "window": self.presets["window"],
                 "histogram": self.histogram, "initial": self.initial,
                 "parameters": list(view_state.PAGE_PARAMETERS)}
 
