@@ -401,3 +401,26 @@ def test_scene_files_without_a_volume_file_are_one_line(llvm, volume_file, tmp_p
     assert found.options == {"dims": DIMS, "dtype": "uint8"}
     assert found.parameters == {"correction": "newman", "oversampling": 2,
                                 "scene_light": "composite"}
+
+
+def test_an_address_that_answers_but_is_no_ray_head_gives_up(tmp_path):
+    """A port that accepts connections but never speaks Ray: one line once the join times
+    out (shortened to 3 s here), in a process of its own (the join thread is left behind)."""
+    import socket
+    import time
+
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        port = listener.getsockname()[1]
+        code = ("import mitsuba as mi\nmi.set_variant('llvm_ad_rgb')\n"
+                "from mi_opacorr import bricks\nbricks.JOIN_TIMEOUT_S = 3.0\n"
+                f"try:\n    bricks._ray('127.0.0.1:{port}')\n"
+                "except bricks.BrickError as e:\n    print(e)\n")
+        start = time.monotonic()
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                timeout=120)
+    assert time.monotonic() - start < 60.0
+    assert result.stdout.strip().splitlines() == [
+        f"--ray-address 127.0.0.1:{port}: no Ray cluster joined within 3 s (is it a Ray "
+        "head's GCS port?)"]
