@@ -138,6 +138,24 @@ def twin_strategy(integrator) -> read_strategies.ReadStrategy | None:
     return None
 
 
+def make_view(integrator, axis: int) -> View | None:
+    """The twin of ``axis``, or None where it does not fit the budget (a log line either
+    way: the render log says how the grid is read)."""
+    strategy = twin_strategy(integrator)
+    need = integrator._need
+    mib = (integrator.grid.data().nbytes
+           + integrator._reads.strategy.table_bytes(integrator.grid, need)) / 2**20
+    name = "xyz"[axis]
+    if strategy is None:
+        mi.Log(mi.LogLevel.Info, f"opacorr: rays along {name} read the grid as stored: its "
+               f"copy along them ({mib:.0f} MiB) does not fit lookup_memory "
+               f"{need.budget_gib:g} GiB beside the grid's tables")
+        return None
+    mi.Log(mi.LogLevel.Info, f"opacorr: rays along {name} march the grid re-stored along "
+           f"them ({strategy.name}, {mib:.0f} MiB more)")
+    return View(integrator, axis, strategy)
+
+
 class AxisViews:
     """The integrator's twins, one per axis, made when a render first runs along it."""
 
@@ -161,8 +179,6 @@ class AxisViews:
             exact, _ = integrator.grid.ray_axes(ray)
             if exact in PERMUTATIONS:
                 if exact not in self._views:
-                    strategy = twin_strategy(integrator)
-                    self._views[exact] = (None if strategy is None
-                                          else View(integrator, exact, strategy))
+                    self._views[exact] = make_view(integrator, exact)
                 view = self._views[exact]
         return contextlib.nullcontext() if view is None else view.swapped_into(integrator)

@@ -7,7 +7,9 @@ A tag is ``{{FILE : WHAT : FILTERS : FORMAT}}`` (the last two optional):
 - ``FILE``: a CSV or JSON file in ``figures/`` (e.g. ``fig7_marschner_lobb.csv``).
 - ``WHAT``: for a CSV a column, quoting the one row the filters select, or ``min(col)``,
   ``max(col)``, ``mean(col)``, ``median(col)``, ``range(col)`` (``a–b``), ``list(col)``
-  (distinct values, comma-separated) or ``count`` over the selected rows; for a JSON a
+  (distinct values, comma-separated), ``argmin(col, key)`` / ``argmax(col, key)`` (the
+  ``key`` of the row with the smallest / largest ``col``: a ranking the text states, computed)
+  or ``count`` over the selected rows; for a JSON a
   dotted key path (``machine.cpu``, list items by index).
 - ``FILTERS``: ``column=value`` pairs separated by spaces, quoted where a value has spaces
   (``panel="ML vs gold, offset 0.5"``); a value compares as a number when both sides are
@@ -134,6 +136,14 @@ def _aggregate(rows: list[dict], what: str, spec: str) -> str:
         return str(len(rows))
     if not rows:
         raise DocError("no row matches the filters")
+    ranked = re.fullmatch(r"arg(min|max)\((\w[\w.]*),\s*(\w[\w.]*)\)", what)
+    if ranked is not None:
+        extreme, column, key = ranked.groups()
+        values = [_number(r[column]) for r in rows]
+        if None in values:
+            raise DocError(f"column {column!r} is not numeric in every row")
+        pick = (min if extreme == "min" else max)(range(len(rows)), key=values.__getitem__)
+        return _format(rows[pick][key], spec)
     call = re.fullmatch(r"(\w+)\((\w[\w.]*)\)", what)
     if call is None:
         if len(rows) != 1:

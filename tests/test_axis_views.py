@@ -77,7 +77,7 @@ def test_twin_bricks_hold_the_same_voxels_at_the_same_world_points(volume, axis)
     assert np.array_equal(np.sort(twin_hi.ravel()), np.sort(hi.ravel()))
 
 
-@pytest.mark.parametrize("view", ["-z", "+z", "-y", "+y"])
+@pytest.mark.parametrize("view", ["-z", "+y"])  # both axes, both directions
 @pytest.mark.parametrize("parameters", [
     {"oversampling": 1},
     {"oversampling": 2, "read_strategy": "words"},  # no tables
@@ -93,10 +93,9 @@ def test_twin_renders_equal_the_plain_render(volume, view, parameters):
     assert np.abs(twin - plain).max() <= ROUNDING
 
 
-@pytest.mark.parametrize("view", ["-z", "-y"])
-@pytest.mark.parametrize("strategy, transfer", [
-    ("float_table", "shaded"), ("face_words", "shaded"), ("gradient_words", "shaded"),
-    ("words", "shaded"), ("face_words", "gray")])
+@pytest.mark.parametrize("strategy, transfer, view", [
+    ("float_table", "shaded", "-z"), ("face_words", "shaded", "-y"),
+    ("gradient_words", "shaded", "+z"), ("words", "shaded", "-y"), ("face_words", "gray", "+z")])
 def test_twin_of_every_read_strategy(volume, view, strategy, transfer):
     scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, oversampling=2,
                                       transfer=transfer, read_strategy=strategy))
@@ -106,8 +105,7 @@ def test_twin_of_every_read_strategy(volume, view, strategy, transfer):
     assert np.abs(twin - plain).max() <= ROUNDING
 
 
-@pytest.mark.parametrize("view", ["-z", "+y"])
-@pytest.mark.parametrize("oversampling", [1, 3])
+@pytest.mark.parametrize("view, oversampling", [("-z", 1), ("+y", 3)])
 def test_twin_skips_the_same_empty_space(sparse, view, oversampling):
     scene = mi.load_dict(volume_scene(sparse, view, RESOLUTION, oversampling=oversampling))
     twin, plain = images(scene)

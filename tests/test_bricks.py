@@ -367,13 +367,15 @@ def test_cli_bricks_of_a_scene_file(llvm, volume_file, tmp_path):
     refused in one line."""
     from test_cli import cli, read_exr
 
+    from mi_opacorr.scenefiles import load_scene
+
     path = write_scene_file(volume_file.parent, volume_file)
-    for name, extra in (("bricked", ["--bricks", "2"]), ("single", [])):
-        result = cli("render", str(path), *extra, "-o", str(tmp_path / f"{name}.exr"))
-        assert result.returncode == 0, result.stderr
-    bricked, whole = read_exr(tmp_path / "bricked.exr"), read_exr(tmp_path / "single.exr")
-    for channel in whole:
-        np.testing.assert_allclose(bricked[channel], whole[channel], atol=BRICKED_ATOL)
+    result = cli("render", str(path), "--bricks", "2", "-o", str(tmp_path / "bricked.exr"))
+    assert result.returncode == 0, result.stderr
+    bricked = read_exr(tmp_path / "bricked.exr")
+    whole = np.asarray(mi.render(load_scene(path, {})), np.float64)
+    for k, channel in enumerate("RGB"):
+        np.testing.assert_allclose(bricked[channel], whole[..., k], atol=BRICKED_ATOL)
     result = cli("render", str(path), "--bricks", "2", "--view", "+x")
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [

@@ -49,6 +49,11 @@ def test_tags_read_the_values_and_aggregates():
     assert docgen.resolve("kernel_sizes.csv : list(mode) : oversampling=1") == \
         ", ".join(dict.fromkeys(r["mode"] for r in rows if r["oversampling"] == "1"))
     assert docgen.resolve("kernel_sizes.csv : count") == str(len(rows))
+    smallest = min(rows, key=lambda r: int(r["operations"]))
+    largest = max(rows, key=lambda r: int(r["operations"]))
+    assert docgen.resolve("kernel_sizes.csv : argmin(operations, mode)") == smallest["mode"]
+    assert docgen.resolve("kernel_sizes.csv : argmax(operations, oversampling)") == \
+        largest["oversampling"]
 
 
 def blocks(text: str) -> list[tuple[str, str]]:
