@@ -11,11 +11,12 @@ one contiguous byte range of the data:
   NIfTI ``.nii.gz``): decompressed sequentially from the start, the bytes before the range
   discarded in chunks of :data:`CHUNK_BYTES`, the range kept: memory is the slab plus one
   chunk, whatever the file's size;
-- **one page or one file a slice** (a multi-page TIFF, a folder of TIFFs): those pages only.
+- **one page or one file a slice** (a multi-page TIFF, a folder of TIFFs, a DICOM series
+  folder): those pages or files only.
 
 Each :class:`SlabFile` also gives the volume's header (:meth:`SlabFile.header`: dims, type and
 placement exactly as :func:`mi_opacorr.load_volume` reads them, the data a zero-memory
-stand-in of the right shape and type). DICOM series are not read in slabs (one line says so).
+stand-in of the right shape and type).
 """
 
 from __future__ import annotations
@@ -137,6 +138,21 @@ class PageSlabs(SlabFile):
             return np.stack([tif.pages[k].asarray() for k in range(first, last)])
 
 
+class SeriesSlabs(SlabFile):
+    """A DICOM series: one file a slice, in the order SimpleITK's series reader sorts them
+    (by position); a slab reads its files alone."""
+
+    def __init__(self, path, volume, files: list[str]) -> None:
+        super().__init__(path, volume)
+        self.files = files
+
+    def read(self, first: int, last: int) -> np.ndarray:
+        import SimpleITK as sitk  # noqa: N813
+        nx, ny, _ = self.volume.dims
+        image = sitk.ReadImage(self.files[first:last])
+        return sitk.GetArrayFromImage(image).reshape(last - first, ny, nx)
+
+
 # --------------------------------------------------------------------------- opening
 
 
@@ -156,11 +172,12 @@ def open_slabs(path, options: dict | None = None) -> SlabFile:
                               "must be in the machine's byte order")
         data = volume.data
         return MappedSlabs(path, volume, data.filename, data.offset, data.dtype)
-    opener = {"nrrd": _nrrd, "metaimage": _metaimage, "nifti": _nifti, "tiff": _tiff}.get(kind)
+    opener = {"nrrd": _nrrd, "metaimage": _metaimage, "nifti": _nifti, "tiff": _tiff,
+              "dicom": _dicom}.get(kind)
     if opener is None:
         raise VolumeError(f"{path}: a bricked render reads {kind} data slab by slab only for "
-                          "raw, .vol, .dat, .vvd, .npy, NRRD, MetaImage, NIfTI and TIFF; "
-                          "convert it (e.g. mi-opacorr scene, or save it as NRRD)")
+                          "raw, .vol, .dat, .vvd, .npy, NRRD, MetaImage, NIfTI, TIFF and DICOM "
+                          "series; convert it (e.g. save it as NRRD)")
     volume = opener(path, options)
     if options.get("spacing") is not None:
         volume.volume = Volume(volume.volume.data, options["spacing"], volume.volume.origin,
@@ -318,3 +335,31 @@ def _tiff(path: Path, options: dict) -> SlabFile:
     if len(shape) != 3:
         raise VolumeError(f"{path}: a TIFF stack of 2D gray slices is needed, got shape {shape}")
     return PageSlabs(path, Volume(stand_in(dtype, shape), path=path), files)
+
+
+def _dicom(path: Path, options: dict) -> SlabFile:
+    """A DICOM series folder: its files sorted as load_volume's series reader sorts them,
+    the placement of its first two slices as SimpleITK places the whole series (origin,
+    in-plane spacing, direction, and the slice spacing from their positions)."""
+    try:
+        import SimpleITK as sitk  # noqa: N813
+    except ImportError:
+        raise VolumeError(f"{path}: reading DICOM needs SimpleITK: pip install "
+                          "'mi-opacorr[io]'") from None
+    if not path.is_dir():
+        raise VolumeError(f"{path}: a bricked render reads a DICOM series folder (one file a "
+                          "slice), not a single DICOM file")
+    files = list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(path)))
+    if len(files) < 2:
+        raise VolumeError(f"{path}: a DICOM series of at least 2 slices is needed, found "
+                          f"{len(files)}")
+    try:
+        first = sitk.ReadImage(files[:2])
+    except RuntimeError as e:
+        raise VolumeError(f"{path}: SimpleITK cannot read it ({str(e).strip()[-120:]})") from None
+    nx, ny = first.GetSize()[:2]
+    dtype = sitk.GetArrayViewFromImage(first).dtype
+    direction = np.asarray(first.GetDirection(), np.float64).reshape(3, 3)
+    volume = Volume(stand_in(dtype, (len(files), ny, nx)), first.GetSpacing(), first.GetOrigin(),
+                    direction, path)
+    return SeriesSlabs(path, volume, files)

@@ -76,3 +76,23 @@ def empty_cornered_raw(folder, dims: tuple[int, int, int], seed: int,
     data.tofile(path)
     return path
 
+
+def write_dicom_series(folder, values: np.ndarray, spacing, origin) -> None:
+    """``values[z, y, x]`` as a DICOM series in ``folder``: one file a slice with its position
+    (DICOM tags 0020,0032 etc.), as scanners write them (SimpleITK's writer)."""
+    import SimpleITK as sitk  # noqa: N813
+    image = sitk.GetImageFromArray(values)
+    image.SetSpacing(spacing)
+    image.SetOrigin(origin)
+    writer = sitk.ImageFileWriter()
+    writer.KeepOriginalImageUIDOn()
+    tags = {"0020|0037": "1\\0\\0\\0\\1\\0", "0018|0050": str(spacing[2]),
+            "0008|0060": "CT", "0020|000e": "1.2.826.0.1.3680043.2.1125.1"}
+    for k in range(values.shape[0]):
+        plane = image[:, :, k]
+        position = image.TransformIndexToPhysicalPoint((0, 0, k))
+        for tag, value in {**tags, "0020|0032": "\\".join(map(str, position)),
+                           "0020|0013": str(k)}.items():
+            plane.SetMetaData(tag, value)
+        writer.SetFileName(str(folder / f"slice{k:03d}.dcm"))
+        writer.Execute(plane)

@@ -11,7 +11,7 @@ import sys
 import mitsuba as mi
 import numpy as np
 import pytest
-from helpers import empty_cornered_raw
+from helpers import empty_cornered_raw, write_dicom_series
 
 from mi_opacorr import bricks, load_volume
 from mi_opacorr.bricks import BrickError, Slab, plan_slabs, render_bricked
@@ -210,12 +210,30 @@ print(grown)
     assert grown_kib < 3 * slab_kib + 8 * 1024, grown_kib  # the slab, a chunk, no volume
 
 
-def test_a_dicom_series_is_one_clear_line(llvm, tmp_path):
-    from mi_opacorr.slab_files import open_slabs
-    from mi_opacorr.volume_io import VolumeError
+def test_a_dicom_series_renders_bricked(llvm, cluster, tmp_path):
+    """A DICOM series folder, each slab reading its slices' files alone: the image of the
+    single-process render of load_volume's volume (placed by the series)."""
+    pytest.importorskip("SimpleITK")
+    raw = np.fromfile(empty_cornered_raw(tmp_path, DIMS, 41, (16, 8)), np.uint8)
     folder = tmp_path / "series"
     folder.mkdir()
-    with pytest.raises(VolumeError, match=r"reads dicom data slab by slab only for"):
+    write_dicom_series(folder, raw.reshape(DIMS[::-1]).astype(np.int16), (0.5, 0.5, 1.5),
+                       (3.0, -1.0, 2.0))
+    want = np.asarray(mi.render(mi.load_dict(volume_scene(load_volume(folder), "30,20",
+                                                          RESOLUTION, None))), np.float64)
+    got = render_bricked(folder, 3, view="30,20", resolution=RESOLUTION)
+    assert want[..., 3].max() > 0.5
+    np.testing.assert_allclose(got, want, atol=BRICKED_ATOL)
+
+
+def test_a_single_dicom_file_is_one_clear_line(tmp_path):
+    from mi_opacorr.slab_files import open_slabs
+    from mi_opacorr.volume_io import VolumeError
+    pytest.importorskip("SimpleITK")
+    folder = tmp_path / "series"
+    folder.mkdir()
+    with pytest.raises(VolumeError, match=r"series: a DICOM series of at least 2 slices is "
+                       r"needed, found 0"):
         open_slabs(folder, {"format": "dicom"})
 
 

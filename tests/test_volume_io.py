@@ -10,6 +10,7 @@ import nrrd
 import numpy as np
 import pytest
 import tifffile
+from helpers import write_dicom_series
 
 from mi_opacorr.volume_io import Volume, VolumeError, load_volume
 from mi_opacorr.volumes import write_vol
@@ -107,23 +108,9 @@ def test_simpleitk_formats(tmp_path, data, name):
 
 def test_dicom_series_folder(tmp_path, data):
     """One file per slice with its position (DICOM tags 0020,0032 etc.), read as a series."""
-    sitk = pytest.importorskip("SimpleITK", reason="the io extra (SimpleITK) is not installed")
+    pytest.importorskip("SimpleITK", reason="the io extra (SimpleITK) is not installed")
     values = data.astype(np.int16)
-    image = sitk.GetImageFromArray(values)
-    image.SetSpacing(SPACING)
-    image.SetOrigin(ORIGIN)
-    writer = sitk.ImageFileWriter()
-    writer.KeepOriginalImageUIDOn()
-    tags = {"0020|0037": "1\\0\\0\\0\\1\\0", "0018|0050": str(SPACING[2]),
-            "0008|0060": "CT", "0020|000e": "1.2.826.0.1.3680043.2.1125.1"}
-    for k in range(values.shape[0]):
-        plane = image[:, :, k]
-        position = image.TransformIndexToPhysicalPoint((0, 0, k))
-        for tag, value in {**tags, "0020|0032": "\\".join(map(str, position)),
-                           "0020|0013": str(k)}.items():
-            plane.SetMetaData(tag, value)
-        writer.SetFileName(str(tmp_path / f"slice{k}.dcm"))
-        writer.Execute(plane)
+    write_dicom_series(tmp_path, values, SPACING, ORIGIN)
     assert_volume(load_volume(tmp_path), values, SPACING, ORIGIN)
 
 
