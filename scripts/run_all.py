@@ -83,7 +83,8 @@ PLAN = [
     ("bench_user_path", ["--sizes", "128,512", "--kinds", "structured", "--oversamplings",
                          "2,4,8", "--views=+x,-z,oblique", "--no-vtk", "--no-float32",
                          "--polynomial", "--repeats", "5", "--suffix", "_lacroute"]),
-    ("surface_cut", []), ("ct_on_table", []), ("bench_bricks", []),
+    ("surface_cut", []), ("ct_on_table", []), ("bench_self_shadows", []),
+    ("bench_viewer", []), ("bench_slab_files", []), ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]
 
