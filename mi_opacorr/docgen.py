@@ -63,13 +63,13 @@ def outputs() -> dict[Path, Path]:
 
 @cache
 def _rows(name: str) -> list[dict]:
-    with open(FIGURES / name, newline="") as f:
+    with open(FIGURES / name, newline="", encoding="utf-8") as f:
         return list(csv.DictReader(f))
 
 
 @cache
 def _json(name: str):
-    return json.loads((FIGURES / name).read_text())
+    return json.loads((FIGURES / name).read_text(encoding="utf-8"))
 
 
 def _number(text):
@@ -176,26 +176,28 @@ def build(check: bool = False) -> list[Path]:
     """Write (or with ``check``, only compare) every generated file; the stale ones."""
     stale = []
     for template, target in outputs().items():
-        text = render(template.read_text(), template.name)
-        if not target.exists() or target.read_text() != text:
+        text = render(template.read_text(encoding="utf-8"), template.name)
+        if not target.exists() or target.read_text(encoding="utf-8") != text:
             stale.append(target)
             if not check:
                 target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_text(text)
+                target.write_text(text, encoding="utf-8")
     return stale
 
 
 def stale_runs() -> dict[str, list[str]]:
     """Figures the documents quote whose producing code changed after their run (or that
     predate the records): JSON sidecar name -> the changed files."""
-    quoted = {name.split(".")[0] for template in outputs() for name in
-              re.findall(r"\{\{\s*([\w.-]+\.(?:csv|json))\s*:", template.read_text())}
+    names = r"\{\{\s*([\w.-]+\.(?:csv|json))\s*:"
+    quoted = {name.split(".")[0] for template in outputs()
+              for name in re.findall(names, template.read_text(encoding="utf-8"))}
     out = {}
     for stem in sorted(quoted):
         sidecar = FIGURES / f"{stem}.json"
         if not sidecar.is_file():
             continue
-        changed = provenance.changed(json.loads(sidecar.read_text()).get("provenance"))
+        record = json.loads(sidecar.read_text(encoding="utf-8")).get("provenance")
+        changed = provenance.changed(record)
         if changed:
             out[sidecar.name] = changed
     return out

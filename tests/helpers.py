@@ -80,7 +80,10 @@ def empty_cornered_raw(folder, dims: tuple[int, int, int], seed: int,
 def write_dicom_series(folder, values: np.ndarray, spacing, origin) -> None:
     """``values[z, y, x]`` as a DICOM series in ``folder``: one file a slice with its position
     (DICOM tags 0020,0032 etc.), as scanners write them (SimpleITK's writer)."""
+    import locale
+
     import SimpleITK as sitk  # noqa: N813
+    saved = locale.setlocale(locale.LC_ALL)  # GDCM's writer sets the C locale: ASCII text
     image = sitk.GetImageFromArray(values)
     image.SetSpacing(spacing)
     image.SetOrigin(origin)
@@ -96,3 +99,4 @@ def write_dicom_series(folder, values: np.ndarray, spacing, origin) -> None:
             plane.SetMetaData(tag, value)
         writer.SetFileName(str(folder / f"slice{k:03d}.dcm"))
         writer.Execute(plane)
+    locale.setlocale(locale.LC_ALL, saved)

@@ -78,7 +78,7 @@ def values_of(stem: str) -> list[float]:
     for path in (docgen.FIGURES / f"{stem}.csv", docgen.FIGURES / f"{stem}.json"):
         if not path.exists():
             continue
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
         cells = (re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", text) if path.suffix == ".json"
                  else [c for row in csv.reader(text.splitlines()) for c in row])
         for cell in cells:
@@ -112,7 +112,7 @@ def test_every_quoted_number_is_in_the_data_it_names():
     construction, aggregates included) must be values of the files their block names."""
     bad = []
     for template in docgen.outputs():
-        text = docgen.TAG.sub("(tag)", template.read_text())
+        text = docgen.TAG.sub("(tag)", template.read_text(encoding="utf-8"))
         for block, prose in blocks(text):
             if EXEMPT in block:
                 continue
@@ -130,4 +130,4 @@ def test_every_quoted_number_is_in_the_data_it_names():
 
 
 def test_the_readme_is_short():
-    assert len((docgen.ROOT / "README.md").read_text().splitlines()) <= 200
+    assert len((docgen.ROOT / "README.md").read_text(encoding="utf-8").splitlines()) <= 200

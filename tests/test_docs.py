@@ -86,7 +86,7 @@ def test_traversed_parameters_are_the_differentiable_ones(llvm, write_grid):
 
 
 def test_parameter_reference_is_generated_from_the_table():
-    text = PARAMETERS_DOC.read_text()
+    text = PARAMETERS_DOC.read_text(encoding="utf-8")
     block = re.search(r"<!-- parameters:begin -->\n(.*?)\n<!-- parameters:end -->", text,
                       re.DOTALL)
     assert block, "docs/parameters.md lacks the generated parameter table markers"
@@ -134,7 +134,7 @@ def test_docs_help_and_scripts_speak_to_users():
     files = [root / "README.md", *(root / "docs").rglob("*.md"), *(root / "scripts").glob("*.py"),
              *(root / "mi_opacorr").rglob("*.py")]
     found = [f"{f.relative_to(root)}:{n}: {m.group(0)}" for f in files
-             for n, line in enumerate(f.read_text().splitlines(), 1)
+             for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1)
              for m in [PROCESS_WORDS.search(line)] if m]
     assert found == []
     from mi_opacorr.cli import build_parser
