@@ -267,14 +267,20 @@ def _metaimage(path: Path, options: dict) -> SlabFile:
     return MappedSlabs(path, volume, target, start, kind)
 
 
-def load_header_only(path: Path) -> Volume:
-    """Placement of an ITK-read file (MetaImage, NIfTI) from its header alone, as
-    :func:`mi_opacorr.load_volume` places it (SimpleITK's spacing, origin, direction)."""
+def _simpleitk(path: Path):
+    """SimpleITK (the ``io`` extra), or one line naming the file and the fix."""
     try:
         import SimpleITK as sitk  # noqa: N813
     except ImportError:
         raise VolumeError(f"{path}: reading this format needs SimpleITK: pip install "
                           "'mi-opacorr[io]'") from None
+    return sitk
+
+
+def load_header_only(path: Path) -> Volume:
+    """Placement of an ITK-read file (MetaImage, NIfTI) from its header alone, as
+    :func:`mi_opacorr.load_volume` places it (SimpleITK's spacing, origin, direction)."""
+    sitk = _simpleitk(path)
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
     try:
@@ -341,11 +347,7 @@ def _dicom(path: Path, options: dict) -> SlabFile:
     """A DICOM series folder: its files sorted as load_volume's series reader sorts them,
     the placement of its first two slices as SimpleITK places the whole series (origin,
     in-plane spacing, direction, and the slice spacing from their positions)."""
-    try:
-        import SimpleITK as sitk  # noqa: N813
-    except ImportError:
-        raise VolumeError(f"{path}: reading DICOM needs SimpleITK: pip install "
-                          "'mi-opacorr[io]'") from None
+    sitk = _simpleitk(path)
     if not path.is_dir():
         raise VolumeError(f"{path}: a bricked render reads a DICOM series folder (one file a "
                           "slice), not a single DICOM file")

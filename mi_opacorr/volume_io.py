@@ -103,20 +103,21 @@ class Volume:
         m[:3, 3] = self.origin
         return m
 
+    def _local_to_index(self) -> np.ndarray:
+        """4x4: a gridvolume's unit cube -> voxel index (voxel centres at (i + 1/2) / n)."""
+        m = np.eye(4)
+        m[:3, :3] = np.diag(self.dims)
+        m[:3, 3] = -0.5
+        return m
+
     def to_world(self) -> np.ndarray:
         """4x4 ``to_world`` of a gridvolume (its unit cube, voxel centres at (i + 1/2) / n)."""
-        local_to_index = np.eye(4)
-        local_to_index[:3, :3] = np.diag(self.dims)
-        local_to_index[:3, 3] = -0.5
-        return self.index_to_world() @ local_to_index
+        return self.index_to_world() @ self._local_to_index()
 
     def placed_by(self, to_world: np.ndarray) -> Volume:
         """This volume placed by a gridvolume's ``to_world`` (its unit cube) instead of its
         header: the inverse of :meth:`to_world` (spacing the index axes' lengths)."""
-        local_to_index = np.eye(4)
-        local_to_index[:3, :3] = np.diag(self.dims)
-        local_to_index[:3, 3] = -0.5
-        index_to_world = np.asarray(to_world, np.float64) @ np.linalg.inv(local_to_index)
+        index_to_world = np.asarray(to_world, np.float64) @ np.linalg.inv(self._local_to_index())
         axes = index_to_world[:3, :3]
         spacing = np.linalg.norm(axes, axis=0)
         return dataclasses.replace(self, origin=index_to_world[:3, 3], spacing=spacing,

@@ -157,6 +157,10 @@ def write_formats(folder, data: np.ndarray, spacing=(0.9, 1.1, 1.3)) -> dict:
     out["stack"] = stack
     np.save(folder / "v.npy", data)
     out["v.npy"] = folder / "v.npy"
+    series = folder / "series"  # a DICOM series: one file a slice
+    series.mkdir()
+    write_dicom_series(series, data.astype(np.int16), spacing, (3.0, -1.0, 2.0))
+    out["series"] = series
     return out
 
 
@@ -170,10 +174,11 @@ def format_files(tmp_path_factory):
 
 @pytest.mark.parametrize("name", ["raw.nrrd", "gzip.nrrd", "bz2.nrrd", "detached.nhdr",
                                   "zlib.mha", "plain.mhd", "v.nii", "v.nii.gz", "pages.tif",
-                                  "stack", "v.npy"])
+                                  "stack", "v.npy", "series"])
 def test_every_format_renders_bricked(llvm, cluster, format_files, name):
-    """Each slab read from the file itself (mapped, streamed or by pages) gives the image of
-    the single-process render of load_volume's volume, placement included."""
+    """Each slab read from the file itself (mapped, streamed, by pages, or a DICOM series'
+    files of its slices) gives the image of the single-process render of load_volume's
+    volume, placement included."""
     path = format_files[name]
     want = np.asarray(mi.render(mi.load_dict(volume_scene(load_volume(path), "30,20",
                                                           RESOLUTION, None))), np.float64)
@@ -208,22 +213,6 @@ print(grown)
     grown_kib = int(result.stdout.strip().splitlines()[-1])
     slab_kib = 8 * 256 * 256 // 1024
     assert grown_kib < 3 * slab_kib + 8 * 1024, grown_kib  # the slab, a chunk, no volume
-
-
-def test_a_dicom_series_renders_bricked(llvm, cluster, tmp_path):
-    """A DICOM series folder, each slab reading its slices' files alone: the image of the
-    single-process render of load_volume's volume (placed by the series)."""
-    pytest.importorskip("SimpleITK")
-    raw = np.fromfile(empty_cornered_raw(tmp_path, DIMS, 41, (16, 8)), np.uint8)
-    folder = tmp_path / "series"
-    folder.mkdir()
-    write_dicom_series(folder, raw.reshape(DIMS[::-1]).astype(np.int16), (0.5, 0.5, 1.5),
-                       (3.0, -1.0, 2.0))
-    want = np.asarray(mi.render(mi.load_dict(volume_scene(load_volume(folder), "30,20",
-                                                          RESOLUTION, None))), np.float64)
-    got = render_bricked(folder, 3, view="30,20", resolution=RESOLUTION)
-    assert want[..., 3].max() > 0.5
-    np.testing.assert_allclose(got, want, atol=BRICKED_ATOL)
 
 
 def test_a_single_dicom_file_is_one_clear_line(tmp_path):

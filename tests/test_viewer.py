@@ -4,6 +4,7 @@ the server's token, origin and error replies, the page in a real browser, the CL
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import subprocess
@@ -147,19 +148,27 @@ def test_a_scene_files_parameters_start_the_page_or_stay_fixed(llvm, volume):
 
 # --------------------------------------------------------------------------- the server
 
-@pytest.fixture
-def server(llvm, volume):
-    from mi_opacorr.viewer.server import Viewer
-    path, vol = volume
-    viewer = Viewer(vol, str(path), port=0, resolution=(32, 32))
+@contextlib.contextmanager
+def serving(viewer):
+    """``viewer`` serving from a thread of its own until the block ends."""
     started = threading.Event()
     thread = threading.Thread(target=viewer.run, kwargs={"on_ready": lambda v: started.set()},
                               daemon=True)
     thread.start()
-    assert started.wait(30) and viewer.ready.wait(60)
-    yield viewer
-    viewer.stop()
-    thread.join(10)
+    try:
+        assert started.wait(30) and viewer.ready.wait(60)
+        yield viewer
+    finally:
+        viewer.stop()
+        thread.join(10)
+
+
+@pytest.fixture
+def server(llvm, volume):
+    from mi_opacorr.viewer.server import Viewer
+    path, vol = volume
+    with serving(Viewer(vol, str(path), port=0, resolution=(32, 32))) as viewer:
+        yield viewer
 
 
 def get(url: str) -> tuple[int, bytes]:
@@ -206,6 +215,15 @@ def test_the_socket_checks_origin_and_serves_frames(server):
 
 # --------------------------------------------------------------------------- a real browser
 
+def browser_or_skip():
+    """Playwright and Debian's chromium, or the test skips with the one reason."""
+    playwright = pytest.importorskip("playwright.sync_api")
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("Debian's chromium is not installed (scripts/setup.sh installs it)")
+    return playwright, chromium
+
+
 def full_frame(page, server, after: int = 0, timeout: float = 60.0) -> str:
     """The status line once a full frame newer than the ``after``-th has arrived (polled
     from here: the page's CSP forbids evaluating strings in it)."""
@@ -223,10 +241,7 @@ def full_frame(page, server, after: int = 0, timeout: float = 60.0) -> str:
 def test_the_page_in_a_real_browser(server):
     """Chromium loads the page, shows a frame, a drag orbits (a coarse frame, then the full
     one) and a click on the transfer-function editor renders with the new point."""
-    playwright = pytest.importorskip("playwright.sync_api")
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        pytest.skip("Debian's chromium is not installed (scripts/setup.sh installs it)")
+    playwright, chromium = browser_or_skip()
     with playwright.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, headless=True,
                                     args=["--no-sandbox"])
@@ -268,10 +283,7 @@ def test_the_page_in_a_real_browser(server):
 def test_the_page_starts_from_a_scene_files_parameters(llvm, scene_file):
     """``view scene.xml``: the volume placed by the scene's to_world, and the page's first
     state is the scene's (in a real browser); the command keeps what the page cannot edit."""
-    playwright = pytest.importorskip("playwright.sync_api")
-    chromium = shutil.which("chromium")
-    if chromium is None:
-        pytest.skip("Debian's chromium is not installed (scripts/setup.sh installs it)")
+    playwright, chromium = browser_or_skip()
     import argparse
 
     from mi_opacorr import cli as cli_module
@@ -279,13 +291,8 @@ def test_the_page_starts_from_a_scene_files_parameters(llvm, scene_file):
     vol, file, parameters = cli_module._view_target(argparse.Namespace(
         target=str(scene_file), variant="llvm_ad_rgb"))
     assert np.allclose(vol.world_corners().max(0) - vol.world_corners().min(0), [2, 2, 3])
-    viewer = Viewer(vol, file, port=0, resolution=(32, 32), parameters=parameters)
-    started = threading.Event()
-    thread = threading.Thread(target=viewer.run, kwargs={"on_ready": lambda v: started.set()},
-                              daemon=True)
-    thread.start()
-    try:
-        assert started.wait(30) and viewer.ready.wait(60)
+    with serving(Viewer(vol, file, port=0, resolution=(32, 32),
+                        parameters=parameters)) as viewer:
         with playwright.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, headless=True,
                                         args=["--no-sandbox"])
@@ -297,9 +304,6 @@ def test_the_page_starts_from_a_scene_files_parameters(llvm, scene_file):
         assert options["correction"] == "newman" and options["oversampling"] == 3
         assert [float(v) for v in options["opacity_points"].split()] == [0, 0, 90, 0.1, 255, 0.7]
         assert "-D termination_threshold=0.6" in viewer.command(viewer.state)
-    finally:
-        viewer.stop()
-        thread.join(10)
 
 
 # --------------------------------------------------------------------------- the CLI
