@@ -247,8 +247,15 @@ def stability_volumes(rng) -> dict[str, tuple[np.ndarray, float]]:
     }
 
 
-@pytest.mark.parametrize("n", OVERSAMPLINGS)
-@pytest.mark.parametrize("mode", MODES)
+#: (mode, N) of the whole renders. The kernel unrolls N (its compile time grows with it: about
+#: 20 s a kernel at N = 64 on an empty cache), and past the voxel the composite does not depend
+#: on the mode, so every mode renders up to N = 16 and the highest N (whose voxels every mode
+#: meets in the voxel-level tests above) render once, with the default and the paper's mode.
+WHOLE_RENDER_CASES = [(mode, n) for mode in MODES for n in OVERSAMPLINGS if n <= 16] + [
+    ("lacroute", 64), ("newman", 32)]
+
+
+@pytest.mark.parametrize(("mode", "n"), WHOLE_RENDER_CASES)
 def test_whole_renders_are_finite_and_bounded(llvm, write_grid, rng, mode, n):
     for name, (data, max_value) in stability_volumes(rng).items():
         scene = mi.load_dict(scene_dict(volume_dict(write_grid(data)), width=6, height=6,
