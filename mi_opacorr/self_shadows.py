@@ -28,6 +28,7 @@ import numpy as np
 
 from . import march
 from .grid import Grid
+from .lookup import written
 
 #: The light volume's points per voxel of the grid, per axis: half the resolution.
 LIGHT_VOLUME_DOWNSAMPLE = 2
@@ -63,9 +64,25 @@ def light_volume_resolution(resolution: tuple[int, int, int]) -> tuple[int, int,
     return tuple(max(min(n, 2), -(-n // LIGHT_VOLUME_DOWNSAMPLE)) for n in resolution)
 
 
+#: A light point's transmittance in a light face word: 16-bit fixed point (T lies in
+#: [0, 1], so a stored value is off by at most 2^-17 = 7.6e-6; the coarse lattice's own
+#: error against ``exact`` is about 100 times that on the foot).
+LIGHT_FIELD_BITS = 16
+LIGHT_FIELD_SCALE = (1 << LIGHT_FIELD_BITS) - 1
+
+#: Bytes of the largest light face table built (8 a light point: 1 a voxel at the default
+#: downsample): up to 512^3 (128 MiB a light); larger grids look the float lattice up
+#: (a quarter of the memory, 8 reads a lookup instead of 2).
+LIGHT_FACE_WORDS_MAX_BYTES = 256 << 20
+
+
 class LightVolume:
     """The transmittance toward one directional light on a lattice over the grid's box
-    (cell-centred in the box's local frame), looked up trilinearly."""
+    (cell-centred in the box's local frame), looked up trilinearly, clamped at the outer
+    points. Stored as *light face words* where they fit (:data:`LIGHT_FACE_WORDS_MAX_BYTES`;
+    JIT variants): per lattice point one 64-bit word of the 4 values ``(x, y + ey, z + ez)``
+    in 16-bit fixed point, so a lookup is two reads (the faces at ``x0`` and ``x0 + 1``,
+    side by side) instead of the float texture's 8, which took a third of a shaded frame."""
 
     def __init__(self, grid: Grid, toward_light: tuple[float, float, float],
                  transmittance: Callable[[mi.Ray3f], mi.Float]) -> None:
@@ -82,16 +99,71 @@ class LightVolume:
         with dr.suspend_grad():
             T = transmittance(mi.Ray3f(p, mi.Vector3f(*toward_light)))
             dr.eval(T)
-        self.texture = mi.Texture3f(mi.TensorXf(T, shape=(mz, my, mx, 1)),
-                                    filter_mode=dr.FilterMode.Linear,
-                                    wrap_mode=dr.WrapMode.Clamp)
+        self.faces, self.texture = None, None
+        if not dr.is_jit_v(mi.Float) or 8 * mx * my * mz > LIGHT_FACE_WORDS_MAX_BYTES:
+            self.texture = mi.Texture3f(mi.TensorXf(T, shape=(mz, my, mx, 1)),
+                                        filter_mode=dr.FilterMode.Linear,
+                                        wrap_mode=dr.WrapMode.Clamp)
+        else:
+            self.faces = light_face_words(T, self.resolution)
 
     def lookup(self, g: mi.Point3f, active=True) -> mi.Float:
         """The transmittance at grid coordinates ``g`` (voxel centres at integers; 0 where
         not ``active``)."""
         n = self.grid.resolution
-        local = mi.Point3f(*((g[a] + 0.5) / n[a] for a in range(3)))
-        return self.texture.eval(local, active)[0]
+        if self.texture is not None:
+            local = mi.Point3f(*((g[a] + 0.5) / n[a] for a in range(3)))
+            return self.texture.eval(local, active)[0]
+        mx, my, _ = self.resolution
+        lower, upper, f = lattice_cell(g, n, self.resolution)
+        row = mx * (lower[1] + my * lower[2])
+        faces = [dr.gather(mi.UInt64, self.faces, x + row, active)
+                 for x in (lower[0], upper[0])]
+        field = [light_fields(face) for face in faces]
+        along_x = [dr.fma(f[0], field[1][k] - field[0][k], field[0][k]) for k in range(4)]
+        along_y = [dr.fma(f[1], along_x[k + 1] - along_x[k], along_x[k]) for k in (0, 2)]
+        T = dr.fma(f[2], along_y[1] - along_y[0], along_y[0]) * (1.0 / LIGHT_FIELD_SCALE)
+        return dr.select(active, T, 0.0)
+
+
+def lattice_cell(g: mi.Point3f, n: tuple, m: tuple) -> tuple[list, list, list]:
+    """The lattice cell (lower and upper points per axis, clamped) and the fractions within
+    it of grid coordinates ``g``: ``m`` points per axis cell-centred on the box of ``n``
+    voxels, clamped at the outer points (as a clamped linear texture). Signed integers:
+    AVX2 converts them to and from floats in one instruction, unsigned ones in several."""
+    lower, upper, fraction = [], [], []
+    for a in range(3):
+        u = dr.clip((g[a] + 0.5) * (m[a] / n[a]) - 0.5, 0.0, m[a] - 1.0)
+        c = dr.minimum(mi.Int32(u), max(m[a] - 2, 0))  # u >= 0: truncation is floor
+        lower.append(mi.UInt32(c))
+        upper.append(mi.UInt32(dr.minimum(c + 1, m[a] - 1)))
+        fraction.append(u - mi.Float(c))
+    return lower, upper, fraction
+
+
+def light_fields(face: mi.UInt64) -> list:
+    """A light face word's 4 transmittances in stored units (fields 0..3), decoded from its
+    two 32-bit halves (AVX2 shifts 64-bit lanes at half the rate)."""
+    halves = [mi.UInt32(face), mi.UInt32(face >> 32)]
+    return [mi.Float(mi.Int32((half >> shift) & LIGHT_FIELD_SCALE))
+            for half in halves for shift in (0, LIGHT_FIELD_BITS)]
+
+
+def light_face_words(T: mi.Float, resolution: tuple[int, int, int]) -> mi.UInt64:
+    """Per lattice point (x fastest) the 64-bit word of the transmittances at
+    ``(x, y + ey, z + ez)`` (clamped into the lattice) in field ``ey + 2 ez``, 16-bit fixed
+    point."""
+    mx, my, mz = resolution
+    stored = mi.UInt32(dr.round(dr.clip(T, 0.0, 1.0) * LIGHT_FIELD_SCALE))
+    i = dr.arange(mi.UInt32, mx * my * mz)
+    x, y, z = i % mx, (i // mx) % my, i // (mx * my)
+    out = mi.UInt64(0)
+    for ez in (0, 1):
+        for ey in (0, 1):
+            at = x + mx * (dr.minimum(y + ey, my - 1) + my * dr.minimum(z + ez, mz - 1))
+            field = mi.UInt64(dr.gather(mi.UInt32, stored, at))
+            out |= field << (LIGHT_FIELD_BITS * (ey + 2 * ez))
+    return written(out, mx * my * mz)
 
 
 def direction_of(emitter: mi.Emitter) -> tuple[float, float, float]:
@@ -138,6 +210,8 @@ class SelfShadows:
 
         def shadow(p, w, dist, light, active=True):
             if light < len(volumes):
+                # from p, not the sample's own grid point: measured faster (that one would
+                # stay live across the shading)
                 return volumes[light].lookup(plan.grid.world_to_grid(p), active)
             return toward(mi.Ray3f(p, w, dist), active)
 

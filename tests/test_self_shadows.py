@@ -70,6 +70,44 @@ def test_light_volume_is_near_exact(llvm, write_grid):
                                images["exact"].mean(), rtol=0.01)
 
 
+def lattice_transmittance(p: np.ndarray) -> np.ndarray:
+    """A smooth stand-in for the march toward the light: world points -> T in [0, 1]."""
+    return np.exp(-((p[..., 0] - 0.3) ** 2 + 2.0 * p[..., 1] ** 2 + 0.5 * p[..., 2]))
+
+
+@pytest.mark.parametrize("table", ["faces", "texture"])
+@pytest.mark.parametrize("shape", [(9, 6, 7), (1, 5, 2)])
+def test_light_volume_lookup_matches_the_twin(llvm, write_grid, monkeypatch, table, shape):
+    """Both stores of the light lattice (16-bit face words; the float texture of the grids
+    too large for them) against the float64 twin's clamped cell-centred trilinear lookup
+    of the same lattice, inside the box and beyond its outer points, axes of 1 and 2
+    points included."""
+    from mi_opacorr import self_shadows as S
+
+    if table == "texture":
+        monkeypatch.setattr(S, "LIGHT_FACE_WORDS_MAX_BYTES", 0)
+    scene = mi.load_dict(scene_dict(volume_dict(write_grid(np.ones(shape, np.float32))),
+                                    transfer="shaded"))
+    grid = scene.integrator().grid
+
+    def transmittance(ray):
+        p = np.stack([np.asarray(c, np.float64) for c in ray.o], axis=-1)
+        return mi.Float(lattice_transmittance(p).astype(np.float32))
+
+    volume = S.LightVolume(grid, (0.0, 0.0, 1.0), transmittance)
+    assert (volume.faces is None) == (table == "texture")
+    m = volume.resolution
+    local = (np.stack(np.meshgrid(*(np.arange(k) for k in m), indexing="ij"), -1) + 0.5) / m
+    to_world = np.linalg.inv(grid.to_local)
+    lattice = lattice_transmittance(local @ to_world[:3, :3].T + to_world[:3, 3])
+    n = np.array(grid.resolution, np.float64)
+    g = np.random.default_rng(2).uniform(-1.5, n + 0.5, (4000, 3))  # voxel centres at integers
+    want = R.Grid(lattice.transpose(2, 1, 0), grid.to_local).trilinear((g + 0.5) / n)
+    got = np.asarray(volume.lookup(mi.Point3f(*(mi.Float(g[:, a]) for a in range(3)))))
+    # 16-bit fields: half a unit of 2^-16 off, besides float32 rounding
+    np.testing.assert_allclose(got, want, atol=1e-5 if table == "faces" else 2e-6)
+
+
 def test_light_volume_follows_the_transfer_function(llvm, write_grid):
     d = scene_dict(volume_dict(write_grid(smooth_blob((12, 12, 12)))), width=12, height=12,
                    transfer="shaded", termination_threshold=1.0, self_shadows="light_volume")
