@@ -127,29 +127,38 @@ class View:
                 setattr(integrator, name, value)
 
 
-def twin_strategy(integrator) -> read_strategies.ReadStrategy | None:
+def twin_bytes(integrator) -> int:
+    """Bytes a twin takes: the grid's words and the tables of its read strategy."""
+    reads, grid = integrator._reads, integrator.grid
+    return grid.data().nbytes + reads.strategy.table_bytes(grid, integrator._need)
+
+
+def twin_strategy(integrator, held_bytes: int = 0) -> read_strategies.ReadStrategy | None:
     """The read strategy of a twin: the grid's own, where the twin's words and tables fit
-    the lookup budget beside the grid's tables; else None (no twin: read another way, e.g.
-    shaded 512^3 without its gradient words, a twin ran slower than the grid as stored)."""
+    the lookup budget beside the grid's tables and the twins already made (``held_bytes``);
+    else None (no twin: read another way, e.g. shaded 512^3 without its gradient words, a
+    twin ran slower than the grid as stored)."""
     reads, grid, need = integrator._reads, integrator.grid, integrator._need
     tables = reads.strategy.table_bytes(grid, need)
-    if grid.data().nbytes + 2 * tables <= need.budget_gib * 2**30:
+    if tables + held_bytes + twin_bytes(integrator) <= need.budget_gib * 2**30:
         return reads.strategy
     return None
 
 
-def make_view(integrator, axis: int) -> View | None:
-    """The twin of ``axis``, or None where it does not fit the budget (a log line either
-    way: the render log says how the grid is read)."""
-    strategy = twin_strategy(integrator)
+def make_view(integrator, axis: int, held_bytes: int = 0) -> View | None:
+    """The twin of ``axis``, or None where it does not fit the budget beside the twins
+    already made (``held_bytes``; a log line either way: the render log says how the grid
+    is read)."""
+    strategy = twin_strategy(integrator, held_bytes)
     need = integrator._need
-    mib = (integrator.grid.data().nbytes
-           + integrator._reads.strategy.table_bytes(integrator.grid, need)) / 2**20
+    mib = twin_bytes(integrator) / 2**20
     name = "xyz"[axis]
     if strategy is None:
+        held = f" and {held_bytes / 2**20:.0f} MiB of copies along other axes" \
+            if held_bytes else ""
         mi.Log(mi.LogLevel.Info, f"opacorr: rays along {name} read the grid as stored: its "
                f"copy along them ({mib:.0f} MiB) does not fit lookup_memory "
-               f"{need.budget_gib:g} GiB beside the grid's tables")
+               f"{need.budget_gib:g} GiB beside the grid's tables{held}")
         return None
     mi.Log(mi.LogLevel.Info, f"opacorr: rays along {name} march the grid re-stored along "
            f"them ({strategy.name}, {mib:.0f} MiB more)")
@@ -179,6 +188,8 @@ class AxisViews:
             exact, _ = integrator.grid.ray_axes(ray)
             if exact in PERMUTATIONS:
                 if exact not in self._views:
-                    self._views[exact] = make_view(integrator, exact)
+                    held = twin_bytes(integrator) * sum(v is not None
+                                                        for v in self._views.values())
+                    self._views[exact] = make_view(integrator, exact, held)
                 view = self._views[exact]
         return contextlib.nullcontext() if view is None else view.swapped_into(integrator)

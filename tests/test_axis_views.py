@@ -152,6 +152,21 @@ def test_twin_within_the_lookup_budget(volume):
     assert np.array_equal(twin, plain)
 
 
+def test_twins_of_two_axes_share_the_lookup_budget(volume):
+    """A budget that holds the grid's tables and one twin: the second axis's rays read the
+    grid as stored (each twin counts against the budget, not only the first)."""
+    integrator = mi.load_dict(volume_scene(volume, "-z", RESOLUTION)).integrator()
+    tables = integrator._reads.strategy.table_bytes(integrator.grid, integrator._need)
+    budget = (tables + 1.5 * axis_views.twin_bytes(integrator)) / 2**30
+    scene_dict = volume_scene(volume, "-z", RESOLUTION, lookup_memory=budget)
+    scene_dict["sensor_y"] = volume_scene(volume, "-y", RESOLUTION)["sensor"]
+    scene = mi.load_dict(scene_dict)
+    assert scene.integrator()._reads.strategy.name == integrator._reads.strategy.name
+    for sensor in scene.sensors():
+        mi.render(scene, sensor=sensor)
+    assert twin_axes(scene) == [2]  # z first; y finds the budget taken
+
+
 def test_no_twin_with_self_shadows(volume):
     scene = mi.load_dict(volume_scene(volume, "-z", RESOLUTION, transfer="shaded",
                                       self_shadows="exact"))
