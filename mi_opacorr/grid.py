@@ -133,7 +133,7 @@ def box_interval(o: mi.Point3f, d: mi.Vector3f, lo, hi) -> tuple[mi.Float, mi.Fl
     empty if enter >= exit."""
     t_lo, t_hi = mi.Float(-INF), mi.Float(INF)
     for axis in range(3):
-        low, high = float(lo[axis]), float(hi[axis])
+        low, high = (b if isinstance(b, mi.Float) else float(b) for b in (lo[axis], hi[axis]))
         oa, da = o[axis], d[axis]
         parallel = da == 0.0
         inv = 1.0 / dr.select(parallel, 1.0, da)

@@ -223,9 +223,9 @@ PARAMETER_TABLE
         its kernel; without, it traces one for the new constants."""
         trace_constants.set_transfer(self, opacity_points, color_points, transfer_function,
                                      window_low, window_high, max_value)
-        if not self.dynamic:  # its empty cells follow the new function
-            plans.install_empty_space(self, self.grid.macro_ranges())
-            self._axis_views.transfer_changed(self)
+        # its empty cells follow the new function (dynamic: new cells, the same kernel)
+        plans.install_empty_space(self, self.grid.macro_ranges())
+        self._axis_views.transfer_changed(self)
         self._self_shadows.forget()  # the light volumes are stale either way
 
     def _prepare_light(self, scene: mi.Scene) -> None:

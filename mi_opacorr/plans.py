@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import copy
 
+import drjit as dr
 import mitsuba as mi
 
-from . import corner_cache, march, transfer, wavefront
+from . import corner_cache, march, trace_constants, transfer, wavefront
 from .classification import PreintegrationTable, TransferTable
 from .corrections import CORRECTIONS
 from .empty_space import MacroGrid
@@ -114,22 +115,39 @@ def install_empty_space(integrator, ranges: tuple) -> None:
     where ``empty_space_skipping`` is off): each ray marched only where its box meets
     the cells that are not empty (``plan.visible``), and the steps over cubes of empty
     macro cells (``plan.skip``) where at least :func:`min_empty_fraction` of the cells
-    are empty (below, the per-step lookup costs more than it saves)."""
+    are empty (below, the per-step lookup costs more than it saves). ``dynamic``: the
+    cells under the kernel's opacity table, both always on and the box a kernel input, so
+    that a new transfer function is new cells for the same kernel."""
     integrator._plan.skip = integrator._plan.visible = None
     built_in = integrator.correction in CORRECTIONS
     if (not integrator.empty_space_skipping or integrator._preintegrated or not built_in
-            or integrator.dynamic  # its cells follow the TF: no trace-time choice
             or integrator.grid.scalar):  # scalar variants: no gathers of the cell distances
         return
     lo, hi = ranges  # per macro cell
+    if integrator.dynamic:
+        table, _ = trace_constants.dynamic_tables(integrator)
+        empty = transfer.table_zero_opacity(table, *integrator._data_range, lo, hi)
+    else:
+        empty = transfer.zero_opacity(integrator._tf, integrator.max_value, lo, hi)
     # a slab of a bricked render: its cells sit at its first layer's cell of the whole
-    macro = MacroGrid(transfer.zero_opacity(integrator._tf, integrator.max_value, lo, hi),
-                      z_origin=integrator.grid.z_origin // MACRO_CELL,
+    macro = MacroGrid(empty, z_origin=integrator.grid.z_origin // MACRO_CELL,
                       z_cells=-(-integrator.resolution[2] // MACRO_CELL),
                       resolution=integrator.resolution)
+    if integrator.dynamic:
+        integrator._plan.visible = kernel_input_box(macro.visible, integrator.resolution)
+        integrator._plan.skip = macro
+        return
     integrator._plan.visible = macro.visible
     if macro.fraction >= min_empty_fraction(integrator.oversampling):
         integrator._plan.skip = macro
+
+
+def kernel_input_box(box: tuple | None, resolution: tuple) -> tuple:
+    """A visible box as kernel inputs (opaque floats; None: the grid's whole box), so that
+    the kernel does not change with it."""
+    if box is None:
+        box = (-0.5,) * 3, tuple(n - 0.5 for n in resolution)
+    return tuple(tuple(dr.opaque(mi.Float, v) for v in corner) for corner in box)
 
 
 def segment_table(integrator):

@@ -126,14 +126,20 @@ def dynamic_constants(integrator) -> Constants:
     the function, Eq 7 included): a new function or window is new table values, the same
     kernel."""
     it = integrator
-    low, high = it._data_range
-    xs = np.linspace(low, high, TF_TABLE_SIZE)
-    a, rgb = transfer.evaluate(it._tf, xs, it.max_value)
+    a, rgb = dynamic_tables(it)
     return Constants(opaque(mi.Float(1.0 / it.max_value)), opaque(mi.Float(it.ambient)),
                      opaque(mi.Float(it.diffuse)), opaque(mi.Float(it.specular)),
-                     opaque(mi.Color3f(*it.base_color)),
-                     mi.Float(np.clip(a, 0.0, 1.0).astype(np.float32)),
+                     opaque(mi.Color3f(*it.base_color)), mi.Float(a),
                      mi.Float(np.ascontiguousarray(rgb, np.float32).ravel()))
+
+
+def dynamic_tables(integrator) -> tuple[np.ndarray, np.ndarray]:
+    """``dynamic``: the opacity table (float32, as the kernel reads it) and the colour
+    table of TF_TABLE_SIZE entries over the data's range."""
+    low, high = integrator._data_range
+    xs = np.linspace(low, high, TF_TABLE_SIZE)
+    a, rgb = transfer.evaluate(integrator._tf, xs, integrator.max_value)
+    return np.clip(a, 0.0, 1.0).astype(np.float32), rgb
 
 
 def build_transfer_function(integrator) -> transfer.TransferFunction:

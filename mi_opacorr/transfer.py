@@ -264,6 +264,21 @@ def zero_opacity(tf: TransferFunction, max_value: float, lo: np.ndarray, hi: np.
     return empty
 
 
+def table_zero_opacity(table: np.ndarray, low: float, high: float, lo: np.ndarray,
+                       hi: np.ndarray) -> np.ndarray:
+    """True where every data value in ``[lo, hi]`` reads opacity 0 from ``table``: entries
+    over ``[low, high]`` interpolated linearly between neighbours (the ``dynamic`` kernels'
+    lookup, :func:`mi_opacorr.classification.lookup`). Conservative: every entry from one
+    below ``lo``'s to one above ``hi``'s must be 0 (the kernel's float32 index may land one
+    entry off the exact one), so a cell called empty is empty under the table."""
+    size = len(table)
+    scale = (size - 1) / (high - low)
+    first = np.clip(np.floor((np.asarray(lo, np.float64) - low) * scale) - 1, 0, size - 1)
+    last = np.clip(np.ceil((np.asarray(hi, np.float64) - low) * scale) + 1, 0, size - 1)
+    positive = np.concatenate([[0], np.cumsum(np.asarray(table) > 0.0)])
+    return positive[last.astype(np.int64) + 1] == positive[first.astype(np.int64)]
+
+
 def evaluate(tf: TransferFunction, values: np.ndarray, max_value: float
              ) -> tuple[np.ndarray, np.ndarray]:
     """``(a, RGB)`` of data values in float64, as the integrator classifies them: the

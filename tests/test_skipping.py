@@ -4,6 +4,7 @@ cover every sample; skipping turns itself off where it cannot pay or is not loss
 
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from helpers import render, scene_dict, volume_dict
 from mi_opacorr import load_volume
 from mi_opacorr.empty_space import empty_distances, visible_box
 from mi_opacorr.grid import MACRO_APRON, MACRO_CELL, macro_ranges
-from mi_opacorr.transfer import TransferFunction, zero_opacity
+from mi_opacorr.transfer import TransferFunction, table_zero_opacity, zero_opacity
 from mi_opacorr.volume_scenes import volume_scene
 
 LIGHT = [0.3, -0.5, -1.0]
@@ -77,6 +78,64 @@ def test_zero_opacity_ranges():
                                   [True, True, False, True, False])
     eq7 = zero_opacity(TransferFunction(), 255.0, np.array([-5.0, 0.0]), np.array([0.0, 1.0]))
     np.testing.assert_array_equal(eq7, [True, False])
+
+
+def table_lookup_f32(table: np.ndarray, low: float, high: float, values: np.ndarray):
+    """The dynamic kernels' table lookup in float32 (classification.lookup's arithmetic)."""
+    size = len(table)
+    v = values.astype(np.float32)
+    x = np.clip((v - np.float32(low)) * np.float32((size - 1) / (high - low)), 0.0, size - 1.0)
+    i = np.minimum(x.astype(np.int64), size - 2)
+    f = (x - i).astype(np.float32)
+    return table[i] + f * (table[i + 1] - table[i])
+
+
+def test_table_zero_opacity_is_sound(rng):
+    """A cell called empty reads opacity 0 from the table at every value of its range
+    (dense float32 lookups); cells well inside a zero run are called empty."""
+    low, high = -3.0, 250.0
+    table = np.zeros(4096, np.float32)
+    for start in rng.integers(0, 4000, 12):
+        table[start:start + rng.integers(1, 60)] = rng.random() * 0.8 + 0.01
+    lo = rng.uniform(low, high, 5000)
+    hi = np.minimum(lo + rng.exponential(3.0, 5000), high)
+    empty = table_zero_opacity(table, low, high, lo, hi)
+    for k in np.flatnonzero(empty):
+        values = np.concatenate([np.linspace(lo[k], hi[k], 257), [lo[k], hi[k]]])
+        assert table_lookup_f32(table, low, high, values).max() == 0.0, (lo[k], hi[k])
+    knot = (lo - low) * (4095 / (high - low))
+    last = (hi - low) * (4095 / (high - low))
+    inside = np.array([table[max(int(a) - 3, 0):int(b) + 4].max() == 0.0
+                       for a, b in zip(knot, last, strict=True)])
+    assert inside.sum() > 1000 and np.all(empty[inside])
+
+
+@pytest.mark.parametrize("transfer", ["gray", "shaded"])
+def test_dynamic_skipping_is_bit_for_bit_and_keeps_its_kernel(llvm, sparse, transfer):
+    """``dynamic``: the cells under the opacity table and the visible box are kernel inputs:
+    a new transfer function moves them (here the box and the skipped fraction change) with
+    no new kernel, and the image stays the unskipped dynamic render's bit for bit."""
+    functions = [WINDOW, "0 0 130 0 200 0.9", "0 0.2 255 0.8"]  # the second blob clear
+    scenes = {}
+    for skipping in (False, True):
+        spec = scene_dict(volume_dict(sparse), width=24, height=20, dynamic=True,
+                          correction="lacroute", oversampling=2, transfer=transfer,
+                          empty_space_skipping=skipping, opacity_points=functions[0])
+        spec["light"] = {"type": "directional", "direction": LIGHT}
+        scenes[skipping] = mi.load_dict(spec)
+        render(scenes[skipping])  # traced and compiled
+    fractions = []
+    for points in functions:
+        for scene in scenes.values():
+            scene.integrator().set_transfer(opacity_points=points)
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            dr.kernel_history()
+            skipped = render(scenes[True])
+            history = dr.kernel_history()
+        assert [k for k in history if "cache_hit" in k and not k["cache_hit"]] == [], points
+        np.testing.assert_array_equal(skipped, render(scenes[False]))
+        fractions.append(scenes[True].integrator()._plan.skip.fraction)
+    assert fractions[0] > 0.3 and fractions[2] == 0.0 and len(set(fractions)) == 3
 
 
 def test_skipping_turns_itself_off(llvm, write_grid, sparse, rng):

@@ -30,6 +30,11 @@ COARSE_OVERSAMPLING = 1
 #: The parameters whose change traces another kernel (a new pair of scenes, cached).
 TRACED = ("correction", "oversampling", "transfer", "jitter")
 
+#: The parameters of the transfer function (kernel inputs: set on the integrator when they
+#: change; rebuilding its tables and empty cells costs tens of ms at 256^3).
+TRANSFER = ("opacity_points", "color_points", "transfer_function", "window_low",
+            "window_high", "max_value")
+
 
 def camera_to_world(volume: Volume, camera: Camera, resolution: tuple[int, int]):
     """The orthographic camera of ``camera`` framing the volume (the CLI's framing at zoom 1,
@@ -65,6 +70,7 @@ class Renderer:
         self.fixed = dict(fixed or {})  # parameters the page does not edit (a scene's)
         self._scenes: dict[tuple, dict] = {}
         self._traversed: dict[int, mi.SceneParameters] = {}  # per scene, made once
+        self._transfer: dict[int, dict] = {}  # per scene, its transfer function's values
         self._grid = volume.plugin_dict()
 
     def _scenes_for(self, state: ViewState) -> dict:
@@ -96,9 +102,10 @@ class Renderer:
         params["key_light.to_world"] = light_to_world(self.volume, state.camera)
         params.update()
         options = state.options
-        scene.integrator().set_transfer(**{k: options.get(k) for k in (
-            "opacity_points", "color_points", "transfer_function", "window_low",
-            "window_high", "max_value")})
+        transfer = {k: options.get(k) for k in TRANSFER}
+        if self._transfer.get(id(scene)) != transfer:  # an orbit keeps the function as is
+            scene.integrator().set_transfer(**transfer)
+            self._transfer[id(scene)] = transfer
         start = time.perf_counter()
         image = mi.render(scene, seed=seed)
         dr.eval(image)

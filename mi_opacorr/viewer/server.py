@@ -38,14 +38,34 @@ def page_html() -> bytes:
     return resources.files("mi_opacorr.viewer").joinpath("static", PAGE).read_bytes()
 
 
-def encode_png(image: np.ndarray) -> bytes:
-    """An sRGB 8-bit PNG of the linear RGB channels (fast zlib level: frames are live)."""
+#: Levels of the live frames' linear-to-sRGB table: a linear value is rounded to one of
+#: these before its 8-bit sRGB code is looked up (about 8 times faster than the power law
+#: on a 512^2 frame; off by one code for about 0.2 % of random values). Saved images take
+#: the exact encoding.
+SRGB_TABLE_LEVELS = 1 << 16
+
+
+@functools.cache
+def srgb_table() -> np.ndarray:
+    from ..outputs import srgb_encode
+    linear = np.arange(SRGB_TABLE_LEVELS) / (SRGB_TABLE_LEVELS - 1)
+    return (srgb_encode(linear) * 255.0 + 0.5).astype(np.uint8)
+
+
+def encode_png(image: np.ndarray, exact: bool = True) -> bytes:
+    """An sRGB 8-bit PNG of the linear RGB channels (fast zlib level: frames are live;
+    ``exact`` False: the sRGB codes from :func:`srgb_table`, for live frames)."""
     from PIL import Image
 
-    from ..outputs import srgb_encode
-    srgb = srgb_encode(image[..., :3])
+    rgb = image[..., :3]
+    if exact:
+        from ..outputs import srgb_encode
+        codes = (srgb_encode(rgb) * 255.0 + 0.5).astype(np.uint8)
+    else:
+        scale = np.float32(SRGB_TABLE_LEVELS - 1)
+        codes = srgb_table()[(np.clip(rgb, 0.0, 1.0) * scale + 0.5).astype(np.uint16)]
     out = io.BytesIO()
-    Image.fromarray((srgb * 255.0 + 0.5).astype(np.uint8)).save(out, "PNG", compress_level=1)
+    Image.fromarray(codes).save(out, "PNG", compress_level=1)
     return out.getvalue()
 
 
@@ -242,7 +262,7 @@ class Viewer:
 
     def _send(self, image, seconds: float, coarse: bool, passes: int) -> None:
         self.frames += 1
-        self._broadcast(encode_png(image))
+        self._broadcast(encode_png(image, exact=False))
         self._broadcast(json.dumps({"type": "frame", "ms": round(1e3 * seconds, 1),
                                     "coarse": coarse, "passes": passes,
                                     "size": [int(image.shape[1]), int(image.shape[0])]}))
