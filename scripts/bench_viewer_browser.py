@@ -216,7 +216,7 @@ def percentile(values: list[float], q: float) -> float:
 def timing_row(row: dict, step: str, measured: list, **extra) -> dict:
     """A row of ``measured`` (event to frame shown, render) pairs: p50 and p95 of each."""
     shown, render = [m[0] for m in measured], [m[1] for m in measured]
-    return {**row, "step": step, "count": len(measured),
+    return {**row, "step": step, "events": len(measured),
             "p50_ms": f"{statistics.median(shown):.1f}",
             "p95_ms": f"{percentile(shown, 0.95):.1f}",
             "render_p50_ms": f"{statistics.median(render):.1f}", **extra}
@@ -245,7 +245,7 @@ def session(page, viewer, transfer: str, count: int) -> list[dict]:
     before = rss_mib()
     drags(page, count)
     release(page)
-    rows.append({**row, "step": f"memory over {count} drags", "count": count,
+    rows.append({**row, "step": f"memory over {count} drags", "events": count,
                  "rss_before_mib": f"{before:.0f}", "rss_after_mib": f"{rss_mib():.0f}"})
     return rows
 
@@ -270,7 +270,7 @@ def main() -> None:
             for cache_state in ("empty kernel cache", "warm kernel cache"):
                 ms = cold_start(path, entry, cache, browser)
                 rows.append({"transfer": "gray", "step": f"start to first frame, {cache_state}",
-                             "count": 1, "p50_ms": f"{ms:.0f}", "p95_ms": "",
+                             "events": 1, "p50_ms": f"{ms:.0f}", "p95_ms": "",
                              "render_p50_ms": "", "kernels_compiled": "",
                              "rss_before_mib": "", "rss_after_mib": "", "cpu": cpu.describe()})
                 print(rows[-1], flush=True)

@@ -84,7 +84,8 @@ PLAN = [
                          "2,4,8", "--views=+x,-z,oblique", "--no-vtk", "--no-float32",
                          "--polynomial", "--repeats", "5", "--suffix", "_lacroute"]),
     ("surface_cut", []), ("ct_on_table", []), ("bench_self_shadows", []),
-    ("bench_viewer", []), ("bench_slab_files", []), ("bench_bricks", []),
+    ("bench_viewer", []), ("bench_viewer_browser", []), ("bench_slab_files", []),
+    ("bench_bricks", []),
     ("cold_test_run", ["--warm"]),
 ]
 

@@ -39,9 +39,9 @@ def page_html() -> bytes:
 
 
 #: Levels of the live frames' linear-to-sRGB table: a linear value is rounded to one of
-#: these before its 8-bit sRGB code is looked up (about 8 times faster than the power law
-#: on a 512^2 frame; off by one code for about 0.2 % of random values). Saved images take
-#: the exact encoding.
+#: these before its 8-bit sRGB code is looked up (a table read instead of a float64 power
+#: per value; off by one code for a small share of values). Saved images take the exact
+#: encoding.
 SRGB_TABLE_LEVELS = 1 << 16
 
 
