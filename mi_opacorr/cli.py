@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import mitsuba as mi
+import numpy as np
 
 from . import cpu, planner, scene_volume
 from .backend import BackendError
@@ -269,20 +270,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _view_target(args: argparse.Namespace) -> tuple[Volume, str, dict]:
-    """``(volume, its file, opacorr's parameters)`` of ``view``'s target: a volume file, or
-    the volume a scene file's opacorr reads, placed and parametrized as there."""
+def _view_target(args: argparse.Namespace) -> tuple[Volume, str, dict, dict]:
+    """``(volume, its file, opacorr's parameters, its read options)`` of ``view``'s target: a
+    volume file, or the volume a scene file's opacorr reads, placed and parametrized as
+    there."""
     if Path(args.target).suffix.lower() != ".xml":
-        return _volume(args), args.target, {}
+        read = {"format": args.format, "dims": args.dims, "dtype": args.dtype,
+                "byte_order": args.byte_order, "spacing": args.spacing}
+        return _volume(args), args.target, {}, read
     _set_variant(args.variant)  # Mitsuba's parser reads the scene
     try:
         found = scene_volume.split(Path(args.target), {})
         volume = load_volume(found.path, **found.options)
     except (SceneError, VolumeError) as e:
         raise UserError(str(e)) from None
+    read = dict(found.options)
     if found.to_world is not None:
-        volume = volume.placed_by(found.to_world)
-    return volume, str(found.path), found.parameters
+        placed = volume.placed_by(found.to_world)
+        if np.allclose(placed.direction, volume.direction):  # a scale (and a shift, which
+            read["spacing"] = tuple(float(v) for v in placed.spacing)  # framing ignores)
+        volume = placed
+    return volume, str(found.path), found.parameters, read
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -295,7 +303,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     except ImportError as e:
         raise UserError(f"view needs the viewer extra ({e.name} is missing): pip install "
                         f"'mi-opacorr[viewer]' or bash scripts/setup.sh") from None
-    volume, volume_file, scene_parameters = _view_target(args)  # one line, no server
+    volume, volume_file, scene_parameters, read = _view_target(args)  # one line, no server
     try:
         resolution = parse_resolution(args.resolution)
     except ValueError as e:
@@ -306,7 +314,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         print(f"mi-opacorr: warning: listening on {args.host}: anyone who can reach it and "
               f"has the URL's token can use the viewer", file=sys.stderr)
     viewer = Viewer(volume, volume_file, args.host, args.port, resolution, args.variant,
-                    parameters=scene_parameters)
+                    parameters=scene_parameters, read_options=read)
 
     def ready(v):
         print(v.url, flush=True)

@@ -167,7 +167,8 @@ def serving(viewer):
 def server(llvm, volume):
     from mi_opacorr.viewer.server import Viewer
     path, vol = volume
-    with serving(Viewer(vol, str(path), port=0, resolution=(32, 32))) as viewer:
+    with serving(Viewer(vol, str(path), port=0, resolution=(32, 32),
+                        read_options={"dims": (24, 24, 24), "dtype": "uint8"})) as viewer:
         yield viewer
 
 
@@ -211,6 +212,23 @@ def test_the_socket_checks_origin_and_serves_frames(server):
         ws.send(json.dumps({"type": "command"}))
         command = json.loads(ws.recv(timeout=30))["text"]
         assert "--view=10,20" in command and "correction=newman" in command
+
+
+def test_two_clients_at_once_and_junk_on_the_socket(server):
+    """Two pages at once: each gets its hello, a state from one renders a frame both see;
+    junk and binary on the socket get an error back and the server keeps serving."""
+    with socket(server) as a, socket(server) as b:
+        for ws in (a, b):
+            assert json.loads(ws.recv(timeout=30))["type"] == "hello"
+        a.send(b"\x00\xff junk")
+        assert json.loads(a.recv(timeout=30))["type"] == "error"
+        a.send("{not json")
+        assert json.loads(a.recv(timeout=30))["type"] == "error"
+        b.send(json.dumps({"type": "state", "camera": {"azimuth": 50}, "params": {}}))
+        for ws in (a, b):
+            png = ws.recv(timeout=60)
+            assert isinstance(png, bytes) and png[:4] == b"\x89PNG"
+            assert json.loads(ws.recv(timeout=30))["type"] == "frame"
 
 
 # --------------------------------------------------------------------------- a real browser
@@ -280,6 +298,96 @@ def test_the_page_in_a_real_browser(server):
         browser.close()
 
 
+def shown(page) -> np.ndarray:
+    """The frame the page shows (its image element, screenshotted once it has loaded)."""
+    import io
+
+    from PIL import Image
+    page.wait_for_timeout(300)  # the image decodes after the status line updates
+    return np.asarray(Image.open(io.BytesIO(page.locator("#frame").screenshot())), np.int16)
+
+
+def drag(page, locator: str, dx: int, dy: int = 0, alt: bool = False) -> None:
+    box = page.locator(locator).bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    if alt:
+        page.keyboard.down("Alt")
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + dx, y + dy, steps=2)
+    page.mouse.up()
+    if alt:
+        page.keyboard.up("Alt")
+
+
+def test_the_page_orbits_back_changes_saves_and_reloads(server, tmp_path):
+    """In a real browser: a drag changes the image and dragging back restores it; a
+    window/level drag and an oversampling change each change it; the saved PNG and EXR
+    equal ``mi-opacorr render`` run with the page's command; the page works after a
+    reload."""
+    import shlex
+
+    from PIL import Image
+
+    from mi_opacorr.outputs import read_exr_channel
+    playwright, chromium = browser_or_skip()
+    with playwright.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, headless=True,
+                                    args=["--no-sandbox"])
+        page = browser.new_page(accept_downloads=True)
+        page.goto(server.url)
+        full_frame(page, server)
+        home = shown(page)
+        steps = []
+        for locator, dx, alt in (("#frame", 40, False), ("#frame", -40, False), ("", 0, 0),
+                                 ("#tf", 30, True)):
+            before = server.frames
+            if locator:
+                drag(page, locator, dx, alt=alt)
+            else:
+                page.select_option("#preset", "window")
+            full_frame(page, server, before)
+            steps.append(shown(page))
+        assert np.abs(steps[0] - home).max() > 5  # the orbit turned the (nearly round) blob
+        np.testing.assert_array_equal(steps[1], home)  # and back
+        assert "window_low" in server.state.options
+        assert np.abs(steps[3] - steps[2]).max() > 5  # the window changed the image
+        before = server.frames
+        page.locator("#oversampling").fill("5")
+        page.locator("#oversampling").dispatch_event("change")
+        full_frame(page, server, before)
+        assert server.state.options["oversampling"] == 5
+        assert np.abs(shown(page) - steps[3]).max() > 0
+        saved = {}
+        for fmt in ("png", "exr"):
+            with page.expect_download() as download:
+                page.locator(f"#save-{fmt}").click()
+            saved[fmt] = tmp_path / f"view.{fmt}"
+            download.value.save_as(saved[fmt])
+        page.locator("#copy-command").click()
+        for _ in range(200):  # polled from here (the page's CSP forbids evaluating strings)
+            if page.locator("#command").input_value():
+                break
+            page.wait_for_timeout(50)
+        command = shlex.split(page.locator("#command").input_value())
+        assert command[:2] == ["mi-opacorr", "render"]
+        out = tmp_path / "cli.exr"
+        subprocess.run([sys.executable, "-m", "mi_opacorr", *command[1:], "-o", str(out),
+                        "--png", str(tmp_path / "cli.png")], check=True, timeout=120,
+                       capture_output=True)
+        for channel in ("R", "G", "B"):  # the dynamic table against the direct function
+            np.testing.assert_allclose(read_exr_channel(saved["exr"], channel),
+                                       read_exr_channel(out, channel), atol=TABLE_ATOL)
+        png, cli_png = (np.asarray(Image.open(f).convert("RGB"), np.int16)
+                        for f in (saved["png"], tmp_path / "cli.png"))
+        assert png.max() > 50 and np.abs(png - cli_png).max() <= 1  # one 8-bit code
+        before = server.frames
+        page.reload()
+        full_frame(page, server, before)
+        assert page.locator("#error").text_content() == ""
+        browser.close()
+
+
 def test_the_page_starts_from_a_scene_files_parameters(llvm, scene_file):
     """``view scene.xml``: the volume placed by the scene's to_world, and the page's first
     state is the scene's (in a real browser); the command keeps what the page cannot edit."""
@@ -288,11 +396,11 @@ def test_the_page_starts_from_a_scene_files_parameters(llvm, scene_file):
 
     from mi_opacorr import cli as cli_module
     from mi_opacorr.viewer.server import Viewer
-    vol, file, parameters = cli_module._view_target(argparse.Namespace(
+    vol, file, parameters, read = cli_module._view_target(argparse.Namespace(
         target=str(scene_file), variant="llvm_ad_rgb"))
     assert np.allclose(vol.world_corners().max(0) - vol.world_corners().min(0), [2, 2, 3])
-    with serving(Viewer(vol, file, port=0, resolution=(32, 32),
-                        parameters=parameters)) as viewer:
+    with serving(Viewer(vol, file, port=0, resolution=(32, 32), parameters=parameters,
+                        read_options=read)) as viewer:
         with playwright.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, headless=True,
                                         args=["--no-sandbox"])
@@ -303,7 +411,10 @@ def test_the_page_starts_from_a_scene_files_parameters(llvm, scene_file):
         options = viewer.state.options
         assert options["correction"] == "newman" and options["oversampling"] == 3
         assert [float(v) for v in options["opacity_points"].split()] == [0, 0, 90, 0.1, 255, 0.7]
-        assert "-D termination_threshold=0.6" in viewer.command(viewer.state)
+        command = viewer.command(viewer.state)
+        assert "-D termination_threshold=0.6" in command  # the raw file read as the scene's
+        assert "--dims=24,24,24 --dtype=uint8" in command  # the scene's scale as spacing
+        assert "--spacing=0.08333333333,0.08333333333,0.125" in command
 
 
 # --------------------------------------------------------------------------- the CLI

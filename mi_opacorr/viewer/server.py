@@ -69,6 +69,15 @@ def encode_png(image: np.ndarray, exact: bool = True) -> bytes:
     return out.getvalue()
 
 
+def read_flags(read_options: dict) -> list[str]:
+    """``load_volume`` options as the CLI's flags (``dims=(4, 5, 6)`` -> ``--dims=4,5,6``)."""
+    flags = []
+    for name, value in read_options.items():
+        text = ",".join(f"{v:.10g}" for v in value) if isinstance(value, (tuple, list)) else value
+        flags.append(f"--{name.replace('_', '-')}={text}")
+    return flags
+
+
 class Latest:
     """The newest request for the render thread: a later one replaces an earlier one."""
 
@@ -104,8 +113,12 @@ class Viewer:
 
     def __init__(self, volume, volume_file: str, host: str = "127.0.0.1", port: int = 0,
                  resolution: tuple[int, int] = (512, 512), variant: str = "llvm_ad_rgb",
-                 token: str | None = None, parameters: dict | None = None) -> None:
+                 token: str | None = None, parameters: dict | None = None,
+                 read_options: dict | None = None) -> None:
         self.volume, self.volume_file = volume, volume_file
+        # how the file was read (load_volume's format, dims, dtype, byte_order, spacing):
+        # the command reads it so again
+        self.read_options = {k: v for k, v in (read_options or {}).items() if v is not None}
         # a scene's opacorr parameters: the page's first state and what it keeps as is
         self.initial, self.fixed = view_state.split_scene_parameters(parameters or {})
         self.host, self.port = host, port
@@ -209,7 +222,8 @@ class Viewer:
     def command(self, state: view_state.ViewState) -> str:
         """The equivalent ``mi-opacorr render`` command line."""
         import shlex
-        parts = ["mi-opacorr", "render", self.volume_file, f"--view={state.camera.view}",
+        parts = ["mi-opacorr", "render", self.volume_file, *read_flags(self.read_options),
+                 f"--view={state.camera.view}",
                  f"--resolution={self.resolution[0]}x{self.resolution[1]}"]
         for name, value in [*self.fixed.items(), *state.params]:
             if isinstance(value, tuple):  # an RGB value
