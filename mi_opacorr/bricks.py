@@ -84,6 +84,11 @@ class Source:
         are uncompressed, streamed where compressed, pages of a TIFF stack."""
         return open_slabs(self.path, self.options).read(first, last)
 
+    def layers(self, first: int, last: int):
+        """Layers ``first:last`` to be read in parts, in order
+        (:meth:`mi_opacorr.slab_files.SlabFile.layers`): packing them holds one part."""
+        return open_slabs(self.path, self.options).layers(first, last)
+
 
 @dataclass(frozen=True)
 class Slab:
@@ -124,6 +129,11 @@ def apron_layers(volume: Volume, parameters: dict) -> int:
 
 # --------------------------------------------------------------------------- the actors
 
+#: A slab worker's ``lookup_memory`` unless the render sets one: no lookup tables, whose
+#: 4 bytes a voxel would take a worker past its memory target of 1.2 x its slab (the
+#: tables' reads are lossless: the image is the same; bench_slab_files).
+SLAB_LOOKUP_MEMORY_GIB = 0.0
+
 
 class SlabRenderer:
     """One slab, resident in a Ray actor across frames: its packed words (read once from
@@ -134,18 +144,36 @@ class SlabRenderer:
         self.source, self.slab = source, slab
         self.volume = source.header()
         self.depth = self.volume.dims[2]
-        self.grid = {**storage.plugin_properties(source.slab(slab.za, slab.zb),
+        self.grid = {**storage.plugin_properties(source.layers(slab.za, slab.zb),
                                                  self.volume.to_world()),
                      "z_origin": slab.za, "nz_total": self.depth}
 
     def statistics(self, histogram: bool) -> tuple:
-        """``(max, values, counts)`` of the layers the slab owns (values/counts if asked)."""
+        """``(max, values, counts)`` of the layers the slab owns (values/counts if asked):
+        from its packed bricks (the owned layers are whole brick rows), else read again."""
+        if self.grid["bricked"]:
+            values, counts = self._brick_histogram()
+            top = float(values[-1]) if len(values) else 0.0
+            return (top, values, counts) if histogram else (top, None, None)
         data = storage.slab(self.source.slab(self.slab.z0, self.slab.z1), 0,
                             self.slab.z1 - self.slab.z0)
         if not histogram:
             return float(data.max()), None, None
         values, counts = np.unique(data, return_counts=True)
         return float(data.max()), values, counts
+
+    def _brick_histogram(self) -> tuple[np.ndarray, np.ndarray]:
+        """The owned layers' distinct values and counts, from the packed bricks."""
+        layout = storage.Layout(self.grid["bits"], self.grid["offset"])
+        lanes = np.asarray(self.grid["words"]).view(layout.lane_type)
+        first, last = self.slab.z0 - self.slab.za, self.slab.z1 - self.slab.za
+        if first % storage.BRICK or (last % storage.BRICK and self.slab.z1 != self.depth):
+            raise AssertionError(f"slab {self.slab} owns no whole brick rows")
+        resolution = (self.grid["nx"], self.grid["ny"], self.grid["nz"])
+        counts = storage.brick_histogram(lanes, layout, resolution, range(
+            first // storage.BRICK, -(-last // storage.BRICK)))
+        present = np.flatnonzero(counts)
+        return present + layout.offset, counts[present]
 
     def render(self, camera: tuple, parameters: dict, seed: int, spp: int,
                front: np.ndarray | None, rays: tuple | None = None) -> tuple:
@@ -156,6 +184,7 @@ class SlabRenderer:
         if marker and not os.path.exists(marker):
             open(marker, "w").close()
             os._exit(1)
+        parameters = {"lookup_memory": SLAB_LOOKUP_MEMORY_GIB, **parameters}
         scene = mi.load_dict(volume_scene(self.volume, *camera, grid=self.grid,
                                           **parameters))
         integrator = scene.integrator()

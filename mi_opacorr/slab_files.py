@@ -31,8 +31,9 @@ import numpy as np
 
 from .volume_io import Volume, VolumeError, detect_format, load_volume, nrrd_placement
 
-#: Bytes decompressed and discarded at a time ahead of a slab's range.
-CHUNK_BYTES = 16 * 2**20
+#: Bytes decompressed at a time (ahead of a slab's range: discarded; inside: kept): the
+#: chunk in hand beside the slab is a worker's only overhead on a compressed file.
+CHUNK_BYTES = 4 * 2**20
 
 #: Formats read by memory mapping whatever their header (load_volume's mapped path).
 MAPPED_FORMATS = ("raw", "vol", "dat", "vvd")
@@ -62,6 +63,37 @@ class SlabFile:
         """Layers ``first:last`` as ``[last - first, ny, nx]`` in the native byte order."""
         raise NotImplementedError
 
+    def layers(self, first: int, last: int):
+        """Layers ``first:last`` to be read a few at a time, in order (what packing a slab
+        does): a :class:`Layers` view that reads each part when indexed, so that no more
+        than one part is held beside what the reader keeps."""
+        return Layers(self, first, last)
+
+
+class Layers:
+    """Layers ``[first, last)`` of a :class:`SlabFile`, read when indexed (``layers[a:b]``
+    reads layers ``first + a .. first + b``): an array-like of the slab's shape and type for
+    :func:`mi_opacorr.storage.plugin_properties`, which reads its grid in parts."""
+
+    ndim = 3
+
+    def __init__(self, file: SlabFile, first: int, last: int) -> None:
+        nx, ny, _ = file.volume.dims
+        self.file, self.first = file, first
+        self.shape = (last - first, ny, nx)
+        self.dtype = np.dtype(file.volume.data.dtype).newbyteorder("=")
+        self.size = int(np.prod(self.shape))
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        whole = self[:]  # every layer at once (a float32 grid's linear words)
+        return whole if dtype is None else whole.astype(dtype)
+
+    def __getitem__(self, part: slice) -> np.ndarray:
+        start, stop, step = part.indices(self.shape[0])
+        if step != 1:
+            raise IndexError("a slab's layers are read in contiguous parts")
+        return self.file.read(self.first + start, self.first + max(start, stop))
+
 
 class MappedSlabs(SlabFile):
     """Uncompressed data at a byte offset of a file: memory-mapped."""
@@ -76,6 +108,10 @@ class MappedSlabs(SlabFile):
                          offset=self.offset + first * self.plane * self.dtype.itemsize,
                          shape=(last - first, ny, nx))
         return data if self.dtype.isnative else data.astype(self.dtype.newbyteorder("="))
+
+    def layers(self, first: int, last: int):
+        # the mapping itself: storage.slab reads a memmap's parts with file reads
+        return self.read(first, last)
 
 
 class StreamedSlabs(SlabFile):
@@ -104,23 +140,52 @@ class StreamedSlabs(SlabFile):
                     yield block
 
     def read(self, first: int, last: int) -> np.ndarray:
+        """Layers ``first:last``, the stream resumed where the last read ended when they
+        follow it (a slab read in parts decompresses the file once), else restarted."""
         nx, ny, _ = self.volume.dims
         start = self.skip + first * self.plane * self.dtype.itemsize
         size = (last - first) * self.plane * self.dtype.itemsize
-        out = bytearray()
-        position = 0
-        for block in self._chunks():
-            end = position + len(block)
-            if end > start:
-                out += block[max(0, start - position):start + size - position]
-            position = end
-            if len(out) >= size:
-                break
+        cursor = getattr(self, "_cursor", None)
+        if cursor is None or start < cursor.position:
+            cursor = self._cursor = StreamCursor(self._chunks())
+        out = cursor.take(start, size)
         if len(out) < size:
             raise VolumeError(f"{self.path}: its compressed data end before layer {last} "
-                              f"({position} of {start + size} bytes); the file is truncated")
-        data = np.frombuffer(bytes(out[:size]), self.dtype).reshape(last - first, ny, nx)
+                              f"({cursor.position} of {start + size} bytes); the file is "
+                              "truncated")
+        data = np.frombuffer(out, self.dtype).reshape(last - first, ny, nx)
         return data.astype(self.dtype.newbyteorder("="), copy=False)
+
+
+class StreamCursor:
+    """A position in a stream of decompressed chunks: :meth:`take` skips to a byte offset
+    at or after it and returns the bytes from there, keeping the rest of its chunk."""
+
+    def __init__(self, chunks) -> None:
+        self.chunks = chunks
+        self.position = 0  # the stream's offset of ``pending``'s first byte
+        self.pending = memoryview(b"")
+
+    def take(self, start: int, size: int) -> bytearray:
+        """``size`` bytes from offset ``start`` (``>= position``; fewer at the stream's end)."""
+        out = bytearray()
+        while len(out) < size:
+            if not self.pending:
+                block = next(self.chunks, None)
+                if block is None:
+                    break
+                self.pending = memoryview(block)
+            skip = max(0, start + len(out) - self.position)
+            if skip >= len(self.pending):  # wholly before the range
+                self.position += len(self.pending)
+                self.pending = memoryview(b"")
+                continue
+            piece = self.pending[skip:skip + size - len(out)]
+            out += piece
+            used = skip + len(piece)
+            self.pending = self.pending[used:]
+            self.position += used
+        return out
 
 
 class PageSlabs(SlabFile):

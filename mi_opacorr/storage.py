@@ -267,16 +267,25 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
     return np.concatenate(lo_rows), np.concatenate(hi_rows)
 
 
-def brick_histogram(lanes: np.ndarray, layout: Layout, resolution) -> np.ndarray:
+#: Lanes counted at a time: ``np.bincount`` widens its input to 64-bit integers (2 MiB here).
+HISTOGRAM_PART = 1 << 18
+
+
+def brick_histogram(lanes: np.ndarray, layout: Layout, resolution,
+                    rows: range | None = None) -> np.ndarray:
     """Exact counts of every stored value (``counts[v]``: voxels of value ``v + offset``),
-    padding excluded, one brick row at a time."""
+    padding excluded, one brick row at a time (``rows``: those brick rows only)."""
     nx, ny, nz = resolution
     bx, by, bz = brick_counts(resolution)
     brick_row = by * bx * BRICK**3
     counts = np.zeros(2**layout.bits, np.int64)
-    for cz in range(bz):
-        bricks = lanes[cz * brick_row:(cz + 1) * brick_row].reshape(by, bx, BRICK, BRICK,
-                                                                     BRICK)
+    for cz in range(bz) if rows is None else rows:
+        row = lanes[cz * brick_row:(cz + 1) * brick_row]
+        if nx % BRICK == 0 and ny % BRICK == 0 and (cz + 1) * BRICK <= nz:  # no padding
+            for start in range(0, row.size, HISTOGRAM_PART):  # bincount widens to int64
+                counts += np.bincount(row[start:start + HISTOGRAM_PART], minlength=counts.size)
+            continue
+        bricks = row.reshape(by, bx, BRICK, BRICK, BRICK)
         rows = bricks.transpose(2, 0, 3, 1, 4).reshape(BRICK, by * BRICK, bx * BRICK)
         depth = min(BRICK, nz - cz * BRICK)
         counts += np.bincount(rows[:depth, :ny, :nx].reshape(-1), minlength=counts.size)

@@ -215,6 +215,78 @@ print(grown)
     assert grown_kib < 3 * slab_kib + 8 * 1024, grown_kib  # the slab, a chunk, no volume
 
 
+def test_a_streamed_slab_read_in_parts_equals_its_layers(tmp_path):
+    """Parts read in order continue one decompression (its position only moves forward);
+    a part before the position restarts it; each part equals the file's layers."""
+    import nrrd
+
+    from mi_opacorr import slab_files
+    data = np.random.default_rng(9).integers(0, 255, (40, 24, 20), dtype=np.uint8)
+    nrrd.write(str(tmp_path / "v.nrrd"), data, {"encoding": "gzip"}, index_order="C")
+    f = slab_files.open_slabs(tmp_path / "v.nrrd")
+    layers = f.layers(4, 36)
+    assert layers.shape == (32, 24, 20) and layers.dtype == np.uint8
+    positions = []
+    for a in range(0, 32, 8):
+        np.testing.assert_array_equal(layers[a:a + 8], data[4 + a:12 + a])
+        positions.append(f._cursor.position)
+    assert positions == sorted(positions) and len(set(positions)) == 4
+    cursor = f._cursor
+    np.testing.assert_array_equal(layers[0:3], data[4:7])  # backwards: a new stream
+    assert f._cursor is not cursor
+    np.testing.assert_array_equal(np.asarray(layers), data[4:36])
+
+
+@pytest.mark.parametrize("shape", [(40, 24, 16), (37, 21, 19)])  # whole and padded bricks
+def test_slab_statistics_from_the_bricks_equal_its_layers(llvm, tmp_path, shape):
+    """A slab worker's max and histogram, counted in its packed bricks: those of the layers
+    it owns (not its apron), for every slab of a plan."""
+    data = np.random.default_rng(11).integers(3, 250, shape, dtype=np.uint8)
+    path = tmp_path / "v.raw"
+    data.tofile(path)
+    source = bricks.Source(str(path), {"dims": shape[::-1], "dtype": "uint8"})
+    for slab in plan_slabs(shape[0], 3, 8):
+        worker = bricks.SlabRenderer("llvm_ad_rgb", source, slab)
+        top, values, counts = worker.statistics(True)
+        want_values, want_counts = np.unique(data[slab.z0:slab.z1], return_counts=True)
+        assert top == data[slab.z0:slab.z1].max()
+        np.testing.assert_array_equal(values, want_values)
+        np.testing.assert_array_equal(counts, want_counts)
+
+
+def test_packing_a_compressed_slab_holds_the_slab_and_a_chunk(tmp_path):
+    """A slab worker packing its layers from a gzip NRRD: peak memory (VmHWM, reset before)
+    the packed slab and a few decompressed chunks (whatever the slab's size), where reading
+    the slab whole took three times the slab."""
+    code = f"""
+import numpy as np, nrrd
+import mi_opacorr
+from mi_opacorr import slab_files, storage
+mi_opacorr.set_variant("llvm_ad_rgb")
+data = np.random.default_rng(5).integers(0, 255, (256, 256, 256), dtype=np.uint8)  # 16 MiB
+nrrd.write("{tmp_path}/big.nrrd", data, {{"encoding": "gzip"}}, index_order="C")
+del data
+slab_files.CHUNK_BYTES = 2**20
+def hwm():
+    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM"))
+def rss():
+    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmRSS"))
+import drjit as dr, mitsuba as mi
+dr.eval(mi.UInt32(np.arange(8, dtype=np.uint32)) + 1)  # the JIT's own start, before measuring
+open("/proc/self/clear_refs", "w").write("5")
+base = rss()
+props = storage.plugin_properties(slab_files.open_slabs("{tmp_path}/big.nrrd").layers(0, 256),
+                                  np.eye(4))
+print(hwm() - base)
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    grown_kib = int(result.stdout.strip().splitlines()[-1])
+    slab_kib = 256 * 256 * 256 // 1024
+    assert grown_kib < slab_kib + 6 * 1024, grown_kib  # the packed slab, 1 MiB chunks
+
+
 def test_a_single_dicom_file_is_one_clear_line(tmp_path):
     from mi_opacorr.slab_files import open_slabs
     from mi_opacorr.volume_io import VolumeError
