@@ -33,7 +33,7 @@ from .volume_io import Volume, VolumeError, detect_format, load_volume, nrrd_pla
 
 #: Bytes decompressed at a time (ahead of a slab's range: discarded; inside: kept): the
 #: chunk in hand beside the slab is a worker's only overhead on a compressed file.
-CHUNK_BYTES = 4 * 2**20
+CHUNK_BYTES = 2**20
 
 #: Formats read by memory mapping whatever their header (load_volume's mapped path).
 MAPPED_FORMATS = ("raw", "vol", "dat", "vvd")

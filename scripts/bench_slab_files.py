@@ -93,6 +93,7 @@ def main() -> None:
                         "above_idle_mib": f"{(max(peaks) - idle) / 2**20:.0f}",
                         "target_mib": f"{target / 2**20:.0f}",
                         "above_idle_over_target": f"{(max(peaks) - idle) / target:.2f}",
+                        "meets_target": "yes" if max(peaks) - idle <= target else "no",
                         "max_abs_difference_raw":
                             f"{np.abs(images[kind] - images['raw']).max():.1e}",
                         "cpu": cpu.describe()})
