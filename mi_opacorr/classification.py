@@ -185,7 +185,7 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
     fixed_lights = [(w, E, shading.half_vector(w, view))
                     for w, E in (light_at(emitter, it) for emitter in directional)]
 
-    def classify_shaded(g, t):
+    def classify_shaded(g, t, shared=None):
         value, world_gradient = grid.value_and_gradient(data, g, model.gradient, packed,
                                                         model.gradient_step)
         base = constants.base_color
@@ -204,23 +204,37 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
         if positional:
             lights += [light_at(emitter, at) for emitter in positional]
         if shadow is not None:
-            lights = shadowed(lights, shadow, at, positional, a > 0.0)
+            lights = shadowed(lights, shadow, at, positional, a > 0.0, shared)
         color = shading.blinn_phong(normal, view, lights, base, constants.ambient,
                                     constants.diffuse, constants.specular, model.shininess,
                                     model.two_sided)
         return a, color
 
+    looked_up = getattr(shadow, "looked_up", 0)
+    if looked_up:
+        def classify_voxel(points, ts):
+            # the light volumes looked up once a unit step, at its samples' middle (what
+            # march.voxel calls where a classifier has it)
+            at = ray(0.5 * (ts[0] + ts[-1]))
+            with dr.suspend_grad():
+                shared = {k: dr.detach(shadow(at, None, None, k)) for k in range(looked_up)}
+            return [classify_shaded(g, t, shared) for g, t in zip(points, ts, strict=True)]
+
+        classify_shaded.voxel = classify_voxel
     return classify_shaded
 
 
 def shadowed(lights: list, shadow, at: mi.Interaction3f, positional: list,
-             visible: mi.Bool) -> list:
+             visible: mi.Bool, shared: dict | None = None) -> list:
     """``lights`` (directional ones first, then ``positional``) with each irradiance times
     the transmittance from ``at`` toward its light (a constant for the derivatives), looked
     up or marched only for ``visible`` samples (opacity > 0: the others add nothing)."""
     n_directional = len(lights) - len(positional)
     out = []
     for index, (w, E, *half) in enumerate(lights):
+        if shared and index in shared:
+            out.append((w, E * shared[index], *half))
+            continue
         if index < n_directional:
             dist = mi.Float(dr.inf)
         else:

@@ -203,7 +203,10 @@ def voxel(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, s_front=Non
     recompute the front of the first segment (the adjoint does, under AD)."""
     t_unit = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
     ts = [t_unit + j * plan.sub_step for j in range(plan.oversampling)]
-    samples = [classify(point(plan, seg, t), t) for t in ts]
+    points = [point(plan, seg, t) for t in ts]
+    voxel_classify = getattr(classify, "voxel", None)
+    samples = voxel_classify(points, ts) if voxel_classify is not None else [
+        classify(g, t) for g, t in zip(points, ts, strict=True)]
     if not plan.preintegrated:
         alphas = plan.correct([a for a, _ in samples])
         parts = [(a_c, color, None) for (_, color), a_c in zip(samples, alphas, strict=True)]

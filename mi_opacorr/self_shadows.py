@@ -10,7 +10,8 @@ light.
 ``self_shadows = light_volume``: per directional light a transmittance grid
 (:class:`LightVolume`) at :data:`LIGHT_VOLUME_DOWNSAMPLE` times coarser than the volume,
 each of its points marched toward the light once as ``exact`` does (deep-shadow-map style,
-Hadwiger et al. 2006), looked up trilinearly (cell-centred, clamped) at every sample. Built
+Hadwiger et al. 2006), looked up trilinearly (cell-centred, clamped) once a unit step, at
+the middle of its samples (:data:`LOOKUP_ONCE_A_STEP`), for all of them. Built
 at the first render that needs it and rebuilt when the light's direction, the transfer
 function or the data change. Point and spot lights take ``exact``.
 
@@ -69,6 +70,12 @@ def light_volume_resolution(resolution: tuple[int, int, int]) -> tuple[int, int,
 #: error against ``exact`` is about 100 times that on the foot).
 LIGHT_FIELD_BITS = 16
 LIGHT_FIELD_SCALE = (1 << LIGHT_FIELD_BITS) - 1
+
+#: The light volumes are looked up once a unit step, at the middle of its N samples, and
+#: that transmittance lights all N (the lattice is 2 voxels apart: the samples of a step lie
+#: within a quarter of its cell). Measured (bench_self_shadows, its ``per_sample`` row):
+#: the same error against ``exact`` as a lookup a sample, at lower cost from N = 2.
+LOOKUP_ONCE_A_STEP = True
 
 #: Bytes of the largest light face table built (8 a light point: 1 a voxel at the default
 #: downsample): up to 512^3 (128 MiB a light); larger grids look the float lattice up
@@ -215,6 +222,8 @@ class SelfShadows:
                 return volumes[light].lookup(plan.grid.world_to_grid(p), active)
             return toward(mi.Ray3f(p, w, dist), active)
 
+        # directional lights 0 .. looked_up - 1: their volumes looked up once a unit step
+        shadow.looked_up = len(volumes) if LOOKUP_ONCE_A_STEP else 0
         return shadow
 
     def _toward(self, plan: march.Plan, march_toward):

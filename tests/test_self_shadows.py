@@ -70,6 +70,27 @@ def test_light_volume_is_near_exact(llvm, write_grid):
                                images["exact"].mean(), rtol=0.01)
 
 
+def test_light_volume_once_a_step_is_near_a_lookup_a_sample(llvm, write_grid, monkeypatch):
+    """The light volume looked up once a unit step (at its N samples' middle) against a
+    lookup at every sample: another image (N = 3), far closer to it than either is to
+    ``exact``."""
+    from mi_opacorr import self_shadows as S
+
+    path = write_grid(smooth_blob())
+    images = {}
+    for name, mode, once in (("exact", "exact", True), ("step", "light_volume", True),
+                             ("sample", "light_volume", False)):
+        monkeypatch.setattr(S, "LOOKUP_ONCE_A_STEP", once)
+        d = scene_dict(volume_dict(path), width=24, height=24, transfer="shaded",
+                       correction="lacroute", oversampling=3, termination_threshold=1.0,
+                       self_shadows=mode)
+        d["sun"] = light([0.5, -0.4, -1.0])
+        images[name] = render(mi.load_dict(d))[..., :3]
+    apart = np.abs(images["step"] - images["sample"]).mean()
+    error = np.abs(images["sample"] - images["exact"]).mean()
+    assert 0.0 < apart < 0.5 * error, (apart, error)
+
+
 def lattice_transmittance(p: np.ndarray) -> np.ndarray:
     """A smooth stand-in for the march toward the light: world points -> T in [0, 1]."""
     return np.exp(-((p[..., 0] - 0.3) ** 2 + 2.0 * p[..., 1] ** 2 + 0.5 * p[..., 2]))
