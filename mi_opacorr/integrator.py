@@ -411,8 +411,8 @@ PARAMETER_TABLE
             shadow = self._self_shadows.shadow(self._plan, scene_lights(scene)[0],
                                                self._shadow_march)
         return classifier(self._model(), self.grid, data, constants, scene=scene, ray=ray,
-                          packed=packed, a_max=a_max, on_no_lights=self._warn_no_lights,
-                          shadow=shadow)
+                          packed=packed, a_max=a_max,
+                          on_no_lights=lambda: self._warn_no_lights(scene), shadow=shadow)
 
     def _opacity(self, constants: Constants, data, a_max: float = 1.0):
         """The pre-integrated segments' front values: Eq 7's ramp, or the value normalized
@@ -423,11 +423,23 @@ PARAMETER_TABLE
         gray = classifier(model, self.grid, data, constants, a_max=a_max)
         return lambda g: gray(g, None)[0]
 
-    def _warn_no_lights(self) -> None:
-        if not self._warned_no_lights:
+    def _warn_no_lights(self, scene: mi.Scene) -> None:
+        """One line, once: a shaded volume with no delta emitter gets the ambient term."""
+        if self._warned_no_lights:
+            return
+        self._warned_no_lights = True
+        others = sorted({e.class_name() for e in scene.emitters()}) if scene else []
+        shadows = (f", and self_shadows '{self.self_shadows}' has no light to shadow"
+                   if self.self_shadows != "off" else "")
+        if not others:
             mi.Log(mi.LogLevel.Warn, "opacorr: transfer 'shaded' without emitters in the "
-                   "scene: only the ambient term is rendered; add a directional emitter")
-            self._warned_no_lights = True
+                   f"scene: only the ambient term is rendered{shadows}; add a directional "
+                   "emitter")
+            return
+        mi.Log(mi.LogLevel.Warn, "opacorr: transfer 'shaded' lights the volume's samples "
+               "with directional, point and spot emitters; this scene's ("
+               f"{', '.join(others)}) light its surfaces only, so the volume gets the "
+               f"ambient term alone{shadows}; add a directional emitter")
 
     def eval_gradient(self, p: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
         """Data value and its world-space gradient at world points ``p``, by the configured

@@ -44,7 +44,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 NAME = "bench_bricks"
 VIEW = "30,20"
 SLAB = 64  # layers generated at a time
-MEMORY_FACTOR = 1.2  # the target: 1.2 x volume / K + the image
+MEMORY_FACTOR = 1.2  # the memory target: 1.2 x volume / K + the image
 TERMINATION_FREE_DEPTH = 4.0  # opacity per voxel 4 / size: mean transmittance >= e^-2
 
 
@@ -156,7 +156,9 @@ def compute(size: int, counts: list[int], resolution: int, repeats: int, tmp: Pa
              "frame_s": f"{single['warm_s']:.3f}", "shares_s": "", "composite_s": "",
              "peak_rss_gib": f"{single['peak_rss'] / 2**30:.2f}", "idle_actor_gib": "",
              "target_gib": f"{(MEMORY_FACTOR * volume_bytes + image_bytes) / 2**30:.2f}",
-             "max_abs_difference": "0"}]
+             "meets_target": yes(single["peak_rss"] <= MEMORY_FACTOR * volume_bytes
+                                 + image_bytes),
+             "above_idle_meets_target": "", "max_abs_difference": "0"}]
     for k in counts:
         r = bricked(path, size, k, resolution, repeats)
         target = MEMORY_FACTOR * volume_bytes / k + image_bytes
@@ -167,9 +169,15 @@ def compute(size: int, counts: list[int], resolution: int, repeats: int, tmp: Pa
                      "peak_rss_gib": f"{max(r['peaks']) / 2**30:.2f}",
                      "idle_actor_gib": f"{r['idle'] / 2**30:.2f}",
                      "target_gib": f"{target / 2**30:.2f}",
+                     "meets_target": yes(max(r["peaks"]) <= target),
+                     "above_idle_meets_target": yes(max(r["peaks"]) - r["idle"] <= target),
                      "max_abs_difference": f"{np.abs(r['image'] - reference).max():.1e}"})
         print(rows[-1], flush=True)
     return rows
+
+
+def yes(condition: bool) -> str:
+    return "yes" if condition else "no"
 
 
 #: Node memories (GiB) and node counts of the cluster table (bench_bricks_cluster.csv).

@@ -128,7 +128,7 @@ def child(path: str, transfer: str, n: int, resolution: int, repeats: int,
 
 def plot(rows: list[dict], path) -> None:
     """Median samples/s over the views (bars: slowest to fastest view), the view spread and
-    the peak RSS against the grid size, with the issue's targets as dashed lines."""
+    the peak RSS against the grid size, with the memory targets as dashed lines."""
     # here, not at the top: the measuring child processes should not load matplotlib
     import matplotlib.pyplot as plt
 

@@ -47,7 +47,7 @@ LEVERS = {"light_volume_texture": ("LIGHT_FACE_WORDS_MAX_BYTES", 0),
           "light_volume_per_sample": ("LOOKUP_ONCE_A_STEP", False)}
 ROWS = (*MODES[:2], *LEVERS, MODES[2])
 VIEW = "30,20"
-#: The issue's goals: the light volume at most this times ``off`` at 256^3, its mean error.
+#: The goals: the light volume at most this times ``off`` at 256^3, its mean error.
 GOALS = {"light_volume_over_off": 1.3, "mean_error": 0.005}
 
 

@@ -44,7 +44,7 @@ from mi_opacorr.volume_io import load_volume
 
 NAME = "bench_viewer_browser"
 DATASET = "foot"
-#: The issue's goal: a coarse frame within this many ms of the mouse event, p95, at 256^3.
+#: The goal: a coarse frame within this many ms of the mouse event, p95, at 256^3.
 COARSE_P95_GOAL_MS = 100.0
 DRAG_STEP_PX = 6
 #: The page's own clock: the mouse events' timestamps and every frame's arrival and display.

@@ -155,3 +155,37 @@ def test_self_shadows_of_a_gray_transfer_is_one_line(llvm, write_grid, rng):
     with pytest.raises(Exception, match=r"self_shadows 'exact' shades the samples of transfer "
                                         r"'shaded' only; set transfer = shaded"):
         mi.load_dict(scene_dict(volume_dict(write_grid(data)), self_shadows="exact"))
+
+
+class Lines(mi.Appender):
+    """Mitsuba's log lines of a block (warnings and worse)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lines = []
+
+    def append(self, level, text) -> None:
+        if level >= mi.LogLevel.Warn:
+            self.lines.append(text)
+
+    def log_progress(self, *args) -> None:
+        pass
+
+
+def test_self_shadows_without_a_delta_light_is_one_line(llvm, write_grid):
+    """An environment light lights the surfaces only: a shaded, self-shadowed volume gets
+    the ambient term, and one warning says so, naming the emitter and the fix."""
+    d = scene_dict(volume_dict(write_grid(smooth_blob((8, 8, 8)))), width=8, height=8,
+                   transfer="shaded", self_shadows="light_volume")
+    d["sky"] = {"type": "constant"}
+    logger = mi.logger()
+    lines = Lines()
+    logger.add_appender(lines)
+    try:
+        render(mi.load_dict(d))
+    finally:
+        logger.remove_appender(lines)
+    said = [line for line in lines.lines if "opacorr" in line]
+    assert len(said) == 1, lines.lines
+    assert "ConstantBackgroundEmitter" in said[0] and "self_shadows 'light_volume'" in said[0]
+    assert "add a directional emitter" in said[0] and "\n" not in said[0].strip()
