@@ -231,6 +231,21 @@ def test_two_clients_at_once_and_junk_on_the_socket(server):
             assert json.loads(ws.recv(timeout=30))["type"] == "frame"
 
 
+def test_a_huge_message_closes_its_socket_only_and_the_server_listens_on_loopback(server):
+    """A message past the cap ends that connection (the server reads no more of it); the
+    next client is served; the server listens on 127.0.0.1 unless told otherwise."""
+    from websockets.exceptions import ConnectionClosed
+    assert server.host == "127.0.0.1"
+    with socket(server) as ws:
+        ws.recv(timeout=30)  # hello
+        ws.send("x" * (S.MAX_MESSAGE_BYTES + 1))
+        with pytest.raises(ConnectionClosed):
+            for _ in range(3):
+                ws.recv(timeout=30)
+    with socket(server) as ws:
+        assert json.loads(ws.recv(timeout=30))["type"] == "hello"
+
+
 # --------------------------------------------------------------------------- a real browser
 
 def browser_or_skip():
