@@ -249,10 +249,10 @@ def stability_volumes(rng) -> dict[str, tuple[np.ndarray, float]]:
 
 #: (mode, N) of the whole renders. The kernel unrolls N (its compile time grows with it: about
 #: 20 s a kernel at N = 64 on an empty cache), and past the voxel the composite does not depend
-#: on the mode, so every mode renders up to N = 16 and the highest N (whose voxels every mode
-#: meets in the voxel-level tests above) render once, with the default and the paper's mode.
+#: on the mode, so every mode renders up to N = 16 and N = 32 once, with the default and the
+#: paper's mode (every mode meets N = 64's voxels in the voxel-level tests above).
 WHOLE_RENDER_CASES = [(mode, n) for mode in MODES for n in OVERSAMPLINGS if n <= 16] + [
-    ("lacroute", 64), ("newman", 32)]
+    ("lacroute", 32), ("newman", 32)]
 
 
 @pytest.mark.parametrize(("mode", "n"), WHOLE_RENDER_CASES)

@@ -167,7 +167,9 @@ CONFIGS = [
     {"correction": "newman", "oversampling": 2, "transfer": "shaded"},
     {"correction": "lacroute", "oversampling": 2, "transfer": "shaded", "lookup_memory": 0.0},
     {"correction": "none", "oversampling": 2, "lookup_memory": 0.0},
-    {"correction": "exact", "oversampling": 2, "transfer": "shaded", "gradient": "sample"},
+    # the sample scheme's six extra lookups a sample (the correction does not touch the
+    # reads: the cheapest one keeps its kernel's compile short on an empty cache)
+    {"correction": "none", "oversampling": 2, "transfer": "shaded", "gradient": "sample"},
     {"correction": "geometric", "oversampling": 4, "transfer_function": "window"},
     {"correction": "preintegrated", "oversampling": 1},
 ]
