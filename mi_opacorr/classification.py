@@ -132,7 +132,9 @@ def transfer(model: Model, constants: Constants, value, a_max: float) -> tuple:
     return a, color
 
 
-#: ``classify(g, t) -> (a, C)``: grid point and ray parameter -> opacity and colour.
+#: ``classify(g, t) -> (a, C)``: grid point and ray parameter -> opacity and colour. A
+#: classifier may also have ``classify.voxel(points, ts) -> [(a, C), ...]``, the N samples
+#: of one unit step at once (the shaded one with light volumes: one lookup a step).
 Classify = Callable[..., tuple]
 
 
@@ -228,7 +230,8 @@ def shadowed(lights: list, shadow, at: mi.Interaction3f, positional: list,
              visible: mi.Bool, shared: dict | None = None) -> list:
     """``lights`` (directional ones first, then ``positional``) with each irradiance times
     the transmittance from ``at`` toward its light (a constant for the derivatives), looked
-    up or marched only for ``visible`` samples (opacity > 0: the others add nothing)."""
+    up or marched only for ``visible`` samples (opacity > 0: the others add nothing);
+    ``shared``: lights' transmittances already looked up for the sample's unit step."""
     n_directional = len(lights) - len(positional)
     out = []
     for index, (w, E, *half) in enumerate(lights):
