@@ -287,8 +287,9 @@ def _view_target(args: argparse.Namespace) -> tuple[Volume, str, dict, dict]:
     read = dict(found.options)
     if found.to_world is not None:
         placed = volume.placed_by(found.to_world)
-        if np.allclose(placed.direction, volume.direction):  # a scale (and a shift, which
-            read["spacing"] = tuple(float(v) for v in placed.spacing)  # framing ignores)
+        # a scale (and a shift, which the framing ignores) is --spacing; a rotation has no flag
+        if np.allclose(placed.direction, volume.direction):
+            read["spacing"] = tuple(float(v) for v in placed.spacing)
         volume = placed
     return volume, str(found.path), found.parameters, read
 

@@ -73,8 +73,9 @@ LIGHT_FIELD_SCALE = (1 << LIGHT_FIELD_BITS) - 1
 
 #: The light volumes are looked up once a unit step, at the middle of its N samples, and
 #: that transmittance lights all N (the lattice is 2 voxels apart: the samples of a step lie
-#: within a quarter of its cell). Measured (bench_self_shadows, its ``per_sample`` row):
-#: the same error against ``exact`` as a lookup a sample, at lower cost from N = 2.
+#: within a quarter of its cell). Measured (bench_self_shadows, its
+#: ``light_volume_per_sample`` row): the same error against ``exact`` as a lookup a sample,
+#: at lower cost from N = 2.
 LOOKUP_ONCE_A_STEP = True
 
 #: Bytes of the largest light face table built (8 a light point: 1 a voxel at the default
@@ -129,8 +130,8 @@ class LightVolume:
         field = [light_fields(face) for face in faces]
         along_x = [dr.fma(f[0], field[1][k] - field[0][k], field[0][k]) for k in range(4)]
         along_y = [dr.fma(f[1], along_x[k + 1] - along_x[k], along_x[k]) for k in (0, 2)]
-        T = dr.fma(f[2], along_y[1] - along_y[0], along_y[0]) * (1.0 / LIGHT_FIELD_SCALE)
-        return dr.select(active, T, 0.0)
+        # inactive lanes gathered 0 in every field: their T is 0
+        return dr.fma(f[2], along_y[1] - along_y[0], along_y[0]) * (1.0 / LIGHT_FIELD_SCALE)
 
 
 def lattice_cell(g: mi.Point3f, n: tuple, m: tuple) -> tuple[list, list, list]:

@@ -123,6 +123,7 @@ class StreamedSlabs(SlabFile):
         self.data_file, self.offset = Path(data_file), int(offset)  # where the stream starts
         self.dtype, self.codec = np.dtype(dtype), codec
         self.skip = int(skip)  # decompressed bytes ahead of the data (NIfTI's header)
+        self._cursor: StreamCursor | None = None  # where the last read ended
 
     def _chunks(self):
         """The decompressed bytes, chunk by chunk."""
@@ -145,7 +146,7 @@ class StreamedSlabs(SlabFile):
         nx, ny, _ = self.volume.dims
         start = self.skip + first * self.plane * self.dtype.itemsize
         size = (last - first) * self.plane * self.dtype.itemsize
-        cursor = getattr(self, "_cursor", None)
+        cursor = self._cursor
         if cursor is None or start < cursor.position:
             cursor = self._cursor = StreamCursor(self._chunks())
         out = cursor.take(start, size)

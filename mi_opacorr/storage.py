@@ -272,14 +272,14 @@ HISTOGRAM_PART = 1 << 18
 
 
 def brick_histogram(lanes: np.ndarray, layout: Layout, resolution,
-                    rows: range | None = None) -> np.ndarray:
+                    brick_rows: range | None = None) -> np.ndarray:
     """Exact counts of every stored value (``counts[v]``: voxels of value ``v + offset``),
-    padding excluded, one brick row at a time (``rows``: those brick rows only)."""
+    padding excluded, one brick row at a time (``brick_rows``: those brick rows only)."""
     nx, ny, nz = resolution
     bx, by, bz = brick_counts(resolution)
     brick_row = by * bx * BRICK**3
     counts = np.zeros(2**layout.bits, np.int64)
-    for cz in range(bz) if rows is None else rows:
+    for cz in range(bz) if brick_rows is None else brick_rows:
         row = lanes[cz * brick_row:(cz + 1) * brick_row]
         if nx % BRICK == 0 and ny % BRICK == 0 and (cz + 1) * BRICK <= nz:  # no padding
             for start in range(0, row.size, HISTOGRAM_PART):  # bincount widens to int64

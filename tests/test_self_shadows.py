@@ -53,15 +53,18 @@ def smooth_blob(shape=(24, 24, 24)) -> np.ndarray:
     return (120.0 * np.exp(-2.5 * (x**2 + y**2 + z**2))).astype(np.float32)
 
 
+def sun_lit_blob(path, mode: str, oversampling: int) -> np.ndarray:
+    """RGB of the smooth blob at ``path``, shaded, lacroute, lit by one sun."""
+    d = scene_dict(volume_dict(path), width=24, height=24, transfer="shaded",
+                   correction="lacroute", oversampling=oversampling,
+                   termination_threshold=1.0, self_shadows=mode)
+    d["sun"] = light([0.5, -0.4, -1.0])
+    return render(mi.load_dict(d))[..., :3]
+
+
 def test_light_volume_is_near_exact(llvm, write_grid):
     path = write_grid(smooth_blob())
-    images = {}
-    for mode in ("off", "exact", "light_volume"):
-        d = scene_dict(volume_dict(path), width=24, height=24, transfer="shaded",
-                       correction="lacroute", oversampling=2, termination_threshold=1.0,
-                       self_shadows=mode)
-        d["sun"] = light([0.5, -0.4, -1.0])
-        images[mode] = render(mi.load_dict(d))[..., :3]
+    images = {mode: sun_lit_blob(path, mode, 2) for mode in ("off", "exact", "light_volume")}
     error = np.abs(images["light_volume"] - images["exact"]).mean()
     shadow = np.abs(images["off"] - images["exact"]).mean()
     assert shadow > 10 * error  # the shadow is much larger than the light volume's error
@@ -81,11 +84,7 @@ def test_light_volume_once_a_step_is_near_a_lookup_a_sample(llvm, write_grid, mo
     for name, mode, once in (("exact", "exact", True), ("step", "light_volume", True),
                              ("sample", "light_volume", False)):
         monkeypatch.setattr(S, "LOOKUP_ONCE_A_STEP", once)
-        d = scene_dict(volume_dict(path), width=24, height=24, transfer="shaded",
-                       correction="lacroute", oversampling=3, termination_threshold=1.0,
-                       self_shadows=mode)
-        d["sun"] = light([0.5, -0.4, -1.0])
-        images[name] = render(mi.load_dict(d))[..., :3]
+        images[name] = sun_lit_blob(path, mode, 3)
     apart = np.abs(images["step"] - images["sample"]).mean()
     error = np.abs(images["sample"] - images["exact"]).mean()
     assert 0.0 < apart < 0.5 * error, (apart, error)
