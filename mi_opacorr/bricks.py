@@ -24,6 +24,7 @@ voxels. A dead actor is restarted (it rereads its slab) and its call retried by 
 from __future__ import annotations
 
 import copy
+import ctypes
 import logging
 import math
 import os
@@ -147,12 +148,14 @@ class SlabRenderer:
         self.grid = {**storage.plugin_properties(source.layers(slab.za, slab.zb),
                                                  self.volume.to_world()),
                      "z_origin": slab.za, "nz_total": self.depth}
+        return_freed_heap()  # the parts read, decompressed and packed
 
     def statistics(self, histogram: bool) -> tuple:
         """``(max, values, counts)`` of the layers the slab owns (values/counts if asked):
         from its packed bricks (the owned layers are whole brick rows), else read again."""
         if self.grid["bricked"]:
             values, counts = self._brick_histogram()
+            return_freed_heap()  # the counting's parts
             top = float(values[-1]) if len(values) else 0.0
             return (top, values, counts) if histogram else (top, None, None)
         data = storage.slab(self.source.slab(self.slab.z0, self.slab.z1), 0,
@@ -207,6 +210,16 @@ class SlabRenderer:
         with open("/proc/self/status") as f:
             line = next(row for row in f if row.startswith("VmHWM:"))
         return int(line.split()[1]) * 1024
+
+
+def return_freed_heap() -> None:
+    """Give the heap's freed pages back to the system (glibc's ``malloc_trim``): the parts a
+    slab is read, decompressed and packed in are freed, but glibc keeps their pages in the
+    process for reuse, where they count towards its resident memory (a no-op without glibc)."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 # --------------------------------------------------------------------------- the driver

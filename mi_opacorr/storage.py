@@ -240,11 +240,9 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
     # copies 8x fewer elements
     wide = layout.bits * BRICK // 64
     lo_rows, hi_rows = [], []
-    cores = slabs(values, BRICK)
-    _, core = next(cores)
-    before = None  # the previous row's last MACRO_APRON slices
-    for cz in range(bz):
-        after = next(cores, (None, None))[1]  # the next row (its first slices are the apron)
+    pending = tail = None  # the last row's planes (awaiting the next row's first slices)
+    for z0, core in slabs(values, BRICK):  # one brick row at a time: memory = one row
+        cz = z0 // BRICK
         stored = (core - layout.offset if layout.offset else core).astype(layout.lane_type,
                                                                            copy=False)
         widths = ((0, BRICK - core.shape[0]), (0, by * BRICK - ny), (0, bx * BRICK - nx))
@@ -253,22 +251,40 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
         rows = stored.view(np.uint64).reshape(BRICK, by, BRICK, bx, wide)
         target = lanes[cz * brick_row:(cz + 1) * brick_row].view(np.uint64)
         target.reshape(by, bx, BRICK, BRICK, wide)[...] = rows.transpose(1, 3, 0, 2, 4)
-        # the row's macro cells span its slices and MACRO_APRON slices on either side
-        parts = [p for p in (before, core, None if after is None else after[:MACRO_APRON])
-                 if p is not None]
-        lo = np.minimum.reduce([p.min(axis=0, keepdims=True) for p in parts])
-        hi = np.maximum.reduce([p.max(axis=0, keepdims=True) for p in parts])
-        for axis in (1, 2):
-            lo = _cell_reduce_blocks(lo, axis, MACRO_CELL, MACRO_APRON, np.min)
-            hi = _cell_reduce_blocks(hi, axis, MACRO_CELL, MACRO_APRON, np.max)
-        lo_rows.append(lo)
-        hi_rows.append(hi)
-        before, core = core[-MACRO_APRON:], after
+        # a row's macro cells span its slices and MACRO_APRON slices on either side
+        head = _plane_range(core[:MACRO_APRON])
+        if pending is not None:
+            _finish_cell_ranges(_combine_ranges(pending, head), lo_rows, hi_rows)
+        pending = _plane_range(core) if tail is None else _combine_ranges(
+            _plane_range(core), tail)
+        tail = _plane_range(core[-MACRO_APRON:])
+        del core, stored, rows, head  # before the next row is read
+    _finish_cell_ranges(pending, lo_rows, hi_rows)
     return np.concatenate(lo_rows), np.concatenate(hi_rows)
 
 
-#: Lanes counted at a time: ``np.bincount`` widens its input to 64-bit integers (2 MiB here).
-HISTOGRAM_PART = 1 << 18
+def _plane_range(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(min, max)`` of a slab part along z, as ``[1, y, x]`` planes (copies)."""
+    return part.min(axis=0, keepdims=True), part.max(axis=0, keepdims=True)
+
+
+def _combine_ranges(a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarray]:
+    return np.minimum(a[0], b[0]), np.maximum(a[1], b[1])
+
+
+def _finish_cell_ranges(planes: tuple, lo_rows: list, hi_rows: list) -> None:
+    """One brick row's ``[1, y, x]`` range planes reduced to its macro cells, appended."""
+    lo, hi = planes
+    for axis in (1, 2):
+        lo = _cell_reduce_blocks(lo, axis, MACRO_CELL, MACRO_APRON, np.min)
+        hi = _cell_reduce_blocks(hi, axis, MACRO_CELL, MACRO_APRON, np.max)
+    lo_rows.append(lo)
+    hi_rows.append(hi)
+
+
+#: Lanes counted at a time: ``np.bincount`` widens its input to 64-bit integers (512 KiB
+#: here; a slab worker's heap keeps its largest temporary: bench_slab_files).
+HISTOGRAM_PART = 1 << 16
 
 
 def brick_histogram(lanes: np.ndarray, layout: Layout, resolution,

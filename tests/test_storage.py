@@ -73,6 +73,19 @@ def test_device_fetch_reads_every_voxel(llvm, rng):
         np.testing.assert_array_equal(got, values.astype(np.float32).ravel(), err_msg=name)
 
 
+def test_packing_ranges_for_every_row_count(rng):
+    """The ranges taken while packing one brick row at a time (each row's cells finished when
+    the next row's first slices arrive) equal numpy's, for one row, whole rows and a thin
+    last row."""
+    layout = storage.Layout(8)
+    for depth in (1, 3, 8, 16, 17, 26):
+        values = rng.integers(0, 256, (depth, 11, 9)).astype(np.uint8)
+        bx, by, bz = storage.brick_counts(values.shape[::-1])
+        lanes = np.zeros(bx * by * bz * storage.BRICK**3, np.uint8)
+        ranges = storage.pack_bricks(values, layout, lanes)
+        for got, want in zip(ranges, storage.macro_ranges(values), strict=True):
+            np.testing.assert_array_equal(got, want, err_msg=f"depth {depth}")
+
 def test_bricks_round_trip_with_their_ranges_and_histogram(rng):
     """Bricked lanes hold every voxel (padding aside); the macro-cell ranges taken while
     packing and the histogram counted from the bricks equal numpy's of the plain grid."""
