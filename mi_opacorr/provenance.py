@@ -1,15 +1,18 @@
 """Where a figure's numbers come from: the code that produced them, recorded with the run.
 
 Every JSON sidecar (:func:`mi_opacorr.outputs.write_sidecar`) records :func:`record`: the git
-revision of the checkout (and whether it had uncommitted changes) and a content hash of the
-script and of every ``mi_opacorr`` module the run had imported. :func:`changed` compares a
-record with the files as they are now: ``python -m mi_opacorr.docgen --stale`` lists the
+revision of the checkout (and whether it had uncommitted changes) and, for the script and
+every ``mi_opacorr`` module the run had imported, a hash of its bytes and one of its code
+(:func:`code_hash`: the syntax tree without docstrings, so an edited comment or docstring
+changes no number). :func:`changed` compares a record with the files as they are now (by their
+code where the record has it): ``python -m mi_opacorr.docgen --stale`` lists the
 figures whose producing code changed after their run (or that predate the record), the runs
 to redo before their numbers describe the code.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import subprocess
 import sys
@@ -21,6 +24,23 @@ PACKAGE = Path(__file__).resolve().parent
 
 def file_hash(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def code_hash(path: Path) -> str:
+    """A hash of a Python file's code: its syntax tree without line numbers, comments or
+    docstrings (the hash of its bytes where it does not parse)."""
+    try:
+        tree = ast.parse(path.read_bytes())
+    except (SyntaxError, ValueError):
+        return file_hash(path)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
+                and body and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return hashlib.sha256(ast.dump(tree).encode()).hexdigest()[:16]
 
 
 def _git(*args: str) -> str | None:
@@ -49,19 +69,23 @@ def code_files() -> list[Path]:
 def record() -> dict:
     """The run's code: git revision, uncommitted changes, a hash per file."""
     status = _git("status", "--porcelain", "--untracked-files=no")
+    files = code_files()
     return {"revision": _git("rev-parse", "HEAD"),
             "uncommitted_changes": bool(status) if status is not None else None,
-            "files": {str(f.relative_to(ROOT)): file_hash(f) for f in code_files()}}
+            "files": {str(f.relative_to(ROOT)): file_hash(f) for f in files},
+            "code": {str(f.relative_to(ROOT)): code_hash(f) for f in files}}
 
 
 def changed(recorded: dict | None) -> list[str]:
-    """The recorded files whose content differs now (or that are gone); ``["(no record)"]``
-    for a sidecar written before records were kept."""
+    """The recorded files whose code differs now (their bytes, for a record without code
+    hashes), or that are gone; ``["(no record)"]`` for a sidecar written before records were
+    kept."""
     if not recorded or "files" not in recorded:
         return ["(no record)"]
+    by_code = "code" in recorded
     out = []
-    for name, digest in recorded["files"].items():
+    for name, digest in recorded["code" if by_code else "files"].items():
         path = ROOT / name
-        if not path.is_file() or file_hash(path) != digest:
+        if not path.is_file() or (code_hash if by_code else file_hash)(path) != digest:
             out.append(name)
     return out

@@ -25,6 +25,23 @@ def test_a_record_names_the_package_modules_and_finds_their_changes(tmp_path, mo
     assert provenance.changed(None) == ["(no record)"]
 
 
+def test_a_comment_or_docstring_edit_is_no_change_a_code_edit_is(tmp_path, monkeypatch):
+    monkeypatch.setattr(provenance, "ROOT", tmp_path)
+    (tmp_path / "mi_opacorr").mkdir()
+    module = tmp_path / "mi_opacorr" / "m.py"
+    module.write_text('"""Module."""\n\n\ndef f(x):\n    """Doc."""\n    return x + 1\n')
+    recorded = {"files": {}, "code": {"mi_opacorr/m.py": provenance.code_hash(module)}}
+    module.write_text('"""Module, reworded."""\n\n\ndef f(x):  # why\n    """Other."""\n\n'
+                      '    return x + 1\n')
+    assert provenance.changed(recorded) == []
+    module.write_text('"""Module."""\n\n\ndef f(x):\n    """Doc."""\n    return x + 2\n')
+    assert provenance.changed(recorded) == ["mi_opacorr/m.py"]
+    module.write_text('"""Module."""\n\n\ndef f(x):\n    return "Doc."\n')  # a string returned
+    assert provenance.changed(recorded) == ["mi_opacorr/m.py"]
+    # a record without code hashes is compared by bytes
+    assert provenance.changed({"files": {"mi_opacorr/m.py": "0" * 16}}) == ["mi_opacorr/m.py"]
+
+
 def test_docgen_lists_the_quoted_runs_whose_code_changed(tmp_path, monkeypatch):
     figures, sources = tmp_path / "figures", tmp_path / "docs" / "src"
     figures.mkdir()
@@ -32,7 +49,8 @@ def test_docgen_lists_the_quoted_runs_whose_code_changed(tmp_path, monkeypatch):
     (sources / "x.md").write_text("{{a.csv : v}} and {{b.json : wall_time_s}}\n")
     fresh = provenance.record()
     (figures / "a.json").write_text(json.dumps({"provenance": fresh}))
-    old = {"files": {**fresh["files"], "mi_opacorr/provenance.py": "0" * 16}}
+    old = {"files": fresh["files"],
+           "code": {**fresh["code"], "mi_opacorr/provenance.py": "0" * 16}}
     (figures / "b.json").write_text(json.dumps({"provenance": old}))
     monkeypatch.setattr(docgen, "FIGURES", figures)
     monkeypatch.setattr(docgen, "SOURCES", sources)
