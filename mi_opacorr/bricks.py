@@ -212,6 +212,33 @@ class SlabRenderer:
         return int(line.split()[1]) * 1024
 
 
+#: The volume of :func:`worker_baseline_rss`: every plugin and kernel path loaded, no data.
+BASELINE_SIZE = 8
+
+
+class _BaselineWorker(SlabRenderer):
+    """A slab actor without a slab, that has rendered a BASELINE_SIZE^3 volume."""
+
+    def __init__(self, variant: str, view: str) -> None:
+        from .volume_io import Volume
+        set_variant(variant)
+        tiny = Volume(np.full((BASELINE_SIZE,) * 3, 100, np.uint8))
+        mi.render(mi.load_dict(volume_scene(tiny, view, (BASELINE_SIZE,) * 2,
+                                            termination_threshold=1.0)))
+
+
+def worker_baseline_rss(ray, view: str = DEFAULT_VIEW) -> int:
+    """Peak RSS in bytes of a slab actor that has rendered a BASELINE_SIZE^3 volume at as
+    many pixels: what every worker holds whatever its slab (Python, Ray's worker, Mitsuba
+    and the plugins a render loads, Dr.Jit, LLVM). A worker's memory is this, about 1.2 x
+    its slab (bench_slab_files, bench_bricks) and its share of a frame."""
+    actor = ray.remote(_BaselineWorker).remote(mi.variant(), view)
+    try:
+        return ray.get(actor.peak_rss.remote())
+    finally:
+        ray.kill(actor)
+
+
 def return_freed_heap() -> None:
     """Give the heap's freed pages back to the system (glibc's ``malloc_trim``): the parts a
     slab is read, decompressed and packed in are freed, but glibc keeps their pages in the

@@ -8,7 +8,8 @@ K's work): the time to start the actors (each reads and packs its slab), the fir
 (kernel compile included), the warm frames (median of ``--repeats``), of which the slabs'
 shares and the driver's compositing and splat; each actor's peak RSS (VmHWM) against the
 target 1.2 x volume / K + the image, and against that plus an idle actor's own memory
-(Python, Mitsuba, Dr.Jit, LLVM: measured on an actor that loads nothing); the image's max
+(:func:`mi_opacorr.bricks.worker_baseline_rss`: an actor that has rendered an 8^3 volume -
+Python, Ray's worker, Mitsuba and its plugins, Dr.Jit, LLVM); the image's max
 difference from the single-process render (``mi-opacorr render``'s scene in a process of
 its own, whose peak RSS and times are recorded too). The machine has 2 cores: K actors
 share them, so frame times show overheads, not a cluster's speed-up.
@@ -34,7 +35,7 @@ import matplotlib
 import numpy as np
 
 from mi_opacorr import harness
-from mi_opacorr.bricks import BrickedRenderer, SlabRenderer
+from mi_opacorr.bricks import BrickedRenderer, worker_baseline_rss
 from mi_opacorr.outputs import write_csv
 from mi_opacorr.scenes import generated_dir
 
@@ -99,26 +100,12 @@ def single_process(path: Path, size: int, resolution: int, out: Path) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def idle_actor_rss(ray) -> int:
-    """Peak RSS of an actor that set the variant and loaded nothing."""
-
-    class Idle(SlabRenderer):
-        def __init__(self) -> None:  # the process's own memory only
-            from mi_opacorr.registration import set_variant
-            set_variant("llvm_ad_rgb")
-
-    actor = ray.remote(Idle).remote()
-    rss = ray.get(actor.peak_rss.remote())
-    ray.kill(actor)
-    return rss
-
-
 def bricked(path: Path, size: int, k: int, resolution: int, repeats: int) -> dict:
     import ray
 
     ray.init(num_cpus=k, include_dashboard=False, log_to_driver=False)
     try:
-        idle = idle_actor_rss(ray)
+        idle = worker_baseline_rss(ray, VIEW)
         t0 = time.perf_counter()
         renderer = BrickedRenderer(path, k, load_options={"dims": (size,) * 3,
                                                           "dtype": "uint8"},

@@ -5,8 +5,9 @@ gzip NRRD and as a folder of TIFF slices; for K in ``--bricks`` on a local Ray c
 CPUs: each slab actor's peak RSS (VmHWM) after it has read and packed its slab
 (:mod:`mi_opacorr.slab_files`: raw mapped, NRRD decompressed sequentially keeping its
 layers, TIFF by pages), against the target 1.2 x volume / K + the image, above an idle
-actor's own memory (one that has rendered an 8^3 volume: Python, Mitsuba and its plugins,
-Dr.Jit, LLVM), kernels from a warm cache, and the frame's max difference from the
+actor's own memory (:func:`mi_opacorr.bricks.worker_baseline_rss`: an actor that has
+rendered an 8^3 volume - Python, Ray's worker, Mitsuba and its plugins, Dr.Jit, LLVM),
+kernels from a warm cache, and the frame's max difference from the
 raw file's bricked render (the same volume: 0).
 
 Outputs: figures/bench_slab_files.{csv,json}.
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from mi_opacorr import cpu, harness
-from mi_opacorr.bricks import BrickedRenderer, SlabRenderer
+from mi_opacorr.bricks import BrickedRenderer, worker_baseline_rss
 
 NAME = "bench_slab_files"
 VIEW = "30,20"
@@ -51,32 +52,6 @@ def write(folder: Path, data: np.ndarray) -> dict:
             "gzip NRRD": (folder / "v.nrrd", {}), "TIFF stack": (stack, {})}
 
 
-#: The idle actor's volume: every plugin and the JIT loaded, no data to speak of.
-IDLE_SIZE = 8
-
-
-def idle_rss(ray) -> int:
-    """Peak RSS of an actor that has rendered an IDLE_SIZE^3 volume at IDLE_SIZE^2 pixels:
-    what every slab worker holds whatever its slab (Python, Mitsuba and the plugins a
-    render loads, Dr.Jit, LLVM)."""
-    class Idle(SlabRenderer):
-        def __init__(self) -> None:
-            import mitsuba as mi
-
-            from mi_opacorr.registration import set_variant
-            from mi_opacorr.volume_io import Volume
-            from mi_opacorr.volume_scenes import volume_scene
-            set_variant("llvm_ad_rgb")
-            tiny = Volume(np.full((IDLE_SIZE,) * 3, 100, np.uint8))
-            mi.render(mi.load_dict(volume_scene(tiny, VIEW, (IDLE_SIZE,) * 2,
-                                                termination_threshold=1.0)))
-
-    actor = ray.remote(Idle).remote()
-    rss = ray.get(actor.peak_rss.remote())
-    ray.kill(actor)
-    return rss
-
-
 def warm_kernel_cache(raw: tuple, bricks: int, resolution: int) -> None:
     """One frame of the K slabs before any is measured: their kernels (each slab's faces
     are its kernel's constants) then come from Dr.Jit's disk cache, as on a second render
@@ -103,7 +78,7 @@ def main() -> None:
         for k in (int(v) for v in run.args.bricks.split(",")):
             ray.init(num_cpus=k, include_dashboard=False, log_to_driver=False)
             try:
-                idle = idle_rss(ray)
+                idle = worker_baseline_rss(ray, VIEW)
                 warm_kernel_cache(files["raw"], k, resolution)
                 images = {}
                 for kind, (path, options) in files.items():
