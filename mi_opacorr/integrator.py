@@ -256,7 +256,8 @@ PARAMETER_TABLE
             self.grid.cache = cache
 
     def _settle_reads(self, scene: mi.Scene) -> None:
-        """``auto``: the planner's choice, measured once on this machine (or read from its
+        """``auto``: the planner's choices (the read strategy; whether skipping pays where
+        the empty cells leave it open), measured once on this machine (or read from its
         cache), before the first render, with the render's own march."""
         jitter = mi.Float(0.5) if self.jitter else None
 
@@ -266,6 +267,7 @@ PARAMETER_TABLE
                                    offset=jitter)
 
         self._reads.settle(march)
+        plans.settle_skipping(self, march)
 
     @property
     def read_choice(self) -> dict:

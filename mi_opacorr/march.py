@@ -54,6 +54,8 @@ class Plan:
         # preintegrated gray: the table's emission; shaded: the back sample's colour
         self.table_emission = not shaded
         self.skip = None  # an empty_space.MacroGrid: the primal steps over empty macro cells
+        # (cache key, MacroGrid) where the planner has yet to measure whether skipping pays
+        self.skip_open = None
         # (lo, hi) grid box of the cells that are not empty (empty_space.visible_box): the primal
         # marches only the unit steps with a sample in it (None: the whole box)
         self.visible = None

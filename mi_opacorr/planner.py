@@ -7,8 +7,10 @@ of at least :data:`PLANNER_MIN_VOXELS`), each applicable strategy is installed i
 times the render's own march over a few thousand rays (:mod:`mi_opacorr.calibration`). The
 winner (:func:`choose`) is installed and stored in the plan cache, keyed by CPU (model, LLVM
 target, lanes, cores), variant, data type, size class, transfer and N: the next load of a
-like volume on this machine takes it at once and measures nothing. A corrupt cache file is
-ignored with a log line. Every strategy gives the same image, so the choice changes speed
+like volume on this machine takes it at once and measures nothing. Whether empty-space
+skipping pays where a grid's share of empty cells leaves it open (``plans.skipping_pays``)
+is measured and cached alike (:func:`plan_skipping`). A corrupt cache file is ignored with a
+log line. Every strategy gives the same image, so the choice changes speed
 only.
 """
 
@@ -19,6 +21,7 @@ import math
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import mitsuba as mi
@@ -175,6 +178,61 @@ def plan(grid, need: Need, key: str, install: Callable[[ReadStrategy], None],
             "calibration_s": round(seconds, 3), "compile_ms": round(compile_ms, 1)}
 
 
+#: The two marches :func:`plan_skipping` times: stepping over empty cubes, or not.
+SKIP, MARCH = "skip", "march"
+
+
+@dataclass(frozen=True)
+class _Marching:
+    name: str  # SKIP or MARCH, as the calibration names what it times
+
+
+def skip_key(read_key: str, correction: str, fraction: float) -> str:
+    """The cache key of a skipping choice: the read plan's problem, the correction (its
+    cost a sample) and the share of empty cells, to a tenth (the break-even is smooth)."""
+    return f"{read_key}|skip|{correction}|{math.floor(10.0 * fraction) / 10.0:.1f}"
+
+
+#: How much faster the calibration march must run with the skips to take them: its
+#: orthographic rays, a pixel a voxel, meet empty space more evenly than a perspective
+#: frame's (the foot at N = 1 on AMD Zen 3: the skips 5 % faster in the calibration, frames
+#: 0.72-1.07x along -z, +x and 30,20); below it the plain march, the simpler kernel.
+SKIP_MARGIN = 0.10
+
+
+def choose_skipping(timings: dict[str, float]) -> bool:
+    """Skip where it is faster by more than :data:`SKIP_MARGIN`."""
+    return timings[SKIP] < timings[MARCH] * (1.0 - SKIP_MARGIN)
+
+
+def cached_skipping(key: str, cache: PlanCache | None = None) -> bool | None:
+    """The cached skipping choice of ``key``, or None."""
+    entry = (cache or PlanCache()).get(key)
+    if entry is None or set(entry["timings_ms"]) != {SKIP, MARCH}:
+        return None
+    return choose_skipping(entry["timings_ms"])
+
+
+def plan_skipping(grid, key: str, toggle: Callable[[bool], None], march: Callable,
+                  cache: PlanCache | None = None) -> dict:
+    """Time the render's march over the calibration rays with and without the steps over
+    empty cubes (``toggle(on)``), keep the faster, store it; ``{skipping, timings_ms,
+    calibration_s}`` for the logs."""
+    cache = cache or PlanCache()
+    start = time.perf_counter()
+    data_bytes = grid.data().nbytes if grid.compact else 4 * grid.voxels
+    timings, _ = calibration.calibrate([_Marching(SKIP), _Marching(MARCH)],
+                                       lambda option: toggle(option.name == SKIP), march,
+                                       grid, lambda _: data_bytes)
+    on = choose_skipping(timings)
+    toggle(on)
+    cache.put(key, {"version": CACHE_VERSION, "timings_ms": timings,
+                    "chosen": SKIP if on else MARCH, "cpu": cpu.describe(),
+                    "date": time.strftime("%Y-%m-%d")})
+    return {"skipping": on, "timings_ms": timings,
+            "calibration_s": round(time.perf_counter() - start, 3)}
+
+
 class Reads:
     """How one integrator reads its grid: the strategy installed (:attr:`strategy`, its
     second table :attr:`packed`) and why (:attr:`choice`). At load: ``read_strategy``
@@ -234,4 +292,15 @@ def describe(choice: dict) -> str:
     if "calibration_s" in choice:
         line += (f"; {choice['calibration_s']:.2f} s in all, of which compiling "
                  f"{choice['compile_ms'] / 1e3:.2f} s")
-    return line + ")"
+    line += ")"
+    if "skipping" in choice:
+        line += "; " + describe_skipping(choice["skipping"])
+    return line
+
+
+def describe_skipping(choice: dict) -> str:
+    """One line: whether the march skips empty space and the timings it was chosen by."""
+    timings = choice["timings_ms"]
+    return (f"empty-space skipping {'on' if choice['skipping'] else 'off'} (measured: "
+            f"{SKIP} {timings[SKIP]:.1f} ms, {MARCH} {timings[MARCH]:.1f} ms; "
+            f"{choice['calibration_s']:.2f} s)")

@@ -15,7 +15,7 @@ import copy
 import drjit as dr
 import mitsuba as mi
 
-from . import corner_cache, march, trace_constants, transfer, wavefront
+from . import corner_cache, march, planner, trace_constants, transfer, wavefront
 from .classification import PreintegrationTable, TransferTable
 from .corrections import CORRECTIONS
 from .empty_space import MacroGrid
@@ -33,9 +33,38 @@ MIN_EMPTY_FRACTION = 0.05
 SKIP_BREAK_EVEN_AT_UNIT_SAMPLING = 0.30
 
 
+#: From this share of empty macro cells up, skipping pays on every CPU measured
+#: (bench_skipping: each CT under its window preset, 66-83 % empty, 1.38-3.46x faster on AMD
+#: Zen 3); between MIN_EMPTY_FRACTION and it the break-even depends on the CPU (29 % empty at
+#: N = 2: even on the Intel VM, 0.95x on Zen 3), so the planner measures there.
+SKIP_ALWAYS_FRACTION = 0.5
+
+
 def min_empty_fraction(oversampling: int) -> float:
-    """The share of empty macro cells from which empty-space skipping is taken."""
+    """The share of empty macro cells from which the built-in rule takes empty-space
+    skipping (where the planner has not measured)."""
     return max(MIN_EMPTY_FRACTION, SKIP_BREAK_EVEN_AT_UNIT_SAMPLING / oversampling)
+
+
+def skipping_pays(integrator, macro: MacroGrid) -> bool:
+    """Whether the march steps over cubes of empty cells: never below MIN_EMPTY_FRACTION
+    of empty cells, always from SKIP_ALWAYS_FRACTION; between, what the planner measured on
+    this machine (its cache), else the built-in rule until the first render measures
+    (``plan.skip_open``; where the planner applies: a whole grid of at least
+    ``planner.PLANNER_MIN_VOXELS``)."""
+    fraction = macro.fraction
+    if fraction < MIN_EMPTY_FRACTION or fraction >= SKIP_ALWAYS_FRACTION:
+        return fraction >= SKIP_ALWAYS_FRACTION
+    rule = fraction >= min_empty_fraction(integrator.oversampling)
+    grid = integrator.grid
+    if grid.slab_depth is not None or grid.voxels < planner.PLANNER_MIN_VOXELS:
+        return rule
+    key = planner.skip_key(integrator._reads.key, integrator.correction, fraction)
+    cached = planner.cached_skipping(key)
+    if cached is None:
+        integrator._plan.skip_open = key, macro
+        return rule
+    return cached
 
 
 #: The oversampling from which shaded renders without gradient words reuse the last cell's
@@ -114,11 +143,11 @@ def install_empty_space(integrator, ranges: tuple) -> None:
     (not for preintegrated segments, registered corrections or scalar variants, and not
     where ``empty_space_skipping`` is off): each ray marched only where its box meets
     the cells that are not empty (``plan.visible``), and the steps over cubes of empty
-    macro cells (``plan.skip``) where at least :func:`min_empty_fraction` of the cells
-    are empty (below, the per-step lookup costs more than it saves). ``dynamic``: the
+    macro cells (``plan.skip``) where that pays (:func:`skipping_pays`: the per-step lookup
+    can cost more than it saves). ``dynamic``: the
     cells under the kernel's opacity table, both always on and the box a kernel input, so
     that a new transfer function is new cells for the same kernel."""
-    integrator._plan.skip = integrator._plan.visible = None
+    integrator._plan.skip = integrator._plan.visible = integrator._plan.skip_open = None
     built_in = integrator.correction in CORRECTIONS
     if (not integrator.empty_space_skipping or integrator._preintegrated or not built_in
             or integrator.grid.scalar):  # scalar variants: no gathers of the cell distances
@@ -138,8 +167,26 @@ def install_empty_space(integrator, ranges: tuple) -> None:
         integrator._plan.skip = macro
         return
     integrator._plan.visible = macro.visible
-    if macro.fraction >= min_empty_fraction(integrator.oversampling):
+    if skipping_pays(integrator, macro):
         integrator._plan.skip = macro
+
+
+def settle_skipping(integrator, march) -> None:
+    """Where :func:`skipping_pays` left the choice open: the planner times the render's own
+    ``march`` with and without the skips (once on this machine: cached), keeps the faster
+    and says so in the render log; the twins' cells follow."""
+    if integrator._plan.skip_open is None:
+        return
+    key, macro = integrator._plan.skip_open
+    integrator._plan.skip_open = None
+
+    def toggle(on: bool) -> None:
+        integrator._plan.skip = macro if on else None
+
+    choice = planner.plan_skipping(integrator.grid, key, toggle, march)
+    integrator._reads.choice = {**integrator._reads.choice, "skipping": choice}
+    mi.Log(mi.LogLevel.Info, "opacorr: " + planner.describe_skipping(choice))
+    integrator._axis_views.transfer_changed(integrator)
 
 
 def kernel_input_box(box: tuple | None, resolution: tuple) -> tuple:

@@ -11,7 +11,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_opacorr import calibration, load_volume, parameters, planner, read_strategies
+from mi_opacorr import calibration, load_volume, parameters, planner, plans, read_strategies
 from mi_opacorr.volume_scenes import volume_scene
 
 pytestmark = pytest.mark.usefixtures("llvm")
@@ -227,3 +227,65 @@ def test_calibration_rays_cross_the_volume():
         # oblique: the image's corners lie beside the volume's silhouette, as in a render
         assert 0.8 * rays <= len(o) <= 1.2 * rays and len(o) % calibration.TILE**2 == 0
         assert hits.mean() >= (1.0 if 0.0 in direction else 0.6), direction
+
+
+@pytest.fixture(scope="module")
+def quarter_air(tmp_path_factory):
+    """32^3 8-bit noise with air where x < 12: a quarter of the macro cells empty, a share
+    at which whether skipping pays depends on the machine."""
+    data = np.random.default_rng(38).integers(1, 256, (32, 32, 32)).astype(np.uint8)
+    data[:, :, :12] = 0
+    path = tmp_path_factory.mktemp("quarter_air") / "quarter_air.raw"
+    data.tofile(path)
+    return load_volume(path, dims=(32, 32, 32), dtype="uint8")
+
+
+SKIP_PARAMETERS = {"oversampling": 2, "termination_threshold": 1.0}
+
+
+def test_the_planner_measures_whether_skipping_pays(quarter_air, planned, monkeypatch):
+    timed = fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0, "skip": 4.0,
+                                        "march": 6.0})
+    scene = mi.load_dict(volume_scene(quarter_air, "30,20", RESOLUTION, **SKIP_PARAMETERS))
+    integrator = scene.integrator()
+    key, macro = integrator._plan.skip_open
+    assert plans.MIN_EMPTY_FRACTION <= macro.fraction < plans.SKIP_ALWAYS_FRACTION
+    image = np.asarray(mi.render(scene))
+    assert timed[-2:] == ["skip", "march"] and integrator._plan.skip is macro
+    assert integrator.read_choice["skipping"]["skipping"] is True
+    assert "empty-space skipping on (measured: skip 4.0 ms, march 6.0 ms" in \
+        planner.describe(integrator.read_choice)
+    # the next load takes the cached choice: nothing measured, the same image
+    timed.clear()
+    again = mi.load_dict(volume_scene(quarter_air, "30,20", RESOLUTION, **SKIP_PARAMETERS))
+    assert again.integrator()._plan.skip_open is None
+    assert again.integrator()._plan.skip is not None
+    np.testing.assert_array_equal(np.asarray(mi.render(again)), image)
+    assert timed == []
+
+
+def test_the_plain_march_where_it_is_faster_the_same_image(quarter_air, planned, monkeypatch):
+    fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0, "skip": 6.0, "march": 4.0})
+    scene = mi.load_dict(volume_scene(quarter_air, "30,20", RESOLUTION, **SKIP_PARAMETERS))
+    image = np.asarray(mi.render(scene))
+    assert scene.integrator()._plan.skip is None
+    assert scene.integrator()._plan.visible is not None  # the ray clip stays: it is free
+    off = mi.load_dict(volume_scene(quarter_air, "30,20", RESOLUTION,
+                                    empty_space_skipping=False, **SKIP_PARAMETERS))
+    np.testing.assert_array_equal(np.asarray(mi.render(off)), image)
+
+
+def test_skipping_outside_the_open_band_measures_nothing(volumes, planned, monkeypatch):
+    """Few empty cells: no skips; most cells empty: skips; neither measured."""
+    folder, _ = planned
+    data = np.random.default_rng(39).integers(1, 256, (32, 32, 32)).astype(np.uint8)
+    data[:, :, :20] = 0  # half the macro cells are air
+    data.tofile(folder / "half_air.raw")
+    half_air = load_volume(folder / "half_air.raw", dims=(32, 32, 32), dtype="uint8")
+    timed = fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0})
+    for volume, skips in ((volumes["uint8"], False), (half_air, True)):
+        scene = mi.load_dict(volume_scene(volume, "30,20", RESOLUTION, **SKIP_PARAMETERS))
+        plan = scene.integrator()._plan
+        assert plan.skip_open is None and (plan.skip is not None) == skips
+        mi.render(scene)
+        assert "skip" not in timed and "skipping" not in scene.integrator().read_choice
