@@ -19,8 +19,12 @@ A tag is ``{{FILE : WHAT : FILTERS : FORMAT}}`` (the last two optional):
 
 ``{{parameters}}`` is the parameter table (:func:`mi_opacorr.parameters.markdown_table`).
 Run ``python -m mi_opacorr.docgen`` after rerunning a script; a tag that matches no row, or
-several without an aggregate, is an error naming the tag. ``--stale`` lists the quoted
-figures whose producing code changed after their run (:mod:`mi_opacorr.provenance`).
+several without an aggregate, is an error naming the tag. A number from a run whose code has
+changed since (:mod:`mi_opacorr.provenance`; a file without a sidecar belongs to the run whose
+sidecar's name is its name's longest prefix, e.g. ``bench_user_path_zen3_summary.csv`` to
+``bench_user_path_zen3.json``) is marked :data:`STALE_MARK`, and a document with one ends with
+:data:`STALE_NOTE`; a run's machine (``machine.*``) is not marked. ``--stale`` lists those runs
+and the files that changed.
 """
 
 from __future__ import annotations
@@ -46,6 +50,14 @@ OUTPUTS = {"README.md": "README.md"}
 
 TAG = re.compile(r"\{\{(.+?)\}\}", re.DOTALL)
 AGGREGATES = {"min": min, "max": max, "median": statistics.median, "mean": statistics.fmean}
+
+
+#: The mark after a number whose run's code has changed since the run, and the note that
+#: ends a document with one.
+STALE_MARK = "†"
+STALE_NOTE = ("\n† From a run of code that has changed since: `python -m mi_opacorr.docgen "
+              "--stale` names the runs and the files; rerunning a run's script updates its "
+              "numbers.\n")
 
 
 class DocError(ValueError):
@@ -102,9 +114,14 @@ def _format(value, spec: str) -> str:
     return text.rstrip(".") if "#" in spec else text  # "#.3g": 1.00, 0.999, 463 (not "463.")
 
 
+def _parts(tag: str) -> list[str]:
+    """A tag's fields: FILE, WHAT, FILTERS, FORMAT (a colon between spaces separates)."""
+    return [p.strip() for p in re.split(r"\s:(?=\s|$)", tag)]
+
+
 def resolve(tag: str) -> str:
     """The text a tag stands for."""
-    parts = [p.strip() for p in re.split(r"\s:(?=\s|$)", tag)]
+    parts = _parts(tag)
     if parts == ["parameters"]:
         return markdown_table()
     if len(parts) < 2:
@@ -166,10 +183,48 @@ def _aggregate(rows: list[dict], what: str, spec: str) -> str:
 
 
 def render(text: str, template: str = "") -> str:
-    """A template with every tag replaced by its value (and a first line saying so)."""
+    """A template with every tag replaced by its value, marked where its run is stale (and
+    a first line saying the file is generated)."""
     note = (f"<!-- generated from docs/src/{template} by python -m mi_opacorr.docgen: edit "
             "the template, not this file -->\n" if template else "")
-    return note + TAG.sub(lambda m: resolve(m.group(1)), text)
+    marked = []
+
+    def value(match) -> str:
+        tag = match.group(1)
+        if not _from_stale_run(tag):
+            return resolve(tag)
+        marked.append(tag)
+        return resolve(tag) + STALE_MARK
+
+    body = TAG.sub(value, text)
+    return note + body + (STALE_NOTE if marked else "")
+
+
+def sidecar_of(name: str) -> Path | None:
+    """The JSON sidecar of the run that wrote ``figures/name``: its own, else the one whose
+    name is the longest prefix of it (at a ``_``); None where there is none."""
+    stem = name.rsplit(".", 1)[0]
+    while stem:
+        if (FIGURES / f"{stem}.json").is_file():
+            return FIGURES / f"{stem}.json"
+        stem = stem.rpartition("_")[0]
+    return None
+
+
+@cache
+def _changed(sidecar: Path) -> tuple[str, ...]:
+    record = json.loads(sidecar.read_text(encoding="utf-8")).get("provenance")
+    return tuple(provenance.changed(record))
+
+
+def _from_stale_run(tag: str) -> bool:
+    """Whether a tag quotes a result of a run whose code has changed since (not the run's
+    machine, nor the parameter table)."""
+    parts = _parts(tag)
+    if len(parts) < 2 or (parts[0].endswith(".json") and parts[1].startswith("machine.")):
+        return False
+    sidecar = sidecar_of(parts[0])
+    return sidecar is not None and bool(_changed(sidecar))
 
 
 def build(check: bool = False) -> list[Path]:
@@ -189,17 +244,13 @@ def stale_runs() -> dict[str, list[str]]:
     """Figures the documents quote whose producing code changed after their run (or that
     predate the records): JSON sidecar name -> the changed files."""
     names = r"\{\{\s*([\w.-]+\.(?:csv|json))\s*:"
-    quoted = {name.split(".")[0] for template in outputs()
+    quoted = {name for template in outputs()
               for name in re.findall(names, template.read_text(encoding="utf-8"))}
     out = {}
-    for stem in sorted(quoted):
-        sidecar = FIGURES / f"{stem}.json"
-        if not sidecar.is_file():
-            continue
-        record = json.loads(sidecar.read_text(encoding="utf-8")).get("provenance")
-        changed = provenance.changed(record)
+    for sidecar in sorted({sidecar_of(name) for name in quoted} - {None}):
+        changed = _changed(sidecar)
         if changed:
-            out[sidecar.name] = changed
+            out[sidecar.name] = list(changed)
     return out
 
 

@@ -56,3 +56,27 @@ def test_docgen_lists_the_quoted_runs_whose_code_changed(tmp_path, monkeypatch):
     monkeypatch.setattr(docgen, "SOURCES", sources)
     monkeypatch.setattr(docgen, "OUTPUTS", {})
     assert docgen.stale_runs() == {"b.json": ["mi_opacorr/provenance.py"]}
+
+
+def test_docgen_marks_the_numbers_of_stale_runs(tmp_path, monkeypatch):
+    """A number from a run whose code changed since is marked (a summary CSV by its run's
+    sidecar), the document ends with the note; a run's machine and fresh runs are not."""
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    fresh = provenance.record()
+    stale = {"files": fresh["files"],
+             "code": {**fresh["code"], "mi_opacorr/provenance.py": "0" * 16}}
+    (figures / "fresh_run.json").write_text(json.dumps({"provenance": fresh,
+                                                        "machine": {"cpu": "X"}}))
+    (figures / "fresh_run.csv").write_text("v\n1\n")
+    (figures / "stale_run.json").write_text(json.dumps({"provenance": stale, "n": 2,
+                                                        "machine": {"cpu": "Y"}}))
+    (figures / "stale_run_summary.csv").write_text("v\n3\n")
+    monkeypatch.setattr(docgen, "FIGURES", figures)
+    text = docgen.render("{{fresh_run.csv : v}} {{stale_run.json : n}} "
+                         "{{stale_run_summary.csv : v}} on {{stale_run.json : machine.cpu}}")
+    assert text == "1 2† 3† on Y" + docgen.STALE_NOTE
+    assert docgen.render("{{fresh_run.csv : v}} on {{fresh_run.json : machine.cpu}}") == \
+        "1 on X"
+    assert docgen.sidecar_of("stale_run_summary.csv") == figures / "stale_run.json"
+    assert docgen.sidecar_of("other.csv") is None
