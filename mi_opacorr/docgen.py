@@ -191,13 +191,12 @@ def render(text: str, template: str = "") -> str:
 
     def value(match) -> str:
         tag = match.group(1)
-        if not _from_stale_run(tag):
-            return resolve(tag)
-        marked.append(tag)
-        return resolve(tag) + STALE_MARK
+        stale = _from_stale_run(tag)
+        marked.append(stale)
+        return resolve(tag) + (STALE_MARK if stale else "")
 
     body = TAG.sub(value, text)
-    return note + body + (STALE_NOTE if marked else "")
+    return note + body + (STALE_NOTE if any(marked) else "")
 
 
 def sidecar_of(name: str) -> Path | None:
