@@ -11,6 +11,7 @@ Opacities must already lie in ``[0, 1]`` (the transfer function clamps them).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -100,17 +101,25 @@ def correct_lacroute(alphas: Sequence[Any]) -> list[Any]:
     (same accuracy, cheaper); elsewhere (Python floats, CUDA, arrays with
     gradients) by :func:`correct_lacroute_precise`.
     """
-    if all(fastmath.uses_polynomials(a) for a in alphas):  # trace time: types, not values
-        return [fastmath.lacroute(a, len(alphas)) for a in alphas]
-    return correct_lacroute_precise(alphas)
+    polynomials = all(fastmath.uses_polynomials(a) for a in alphas)  # trace time: types
+    return [lacroute_sample(a, len(alphas), polynomials) for a in alphas]
+
+
+def lacroute_sample(a: Any, oversampling: int, polynomials: bool | None = None) -> Any:
+    """One sample's :func:`correct_lacroute` at ``N = oversampling`` (``polynomials``: by
+    :mod:`mi_opacorr.fastmath`; None: where ``a``'s type takes them)."""
+    if polynomials is None:
+        polynomials = fastmath.uses_polynomials(a)
+    if polynomials:
+        return fastmath.lacroute(a, oversampling)
+    return -expm1(log1p(-a) * (1.0 / oversampling))
 
 
 def correct_lacroute_precise(alphas: Sequence[Any]) -> list[Any]:
     r"""Lacroute's :math:`1 - (1 - a)^{1/N}` as ``-expm1(log1p(-a) / N)``: Dr.Jit's ``log`` and
     ``exp``, full relative precision for small ``a`` (the naive form returns 0 for
     ``a < 2^-24 N`` in float32), exactly 1 at ``a = 1``, differentiable."""
-    inv_n = 1.0 / len(alphas)
-    return [-expm1(log1p(-a) * inv_n) for a in alphas]
+    return [lacroute_sample(a, len(alphas), polynomials=False) for a in alphas]
 
 
 def transparency_terms(alphas: Sequence[Any], p: Any) -> tuple[Any, Any, Any]:
@@ -394,6 +403,18 @@ def register_correction(name: str, function: Callable[[Sequence[Any]], list[Any]
 def correction_names() -> tuple[str, ...]:
     """Every per-voxel correction an integrator created now accepts (built-in, registered)."""
     return tuple(CORRECTION_FUNCTIONS)
+
+
+def sample_correction_for(name: str, oversampling: int) -> Callable[[Any], Any] | None:
+    """The function that corrects one sample on its own, where the correction ``name`` needs
+    nothing of the voxel's other samples (``none``, ``lacroute``, any correction at
+    ``N = 1``): the same values as :func:`correction_for`'s, a sample at a time (the march's
+    sample loop, :func:`mi_opacorr.march.composite_samples`); None: a per-voxel correction."""
+    if oversampling == 1 or name == "none":
+        return lambda a: a
+    if name == "lacroute":
+        return functools.partial(lacroute_sample, oversampling=oversampling)
+    return None
 
 
 def correction_for(name: str, oversampling: int) -> Callable[[Sequence[Any]], list[Any]]:

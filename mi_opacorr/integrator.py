@@ -35,7 +35,7 @@ from .classification import (
     classifier,
     scene_lights,
 )
-from .corrections import correction_for
+from .corrections import correction_for, sample_correction_for
 from .grid import Grid, read_plugin_volume
 from .parameters import PREINTEGRATED
 
@@ -195,6 +195,7 @@ PARAMETER_TABLE
         self._axis_specialized = True
         self._row_words = True  # the face shift over packed words keeps its rows' words
         self._axis_twins = True  # renders along y or z march the grid re-stored along them
+        self._sample_loop = True  # shaded oblique renders may take samples one at a time
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -207,6 +208,8 @@ PARAMETER_TABLE
         self._plan = march.Plan(self.grid, self.unit_step, self.oversampling,
                                 self.sample_offset, self.jitter, self.termination_threshold,
                                 self._colored, correct, table, self._shaded)
+        if not self._preintegrated:
+            self._plan.correct_sample = sample_correction_for(self.correction, self.oversampling)
         plans.install_empty_space(self, self.grid.macro_ranges())
         if self.self_shadows != "off" and not self._shaded:
             raise ValueError(f"opacorr: self_shadows '{self.self_shadows}' shades the samples "

@@ -67,6 +67,11 @@ class Plan:
         # nothing)
         self.reuse = None
         self.along = None  # the grid axis every ray runs exactly along (None: not known)
+        # one sample's correction where the correction is per sample (None: per voxel)
+        self.correct_sample = None
+        # the primal takes a unit step's samples in a loop of their own
+        # (composite_samples), not unrolled (voxel): set by the render plan
+        self.sample_loop = False
 
     @property
     def preintegrated(self) -> bool:
@@ -280,32 +285,69 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
 
     cache = corner_cache.empty(plan.reuse)      # reuse: the last cell each lane read
     while dr.hint(active, label="opacorr"):
-        if dr.hint(cache is not None, mode="scalar"):
-            plan.grid.cache = cache
-        parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
-        if dr.hint(cache is not None, mode="scalar"):
-            cache, plan.grid.cache = plan.grid.cache, None
-        if dr.hint(plan.skip is not None, mode="scalar"):
-            # empty-space skipping: where this unit step and the next ones lie in an empty
-            # macro cell, every sample has opacity 0 and adds exactly nothing: keep L and T
-            # as they are and step over all of them at once
-            steps = skippable_steps(plan, seg, k)
-            keep = steps == 0
-            for part in parts:
-                L = dr.select(keep, L + contribution(T, part), L)
-                T = dr.select(keep, T * (1.0 - part[0]), T)
-            k += dr.select(keep, 1, steps)
+        if dr.hint(plan.sample_loop and not hasattr(classify, "voxel"), mode="scalar"):
+            L, T, cache, k = sample_step(plan, classify, seg, k, L, T, cache)
         else:
-            for part in parts:
-                L += contribution(T, part)
-                T *= 1.0 - part[0]
-            k += 1
-        if dr.hint(plan.preintegrated, mode="scalar"):
-            s_front = s_back
+            L, T, cache, k, s_front = voxel_step(plan, classify, opacity, seg, k, L, T, cache,
+                                                 s_front)
         active &= k < seg.n_voxels
         if dr.hint(plan.terminates, mode="scalar"):
             active &= T > 1.0 - plan.termination_threshold
     return L, T
+
+
+def voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T, cache,
+               s_front) -> tuple:
+    """The primal's unit step ``k``, its N samples unrolled (:func:`voxel`): ``(L, T, cache,
+    k, s_front)`` after it (``cache``: the lane's last cell, :mod:`.corner_cache`)."""
+    if cache is not None:
+        plan.grid.cache = cache
+    parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
+    if cache is not None:
+        cache, plan.grid.cache = plan.grid.cache, None
+    if plan.skip is not None:
+        # empty-space skipping: where this unit step and the next ones lie in an empty
+        # macro cell, every sample has opacity 0 and adds exactly nothing: keep L and T as
+        # they are and step over all of them at once
+        steps = skippable_steps(plan, seg, k)
+        keep = steps == 0
+        for part in parts:
+            L = dr.select(keep, L + contribution(T, part), L)
+            T = dr.select(keep, T * (1.0 - part[0]), T)
+        k = k + dr.select(keep, 1, steps)
+    else:
+        for part in parts:
+            L = L + contribution(T, part)
+            T = T * (1.0 - part[0])
+        k = k + 1
+    return L, T, cache, k, s_back if plan.preintegrated else s_front
+
+
+@dr.syntax
+def sample_step(plan: Plan, classify, seg: Segment, k: mi.UInt32, L, T, cache) -> tuple:
+    """:func:`voxel_step` one sample a loop iteration (a per-sample correction,
+    ``plan.correct_sample``): the same positions, classification, corrections, cut, skips
+    and compositing order, so the same floats; a loop body of one sample's lookups, not N
+    (shaded oblique renders: :func:`mi_opacorr.plans.takes_sample_loop`)."""
+    steps = mi.UInt32(0)
+    if dr.hint(plan.skip is not None, mode="scalar"):
+        steps = skippable_steps(plan, seg, k)
+    # the N offsets j sub_step as the unrolled body's literals round them to float32
+    offsets = mi.Float([j * plan.sub_step for j in range(plan.oversampling)])
+    t_unit = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
+    j = dr.select(steps == 0, mi.UInt32(0), mi.UInt32(plan.oversampling))
+    while dr.hint(j < plan.oversampling, label="opacorr_samples"):
+        t = t_unit + dr.gather(mi.Float, offsets, j)
+        if dr.hint(cache is not None, mode="scalar"):
+            plan.grid.cache = cache
+        a, color = classify(point(plan, seg, t), t)
+        if dr.hint(cache is not None, mode="scalar"):
+            cache, plan.grid.cache = plan.grid.cache, None
+        (part,) = cut([(plan.correct_sample(a), color, None)], [t], seg.t_cut)
+        L += contribution(T, part)
+        T *= 1.0 - part[0]
+        j += 1
+    return L, T, cache, k + dr.select(steps == 0, 1, steps)
 
 
 #: A shadow ray's march stops where its transmittance falls to this: what it still adds

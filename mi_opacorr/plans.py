@@ -106,12 +106,23 @@ def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
     return plan
 
 
+#: The oversampling from which a shaded oblique render takes a unit step's samples one at a
+#: time (march.composite_samples) instead of unrolled: a loop body of one sample's 10-32
+#: reads and its lighting, not N of them (bench_sample_loop, AMD Zen 3, 256^3 CTs and
+#: noise, 30,20: at N = 3-5 1.1-1.6x faster and its kernel compiled several times faster;
+#: at N = 2 even; along the axes 0.7-1.1x, gray 0.7-0.8x: there the unrolled body's
+#: samples share their reads' work).
+SAMPLE_LOOP_MIN_OVERSAMPLING = 3
+
+
 def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
     """A shaded tiled render's plan: the face shift of values and gradients for rays
     exactly along x where each face is one face word and 4 gradient words (the ``grid``
     scheme from the packed grid's lookup tables: every lookup of a sample is its own;
     measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x); without
-    the tables the last cell's values and gradients (:func:`shaded_cells`)."""
+    the tables the last cell's values and gradients (:func:`shaded_cells`); where nothing
+    is reused, oblique rays at N >= 3 take their samples in a loop of their own
+    (:func:`takes_sample_loop`)."""
     reuse = None
     if (integrator._corner_reuse and integrator.grid.compact and integrator.gradient == "grid"
             and not integrator.grid.float_table):  # the grid scheme from the packed words
@@ -120,11 +131,23 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
         elif (isinstance(integrator.grid.corners, FaceWords)
               and integrator.grid.ray_axes(ray)[0] == 0):
             reuse = corner_cache.SHADED_FACES
-    if reuse is None:
+    sample_loop = takes_sample_loop(integrator, ray, reuse)
+    if reuse is None and not sample_loop:
         return integrator._plan
     plan = copy.copy(integrator._plan)
-    plan.reuse = reuse
+    plan.reuse, plan.sample_loop = reuse, sample_loop
     return plan
+
+
+def takes_sample_loop(integrator, ray: mi.Ray3f, reuse: str | None) -> bool:
+    """Whether a shaded render's unit steps take their samples one at a time: a per-sample
+    correction (``none``, ``lacroute``), N >= SAMPLE_LOOP_MIN_OVERSAMPLING, nothing reused
+    from the last cell (``reuse`` None), rays neither along nor near a grid axis
+    (benchmarks turn it off: ``_sample_loop``)."""
+    return (integrator._sample_loop and reuse is None
+            and integrator._plan.correct_sample is not None
+            and integrator.oversampling >= SAMPLE_LOOP_MIN_OVERSAMPLING
+            and integrator.grid.ray_axes(ray) == (None, None))
 
 
 def shaded_cells(integrator, ray: mi.Ray3f) -> bool:
