@@ -1,6 +1,7 @@
 """The planner's measurement: the render's own march timed over a few thousand rays.
 
-:func:`calibration_rays` makes orthographic rays along each of :data:`CALIBRATION_VIEWS`:
+:func:`calibration_rays` makes orthographic rays along each of :data:`CALIBRATION_VIEWS`
+(:data:`TWIN_CALIBRATION_VIEWS` where axis views march twins):
 about :data:`CALIBRATION_TILES` tiles of 8 x 8 rays on a lattice over an image of the volume
 at a pixel a voxel, in the tiled render's 4 x 4 packets. :func:`calibrate` installs each
 strategy and :func:`time_march` runs the march once (compiling, timed apart) and then a few
@@ -30,6 +31,19 @@ from .read_strategies import ReadStrategy
 #: elevation 20 degrees; the general case).
 CALIBRATION_VIEWS = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0),
                      (-0.81379768, -0.46984631, -0.34202014))
+
+#: The views where renders along y or z march the grid's twin turned to x
+#: (:mod:`mi_opacorr.axis_views`): a -z frame's march is one along x of the twin, so its
+#: calibration rays run along -x of the grid (measured on the tooth, shaded N = 5, AMD
+#: Zen 3: timed along -z the planner found the float table and the face words even, while
+#: the -z frames ran 1.65x faster with the face words' face shift).
+TWIN_CALIBRATION_VIEWS = ((-1.0, 0.0, 0.0), *CALIBRATION_VIEWS[1:])
+
+
+def calibration_views(twins: bool) -> tuple:
+    """The calibration's ray directions: :data:`TWIN_CALIBRATION_VIEWS` where the renders
+    march axis-view twins, else :data:`CALIBRATION_VIEWS`."""
+    return TWIN_CALIBRATION_VIEWS if twins else CALIBRATION_VIEWS
 
 #: Tiles of 8 x 8 rays a view (8192 rays), spread on a lattice over the whole image: the
 #: image's content is sampled evenly (air and object in their share), and each tile's four
@@ -173,13 +187,13 @@ def blocks_for(lanes: int):
 
 
 def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], None],
-              march: Callable, grid, working_set: Callable[[ReadStrategy], int]
-              ) -> tuple[dict, float]:
+              march: Callable, grid, working_set: Callable[[ReadStrategy], int],
+              views: tuple = CALIBRATION_VIEWS) -> tuple[dict, float]:
     """``(timings_ms, compile_ms)``: each candidate installed and its march over the
-    calibration rays of ``grid`` timed (:func:`time_march`, summed over the views), from
-    cold caches where its ``working_set(strategy)`` (the data and its tables, bytes) exceeds
-    :data:`COLD_WORKING_SET_LLCS` last-level caches."""
-    rays = [calibration_rays(grid.to_grid, grid.resolution, d) for d in CALIBRATION_VIEWS]
+    calibration rays of ``grid`` along ``views`` timed (:func:`time_march`, summed over the
+    views), from cold caches where its ``working_set(strategy)`` (the data and its tables,
+    bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
+    rays = [calibration_rays(grid.to_grid, grid.resolution, d) for d in views]
     with blocks_for(dr.width(rays[0].o)):
         return _calibrate(candidates, install, march, rays, working_set)
 

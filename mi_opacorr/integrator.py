@@ -17,6 +17,7 @@ import numpy as np
 
 from . import (
     axis_views,
+    calibration,
     differential,
     light_paths,
     march,
@@ -269,8 +270,10 @@ PARAMETER_TABLE
                 return self._march(plans.render_plan(self, ray), scene, None, ray, mi.Bool(True),
                                    offset=jitter)
 
-        self._reads.settle(march)
-        plans.settle_skipping(self, march)
+        # where y and z views march twins turned to x, a -z frame's march runs along x
+        views = calibration.calibration_views(axis_views.applies(self))
+        self._reads.settle(march, views)
+        plans.settle_skipping(self, march, views)
 
     @property
     def read_choice(self) -> dict:

@@ -328,7 +328,7 @@ def sample_step(plan: Plan, classify, seg: Segment, k: mi.UInt32, L, T, cache) -
     """:func:`voxel_step` one sample a loop iteration (a per-sample correction,
     ``plan.correct_sample``): the same positions, classification, corrections, cut, skips
     and compositing order, so the same floats; a loop body of one sample's lookups, not N
-    (shaded oblique renders: :func:`mi_opacorr.plans.takes_sample_loop`)."""
+    (shaded renders that reuse nothing: :func:`mi_opacorr.plans.takes_sample_loop`)."""
     steps = mi.UInt32(0)
     if dr.hint(plan.skip is not None, mode="scalar"):
         steps = skippable_steps(plan, seg, k)

@@ -29,18 +29,21 @@ import mitsuba as mi
 from . import calibration, cpu, read_strategies
 from .read_strategies import Need, ReadStrategy
 
-#: Smaller grids keep the built-in order: below 128^3 voxels every strategy's data sit in the
-#: caches and the strategies' times differ less than the calibration costs.
-PLANNER_MIN_VOXELS = 128**3
+#: Smaller grids keep the built-in order: below 2^20 voxels (about 100^3) every strategy's
+#: data sit in the caches and the strategies' times differ less than the calibration costs.
+#: Above it they need not (the tooth, 103 x 94 x 161, shaded N = 5, AMD Zen 3: its -z frames
+#: 1.65x faster with the face words than with the built-in order's in-cache float table).
+PLANNER_MIN_VOXELS = 2**20
 
 #: Strategies within this fraction of the fastest count as tied: the one with the smallest
 #: tables wins (less memory for the same speed; a difference this small is within the
 #: calibration's noise on a shared machine).
 TIE_FRACTION = 0.03
 
-#: The plan cache's file name, and the format version of its entries.
+#: The plan cache's file name, and the format version of its entries (2: the calibration
+#: rays of grids whose axis views march twins run along -x, not -z).
 CACHE_FILE = "read_plans.json"
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 def cache_dir() -> Path:
@@ -154,10 +157,11 @@ def cached_choice(grid, need: Need, key: str, cache: PlanCache) -> str | None:
 
 
 def plan(grid, need: Need, key: str, install: Callable[[ReadStrategy], None],
-         march: Callable, cache: PlanCache | None = None) -> dict:
+         march: Callable, cache: PlanCache | None = None,
+         views: tuple = calibration.CALIBRATION_VIEWS) -> dict:
     """The read choice of a grid: from the cache where it holds timings of every applicable
-    strategy, else measured (:func:`calibrate`) and stored. Installs the chosen strategy;
-    returns ``{strategy, reason, timings_ms, ...}`` for the logs."""
+    strategy, else measured (:func:`calibrate` along ``views``) and stored. Installs the
+    chosen strategy; returns ``{strategy, reason, timings_ms, ...}`` for the logs."""
     cache = cache or PlanCache()
     candidates = read_strategies.applicable(grid, need)
     sizes = {s.name: s.table_bytes(grid, need) for s in candidates}
@@ -166,16 +170,26 @@ def plan(grid, need: Need, key: str, install: Callable[[ReadStrategy], None],
         install(read_strategies.BY_NAME[chosen])
         return {"strategy": chosen, "reason": f"plan cache ({cache.path})"}
     start = time.perf_counter()
-    data_bytes = grid.data().nbytes if grid.compact else 4 * grid.voxels
     timings, compile_ms = calibration.calibrate(candidates, install, march, grid,
-                                                lambda s: data_bytes + sizes[s.name])
+                                                lambda s: data_bytes(grid) + sizes[s.name],
+                                                views)
     chosen = choose(timings, sizes)
     install(read_strategies.BY_NAME[chosen])
     seconds = time.perf_counter() - start
-    cache.put(key, {"version": CACHE_VERSION, "timings_ms": timings, "chosen": chosen,
-                    "cpu": cpu.describe(), "date": time.strftime("%Y-%m-%d")})
+    cache.put(key, cache_entry(timings, chosen))
     return {"strategy": chosen, "reason": "measured", "timings_ms": timings,
             "calibration_s": round(seconds, 3), "compile_ms": round(compile_ms, 1)}
+
+
+def data_bytes(grid) -> int:
+    """The bytes of the grid's own data (packed words, or float32 values)."""
+    return grid.data().nbytes if grid.compact else 4 * grid.voxels
+
+
+def cache_entry(timings: dict, chosen: str) -> dict:
+    """A plan cache entry: the calibration's timings and the choice, on this CPU, today."""
+    return {"version": CACHE_VERSION, "timings_ms": timings, "chosen": chosen,
+            "cpu": cpu.describe(), "date": time.strftime("%Y-%m-%d")}
 
 
 #: The two marches :func:`plan_skipping` times: stepping over empty cubes, or not.
@@ -214,21 +228,19 @@ def cached_skipping(key: str, cache: PlanCache | None = None) -> bool | None:
 
 
 def plan_skipping(grid, key: str, toggle: Callable[[bool], None], march: Callable,
-                  cache: PlanCache | None = None) -> dict:
-    """Time the render's march over the calibration rays with and without the steps over
-    empty cubes (``toggle(on)``), keep the faster, store it; ``{skipping, timings_ms,
-    calibration_s}`` for the logs."""
+                  cache: PlanCache | None = None,
+                  views: tuple = calibration.CALIBRATION_VIEWS) -> dict:
+    """Time the render's march over the calibration rays (along ``views``) with and
+    without the steps over empty cubes (``toggle(on)``), keep the faster, store it;
+    ``{skipping, timings_ms, calibration_s}`` for the logs."""
     cache = cache or PlanCache()
     start = time.perf_counter()
-    data_bytes = grid.data().nbytes if grid.compact else 4 * grid.voxels
     timings, _ = calibration.calibrate([_Marching(SKIP), _Marching(MARCH)],
                                        lambda option: toggle(option.name == SKIP), march,
-                                       grid, lambda _: data_bytes)
+                                       grid, lambda _: data_bytes(grid), views)
     on = choose_skipping(timings)
     toggle(on)
-    cache.put(key, {"version": CACHE_VERSION, "timings_ms": timings,
-                    "chosen": SKIP if on else MARCH, "cpu": cpu.describe(),
-                    "date": time.strftime("%Y-%m-%d")})
+    cache.put(key, cache_entry(timings, SKIP if on else MARCH))
     return {"skipping": on, "timings_ms": timings,
             "calibration_s": round(time.perf_counter() - start, 3)}
 
@@ -273,12 +285,13 @@ class Reads:
         self.packed = strategy.install(self.grid, self.need)
         self.strategy = strategy
 
-    def settle(self, march: Callable) -> None:
-        """Measure once (:func:`plan`) where :meth:`__init__` left the choice open."""
+    def settle(self, march: Callable, views: tuple = calibration.CALIBRATION_VIEWS) -> None:
+        """Measure once (:func:`plan`, along ``views``) where :meth:`__init__` left the
+        choice open."""
         if self.settled:
             return
         self.settled = True
-        self.choice = plan(self.grid, self.need, self.key, self.install, march)
+        self.choice = plan(self.grid, self.need, self.key, self.install, march, views=views)
         mi.Log(mi.LogLevel.Info, "opacorr: " + describe(self.choice))
 
 

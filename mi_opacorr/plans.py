@@ -106,12 +106,13 @@ def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
     return plan
 
 
-#: The oversampling from which a shaded oblique render takes a unit step's samples one at a
-#: time (march.composite_samples) instead of unrolled: a loop body of one sample's 10-32
-#: reads and its lighting, not N of them (bench_sample_loop, AMD Zen 3, 256^3 CTs and
-#: noise, 30,20: at N = 3-5 1.1-1.6x faster and its kernel compiled several times faster;
-#: at N = 2 even; along the axes 0.7-1.1x, gray 0.7-0.8x: there the unrolled body's
-#: samples share their reads' work).
+#: The oversampling from which a shaded render that reuses nothing from the last cell takes
+#: a unit step's samples one at a time (march.sample_step) instead of unrolled: a loop body
+#: of one sample's 10-32 reads and its lighting, not N of them (bench_sample_loop, AMD Zen
+#: 3, 256^3 CTs and noise: obliquely at N = 3-5 1.1-1.6x faster, its kernel compiled
+#: several times faster; along -z and +y on the grid as stored 1.4-1.6x; at N = 2 even;
+#: where the face shift is taken 0.7-1.1x, gray 0.6-0.8x: there the unrolled samples
+#: share their reads' work).
 SAMPLE_LOOP_MIN_OVERSAMPLING = 3
 
 
@@ -121,8 +122,7 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
     scheme from the packed grid's lookup tables: every lookup of a sample is its own;
     measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x); without
     the tables the last cell's values and gradients (:func:`shaded_cells`); where nothing
-    is reused, oblique rays at N >= 3 take their samples in a loop of their own
-    (:func:`takes_sample_loop`)."""
+    is reused, at N >= 3, the samples in a loop of their own (:func:`takes_sample_loop`)."""
     reuse = None
     if (integrator._corner_reuse and integrator.grid.compact and integrator.gradient == "grid"
             and not integrator.grid.float_table):  # the grid scheme from the packed words
@@ -131,7 +131,7 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
         elif (isinstance(integrator.grid.corners, FaceWords)
               and integrator.grid.ray_axes(ray)[0] == 0):
             reuse = corner_cache.SHADED_FACES
-    sample_loop = takes_sample_loop(integrator, ray, reuse)
+    sample_loop = takes_sample_loop(integrator, reuse)
     if reuse is None and not sample_loop:
         return integrator._plan
     plan = copy.copy(integrator._plan)
@@ -139,15 +139,13 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
     return plan
 
 
-def takes_sample_loop(integrator, ray: mi.Ray3f, reuse: str | None) -> bool:
+def takes_sample_loop(integrator, reuse: str | None) -> bool:
     """Whether a shaded render's unit steps take their samples one at a time: a per-sample
-    correction (``none``, ``lacroute``), N >= SAMPLE_LOOP_MIN_OVERSAMPLING, nothing reused
-    from the last cell (``reuse`` None), rays neither along nor near a grid axis
-    (benchmarks turn it off: ``_sample_loop``)."""
+    correction (``none``, ``lacroute``), N >= SAMPLE_LOOP_MIN_OVERSAMPLING and nothing
+    reused from the last cell (``reuse`` None). Benchmarks turn it off (``_sample_loop``)."""
     return (integrator._sample_loop and reuse is None
             and integrator._plan.correct_sample is not None
-            and integrator.oversampling >= SAMPLE_LOOP_MIN_OVERSAMPLING
-            and integrator.grid.ray_axes(ray) == (None, None))
+            and integrator.oversampling >= SAMPLE_LOOP_MIN_OVERSAMPLING)
 
 
 def shaded_cells(integrator, ray: mi.Ray3f) -> bool:
@@ -194,10 +192,11 @@ def install_empty_space(integrator, ranges: tuple) -> None:
         integrator._plan.skip = macro
 
 
-def settle_skipping(integrator, march) -> None:
+def settle_skipping(integrator, march, views: tuple) -> None:
     """Where :func:`skipping_pays` left the choice open: the planner times the render's own
-    ``march`` with and without the skips (once on this machine: cached), keeps the faster
-    and says so in the render log; the twins' cells follow."""
+    ``march`` with and without the skips (along the calibration ``views``; once on this
+    machine: cached), keeps the faster and says so in the render log; the twins' cells
+    follow."""
     if integrator._plan.skip_open is None:
         return
     key, macro = integrator._plan.skip_open
@@ -206,7 +205,7 @@ def settle_skipping(integrator, march) -> None:
     def toggle(on: bool) -> None:
         integrator._plan.skip = macro if on else None
 
-    choice = planner.plan_skipping(integrator.grid, key, toggle, march)
+    choice = planner.plan_skipping(integrator.grid, key, toggle, march, views=views)
     integrator._reads.choice = {**integrator._reads.choice, "skipping": choice}
     mi.Log(mi.LogLevel.Info, "opacorr: " + planner.describe_skipping(choice))
     integrator._axis_views.transfer_changed(integrator)

@@ -8,7 +8,9 @@ the user's path (``load_volume``, the packed grid, the planner's read strategy),
 gray at N = 5), lacroute, 512^2, warm medians of ``--repeats`` interleaved renders, the
 first render (its JIT compile) apart: the foot and the engine CTs of ``../shared/data``
 under their ``window`` preset (early termination at 0.99) and 256^3 noise under a thin ramp
-(termination off), views -z, +x and 30,20, N = 2, 3, 5. ``loop`` is forced wherever the
+(termination off), views -z, +x and 30,20 (and, shaded, -z on the grid as stored,
+``axis_twins`` off: no axis-view twin, so nothing reused along z), N = 2, 3, 5.
+``loop`` is forced wherever the
 correction allows (also where the render reuses the last cell's faces or corners);
 ``auto`` says what the render plan takes by itself
 (:func:`mi_opacorr.plans.takes_sample_loop`). ``loop_over_unrolled`` < 1: the loop is
@@ -74,12 +76,13 @@ def camera_rays(scene) -> mi.Ray3f:
 
 
 def measure(kind: str, volume, tf: str, transfer: str, n: int, view: str,
-            repeats: int) -> dict:
+            repeats: int, twins: bool = True) -> dict:
     def load(loop: bool) -> mi.Scene:
         scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, transfer=transfer,
                                           correction="lacroute", oversampling=n,
                                           **tf_parameters(tf, max(volume.dims))))
         scene.integrator()._sample_loop = loop
+        scene.integrator()._axis_twins = twins
         return scene
 
     scene = load(True)
@@ -90,6 +93,7 @@ def measure(kind: str, volume, tf: str, transfer: str, n: int, view: str,
         t = time_interleaved(scenes, repeats)
     return {"data": kind, "dims": "x".join(map(str, volume.dims)), "tf": tf,
             "transfer": transfer, "oversampling": n, "view": view,
+            "axis_twins": "on" if twins else "off",
             "unrolled_ms": f"{1e3 * t[False]['median']:.1f}",
             "loop_ms": f"{1e3 * t[True]['median']:.1f}",
             "loop_over_unrolled": f"{t[True]['median'] / t[False]['median']:.3f}",
@@ -113,8 +117,12 @@ def main() -> None:
         for kind, tf in VOLUMES:
             _, volume = user_volume(Path(folder), kind, SIZE)
             for transfer, n in CONFIGS:
-                for view in VIEWS:
-                    rows.append(measure(kind, volume, tf, transfer, n, view, run.args.repeats))
+                runs = [(view, True) for view in VIEWS]
+                if transfer == "shaded":
+                    runs.append(("-z", False))
+                for view, twins in runs:
+                    rows.append(measure(kind, volume, tf, transfer, n, view, run.args.repeats,
+                                        twins))
                     print(rows[-1], flush=True)
     run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
                timing="mi_opacorr.timing, warm, loop/unrolled round-robin")

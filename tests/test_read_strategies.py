@@ -124,14 +124,18 @@ def planned(monkeypatch, tmp_path):
     return tmp_path, logged
 
 
-def fixed_timings(monkeypatch, timings: dict) -> list:
-    """The calibration march timed as ``timings[strategy]``; returns the strategies timed."""
+def fixed_timings(monkeypatch, timings: dict, views: list | None = None) -> list:
+    """The calibration march timed as ``timings[strategy]``; returns the strategies timed
+    (``views``: gets the calibration's ray directions of each call)."""
     timed = []
     real = calibration.calibrate
 
-    def calibrate(candidates, install, march, grid, working_set):
+    def calibrate(candidates, install, march, grid, working_set,
+                  directions=calibration.CALIBRATION_VIEWS):
         timed.extend(s.name for s in candidates)
-        real(candidates, install, march, grid, working_set)  # every kernel runs
+        if views is not None:
+            views.append(directions)
+        real(candidates, install, march, grid, working_set, directions)  # every kernel runs
         return {s.name: timings[s.name] for s in candidates}, 0.0
 
     monkeypatch.setattr(calibration, "calibrate", calibrate)
@@ -159,6 +163,21 @@ def test_the_planner_measures_once_and_caches_its_choice(volumes, planned, monke
     assert again.integrator().read_choice["reason"].startswith("plan cache")
     np.testing.assert_array_equal(np.asarray(mi.render(again)), image)
     assert timed == []
+
+
+@pytest.mark.parametrize("twins", [True, False])
+def test_the_calibration_runs_along_x_where_axis_views_march_twins(volumes, planned,
+                                                                   monkeypatch, twins):
+    """A -z frame marches the twin turned to x: its calibration rays run along -x of the
+    grid where twins are made (the packed grid, no self-shadows), else along -z."""
+    views = []
+    fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0}, views)
+    scene = mi.load_dict(volume_scene(volumes["uint8"], "-z", RESOLUTION, oversampling=2))
+    scene.integrator()._axis_twins = twins
+    mi.render(scene)
+    assert views == [calibration.calibration_views(twins)]
+    assert views[0][0] == ((-1.0, 0.0, 0.0) if twins else (0.0, 0.0, -1.0))
+    assert views[0][1:] == calibration.CALIBRATION_VIEWS[1:]
 
 
 def test_the_choice_follows_the_timings(volumes, planned, monkeypatch):
@@ -215,7 +234,7 @@ def test_calibration_rays_cross_the_volume():
     to_grid = np.diag([2.0, 3.0, 0.5, 1.0])  # anisotropic voxels: world != grid
     lo, hi = np.full(3, -0.5), np.array(resolution) - 0.5
     rays = calibration.CALIBRATION_TILES * calibration.TILE**2
-    for direction in calibration.CALIBRATION_VIEWS:
+    for direction in {*calibration.CALIBRATION_VIEWS, *calibration.TWIN_CALIBRATION_VIEWS}:
         ray = calibration.calibration_rays(to_grid, resolution, direction)
         o = np.stack([np.asarray(c) for c in ray.o], -1) @ to_grid[:3, :3].T + to_grid[:3, 3]
         d = to_grid[:3, :3] @ np.array([float(c[0]) for c in ray.d])

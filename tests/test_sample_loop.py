@@ -1,8 +1,8 @@
 """The shaded march's sample loop (:func:`mi_opacorr.march.composite_samples`): a unit step's
 N samples one at a time instead of unrolled in the voxel loop's body, where the correction
 is per sample. The same sample positions, corrections, cut and compositing order, so the
-same image bit for bit; taken where it was measured to pay (shaded oblique renders at
-N >= 3 that reuse nothing: bench_sample_loop)."""
+same image bit for bit; taken where it was measured to pay (shaded renders at N >= 3 that
+reuse nothing from the last cell: bench_sample_loop)."""
 
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ def images(scene) -> tuple:
     (OBLIQUE, {"oversampling": 2}, False),  # even: the unrolled body
     (OBLIQUE, {"oversampling": 3, "correction": "newman"}, False),  # per voxel
     (OBLIQUE, {"oversampling": 3, "correction": "preintegrated"}, False),
-    ("-z", {"oversampling": 5}, False),  # near an axis
+    ("-z", {"oversampling": 5}, True),  # the grid as stored: nothing reused along z
     ("+x", {"oversampling": 5}, False),  # the face shift
     (OBLIQUE, {"oversampling": 5, "lookup_memory": 0.0}, False),  # the cell cache
 ])
