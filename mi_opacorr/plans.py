@@ -116,21 +116,33 @@ def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
 SAMPLE_LOOP_MIN_OVERSAMPLING = 3
 
 
+#: The oversampling from which a shaded render that reads gradient words keeps the last
+#: cell's values and differences where its rays run near a grid axis without the face shift
+#: (along y or z on the grid as stored: 512^3 and larger, whose re-stored copies do not fit
+#: ``lookup_memory``): measured ad hoc on AMD Zen 3, 256^3 noise and the foot, -z and +y,
+#: 1.14-1.18x faster at N = 2, 1.19-1.57x at N = 5 (over the sample loop), 0.79x at N = 1.
+GRADIENT_WORD_CELLS = 2
+
+
 def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
     """A shaded tiled render's plan: the face shift of values and gradients for rays
     exactly along x where each face is one face word and 4 gradient words (the ``grid``
     scheme from the packed grid's lookup tables: every lookup of a sample is its own;
     measured ad hoc at 256^3 and 512^3, N = 1, 2, 5: 1.30-2.34x along +-x); without
-    the tables the last cell's values and gradients (:func:`shaded_cells`); where nothing
-    is reused, at N >= 3, the samples in a loop of their own (:func:`takes_sample_loop`)."""
+    the tables the last cell's values and gradients (:func:`shaded_cells`), with the
+    gradient words too near another axis at N >= 2 (:data:`GRADIENT_WORD_CELLS`); where
+    nothing is reused, at N >= 3, the samples in a loop of their own
+    (:func:`takes_sample_loop`)."""
     reuse = None
     if (integrator._corner_reuse and integrator.grid.compact and integrator.gradient == "grid"
             and not integrator.grid.float_table):  # the grid scheme from the packed words
+        exact, near = integrator.grid.ray_axes(ray)
         if integrator._packed is None:  # no gradient words: 32 reads a sample
             reuse = corner_cache.SHADED_CELLS if shaded_cells(integrator, ray) else None
-        elif (isinstance(integrator.grid.corners, FaceWords)
-              and integrator.grid.ray_axes(ray)[0] == 0):
+        elif isinstance(integrator.grid.corners, FaceWords) and exact == 0:
             reuse = corner_cache.SHADED_FACES
+        elif near is not None and integrator.oversampling >= GRADIENT_WORD_CELLS:
+            reuse = corner_cache.SHADED_CELLS
     sample_loop = takes_sample_loop(integrator, reuse)
     if reuse is None and not sample_loop:
         return integrator._plan

@@ -1,20 +1,22 @@
-"""The shaded march's sample loop against the unrolled unit step, side by side.
+"""The shaded march's sample loop and corner reuse against the plain unrolled unit step.
 
 A unit step's N samples are unrolled in the ray-march loop's body (the per-voxel corrections
 need all N at once); where the correction is per sample (``lacroute``, ``none``) they can
 instead be taken one at a time in a loop of their own (:func:`mi_opacorr.march.sample_step`),
-a loop body of one sample's reads and lighting instead of N. This script times both on
-the user's path (``load_volume``, the packed grid, the planner's read strategy), shaded (and
-gray at N = 5), lacroute, 512^2, warm medians of ``--repeats`` interleaved renders, the
-first render (its JIT compile) apart: the foot and the engine CTs of ``../shared/data``
-under their ``window`` preset (early termination at 0.99) and 256^3 noise under a thin ramp
-(termination off), views -z, +x and 30,20 (and, shaded, -z on the grid as stored,
-``axis_twins`` off: no axis-view twin, so nothing reused along z), N = 2, 3, 5.
-``loop`` is forced wherever the
-correction allows (also where the render reuses the last cell's faces or corners);
-``auto`` says what the render plan takes by itself
-(:func:`mi_opacorr.plans.takes_sample_loop`). ``loop_over_unrolled`` < 1: the loop is
-faster. The images are compared (``identical``: bit for bit).
+a loop body of one sample's reads and lighting instead of N. This script times, side by
+side, ``loop`` (the sample loop forced wherever the correction allows, with the corner
+reuse the plan takes), ``unrolled`` (the unrolled body with that reuse) and ``bare`` (the
+unrolled body, nothing reused: :mod:`mi_opacorr.corner_cache`), on the user's path
+(``load_volume``, the packed grid, the planner's read strategy), shaded (and gray at N = 5),
+lacroute, 512^2, warm medians of ``--repeats`` interleaved renders, the first render (its
+JIT compile) apart: the foot and the engine CTs of ``../shared/data`` under their ``window``
+preset (early termination at 0.99) and 256^3 noise under a thin ramp (termination off),
+views -z, +x and 30,20 (and, shaded, -z on the grid as stored, ``axis_twins`` off, as
+grids whose re-stored copies do not fit ``lookup_memory`` are marched), N = 2, 3, 5.
+``auto`` and ``auto_reuse`` say what the render plan takes by itself
+(:func:`mi_opacorr.plans.shaded_plan`), ``auto_over_best`` its time over the fastest of the
+three; ``identical``: the loop's image equals the unrolled one's bit for bit;
+``reuse_max_difference``: the reuse's (the face shift's float rounding; 0 elsewhere).
 
 Outputs: figures/bench_sample_loop{suffix}.{csv,json}.
 
@@ -75,34 +77,50 @@ def camera_rays(scene) -> mi.Ray3f:
     return mi.Ray3f(ray)
 
 
+#: The marches timed: (sample loop, corner reuse) each.
+MARCHES = {"loop": (True, True), "unrolled": (False, True), "bare": (False, False)}
+
+
 def measure(kind: str, volume, tf: str, transfer: str, n: int, view: str,
             repeats: int, twins: bool = True) -> dict:
-    def load(loop: bool) -> mi.Scene:
+    def load(loop: bool, reuse: bool) -> mi.Scene:
         scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, transfer=transfer,
                                           correction="lacroute", oversampling=n,
                                           **tf_parameters(tf, max(volume.dims))))
         scene.integrator()._sample_loop = loop
+        scene.integrator()._corner_reuse = reuse
         scene.integrator()._axis_twins = twins
         return scene
 
-    scene = load(True)
+    scene = load(True, True)
     mi.render(scene)  # the planner's choices settled, as in the timed scenes
-    auto = plans.render_plan(scene.integrator(), camera_rays(scene)).sample_loop
+    with scene.integrator()._axis_views.along(scene.integrator(), camera_rays(scene)):
+        auto = plans.render_plan(scene.integrator(), camera_rays(scene))
     with loop_forced():
-        scenes = {loop: load(loop) for loop in (True, False)}
+        scenes = {name: load(*flags) for name, flags in MARCHES.items()}
         t = time_interleaved(scenes, repeats)
+    ms = {name: 1e3 * t[name]["median"] for name in MARCHES}
+    chosen = "loop" if auto.sample_loop else "unrolled"
     return {"data": kind, "dims": "x".join(map(str, volume.dims)), "tf": tf,
             "transfer": transfer, "oversampling": n, "view": view,
             "axis_twins": "on" if twins else "off",
-            "unrolled_ms": f"{1e3 * t[False]['median']:.1f}",
-            "loop_ms": f"{1e3 * t[True]['median']:.1f}",
-            "loop_over_unrolled": f"{t[True]['median'] / t[False]['median']:.3f}",
-            "unrolled_first_ms": f"{1e3 * t[False]['first']:.0f}",
-            "loop_first_ms": f"{1e3 * t[True]['first']:.0f}",
-            "auto": "loop" if auto else "unrolled",
-            "identical": bool(np.array_equal(t[True]["image"], t[False]["image"])),
-            "read_strategy": scenes[True].integrator().read_choice["strategy"],
+            **{f"{name}_ms": f"{ms[name]:.1f}" for name in MARCHES},
+            "loop_over_unrolled": f"{ms['loop'] / ms['unrolled']:.3f}",
+            "unrolled_over_bare": f"{ms['unrolled'] / ms['bare']:.3f}",
+            **{f"{name}_first_ms": f"{1e3 * t[name]['first']:.0f}" for name in MARCHES},
+            "auto": "loop" if auto.sample_loop else "unrolled",
+            "auto_reuse": auto.reuse or "none",
+            "auto_over_best": f"{ms[chosen] / min(ms.values()):.3f}",
+            "identical": bool(np.array_equal(t["loop"]["image"], t["unrolled"]["image"])),
+            "reuse_max_difference": max_difference(t["unrolled"], t["bare"]),
+            "read_strategy": scenes["loop"].integrator().read_choice["strategy"],
             "repeats": repeats, "cpu": cpu.describe()}
+
+
+def max_difference(a: dict, b: dict) -> str:
+    """The largest pixel difference of two timed renders' images (the face shift's
+    rounding; 0 elsewhere)."""
+    return f"{np.abs(np.asarray(a['image']) - np.asarray(b['image'])).max():.1e}"
 
 
 def configure(parser) -> None:

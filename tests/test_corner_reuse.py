@@ -308,7 +308,9 @@ def out_of_cache(monkeypatch):
 @pytest.mark.parametrize("view, parameters, reuse", [
     ("+x", {"oversampling": 2}, corner_cache.SHADED_FACES),
     ("-x", {"oversampling": 1}, corner_cache.SHADED_FACES),
-    ("-z", {"oversampling": 2}, None),  # no face shared along z
+    ("-z", {"oversampling": 2}, corner_cache.SHADED_CELLS),  # along z: the last cell's
+    ("-z", {"oversampling": 1}, None),  # one sample a cell
+    ("30,20", {"oversampling": 2}, None),  # lanes enter new cells apart
     ("+x", {"oversampling": 2, "gradient": "sample"}, None),  # lookups off the sample
     ("+x", {"oversampling": 2, "lookup_memory": 0.0}, corner_cache.SHADED_CELLS),  # no words
 ])
@@ -341,12 +343,18 @@ def test_shaded_cells_without_gradient_words(volume, out_of_cache, view, paramet
     assert plan.reuse == reuse
 
 
-@pytest.mark.parametrize("view, oversampling", [("-z", 2), ("+y", 2), ("-z", 5), ("30,20", 5)])
-def test_shaded_cells_keep_the_image(volume, out_of_cache, view, oversampling):
+@pytest.mark.parametrize("view, oversampling, lookup_memory", [
+    ("-z", 2, 0.0), ("+y", 2, 0.0), ("-z", 5, 0.0), ("30,20", 5, 0.0),
+    ("-z", 2, None), ("+y", 5, None),  # with the gradient words
+])
+def test_shaded_cells_keep_the_image(volume, out_of_cache, view, oversampling, lookup_memory):
     """The last cell's values and differences are the ones a lookup would read: the same
     image bit for bit."""
+    memory = {} if lookup_memory is None else {"lookup_memory": lookup_memory}
+    assert render_plan(volume, view, transfer="shaded", oversampling=oversampling,
+                       **memory).reuse == corner_cache.SHADED_CELLS
     reused, read = images(volume, view, transfer="shaded", oversampling=oversampling,
-                          lookup_memory=0.0)
+                          **memory)
     assert np.any(read[..., 3] > 0.1)
     np.testing.assert_array_equal(reused, read)
 

@@ -63,14 +63,17 @@ def images(scene) -> tuple:
     (OBLIQUE, {"oversampling": 2}, False),  # even: the unrolled body
     (OBLIQUE, {"oversampling": 3, "correction": "newman"}, False),  # per voxel
     (OBLIQUE, {"oversampling": 3, "correction": "preintegrated"}, False),
-    ("-z", {"oversampling": 5}, True),  # the grid as stored: nothing reused along z
+    ("-z", {"oversampling": 5}, False),  # the grid as stored: the last cell's reads
     ("+x", {"oversampling": 5}, False),  # the face shift
+    ("-z", {"oversampling": 5, "corner_reuse": False}, True),  # nothing reused
     (OBLIQUE, {"oversampling": 5, "lookup_memory": 0.0}, False),  # the cell cache
 ])
 def test_the_sample_loop_is_taken_where_it_pays(volume, out_of_cache, view, parameters, loop):
     parameters.setdefault("correction", "lacroute")
-    plan = render_plan(scene_of(volume, view, **parameters))
-    assert plan.sample_loop == loop
+    reuse = parameters.pop("corner_reuse", True)
+    scene = scene_of(volume, view, **parameters)
+    scene.integrator()._corner_reuse = reuse
+    assert render_plan(scene).sample_loop == loop
 
 
 def test_gray_renders_keep_the_unrolled_body(volume):
