@@ -109,8 +109,8 @@ def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
 #: The oversampling from which a shaded render that reuses nothing from the last cell takes
 #: a unit step's samples one at a time (march.sample_step) instead of unrolled: a loop body
 #: of one sample's 10-32 reads and its lighting, not N of them (bench_sample_loop, AMD Zen
-#: 3, 256^3 CTs and noise: obliquely at N = 3-5 1.1-1.6x faster, its kernel compiled
-#: several times faster; along -z and +y on the grid as stored 1.4-1.6x; at N = 2 even;
+#: 3, 256^3 CTs and noise: obliquely at N = 3-5 1.1-1.8x faster; along -z and +y on the
+#: grid as stored, without corner reuse, 1.4-1.6x; at N = 2 even or slower;
 #: where the face shift is taken 0.7-1.1x, gray 0.6-0.8x: there the unrolled samples
 #: share their reads' work).
 SAMPLE_LOOP_MIN_OVERSAMPLING = 3
@@ -119,8 +119,10 @@ SAMPLE_LOOP_MIN_OVERSAMPLING = 3
 #: The oversampling from which a shaded render that reads gradient words keeps the last
 #: cell's values and differences where its rays run near a grid axis without the face shift
 #: (along y or z on the grid as stored: 512^3 and larger, whose re-stored copies do not fit
-#: ``lookup_memory``): measured ad hoc on AMD Zen 3, 256^3 noise and the foot, -z and +y,
-#: 1.14-1.18x faster at N = 2, 1.19-1.57x at N = 5 (over the sample loop), 0.79x at N = 1.
+#: ``lookup_memory``): bench_sample_loop (AMD Zen 3, -z on the grid as stored) 0.44-0.89x
+#: the bare march's time at N = 2-5 but for the engine at N = 2 (1.22x), and faster than
+#: the sample loop at N = 3 and 5 but for the engine at N = 5 (even); at N = 1, ad hoc on
+#: 256^3 noise, 1.27x the bare march's time (one sample a cell).
 GRADIENT_WORD_CELLS = 2
 
 

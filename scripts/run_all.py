@@ -30,7 +30,7 @@ PLAN = [
     ("bench_adjoint", []), ("bench_optimizations", []), ("bench_vtk", []),
     ("fit_volume", []), ("throughput", []), ("kernel_sizes", []), ("bench_transfer", []),
     ("fit_transfer", []), ("error_vs_time_tf", []), ("bench_skipping", []),
-    ("bench_storage", []), ("bench_memory", []), ("bench_develop", []),
+    ("bench_sample_loop", []), ("bench_storage", []), ("bench_memory", []), ("bench_develop", []),
     ("bench_view_bound", []),
     ("bench_view_bound", ["--size", "1024", "--repeats", "3", "--suffix", "_1024"]),
     ("bench_scale", ["--sizes", "128,256,512,1024"]),
