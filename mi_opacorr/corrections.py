@@ -409,7 +409,7 @@ def sample_correction_for(name: str, oversampling: int) -> Callable[[Any], Any] 
     """The function that corrects one sample on its own, where the correction ``name`` needs
     nothing of the voxel's other samples (``none``, ``lacroute``, any correction at
     ``N = 1``): the same values as :func:`correction_for`'s, a sample at a time (the march's
-    sample loop, :func:`mi_opacorr.march.composite_samples`); None: a per-voxel correction."""
+    sample loop, :func:`mi_opacorr.march.sample_step`); None: a per-voxel correction."""
     if oversampling == 1 or name == "none":
         return lambda a: a
     if name == "lacroute":

@@ -196,7 +196,7 @@ PARAMETER_TABLE
         self._axis_specialized = True
         self._row_words = True  # the face shift over packed words keeps its rows' words
         self._axis_twins = True  # renders along y or z march the grid re-stored along them
-        self._sample_loop = True  # shaded oblique renders may take samples one at a time
+        self._sample_loop = True  # shaded renders reusing nothing may take samples one by one
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(

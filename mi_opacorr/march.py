@@ -70,7 +70,7 @@ class Plan:
         # one sample's correction where the correction is per sample (None: per voxel)
         self.correct_sample = None
         # the primal takes a unit step's samples in a loop of their own
-        # (composite_samples), not unrolled (voxel): set by the render plan
+        # (sample_step), not unrolled (voxel_step): set by the render plan
         self.sample_loop = False
 
     @property

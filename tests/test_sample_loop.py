@@ -1,4 +1,4 @@
-"""The shaded march's sample loop (:func:`mi_opacorr.march.composite_samples`): a unit step's
+"""The shaded march's sample loop (:func:`mi_opacorr.march.sample_step`): a unit step's
 N samples one at a time instead of unrolled in the voxel loop's body, where the correction
 is per sample. The same sample positions, corrections, cut and compositing order, so the
 same image bit for bit; taken where it was measured to pay (shaded renders at N >= 3 that
