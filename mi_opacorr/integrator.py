@@ -197,6 +197,7 @@ PARAMETER_TABLE
         self._row_words = True  # the face shift over packed words keeps its rows' words
         self._axis_twins = True  # renders along y or z march the grid re-stored along them
         self._sample_loop = True  # shaded renders reusing nothing may take samples one by one
+        self._branch_skips = True  # skipping rays near an axis read a step only if not skipped
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(

@@ -72,6 +72,10 @@ class Plan:
         # the primal takes a unit step's samples in a loop of their own
         # (sample_step), not unrolled (voxel_step): set by the render plan
         self.sample_loop = False
+        # the unrolled step reads its samples inside a branch that a packet whose lanes all
+        # skip jumps over (branched_voxel_step): set by the render plan where rays run near
+        # a grid axis and the primal skips
+        self.branch_skips = False
 
     @property
     def preintegrated(self) -> bool:
@@ -300,6 +304,9 @@ def voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T, 
                s_front) -> tuple:
     """The primal's unit step ``k``, its N samples unrolled (:func:`voxel`): ``(L, T, cache,
     k, s_front)`` after it (``cache``: the lane's last cell, :mod:`.corner_cache`)."""
+    if plan.branch_skips:  # not preintegrated (it never skips): s_front is not carried
+        L, T, cache, k = branched_voxel_step(plan, classify, opacity, seg, k, L, T, cache)
+        return L, T, cache, k, s_front
     if cache is not None:
         plan.grid.cache = cache
     parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
@@ -321,6 +328,31 @@ def voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T, 
             T = T * (1.0 - part[0])
         k = k + 1
     return L, T, cache, k, s_back if plan.preintegrated else s_front
+
+
+@dr.syntax
+def branched_voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T,
+                        cache) -> tuple:
+    """:func:`voxel_step` with its skips decided first: the N samples are read and
+    composited inside a symbolic ``if`` on "this step is not skipped", which a packet whose
+    lanes all skip jumps over (the unrolled body reads them in every lane and then drops
+    them). The same samples where they are taken, so the same floats. Pays where a packet's
+    lanes skip together, rays near a grid axis (bench_skip_branch; obliquely, where the
+    lanes part, it was measured up to 7 % slower: :func:`mi_opacorr.plans.branches_skips`)."""
+    steps = skippable_steps(plan, seg, k)
+    if steps == 0:
+        if dr.hint(cache is not None, mode="scalar"):
+            plan.grid.cache = cache
+        parts, _ = voxel(plan, classify, opacity, seg, k)
+        if dr.hint(cache is not None, mode="scalar"):
+            cache, plan.grid.cache = plan.grid.cache, None
+        for part in parts:
+            L = L + contribution(T, part)
+            T = T * (1.0 - part[0])
+        k = k + 1
+    else:
+        k = k + steps
+    return L, T, cache, k
 
 
 @dr.syntax

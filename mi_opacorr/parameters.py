@@ -391,7 +391,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "empty_space_skipping", "boolean", True, boolean,
         "Lossless empty-space skipping in the primal render: the ray steps over whole unit "
-        "steps whose samples all lie in a macro cell of 8^3 voxels (plus a 2-voxel apron) "
+        "steps whose samples all lie in a macro cell of 8^3 voxels (plus a 1-voxel apron) "
         "where the transfer function's opacity is 0 for the cell's whole value range, so "
         "every sample that is taken sits where it sits without skipping (the same image). "
         "Rebuilt when the data or the transfer function change; off by itself where fewer "

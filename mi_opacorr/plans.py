@@ -99,11 +99,22 @@ def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
             reuse = corner_cache.WORD_FACES if shares else corner_cache.FACES
         elif integrator.oversampling >= 2 and near is not None:
             reuse = corner_cache.CELLS
-    if along is None and reuse is None:
+    branch = branches_skips(integrator, near)
+    if along is None and reuse is None and not branch:
         return integrator._plan
     plan = copy.copy(integrator._plan)
-    plan.along, plan.reuse = along, reuse
+    plan.along, plan.reuse, plan.branch_skips = along, reuse, branch
     return plan
+
+
+def branches_skips(integrator, near: int | None) -> bool:
+    """Whether the unrolled step reads its samples only where it does not skip
+    (march.branched_voxel_step): where the primal skips and the rays run near a grid axis
+    ``near``, so that a packet's lanes skip together (bench_skip_branch, AMD Zen 3, the CTs
+    under their window presets, 512^2, N = 1, 2, 5: along -z and +x 0.97-1.26x as fast as
+    the unrolled step, median 1.07x; obliquely, ad hoc on the foot and the engine,
+    0.93-1.04x). Benchmarks turn it off (``_branch_skips``)."""
+    return integrator._branch_skips and integrator._plan.skip is not None and near is not None
 
 
 #: The oversampling from which a shaded render that reuses nothing from the last cell takes
@@ -134,11 +145,14 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
     the tables the last cell's values and gradients (:func:`shaded_cells`), with the
     gradient words too near another axis at N >= 2 (:data:`GRADIENT_WORD_CELLS`); where
     nothing is reused, at N >= 3, the samples in a loop of their own
-    (:func:`takes_sample_loop`)."""
+    (:func:`takes_sample_loop`); else, skipping near an axis, the branched step
+    (:func:`branches_skips`)."""
     reuse = None
-    if (integrator._corner_reuse and integrator.grid.compact and integrator.gradient == "grid"
-            and not integrator.grid.float_table):  # the grid scheme from the packed words
-        exact, near = integrator.grid.ray_axes(ray)
+    packed_words = (integrator._corner_reuse and integrator.grid.compact
+                    and integrator.gradient == "grid" and not integrator.grid.float_table)
+    exact, near = (integrator.grid.ray_axes(ray) if packed_words or integrator._plan.skip
+                   is not None else (None, None))
+    if packed_words:  # the grid scheme from the packed words
         if integrator._packed is None:  # no gradient words: 32 reads a sample
             reuse = corner_cache.SHADED_CELLS if shaded_cells(integrator, ray) else None
         elif isinstance(integrator.grid.corners, FaceWords) and exact == 0:
@@ -146,10 +160,11 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
         elif near is not None and integrator.oversampling >= GRADIENT_WORD_CELLS:
             reuse = corner_cache.SHADED_CELLS
     sample_loop = takes_sample_loop(integrator, reuse)
-    if reuse is None and not sample_loop:
+    branch = not sample_loop and branches_skips(integrator, near)  # the loop branches anyway
+    if reuse is None and not sample_loop and not branch:
         return integrator._plan
     plan = copy.copy(integrator._plan)
-    plan.reuse, plan.sample_loop = reuse, sample_loop
+    plan.reuse, plan.sample_loop, plan.branch_skips = reuse, sample_loop, branch
     return plan
 
 

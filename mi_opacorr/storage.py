@@ -45,8 +45,12 @@ BRICK = 8
 MACRO_CELL = 8
 
 #: Voxels a macro cell's value range covers beyond its faces: a trilinear lookup inside it
-#: reads one voxel past them, and one more keeps the float rounding of sample positions safe.
-MACRO_APRON = 2
+#: reads one voxel past them. That leaves half a voxel for the float rounding of sample
+#: positions: a sample up to half a voxel outside the cell (its faces lie on voxel midpoints)
+#: still reads only the cell's and its apron's voxels (a second apron voxel, as before,
+#: marked more cells non-empty for nothing: the window presets' frames 1.07-1.09x slower,
+#: AMD Zen 3).
+MACRO_APRON = 1
 
 
 def macro_ranges(values: np.ndarray, cell: int = MACRO_CELL, apron: int = MACRO_APRON

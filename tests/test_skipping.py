@@ -231,3 +231,66 @@ def test_an_empty_volume_marches_no_step(llvm, tmp_path):
     scene = mi.load_dict(volume_scene(volume, "30,20", (16, 16), oversampling=2))
     assert scene.integrator()._plan.visible == ((0.0,) * 3, (-1.0,) * 3)
     np.testing.assert_array_equal(np.asarray(mi.render(scene)), 0.0)
+
+
+@pytest.fixture(scope="module")
+def walls(tmp_path_factory):
+    """A 32^3 8-bit volume of air with one-voxel walls on the voxel layers either side of
+    macro-cell faces (x = 7 and 8, y = 16, z = 23) and single voxels at cell corners: a
+    cell's apron must cover the layer past its face, or the skips drop samples that read it."""
+    data = np.zeros((32, 32, 32), np.uint8)  # [z, y, x]
+    data[4:20, 6:26, 7] = 200
+    data[12:28, 3:14, 8] = 120
+    data[20:30, 16, 10:30] = 180
+    data[23, 18:31, 2:20] = 90
+    for z, y, x in [(15, 15, 15), (16, 24, 23), (7, 8, 24), (24, 7, 7)]:
+        data[z, y, x] = 255
+    path = tmp_path_factory.mktemp("walls") / "walls.raw"
+    data.tofile(path)
+    return load_volume(path, dims=(32, 32, 32), dtype="uint8")
+
+
+@pytest.mark.parametrize("view", ["-z", "+x", "+y", "30,20", "-125,-35"])
+@pytest.mark.parametrize("extra", [{"oversampling": 1}, {"oversampling": 3},
+                                   {"oversampling": 2, "transfer": "shaded"}])
+def test_the_apron_covers_the_layers_past_a_cells_faces(llvm, walls, monkeypatch, view,
+                                                       extra):
+    """Skips beside thin walls and single voxels on cell faces (forced on: the walls leave
+    few cells empty): the image is the plain march's bit for bit (with MACRO_APRON = 0 it
+    is not: the skips step over samples whose trilinear corners lie on the next cell's
+    first layer)."""
+    from mi_opacorr import plans
+    monkeypatch.setattr(plans, "skipping_pays", lambda integrator, macro: True)
+    images = []
+    for skipping in (False, True):
+        scene = mi.load_dict(volume_scene(walls, view, (40, 36), empty_space_skipping=skipping,
+                                          correction="lacroute", **extra))
+        images.append(np.asarray(mi.render(scene)))
+    assert scene.integrator()._plan.skip is not None
+    assert images[0][..., 3].max() > 0.1
+    np.testing.assert_array_equal(images[1], images[0])
+
+
+@pytest.mark.parametrize("transfer", ["gray", "shaded"])
+@pytest.mark.parametrize("n", [1, 2])
+def test_the_branched_step_is_taken_near_an_axis_and_bit_for_bit(llvm, island, monkeypatch,
+                                                                 transfer, n):
+    """Skipping rays along an axis read a step's samples inside a branch (the plan says so;
+    oblique rays do not); the image is the unbranched step's bit for bit."""
+    from mi_opacorr import march
+    traced = []
+    branched = march.branched_voxel_step
+    monkeypatch.setattr(march, "branched_voxel_step",
+                        lambda *args: traced.append(1) or branched(*args))
+    for view, expected in (("-z", True), ("+x", True), ("30,20", False)):
+        scene = mi.load_dict(volume_scene(island, view, (24, 20), correction="lacroute",
+                                          oversampling=n, transfer=transfer))
+        integrator = scene.integrator()
+        images = []
+        for branch in (False, True):
+            integrator._branch_skips = branch
+            traced.clear()
+            images.append(np.asarray(mi.render(scene)))
+            assert bool(traced) == (branch and expected), (view, branch)
+        assert images[0][..., 3].max() > 0.2
+        np.testing.assert_array_equal(images[1], images[0])

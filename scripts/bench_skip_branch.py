@@ -1,0 +1,91 @@
+"""The branched unit step against the unrolled one where the primal skips empty space.
+
+Where empty-space skipping is on, the unrolled unit step (:func:`mi_opacorr.march.voxel_step`)
+reads and classifies its N samples in every lane and then drops them in the lanes that skip;
+the branched step (:func:`mi_opacorr.march.branched_voxel_step`) decides the skips first and
+reads the samples inside a symbolic ``if``, which a packet whose lanes all skip jumps over.
+This script times the two side by side (``branched``: the render plan's own choice, taken
+near a grid axis; ``unrolled``: ``_branch_skips`` off) on the user's path (``load_volume``,
+the packed grid, the planner's read strategy), lacroute, 512^2, warm medians of
+``--repeats`` interleaved renders (the first render, its JIT compile, apart): the CTs of
+``../shared/data`` under their ``window`` preset (early termination at 0.99), gray and
+shaded, N = 1, 2, 5, views -z, +x and 30,20 (oblique: the plan keeps the unrolled step, so
+both columns time the same march there, a measure of the run's noise). ``branched`` says
+whether the plan took the branch; ``identical``: the two images equal bit for bit.
+
+Outputs: figures/bench_skip_branch{suffix}.{csv,json}.
+
+Usage: python scripts/bench_skip_branch.py [--repeats 5] [--suffix _zen3]
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+from bench_sample_loop import camera_rays
+from bench_user_path import user_volume
+
+from mi_opacorr import cpu, harness, plans
+from mi_opacorr.timing import time_interleaved
+from mi_opacorr.volume_scenes import volume_scene
+
+NAME = "bench_skip_branch"
+RESOLUTION = (512, 512)
+VIEWS = ("-z", "+x", "30,20")
+KINDS = ("foot", "engine", "lobster", "tooth")
+TRANSFERS = ("gray", "shaded")
+OVERSAMPLINGS = (1, 2, 5)
+
+
+def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -> dict:
+    def load(branch: bool) -> mi.Scene:
+        scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, transfer=transfer,
+                                          correction="lacroute", oversampling=n,
+                                          transfer_function="window"))
+        scene.integrator()._branch_skips = branch
+        return scene
+
+    scenes = {"branched": load(True), "unrolled": load(False)}
+    t = time_interleaved(scenes, repeats)  # its first renders settle the planner's choices
+    integrator = scenes["branched"].integrator()
+    with integrator._axis_views.along(integrator, camera_rays(scenes["branched"])):
+        plan = plans.render_plan(integrator, camera_rays(scenes["branched"]))
+    ms = {name: 1e3 * t[name]["median"] for name in scenes}
+    return {"data": kind, "dims": "x".join(map(str, volume.dims)), "tf": "window",
+            "transfer": transfer, "oversampling": n, "view": view,
+            "skipping": integrator._plan.skip is not None,
+            "branched": plan.branch_skips, "sample_loop": plan.sample_loop,
+            **{f"{name}_ms": f"{ms[name]:.1f}" for name in scenes},
+            "unrolled_over_branched": f"{ms['unrolled'] / ms['branched']:.3f}",
+            **{f"{name}_first_ms": f"{1e3 * t[name]['first']:.0f}" for name in scenes},
+            "identical": bool(np.array_equal(t["branched"]["image"], t["unrolled"]["image"])),
+            "read_strategy": integrator.read_choice["strategy"],
+            "repeats": repeats, "cpu": cpu.describe()}
+
+
+def configure(parser) -> None:
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--suffix", default="")
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        for kind in KINDS:
+            _, volume = user_volume(Path(folder), kind, 256)
+            for transfer in TRANSFERS:
+                for n in OVERSAMPLINGS:
+                    for view in VIEWS:
+                        rows.append(measure(kind, volume, transfer, n, view,
+                                            run.args.repeats))
+                        print(rows[-1], flush=True)
+    run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
+               timing="mi_opacorr.timing, warm, branched/unrolled round-robin")
+
+
+if __name__ == "__main__":
+    main()
