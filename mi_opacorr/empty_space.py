@@ -1,4 +1,4 @@
-"""Empty space under the transfer function: which macro cells of 8^3 voxels (and their
+"""Empty space under the transfer function: which macro cells of 4^3 voxels (and their
 apron) can hold no sample with opacity, how far each lies from one that can, and the box of
 those that can. The march uses them to step over empty space without changing a single
 sample (:mod:`mi_opacorr.march`: the ray clip to :attr:`MacroGrid.visible` and the steps of
@@ -13,7 +13,7 @@ import numpy as np
 from .grid import INF, is_scalar_variant
 from .storage import MACRO_CELL
 
-#: The largest empty-cube radius, in macro cells, a skip looks up (64 cells: 512 voxels): a
+#: The largest empty-cube radius, in macro cells, a skip looks up (64 cells: 256 voxels): a
 #: cell's stored distance is capped there, which bounds the load-time dilations.
 MAX_EMPTY_DISTANCE = 64
 

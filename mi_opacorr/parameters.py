@@ -391,14 +391,14 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "empty_space_skipping", "boolean", True, boolean,
         "Lossless empty-space skipping in the primal render: the ray steps over whole unit "
-        "steps whose samples all lie in a macro cell of 8^3 voxels (plus a 1-voxel apron) "
+        "steps whose samples all lie in a macro cell of 4^3 voxels (plus a 1-voxel apron) "
         "where the transfer function's opacity is 0 for the cell's whole value range, so "
         "every sample that is taken sits where it sits without skipping (the same image). "
         "Rebuilt when the data or the transfer function change; off by itself where fewer "
         "than 30 % / N of the cells (at least 5 %) are empty, where its per-step lookup "
         "costs more than it saves, for ``preintegrated`` and registered corrections; "
         "the differential passes march plainly.",
-        summary="step over empty 8^3 macro cells (lossless; auto-off where it cannot pay)"),
+        summary="step over empty 4^3 macro cells (lossless; auto-off where it cannot pay)"),
     Parameter(
         "ray_order", "string", RAY_ORDERS[0], one_of(lambda: RAY_ORDERS),
         "Order in which the primal render marches the camera rays. ``tiles``: packets of "

@@ -41,9 +41,10 @@ PLANNER_MIN_VOXELS = 2**20
 TIE_FRACTION = 0.03
 
 #: The plan cache's file name, and the format version of its entries (2: the calibration
-#: rays of grids whose axis views march twins run along -x, not -z).
+#: rays of grids whose axis views march twins run along -x, not -z; 3: skips over 4^3
+#: macro cells, whose break-even the earlier entries did not measure).
 CACHE_FILE = "read_plans.json"
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 
 def cache_dir() -> Path:

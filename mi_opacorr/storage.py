@@ -41,8 +41,11 @@ CHUNK_VOXELS = 1 << 22
 #: Voxels per axis of a storage brick (8^3 bytes for 8-bit data: 8 cache lines).
 BRICK = 8
 
-#: Voxels per axis of an empty-space-skipping macro cell.
-MACRO_CELL = 8
+#: Voxels per axis of an empty-space-skipping macro cell: half a brick, so that the cells'
+#: boxes (with their apron) follow a thin structure closer than whole bricks do (the window
+#: presets' frames 1.04-1.48x faster than over 8^3 cells, AMD Zen 3; the cell lookup costs
+#: the same either way). The distances table then has 1/64 of the voxels' entries.
+MACRO_CELL = 4
 
 #: Voxels a macro cell's value range covers beyond its faces: a trilinear lookup inside it
 #: reads one voxel past them. That leaves half a voxel for the float rounding of sample
@@ -102,7 +105,7 @@ def _cell_reduce_blocks(values: np.ndarray, axis: int, cell: int, apron: int,
 
 if sys.byteorder != "little":  # the packed words are read as little-endian bytes
     raise ImportError("mi_opacorr.storage: packed grids need a little-endian machine")
-assert BRICK == MACRO_CELL, "a brick row is read with its macro-cell row"
+assert BRICK % MACRO_CELL == 0, "a brick row holds whole layers of macro cells"
 
 
 @dataclass(frozen=True)
@@ -236,15 +239,14 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Write ``values[z, y, x]`` (8 or 16 bits) into ``lanes`` (the words viewed as bytes or
     shorts, one brick after another) and return the macro-cell ranges ``(lo, hi)``
-    ``[cz, cy, cx]``, taken in the same pass (the macro cells are the bricks)."""
+    ``[cz, cy, cx]``, taken in the same pass (:class:`CellLayerRanges`)."""
     nz, ny, nx = values.shape
     bx, by, bz = brick_counts((nx, ny, nz))
     brick_row = by * bx * BRICK**3
     # a brick's x row (BRICK lanes: 8 or 16 bytes) moves as 64-bit elements: the transpose
     # copies 8x fewer elements
     wide = layout.bits * BRICK // 64
-    lo_rows, hi_rows = [], []
-    pending = tail = None  # the last row's planes (awaiting the next row's first slices)
+    cell_layers = CellLayerRanges(nz)
     for z0, core in slabs(values, BRICK):  # one brick row at a time: memory = one row
         cz = z0 // BRICK
         stored = (core - layout.offset if layout.offset else core).astype(layout.lane_type,
@@ -255,16 +257,42 @@ def pack_bricks(values: np.ndarray, layout: Layout, lanes: np.ndarray
         rows = stored.view(np.uint64).reshape(BRICK, by, BRICK, bx, wide)
         target = lanes[cz * brick_row:(cz + 1) * brick_row].view(np.uint64)
         target.reshape(by, bx, BRICK, BRICK, wide)[...] = rows.transpose(1, 3, 0, 2, 4)
-        # a row's macro cells span its slices and MACRO_APRON slices on either side
-        head = _plane_range(core[:MACRO_APRON])
-        if pending is not None:
-            _finish_cell_ranges(_combine_ranges(pending, head), lo_rows, hi_rows)
-        pending = _plane_range(core) if tail is None else _combine_ranges(
-            _plane_range(core), tail)
-        tail = _plane_range(core[-MACRO_APRON:])
-        del core, stored, rows, head  # before the next row is read
-    _finish_cell_ranges(pending, lo_rows, hi_rows)
-    return np.concatenate(lo_rows), np.concatenate(hi_rows)
+        cell_layers.add(z0, core)
+        del core, stored, rows  # before the next row is read
+    return cell_layers.ranges()
+
+
+class CellLayerRanges:
+    """The macro-cell ranges of a grid read a slab of slices at a time, in z order: each
+    layer of cells spans its MACRO_CELL slices and MACRO_APRON slices on either side, which
+    may lie in the slab before or after; a layer is reduced over y and x once its last slice
+    is read. Memory: a few ``[1, y, x]`` planes."""
+
+    def __init__(self, depth: int) -> None:
+        self.depth = depth
+        self.pending = {}  # cell layer -> its (lo, hi) planes so far
+        self.lo, self.hi = [], []
+
+    def add(self, z0: int, part: np.ndarray) -> None:
+        """Slices ``z0 .. z0 + len(part)`` of the grid, after those before them."""
+        z1 = z0 + part.shape[0]
+        first = max(0, (z0 - MACRO_APRON) // MACRO_CELL)
+        last = min(-(-self.depth // MACRO_CELL), (z1 - 1 + MACRO_APRON) // MACRO_CELL + 1)
+        for layer in range(first, last):
+            a = max(layer * MACRO_CELL - MACRO_APRON, z0)
+            b = min((layer + 1) * MACRO_CELL + MACRO_APRON, z1)
+            if a >= b:
+                continue
+            planes = _plane_range(part[a - z0:b - z0])
+            known = self.pending.get(layer)
+            self.pending[layer] = planes if known is None else _combine_ranges(known, planes)
+        for layer in sorted(self.pending):  # layers whose last slice has been read
+            if min((layer + 1) * MACRO_CELL + MACRO_APRON, self.depth) <= z1:
+                _finish_cell_ranges(self.pending.pop(layer), self.lo, self.hi)
+
+    def ranges(self) -> tuple[np.ndarray, np.ndarray]:
+        assert not self.pending, "every slice of the grid is read before its ranges"
+        return np.concatenate(self.lo), np.concatenate(self.hi)
 
 
 def _plane_range(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -527,12 +555,12 @@ def plugin_properties(values: np.ndarray, to_world: np.ndarray) -> dict:
 
 def ranges_from(props_get, resolution) -> tuple[np.ndarray, np.ndarray]:
     """The macro-cell ranges handed over with bricked words (the inverse of the above)."""
-    shape = tuple(reversed(brick_counts(resolution)))  # macro cells = bricks
+    shape = tuple(-(-n // MACRO_CELL) for n in reversed(resolution))
     out = []
     for key in ("range_low", "range_high"):
         values = np.asarray(props_get(key), np.float64)
         if values.size != np.prod(shape):
-            raise ValueError(f"opacorr_grid: {key} must hold one value per 8^3 brick "
-                             f"({int(np.prod(shape))}), got {values.size}")
+            raise ValueError(f"opacorr_grid: {key} must hold one value per {MACRO_CELL}^3 "
+                             f"macro cell ({int(np.prod(shape))}), got {values.size}")
         out.append(values.reshape(shape))
     return tuple(out)

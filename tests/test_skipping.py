@@ -183,14 +183,14 @@ def test_empty_distances_are_the_chebyshev_distances(rng, fill):
 
 
 def test_visible_box_bounds_the_cells_that_are_not_empty():
-    empty = np.ones((4, 5, 6), bool)  # cells [cz, cy, cx] of a 45 x 40 x 30 grid
-    assert visible_box(empty, MACRO_CELL, (45, 40, 30)) == ((0.0,) * 3, (-1.0,) * 3)
+    empty = np.ones((4, 5, 6), bool)  # 8^3 cells [cz, cy, cx] of a 45 x 40 x 30 grid
+    assert visible_box(empty, 8, (45, 40, 30)) == ((0.0,) * 3, (-1.0,) * 3)
     empty[1, 2, 3] = empty[2, 3, 1] = False
-    lo, hi = visible_box(empty, MACRO_CELL, (45, 40, 30))
+    lo, hi = visible_box(empty, 8, (45, 40, 30))
     assert lo == (1 * 8 - 0.5, 2 * 8 - 0.5, 1 * 8 - 0.5)
     assert hi == (4 * 8 - 0.5, 4 * 8 - 0.5, 3 * 8 - 0.5)
     empty[0, 0, 0] = empty[3, 4, 5] = False  # the whole box: nothing to clip
-    assert visible_box(empty, MACRO_CELL, (45, 40, 30)) is None
+    assert visible_box(empty, 8, (45, 40, 30)) is None
 
 
 @pytest.fixture(scope="module")

@@ -78,7 +78,7 @@ def test_packing_ranges_for_every_row_count(rng):
     the next row's first slices arrive) equal numpy's, for one row, whole rows and a thin
     last row."""
     layout = storage.Layout(8)
-    for depth in (1, 3, 8, 16, 17, 26):
+    for depth in (1, 3, 4, 5, 8, 9, 16, 17, 26):
         values = rng.integers(0, 256, (depth, 11, 9)).astype(np.uint8)
         bx, by, bz = storage.brick_counts(values.shape[::-1])
         lanes = np.zeros(bx * by * bz * storage.BRICK**3, np.uint8)
