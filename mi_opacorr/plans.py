@@ -111,8 +111,8 @@ def branches_skips(integrator, near: int | None) -> bool:
     """Whether the unrolled step reads its samples only where it does not skip
     (march.branched_voxel_step): where the primal skips and the rays run near a grid axis
     ``near``, so that a packet's lanes skip together (bench_skip_branch, AMD Zen 3, the CTs
-    under their window presets, 512^2, N = 1, 2, 5: along -z and +x 0.97-1.26x as fast as
-    the unrolled step, median 1.07x; obliquely, ad hoc on the foot and the engine,
+    under their window presets, 512^2, N = 1, 2, 5: along -z and +x 1.00-1.33x as fast as
+    the unrolled step, median 1.12x; obliquely, ad hoc on the foot and the engine,
     0.93-1.04x). Benchmarks turn it off (``_branch_skips``)."""
     return integrator._branch_skips and integrator._plan.skip is not None and near is not None
 
@@ -188,7 +188,7 @@ def shaded_cells(integrator, ray: mi.Ray3f) -> bool:
         integrator.oversampling >= 2 and integrator.grid.ray_axes(ray)[1] is not None)
 
 
-def install_empty_space(integrator, ranges: tuple) -> None:
+def install_empty_space(integrator, ranges: tuple, cell: int = MACRO_CELL) -> None:
     """Empty-space skipping under the current transfer function, where it is lossless
     (not for preintegrated segments, registered corrections or scalar variants, and not
     where ``empty_space_skipping`` is off): each ray marched only where its box meets
@@ -196,7 +196,8 @@ def install_empty_space(integrator, ranges: tuple) -> None:
     macro cells (``plan.skip``) where that pays (:func:`skipping_pays`: the per-step lookup
     can cost more than it saves). ``dynamic``: the
     cells under the kernel's opacity table, both always on and the box a kernel input, so
-    that a new transfer function is new cells for the same kernel."""
+    that a new transfer function is new cells for the same kernel. ``cell``: the cells'
+    size, that of ``ranges`` (a benchmark's other than MACRO_CELL)."""
     integrator._plan.skip = integrator._plan.visible = integrator._plan.skip_open = None
     built_in = integrator.correction in CORRECTIONS
     if (not integrator.empty_space_skipping or integrator._preintegrated or not built_in
@@ -209,8 +210,8 @@ def install_empty_space(integrator, ranges: tuple) -> None:
     else:
         empty = transfer.zero_opacity(integrator._tf, integrator.max_value, lo, hi)
     # a slab of a bricked render: its cells sit at its first layer's cell of the whole
-    macro = MacroGrid(empty, z_origin=integrator.grid.z_origin // MACRO_CELL,
-                      z_cells=-(-integrator.resolution[2] // MACRO_CELL),
+    macro = MacroGrid(empty, cell, z_origin=integrator.grid.z_origin // cell,
+                      z_cells=-(-integrator.resolution[2] // cell),
                       resolution=integrator.resolution)
     if integrator.dynamic:
         integrator._plan.visible = kernel_input_box(macro.visible, integrator.resolution)

@@ -42,17 +42,18 @@ CHUNK_VOXELS = 1 << 22
 BRICK = 8
 
 #: Voxels per axis of an empty-space-skipping macro cell: half a brick, so that the cells'
-#: boxes (with their apron) follow a thin structure closer than whole bricks do (the window
-#: presets' frames 1.04-1.48x faster than over 8^3 cells, AMD Zen 3; the cell lookup costs
-#: the same either way). The distances table then has 1/64 of the voxels' entries.
+#: boxes (with their apron) follow a thin structure closer than whole bricks do (the CTs
+#: under their window presets: 8^3 cells took 1.03-1.33x the time, median 1.13x,
+#: bench_skip_branch on AMD Zen 3; the cell lookup costs the same either way). The
+#: distances table then has 1/64 of the voxels' entries.
 MACRO_CELL = 4
 
 #: Voxels a macro cell's value range covers beyond its faces: a trilinear lookup inside it
 #: reads one voxel past them. That leaves half a voxel for the float rounding of sample
 #: positions: a sample up to half a voxel outside the cell (its faces lie on voxel midpoints)
 #: still reads only the cell's and its apron's voxels (a second apron voxel, as before,
-#: marked more cells non-empty for nothing: the window presets' frames 1.07-1.09x slower,
-#: AMD Zen 3).
+#: marked more cells non-empty for nothing: the window presets' frames 1.07-1.09x slower
+#: over 8^3 cells, measured ad hoc on AMD Zen 3).
 MACRO_APRON = 1
 
 

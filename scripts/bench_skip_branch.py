@@ -1,4 +1,5 @@
-"""The branched unit step against the unrolled one where the primal skips empty space.
+"""The branched unit step against the unrolled one where the primal skips empty space, and
+the skips over 4^3 macro cells against 8^3.
 
 Where empty-space skipping is on, the unrolled unit step (:func:`mi_opacorr.march.voxel_step`)
 reads and classifies its N samples in every lane and then drops them in the lanes that skip;
@@ -12,6 +13,10 @@ the packed grid, the planner's read strategy), lacroute, 512^2, warm medians of
 shaded, N = 1, 2, 5, views -z, +x and 30,20 (oblique: the plan keeps the unrolled step, so
 both columns time the same march there, a measure of the run's noise). ``branched`` says
 whether the plan took the branch; ``identical``: the two images equal bit for bit.
+``cells4`` and ``cells8``: the render's own march over the macro cells it builds (4^3
+voxels, :data:`mi_opacorr.storage.MACRO_CELL`) and over 8^3 cells (their ranges by
+:func:`mi_opacorr.storage.macro_ranges`, the same 1-voxel apron), both on the grid as stored
+(``axis_twins`` off: a twin builds its cells itself); ``cells_identical``: their images.
 
 Outputs: figures/bench_skip_branch{suffix}.{csv,json}.
 
@@ -28,7 +33,7 @@ import numpy as np
 from bench_sample_loop import camera_rays
 from bench_user_path import user_volume
 
-from mi_opacorr import cpu, harness, plans
+from mi_opacorr import cpu, harness, plans, storage
 from mi_opacorr.timing import time_interleaved
 from mi_opacorr.volume_scenes import volume_scene
 
@@ -40,15 +45,25 @@ TRANSFERS = ("gray", "shaded")
 OVERSAMPLINGS = (1, 2, 5)
 
 
+#: The macro cells compared with the render's own (voxels per axis).
+WIDE_CELL = 8
+
+
 def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -> dict:
-    def load(branch: bool) -> mi.Scene:
+    def load(branch: bool = True, twins: bool = True, cell: int | None = None) -> mi.Scene:
         scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, transfer=transfer,
                                           correction="lacroute", oversampling=n,
                                           transfer_function="window"))
-        scene.integrator()._branch_skips = branch
+        integrator = scene.integrator()
+        integrator._branch_skips = branch
+        integrator._axis_twins = twins
+        if cell is not None:
+            ranges = storage.macro_ranges(np.asarray(volume.data), cell, storage.MACRO_APRON)
+            plans.install_empty_space(integrator, ranges, cell)
         return scene
 
-    scenes = {"branched": load(True), "unrolled": load(False)}
+    scenes = {"branched": load(), "unrolled": load(branch=False),
+              "cells4": load(twins=False), "cells8": load(twins=False, cell=WIDE_CELL)}
     t = time_interleaved(scenes, repeats)  # its first renders settle the planner's choices
     integrator = scenes["branched"].integrator()
     with integrator._axis_views.along(integrator, camera_rays(scenes["branched"])):
@@ -62,6 +77,10 @@ def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -
             "unrolled_over_branched": f"{ms['unrolled'] / ms['branched']:.3f}",
             **{f"{name}_first_ms": f"{1e3 * t[name]['first']:.0f}" for name in scenes},
             "identical": bool(np.array_equal(t["branched"]["image"], t["unrolled"]["image"])),
+            "cells8_over_cells4": f"{ms['cells8'] / ms['cells4']:.3f}",
+            "cells_identical": bool(np.array_equal(t["cells4"]["image"], t["cells8"]["image"])),
+            "empty_cells4": f"{100 * scenes['cells4'].integrator()._plan.skip.fraction:.0f}",
+            "empty_cells8": f"{100 * scenes['cells8'].integrator()._plan.skip.fraction:.0f}",
             "read_strategy": integrator.read_choice["strategy"],
             "repeats": repeats, "cpu": cpu.describe()}
 
@@ -84,7 +103,7 @@ def main() -> None:
                                             run.args.repeats))
                         print(rows[-1], flush=True)
     run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
-               timing="mi_opacorr.timing, warm, branched/unrolled round-robin")
+               timing="mi_opacorr.timing, warm, branched/unrolled/cells4/cells8 round-robin")
 
 
 if __name__ == "__main__":
