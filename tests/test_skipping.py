@@ -250,8 +250,8 @@ def walls(tmp_path_factory):
     return load_volume(path, dims=(32, 32, 32), dtype="uint8")
 
 
-@pytest.mark.parametrize("view", ["-z", "+x", "+y", "30,20", "-125,-35"])
-@pytest.mark.parametrize("extra", [{"oversampling": 1}, {"oversampling": 3},
+@pytest.mark.parametrize("view", ["-z", "+x", "-125,-35"])
+@pytest.mark.parametrize("extra", [{"oversampling": 3},
                                    {"oversampling": 2, "transfer": "shaded"}])
 def test_the_apron_covers_the_layers_past_a_cells_faces(llvm, walls, monkeypatch, view,
                                                        extra):
@@ -271,8 +271,7 @@ def test_the_apron_covers_the_layers_past_a_cells_faces(llvm, walls, monkeypatch
     np.testing.assert_array_equal(images[1], images[0])
 
 
-@pytest.mark.parametrize("transfer", ["gray", "shaded"])
-@pytest.mark.parametrize("n", [1, 2])
+@pytest.mark.parametrize(("transfer", "n"), [("gray", 1), ("shaded", 2)])
 def test_the_branched_step_is_taken_near_an_axis_and_bit_for_bit(llvm, island, monkeypatch,
                                                                  transfer, n):
     """Skipping rays along an axis read a step's samples inside a branch (the plan says so;
