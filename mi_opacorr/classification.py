@@ -139,11 +139,15 @@ Classify = Callable[..., tuple]
 
 
 def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=None, ray=None,
-               packed=None, a_max: float = 1.0, on_no_lights=None, shadow=None) -> Classify:
+               packed=None, a_max: float = 1.0, on_no_lights=None, shadow=None,
+               lazy: bool = False) -> Classify:
     """``classify(g, t) -> (a, C)`` for this trace: opacity ``clip(D / M, 0, a_max)``
     (``a_max < 1`` only in the differential passes) and colour ``a`` (gray) or the shaded
     colour (``packed``: the ``grid`` scheme's ``[D, gradient]`` table; ``shadow``: a
-    :data:`mi_opacorr.self_shadows.Shadow` that attenuates each delta light)."""
+    :data:`mi_opacorr.self_shadows.Shadow` that attenuates each delta light; ``lazy``: a
+    shaded sample's gradient and lighting only where its opacity is not 0, in a branch that
+    a packet of transparent samples jumps over: the primal, where the grid reads its value
+    first, :meth:`~mi_opacorr.grid.Grid.reads_value_first`; the same floats)."""
     plain = model.opacity_x is None and model.color_x is None  # Eq 7: today's kernel
     if not model.shaded:
         def classify_gray(g, t):
@@ -173,11 +177,11 @@ def classifier(model: Model, grid: Grid, data, constants: Constants, *, scene=No
 
         return classify_ambient
     return _shaded(model, grid, data, constants, ray, packed, a_max, directional, positional,
-                   shadow)
+                   shadow, lazy)
 
 
 def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a_max: float,
-            directional: list, positional: list, shadow=None) -> Classify:
+            directional: list, positional: list, shadow=None, lazy: bool = False) -> Classify:
     """The Blinn–Phong classifier of a lit scene (``shadow``: each light's irradiance times
     the volume's transmittance toward it, detached)."""
     it = dr.zeros(mi.Interaction3f)
@@ -187,16 +191,30 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
     fixed_lights = [(w, E, shading.half_vector(w, view))
                     for w, E in (light_at(emitter, it) for emitter in directional)]
 
+    def opacity_and_base(value) -> tuple:
+        """A sample's opacity and Blinn–Phong base colour (the transfer function's colour)."""
+        if model.opacity_x is None and model.color_x is None:
+            return dr.clip(value * constants.inv_max, 0.0, a_max), constants.base_color
+        a, color = transfer(model, constants, value, a_max)
+        return a, constants.base_color * color if model.color_x is not None \
+            else constants.base_color
+
     def classify_shaded(g, t, shared=None):
+        if lazy and shadow is None and grid.reads_value_first(model.gradient, packed):
+            # the gradient and the lighting only where a lane's sample is visible: a packet
+            # whose samples are all transparent (a = 0 adds exactly nothing) jumps over them
+            value, gradient = grid.value_then_gradient(data, g, packed)
+            a, base = opacity_and_base(value)
+            color = dr.if_stmt((), a > 0.0, lambda: lit(gradient(), base, a, t, shared),
+                               lambda: dr.zeros(mi.Spectrum), label="opacorr_visible")
+            return a, color
         value, world_gradient = grid.value_and_gradient(data, g, model.gradient, packed,
                                                         model.gradient_step)
-        base = constants.base_color
-        if model.opacity_x is None and model.color_x is None:
-            a = dr.clip(value * constants.inv_max, 0.0, a_max)
-        else:  # the transfer function's colour is the Blinn–Phong base colour
-            a, color = transfer(model, constants, value, a_max)
-            if model.color_x is not None:
-                base = base * color
+        a, base = opacity_and_base(value)
+        return a, lit(world_gradient, base, a, t, shared)
+
+    def lit(world_gradient, base, a, t, shared):
+        """The sample's Blinn–Phong colour with the gradient's normal."""
         normal = shading.outward_normal(world_gradient, model.min_gradient_sq)
         lights = list(fixed_lights)
         if positional or shadow is not None:
@@ -207,10 +225,9 @@ def _shaded(model: Model, grid: Grid, data, constants: Constants, ray, packed, a
             lights += [light_at(emitter, at) for emitter in positional]
         if shadow is not None:
             lights = shadowed(lights, shadow, at, positional, a > 0.0, shared)
-        color = shading.blinn_phong(normal, view, lights, base, constants.ambient,
-                                    constants.diffuse, constants.specular, model.shininess,
-                                    model.two_sided)
-        return a, color
+        return shading.blinn_phong(normal, view, lights, base, constants.ambient,
+                                   constants.diffuse, constants.specular, model.shininess,
+                                   model.two_sided)
 
     looked_up = getattr(shadow, "looked_up", 0)
     if looked_up:

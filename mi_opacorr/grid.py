@@ -654,6 +654,34 @@ class Grid:
             out.append(difference / (hi - lo))  # hi > lo wherever n > 1
         return out
 
+    def reads_value_first(self, scheme: str, stored) -> bool:
+        """Whether :meth:`value_then_gradient` applies: the ``grid`` scheme from packed words
+        and their gradient words (``stored``), no corner reuse in this trace."""
+        return (scheme == "grid" and self.compact and not self.float_table
+                and stored is not None and self.cache is None)
+
+    def value_then_gradient(self, words: Words, g: mi.Point3f, stored) -> tuple:
+        """``(value, gradient)``: the value at ``g`` (its 8 corners read now) and
+        ``gradient() -> world gradient`` reading the 8 gradient words when called (where
+        the sample is visible: :func:`mi_opacorr.classification.classifier`'s ``lazy``).
+        The same reads and float operations as :meth:`corner_gradients`, so the same
+        values."""
+        terms, (fx, fy, fz), lower = self.corner_terms(words, g)
+        value = _interpolate_corners(self.corner_values(words, terms), fx, fy, fz)
+
+        def gradient() -> mi.Vector3f:
+            columns = self._stored_differences(stored, terms, lower)
+            return self.world_gradient([_interpolate_corners(c, fx, fy, fz) for c in columns])
+
+        return value, gradient
+
+    def world_gradient(self, index_gradient) -> mi.Vector3f:
+        """A gradient in index units to world units: ``J^T`` times it, ``J = d(grid) /
+        d(world)`` (anisotropic and rotated voxels)."""
+        jacobian = self.jacobian()
+        return mi.Vector3f(*(affine_row(jacobian[:, k], index_gradient, 0.0)
+                             for k in range(3)))
+
     def value_and_gradient(self, data, g: mi.Point3f, scheme: str, packed=None,
                            step: float = 1.0) -> tuple[mi.Float, mi.Vector3f]:
         """Data value and world-space gradient at grid coordinates ``g``: scheme ``grid``
@@ -669,11 +697,7 @@ class Grid:
         else:
             value = self.trilinear(data, g)
             index_gradient = self.sample_gradient(data, g, step)
-        # d/d(world) = J^T d/d(grid), J = d(grid)/d(world): anisotropic and rotated voxels
-        jacobian = self.jacobian()
-        world_gradient = mi.Vector3f(*(affine_row(jacobian[:, k], index_gradient, 0.0)
-                                       for k in range(3)))
-        return value, world_gradient
+        return value, self.world_gradient(index_gradient)
 
     # ------------------------------------------------------------------ gradient tables
 

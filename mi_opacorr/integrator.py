@@ -198,6 +198,7 @@ PARAMETER_TABLE
         self._axis_twins = True  # renders along y or z march the grid re-stored along them
         self._sample_loop = True  # shaded renders reusing nothing may take samples one by one
         self._branch_skips = True  # skipping rays near an axis read a step only if not skipped
+        self._lazy_shading = True  # shaded samples lit only where visible (classifier's lazy)
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -406,7 +407,8 @@ PARAMETER_TABLE
         in): ``(L, T)`` per ray (``offset``: as :func:`mi_opacorr.march.clip_ray`)."""
         constants = self._constants(attached=False)
         data = self.grid.data()
-        classify = self._classifier(scene, ray, constants, data, self._packed)
+        classify = self._classifier(scene, ray, constants, data, self._packed,
+                                    lazy=self._lazy_shading)
         try:
             return march.primal(plan, classify, self._opacity(constants, data), sampler, ray,
                                 active, t_cut, offset)
@@ -414,14 +416,15 @@ PARAMETER_TABLE
             self.grid.cache = None
 
     def _classifier(self, scene, ray, constants: Constants, data, packed,
-                    a_max: float = 1.0):
+                    a_max: float = 1.0, lazy: bool = False):
         shadow = None
         if self._shaded and scene is not None:
             shadow = self._self_shadows.shadow(self._plan, scene_lights(scene)[0],
                                                self._shadow_march)
         return classifier(self._model(), self.grid, data, constants, scene=scene, ray=ray,
                           packed=packed, a_max=a_max,
-                          on_no_lights=lambda: self._warn_no_lights(scene), shadow=shadow)
+                          on_no_lights=lambda: self._warn_no_lights(scene), shadow=shadow,
+                          lazy=lazy)
 
     def _opacity(self, constants: Constants, data, a_max: float = 1.0):
         """The pre-integrated segments' front values: Eq 7's ramp, or the value normalized

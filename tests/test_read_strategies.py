@@ -78,6 +78,33 @@ def test_every_strategy_renders_the_same_image(volumes, view, dtype, transfer):
         np.testing.assert_array_equal(image, reference, err_msg=f"{name} differs from words")
 
 
+@pytest.mark.parametrize("strategy", ["gradient_words", "face_words"])
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_shading_only_visible_samples_is_bit_for_bit(volumes, monkeypatch, strategy, n):
+    """A shaded sample's gradient and lighting in a branch on its opacity (classifier's
+    ``lazy``; N = 3: the sample loop obliquely): taken where nothing is reused from the last
+    cell (obliquely, and at N = 1 reading gradient words in every view), the image that of
+    the eager classifier bit for bit (the window leaves transparent samples in the box)."""
+    from mi_opacorr.grid import Grid
+    taken = []
+    first = Grid.value_then_gradient
+    monkeypatch.setattr(Grid, "value_then_gradient",
+                        lambda *args: taken.append(1) or first(*args))
+    for view in VIEWS:
+        scene = mi.load_dict(volume_scene(
+            volumes["uint8"], view, RESOLUTION, read_strategy=strategy, correction="lacroute",
+            oversampling=n, transfer="shaded", transfer_function="window"))
+        images = []
+        for lazy in (False, True):
+            scene.integrator()._lazy_shading = lazy
+            taken.clear()
+            images.append(np.asarray(mi.render(scene)))
+            expected = lazy and (view == "30,20" or (n == 1 and strategy == "gradient_words"))
+            assert bool(taken) == expected, (view, lazy)
+        assert images[0][..., 3].max() > 0.2
+        np.testing.assert_array_equal(images[1], images[0], err_msg=view)
+
+
 def test_a_gridvolume_reads_its_values(volumes):
     volume = volumes["uint8"]
     scene = mi.load_dict(volume_scene(volume, "-z", RESOLUTION, grid=volume.plugin_dict(
