@@ -350,17 +350,21 @@ class Grid:
         """``(exact, near)``: the grid axis every ray runs exactly along (its other two
         direction components 0 in grid coordinates: an orthographic camera looking along
         it), and the one every ray runs within :data:`AXIS_PARALLEL_COS` of (then the lanes
-        of a packet cross the cells' faces together); None where there is none. The
-        directions are evaluated once, then reduced."""
+        of a packet cross the cells' faces together); None where there is none. One
+        kernel and one read back a frame: each ray's failed tests as bits (bit ``a``: a
+        non-zero component ``a``; bit ``3 + a``: not near axis ``a``), OR-reduced."""
         _, d = self.ray_to_grid(ray)
-        dr.eval(d)
-        zero = [bool(dr.all(c == 0.0)) for c in d]
-        for axis in range(3):
-            if all(zero[other] for other in range(3) if other != axis):
-                return axis, axis
         norm = dr.norm(d)
+        failed = mi.UInt32(0)
+        for axis, c in enumerate(d):
+            failed |= dr.select(c == 0.0, 0, 1 << axis)
+            failed |= dr.select(dr.abs(c) >= AXIS_PARALLEL_COS * norm, 0, 8 << axis)
+        bits = int(dr.block_reduce(dr.ReduceOp.Or, failed, dr.width(failed))[0])
         for axis in range(3):
-            if bool(dr.all(dr.abs(d[axis]) >= AXIS_PARALLEL_COS * norm)):
+            if all(not bits >> other & 1 for other in range(3) if other != axis):
+                return axis, axis
+        for axis in range(3):
+            if not bits >> (3 + axis) & 1:
                 return None, axis
         return None, None
 
