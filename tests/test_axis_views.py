@@ -172,3 +172,21 @@ def test_no_twin_with_self_shadows(volume):
                                       self_shadows="exact"))
     mi.render(scene)
     assert twin_axes(scene) == []
+
+
+@pytest.mark.parametrize(("directions", "expected"), [
+    ([(0.0, 0.0, -1.0)] * 4, (2, 2)),
+    ([(1.0, 0.0, 0.0)] * 4, (0, 0)),
+    ([(0.0, 0.0, -1.0)] * 3 + [(1e-3, 0.0, -1.0)], (None, 2)),  # within AXIS_PARALLEL_COS
+    ([(0.0, 1.0, 0.0)] * 3 + [(0.0, 1.0, 1e-3)], (None, 1)),
+    ([(0.0, 0.0, -1.0)] * 3 + [(0.3, 0.0, -1.0)], (None, None)),  # one ray far off the axis
+    ([(0.3, 0.2, -1.0)] * 4, (None, None)),
+])
+def test_ray_axes_holds_for_every_ray(volume, directions, expected):
+    """The axis every ray runs exactly along, and the one every ray runs near: one ray
+    that does not is enough to lose either (the grid is axis-aligned: world axes are its)."""
+    grid = mi.load_dict(volume_scene(volume, "-z", RESOLUTION)).integrator().grid
+    d = np.array(directions, np.float64)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(0.1, 0.2, 0.3), mi.Vector3f(*(mi.Float(c) for c in d.T)))
+    assert grid.ray_axes(ray) == expected
