@@ -28,6 +28,7 @@ from pathlib import Path
 
 import mitsuba as mi
 import numpy as np
+from bench_skip_branch import KINDS, OVERSAMPLINGS, RESOLUTION, VIEWS, configure
 from bench_user_path import opacity_scale, user_volume
 
 from mi_opacorr import cpu, harness
@@ -36,10 +37,6 @@ from mi_opacorr.timing import time_interleaved
 from mi_opacorr.volume_scenes import volume_scene
 
 NAME = "bench_visible_shading"
-RESOLUTION = (512, 512)
-VIEWS = ("-z", "+x", "30,20")
-KINDS = ("foot", "engine", "lobster", "tooth")
-OVERSAMPLINGS = (1, 2, 5)
 #: bench_user_path's thin ramp at 256^3: opacity 0 -> opacity_scale(256) over 0 .. 255,
 #: termination off; the window preset with its early termination.
 TRANSFER_FUNCTIONS = {
@@ -78,11 +75,6 @@ def measure(kind: str, volume, tf: str, n: int, view: str, repeats: int) -> dict
             "identical": bool(np.array_equal(t["visible"]["image"], t["every"]["image"])),
             "read_strategy": scenes["visible"].integrator().read_choice["strategy"],
             "repeats": repeats, "cpu": cpu.describe()}
-
-
-def configure(parser) -> None:
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--suffix", default="")
 
 
 def main() -> None:
