@@ -27,14 +27,12 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import statistics
-import tempfile
 from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
-from bench_skip_branch import KINDS, OVERSAMPLINGS, RESOLUTION, TRANSFERS, VIEWS, configure
-from bench_user_path import user_volume
+from bench_skip_branch import RESOLUTION, configure, measure_each
 
 from mi_opacorr import cpu, harness
 from mi_opacorr.timing import timed_render
@@ -112,28 +110,11 @@ def measure(llvm: LlvmTarget, kind: str, volume, transfer: str, n: int, view: st
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     llvm = LlvmTarget()
-    rows = []
-    with tempfile.TemporaryDirectory() as folder:
-        for kind in KINDS:
-            _, volume = user_volume(Path(folder), kind, 256)
-            for transfer in TRANSFERS:
-                for n in OVERSAMPLINGS:
-                    for view in VIEWS:
-                        rows.append(measure(llvm, kind, volume, transfer, n, view,
-                                            run.args.repeats))
-                        print(rows[-1], flush=True)
-    summary = {f"native_over_{name}_{transfer}": _spread(rows, name, transfer)
-               for name in SETTINGS[1:] for transfer in TRANSFERS}
+    rows = measure_each(lambda *configuration: measure(llvm, *configuration,
+                                                       run.args.repeats))
     run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
                native_target=llvm.native[0].decode(), native_lanes=llvm.native[2],
-               summary=summary,
                timing="mi_opacorr.timing, warm, the settings round-robin")
-
-
-def _spread(rows: list[dict], name: str, transfer: str) -> dict:
-    """Min, median and max of the native time over the setting's, for ``transfer``."""
-    ratios = sorted(float(r[f"native_over_{name}"]) for r in rows if r["transfer"] == transfer)
-    return {"min": ratios[0], "median": statistics.median(ratios), "max": ratios[-1]}
 
 
 if __name__ == "__main__":

@@ -25,7 +25,9 @@ Usage: python scripts/bench_skip_branch.py [--repeats 5] [--suffix _zen3]
 
 from __future__ import annotations
 
+import itertools
 import tempfile
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import mitsuba as mi
@@ -90,18 +92,23 @@ def configure(parser) -> None:
     parser.add_argument("--suffix", default="")
 
 
-def main() -> None:
-    run = harness.start(NAME, __doc__, configure)
+def measure_each(measure_one: Callable, settings: Iterable = TRANSFERS) -> list[dict]:
+    """``measure_one(kind, volume, setting, n, view)`` for each CT of :data:`KINDS` (read
+    once by ``load_volume``), each of ``settings`` (the transfers, or another column),
+    :data:`OVERSAMPLINGS` and :data:`VIEWS`: the rows, each printed as it comes."""
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         for kind in KINDS:
             _, volume = user_volume(Path(folder), kind, 256)
-            for transfer in TRANSFERS:
-                for n in OVERSAMPLINGS:
-                    for view in VIEWS:
-                        rows.append(measure(kind, volume, transfer, n, view,
-                                            run.args.repeats))
-                        print(rows[-1], flush=True)
+            for setting, n, view in itertools.product(settings, OVERSAMPLINGS, VIEWS):
+                rows.append(measure_one(kind, volume, setting, n, view))
+                print(rows[-1], flush=True)
+    return rows
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    rows = measure_each(lambda *configuration: measure(*configuration, run.args.repeats))
     run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
                timing="mi_opacorr.timing, warm, branched/unrolled/cells4/cells8 round-robin")
 

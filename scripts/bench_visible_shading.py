@@ -23,13 +23,10 @@ Usage: python scripts/bench_visible_shading.py [--repeats 5] [--suffix _zen3]
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
-
 import mitsuba as mi
 import numpy as np
-from bench_skip_branch import KINDS, OVERSAMPLINGS, RESOLUTION, VIEWS, configure
-from bench_user_path import opacity_scale, user_volume
+from bench_skip_branch import RESOLUTION, configure, measure_each
+from bench_user_path import opacity_scale
 
 from mi_opacorr import cpu, harness
 from mi_opacorr.grid import Grid
@@ -79,15 +76,8 @@ def measure(kind: str, volume, tf: str, n: int, view: str, repeats: int) -> dict
 
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
-    rows = []
-    with tempfile.TemporaryDirectory() as folder:
-        for kind in KINDS:
-            _, volume = user_volume(Path(folder), kind, 256)
-            for tf in TRANSFER_FUNCTIONS:
-                for n in OVERSAMPLINGS:
-                    for view in VIEWS:
-                        rows.append(measure(kind, volume, tf, n, view, run.args.repeats))
-                        print(rows[-1], flush=True)
+    rows = measure_each(lambda *configuration: measure(*configuration, run.args.repeats),
+                        TRANSFER_FUNCTIONS)
     run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
                timing="mi_opacorr.timing, warm, visible/every round-robin")
 
