@@ -199,6 +199,7 @@ PARAMETER_TABLE
         self._sample_loop = True  # shaded renders reusing nothing may take samples one by one
         self._branch_skips = True  # skipping rays near an axis read a step only if not skipped
         self._lazy_shading = True  # shaded samples lit only where visible (classifier's lazy)
+        self._develop_in_march = True  # one sample a pixel: the image scattered by the march
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -359,7 +360,8 @@ PARAMETER_TABLE
                                    mi.Bool(True), offset=offset)
 
         return wavefront.render_in_tiles(march_rays, scene, sensor, seed, spp,
-                                         self.aov_names(), self.jitter, develop, evaluate)
+                                         self.aov_names(), self.jitter, develop, evaluate,
+                                         self._develop_in_march)
 
     def sample(
         self,

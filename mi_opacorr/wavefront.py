@@ -61,11 +61,12 @@ def splat_each_pixel(film: mi.Film, pixel: mi.UInt32, values: list) -> mi.ImageB
     """The block of one sample a pixel, ``pixel`` the crop's row-major index of each lane
     (every pixel once), put into ``film``: what ImageBlock.put stores for a box filter
     (the value times the filter's weight 1, weight 1), written by plain scatters where
-    put's scatter-adds take ~5 ms a 512^2 frame here (atomics). Only where
+    put's scatter-adds take ~5 ms a 512^2 frame here (atomics), into memory left
+    uninitialized (every pixel is written: no memset). Only where
     :func:`splats_each_pixel`."""
     width, height = (int(c) for c in film.crop_size())
     count = len(values)
-    storage = dr.zeros(mi.Float, width * height * count)
+    storage = dr.empty(mi.Float, width * height * count)
     # one scatter of all channels (a second scatter into the same array would first launch
     # the kernel of the one before it, march included)
     dr.scatter(storage, mi.ArrayXf(values), pixel)
@@ -73,6 +74,20 @@ def splat_each_pixel(film: mi.Film, pixel: mi.UInt32, values: list) -> mi.ImageB
                           film.rfilter())
     film.put_block(block)
     return block
+
+
+def developed_each_pixel(film: mi.Film, pixel: mi.UInt32, values: list) -> mi.TensorXf:
+    """The image ``film.develop()`` makes of :func:`splat_each_pixel`'s block of the same
+    ``values``, scattered straight from them: every channel but the weight, whose value 1
+    makes hdrfilm's division by it exact. Left lazy, it joins the kernel that computes the
+    values (the march) instead of a develop kernel of its own, which gathers the block
+    back (1-2 ms a 512^2 frame on AMD Zen 3, a tenth of a window preset's gray frame)."""
+    width, height = (int(c) for c in film.crop_size())
+    weight_channel = 4 if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else 3
+    kept = values[:weight_channel] + values[weight_channel + 1:]
+    image = dr.empty(mi.Float, width * height * len(kept))
+    dr.scatter(image, mi.ArrayXf(kept), pixel)
+    return mi.TensorXf(image, (height, width, len(kept)))
 
 
 def splats_each_pixel(film: mi.Film, spp: int) -> bool:
@@ -188,12 +203,15 @@ def permute(lanes: mi.UInt32, *values) -> tuple:
 
 def render_in_tiles(march_rays, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int,
                     aov_names: list[str], jitter: bool, developed: bool = True,
-                    evaluate: bool = True) -> mi.TensorXf:
+                    evaluate: bool = True, develop_in_march: bool = True) -> mi.TensorXf:
     """A primal render with Mitsuba's camera rays, sampler draws and film, the rays marched
     in the tile order (:func:`lanes_in_tiles`): ``march_rays(ray, sampler, offset) -> (L, T)``
     (``offset``: the jitter draws as ``sample()`` would make them, in Mitsuba's lane order,
     or None); channels R, G, B and the opacity ``1 - T`` (``developed`` False: the film
-    keeps the block, an empty tensor is returned; Mitsuba's ``develop``)."""
+    keeps the block, an empty tensor is returned; Mitsuba's ``develop``). One sample a
+    pixel, the image is scattered beside the block by the march's kernel
+    (:func:`developed_each_pixel`; ``develop_in_march`` False: developed from the block
+    after it, as benchmarks compare)."""
     film = sensor.film()
     with dr.suspend_grad():
         sampler, spp, ray, weight, pos = camera_rays(scene, sensor, seed, spp, aov_names)
@@ -203,13 +221,18 @@ def render_in_tiles(march_rays, scene: mi.Scene, sensor: mi.Sensor, seed: int, s
         ray, weight, pos, *offset = permute(lanes, ray, weight, pos, *offset)
         L, T = march_rays(ray, sampler, offset[0] if offset else None)
         value, aovs = mi.Spectrum(L) * weight, [1.0 - T]
-        if splats_each_pixel(film, spp):
-            block = splat_each_pixel(film, lanes, channels(film, value, aovs, ray.wavelengths))
+        each_pixel = splats_each_pixel(film, spp)
+        if each_pixel:
+            values = channels(film, value, aovs, ray.wavelengths)
+            block = splat_each_pixel(film, lanes, values)
         else:
             block = splat(film, pos, value, aovs, ray.wavelengths, spp)
         if not developed:
             return mi.TensorXf()
-        image = develop(film, block)
+        if each_pixel and develop_in_march:
+            image = developed_each_pixel(film, lanes, values)
+        else:
+            image = develop(film, block)
         if evaluate:
             dr.eval(image)
         return image

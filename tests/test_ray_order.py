@@ -147,3 +147,15 @@ def test_the_film_holds_the_image(volume, pixel_format, channels):
     rows = volume_scene(volume, "30,20", RESOLUTION, ray_order="rows")
     rows["sensor"]["film"]["pixel_format"] = pixel_format
     np.testing.assert_array_equal(np.asarray(mi.render(mi.load_dict(rows))), image)
+
+
+def test_undeveloped_render_leaves_the_block_in_the_film(volume):
+    """develop=False (as Mitsuba's render takes it): an empty tensor returned, the image
+    written into the film's block alone, and the film's develop() gives the developed one
+    (the image the tiled render otherwise scatters in the march's own kernel)."""
+    scene = mi.load_dict(volume_scene(volume, "30,20", RESOLUTION))
+    image = np.asarray(mi.render(scene))
+    scene.sensors()[0].film().clear()
+    undeveloped = scene.integrator().render(scene, scene.sensors()[0], develop=False)
+    assert np.asarray(undeveloped).size == 0
+    np.testing.assert_array_equal(np.asarray(scene.sensors()[0].film().develop()), image)
