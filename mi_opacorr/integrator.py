@@ -19,6 +19,7 @@ from . import (
     axis_views,
     calibration,
     differential,
+    frozen_march,
     light_paths,
     march,
     parameters,
@@ -200,6 +201,8 @@ PARAMETER_TABLE
         self._branch_skips = True  # skipping rays near an axis read a step only if not skipped
         self._lazy_shading = True  # shaded samples lit only where visible (classifier's lazy)
         self._develop_in_march = True  # one sample a pixel: the image scattered by the march
+        # the tiled render's march recorded once a configuration (mi_opacorr.frozen_march)
+        self._frozen_march = frozen_march.FrozenMarch(not IS_SCALAR and not self.dynamic)
         self._warned_no_lights = False
         # properties that Mitsuba's own render handles (render() then leaves it the frame)
         self._mitsuba_render = self.ray_order == "rows" or any(
@@ -356,8 +359,12 @@ PARAMETER_TABLE
 
         def march_rays(ray, sampler, offset):
             with self._axis_views.along(self, ray):
-                return self._march(plans.render_plan(self, ray), scene, sampler, ray,
-                                   mi.Bool(True), offset=offset)
+                plan = plans.render_plan(self, ray)  # reads the rays back: not recorded
+
+                def march(ray, offset):
+                    return self._march(plan, scene, sampler, ray, mi.Bool(True), offset=offset)
+
+                return self._frozen_march(march, [self, plan], ray, offset, scene)
 
         return wavefront.render_in_tiles(march_rays, scene, sensor, seed, spp,
                                          self.aov_names(), self.jitter, develop, evaluate,

@@ -1,0 +1,184 @@
+"""The tiled render's frozen march (:mod:`mi_opacorr.frozen_march`): a replayed frame is the
+traced frame bit for bit, across seeds, views, twins, jitter, film sizes and shading; what
+changes the trace (a new transfer function, new data through mi.traverse, a moved light, a
+replaced function) is seen; a march Dr.Jit cannot record is traced, with one log line."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+from helpers import empty_cornered_raw, scene_dict, volume_dict
+
+from mi_opacorr import corner_cache, frozen_march, load_volume
+from mi_opacorr.volume_scenes import volume_scene
+
+pytestmark = pytest.mark.usefixtures("llvm")  # the tiled render is the LLVM variants'
+
+DIMS = (20, 13, 27)
+RESOLUTION = (24, 20)
+
+
+@pytest.fixture(scope="module")
+def volume(tmp_path_factory):
+    path = empty_cornered_raw(tmp_path_factory.mktemp("frozen"), DIMS, 37, (10, 6))
+    return load_volume(path, dims=DIMS, dtype="uint8")
+
+
+def scene_pair(volume, view: str = "+x", resolution=RESOLUTION, **integrator) -> dict:
+    """The same scene loaded twice: its march frozen and traced."""
+    scenes = {}
+    for frozen in (True, False):
+        scenes[frozen] = mi.load_dict(volume_scene(volume, view, resolution, **integrator))
+        scenes[frozen].integrator()._frozen_march.enabled = frozen
+    return scenes
+
+
+def assert_frames_equal(scenes: dict, seed: int = 0) -> np.ndarray:
+    frozen, traced = (np.asarray(mi.render(scenes[f], seed=seed)) for f in (True, False))
+    np.testing.assert_array_equal(frozen, traced)
+    march = scenes[True].integrator()._frozen_march
+    assert march.enabled and march.recordings >= 1  # recorded, not fallen back to tracing
+    return frozen
+
+
+@pytest.mark.parametrize("transfer", ["gray", "shaded"])
+def test_replayed_frames_are_the_traced_frames_across_seeds_and_views(volume, transfer):
+    scenes = scene_pair(volume, "+x", transfer=transfer, correction="lacroute", oversampling=2,
+                        jitter=True)
+    frozen = scenes[True].integrator()._frozen_march
+    for seed in (0, 1, 0):
+        assert_frames_equal(scenes, seed=seed)
+    assert frozen.recordings == 1
+
+
+@pytest.mark.parametrize("view", ["-z", "-y", "30,20"])
+def test_each_view_records_once_twins_included(volume, view):
+    """-y and -z march the grid re-stored along the rays (a twin, made on the first frame)."""
+    scenes = scene_pair(volume, view, oversampling=2)
+    for _ in range(3):
+        assert_frames_equal(scenes)
+    assert scenes[True].integrator()._frozen_march.recordings <= 2  # the twin's frame, then
+
+
+def test_a_new_transfer_function_records_anew(volume):
+    scenes = scene_pair(volume, oversampling=2)
+    before = assert_frames_equal(scenes)
+    for scene in scenes.values():
+        scene.integrator().set_transfer(opacity_points="0 0 120 0 255 0.9")
+    after = assert_frames_equal(scenes)
+    assert not np.array_equal(before, after)
+    assert scenes[True].integrator()._frozen_march.recordings == 2
+
+
+def test_new_data_through_mi_traverse_is_read(write_grid):
+    """A float grid (gridvolume) written through mi.traverse: new values, read by the replay."""
+    data = (20.0 + 180.0 * np.random.default_rng(5).random((6, 7, 8))).astype(np.float32)
+    scenes = {}
+    for frozen in (True, False):
+        d = scene_dict(volume_dict(write_grid(data)), width=12, height=10, max_value=255.0,
+                       transfer="shaded")
+        d["light"] = {"type": "directional", "direction": [0.3, -0.5, -1.0]}
+        scenes[frozen] = mi.load_dict(d)
+        scenes[frozen].integrator()._frozen_march.enabled = frozen
+    before = assert_frames_equal(scenes)
+    for scene in scenes.values():
+        params = mi.traverse(scene)
+        params["integrator.volume.data"] = mi.TensorXf(data[::-1].copy()[..., None])
+        params.update()
+    after = assert_frames_equal(scenes)
+    assert not np.array_equal(before, after)
+
+
+def test_a_moved_light_is_read(volume):
+    scenes = scene_pair(volume, transfer="shaded", oversampling=2)
+    before = assert_frames_equal(scenes)
+    for scene in scenes.values():
+        params = mi.traverse(scene)
+        params["key_light.to_world"] = mi.Transform4f().rotate([0, 1, 0], 60.0)
+        params.update()
+    after = assert_frames_equal(scenes)
+    assert not np.array_equal(before, after)
+    assert scenes[True].integrator()._frozen_march.recordings == 1  # new inputs, no trace
+
+
+def test_two_film_sizes_each_replay(volume):
+    scenes = {f: mi.load_dict({**volume_scene(volume, "+x", RESOLUTION),
+                               "wide": volume_scene(volume, "+x", (40, 28))["sensor"]})
+              for f in (True, False)}
+    scenes[False].integrator()._frozen_march.enabled = False
+    frozen_march_ = scenes[True].integrator()._frozen_march
+    for sensor in (0, 1, 0, 1, 0):
+        recordings = frozen_march_.recordings
+        frozen, traced = (np.asarray(mi.render(scenes[f], sensor=sensor)) for f in (True, False))
+        np.testing.assert_array_equal(frozen, traced)
+    # a size each, and once more where the rays' literals became inputs: then replays only
+    assert frozen_march_.recordings == recordings <= 3
+
+
+def test_a_replaced_function_records_anew(volume, monkeypatch):
+    """The code a trace runs is part of the key: a function replaced between frames (as this
+    suite's monkeypatches do) is traced, not a stale recording replayed."""
+    scenes = scene_pair(volume, "+x", oversampling=1)
+    assert_frames_equal(scenes)
+    calls = []
+    original = corner_cache.shifted_faces
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(corner_cache, "shifted_faces", counted)
+    assert_frames_equal(scenes)
+    assert calls and scenes[True].integrator()._frozen_march.recordings == 2
+
+
+def test_a_march_dr_jit_cannot_record_is_traced_with_one_log_line(capfd):
+    """A march reading an evaluated array that is not among the state's inputs cannot be
+    recorded: the march is traced, from then on, and says so once."""
+    outside = dr.arange(mi.Float, 8)
+    dr.eval(outside)
+    frozen = frozen_march.FrozenMarch(True)
+
+    def march(ray, offset):
+        return ray.o.x + dr.gather(mi.Float, outside, mi.UInt32(3)), ray.o.y
+
+    ray = mi.Ray3f(mi.Point3f(dr.arange(mi.Float, 4), 0.0, 0.0), mi.Vector3f(1, 0, 0))
+    capfd.readouterr()
+    for _ in range(2):
+        L, _ = frozen(march, [], ray, None, mi.load_dict({"type": "scene"}))
+        np.testing.assert_array_equal(np.asarray(L), [3.0, 4.0, 5.0, 6.0])
+    assert not frozen.enabled
+    out = capfd.readouterr()
+    assert (out.out + out.err).count("traced each frame") == 1
+
+
+def test_dynamic_tables_are_traced_not_frozen(volume):
+    """``dynamic = true`` uploads its tables from NumPy in the trace, which Dr.Jit 1.5 cannot
+    record (it would abort): its march is traced."""
+    scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, dynamic=True))
+    assert not scene.integrator()._frozen_march.enabled
+    assert np.all(np.isfinite(np.asarray(mi.render(scene))))
+
+
+@dataclasses.dataclass
+class State:
+    """A state to key: a plain value, a NumPy array and a Dr.Jit array."""
+
+    n: int
+    table: np.ndarray = dataclasses.field(default_factory=lambda: np.arange(4.0))
+    values: object = dataclasses.field(default_factory=lambda: mi.Float(1, 2))
+
+
+def test_the_key_follows_the_values_not_the_identities():
+    key, arrays = frozen_march.traced_state([State(2)], 16)
+    assert frozen_march.traced_state([State(2)], 16)[0] == key  # a copy keys alike
+    assert frozen_march.traced_state([State(3)], 16)[0] != key  # a plain value
+    assert frozen_march.traced_state([State(2)], 17)[0] != key  # the ray count
+    changed = State(2)
+    changed.table[1] = 7.0
+    assert frozen_march.traced_state([changed], 16)[0] != key  # a small NumPy array's values
+    assert len(arrays) == 1 and isinstance(arrays[0], mi.Float)
