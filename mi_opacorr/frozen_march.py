@@ -121,14 +121,27 @@ def code_identity() -> int:
     """A hash of the identities of this package's module globals and class attributes: the
     code and the constants a trace runs (a function or a constant replaced, as a test's
     monkeypatch does, records anew)."""
-    ids = []
-    for name, module in list(sys.modules.items()):
-        if name == __package__ or name.startswith(f"{__package__}."):
-            for value in vars(module).values():
-                ids.append(id(value))
-                if isinstance(value, type) and value.__module__ == name:
-                    ids.extend(map(id, vars(value).values()))
+    ids: list[int] = []
+    for namespace in _code_namespaces():
+        ids.extend(map(id, namespace.values()))
     return hash(tuple(ids))
+
+
+_namespaces: dict = {}
+
+
+def _code_namespaces() -> list:
+    """The package's module and class namespaces (live views), found again when a module is
+    imported."""
+    if _namespaces.get("modules") != len(sys.modules):
+        found = []
+        for name, module in list(sys.modules.items()):
+            if name == __package__ or name.startswith(f"{__package__}."):
+                found.append(vars(module))
+                found.extend(vars(value) for value in vars(module).values()
+                             if isinstance(value, type) and value.__module__ == name)
+        _namespaces.update(modules=len(sys.modules), found=found)
+    return _namespaces["found"]
 
 
 def _walk(obj, digest, arrays: list, seen: dict) -> None:
@@ -192,3 +205,5 @@ def _walk_object(obj, digest, arrays: list, seen: dict) -> None:
                       if hasattr(obj, name)), digest, arrays, seen)
     else:
         digest.update(f"id {id(obj)};".encode())
+        if isinstance(obj, mi.Object):  # a Mitsuba object: Dr.Jit traverses its arrays
+            arrays.append(obj)
