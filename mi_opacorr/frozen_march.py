@@ -83,18 +83,28 @@ class FrozenMarch:
         _PENDING.append(march)
         try:
             return self._function(ray, offset, list(scene.emitters()), key, arrays)
-        except RuntimeError as error:
-            if error.__cause__ is not None and not isinstance(error.__cause__, RuntimeError):
-                raise error.__cause__ from None  # the march's own error (a user's mistake)
-            # Dr.Jit could not record this march: trace it
+        except Exception as error:  # noqa: BLE001 (told apart by tracing the march)
+            # the march's own error (a user's mistake found at trace time) raises here as
+            # it would traced; else Dr.Jit could not record this march: trace it from now on
+            try:
+                traced = march(ray, offset)
+            except Exception as own:
+                raise own from None
             self.enabled = False
             mi.Log(mi.LogLevel.Warn, f"opacorr: the march is traced each frame from now on "
-                                     f"(Dr.Jit could not record it: {str(error)[:200]})")
-            return march(ray, offset)
+                                     f"(Dr.Jit could not record it: {_innermost(error)})")
+            return traced
         finally:
             _PENDING.pop()
             if collecting:
                 gc.enable()
+
+
+def _innermost(error: BaseException) -> str:
+    """The first line of the innermost cause of ``error`` (Dr.Jit wraps its reasons)."""
+    while error.__cause__ is not None:
+        error = error.__cause__
+    return str(error).splitlines()[0][:240] if str(error) else type(error).__name__
 
 
 def traced_state(roots: list, width: int) -> tuple[int, list]:
@@ -159,6 +169,10 @@ def _walk(obj, digest, arrays: list, seen: dict) -> None:
             arrays.append(obj)
         else:  # a scalar-variant value: a Python value
             digest.update(repr(obj).encode())
+        return
+    if type(obj).__module__.startswith("drjit") and "Texture" in type(obj).__name__:
+        digest.update(f"texture {type(obj).__name__};".encode())
+        arrays.append(obj)  # Dr.Jit traverses its tensor
         return
     if isinstance(obj, np.ndarray):
         digest.update(f"ndarray {obj.dtype} {obj.shape};".encode())

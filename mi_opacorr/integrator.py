@@ -146,7 +146,10 @@ PARAMETER_TABLE
     Every choice above is fixed at trace time: the ray loop is one symbolic loop, the N
     samples of a voxel are unrolled in its body, no correction code is traced for ``none`` or
     ``N = 1``, no gradient code for ``gray`` (or ``shaded`` without lights), and each gradient
-    scheme traces only its own lookups.
+    scheme traces only its own lookups. The volume alone on LLVM is rendered in tiles, and
+    its march is traced once and replayed on the next frames (``dr.freeze``,
+    :mod:`mi_opacorr.frozen_march`; not with ``dynamic``), until something it reads from
+    Python changes: bit for bit the traced frame.
 
     .. tabs::
 

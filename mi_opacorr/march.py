@@ -72,6 +72,7 @@ class Plan:
         # the primal takes a unit step's samples in a loop of their own
         # (sample_step), not unrolled (voxel_step): set by the render plan
         self.sample_loop = False
+        self.sample_offsets = None  # its N offsets (sample_offsets), made before the trace
         # the unrolled step reads its samples inside a branch that a packet whose lanes all
         # skip jumps over (branched_voxel_step): set by the render plan where rays run near
         # a grid axis and the primal skips
@@ -355,6 +356,13 @@ def branched_voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt3
     return L, T, cache, k
 
 
+def sample_offsets(plan: Plan) -> mi.Float:
+    """The N offsets ``j sub_step`` of a unit step's samples, as the unrolled body's literals
+    round them to float32: the table :func:`sample_step` gathers from (a kernel input, made
+    before the trace: a frozen march, :mod:`mi_opacorr.frozen_march`, records no upload)."""
+    return mi.Float([j * plan.sub_step for j in range(plan.oversampling)])
+
+
 @dr.syntax
 def sample_step(plan: Plan, classify, seg: Segment, k: mi.UInt32, L, T, cache) -> tuple:
     """:func:`voxel_step` one sample a loop iteration (a per-sample correction,
@@ -364,8 +372,7 @@ def sample_step(plan: Plan, classify, seg: Segment, k: mi.UInt32, L, T, cache) -
     steps = mi.UInt32(0)
     if dr.hint(plan.skip is not None, mode="scalar"):
         steps = skippable_steps(plan, seg, k)
-    # the N offsets j sub_step as the unrolled body's literals round them to float32
-    offsets = mi.Float([j * plan.sub_step for j in range(plan.oversampling)])
+    offsets = plan.sample_offsets if plan.sample_offsets is not None else sample_offsets(plan)
     t_unit = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
     j = dr.select(steps == 0, mi.UInt32(0), mi.UInt32(plan.oversampling))
     while dr.hint(j < plan.oversampling, label="opacorr_samples"):

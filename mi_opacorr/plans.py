@@ -165,6 +165,8 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
         return integrator._plan
     plan = copy.copy(integrator._plan)
     plan.reuse, plan.sample_loop, plan.branch_skips = reuse, sample_loop, branch
+    if sample_loop:
+        plan.sample_offsets = march.sample_offsets(plan)
     return plan
 
 

@@ -189,10 +189,11 @@ class SelfShadows:
         self.mode = mode
         self.shadow_step = shadow_step
         self._volumes: dict[tuple, LightVolume] = {}
+        self.prepared: list[LightVolume] = []  # the last prepare's, for a frozen march
 
     def forget(self) -> None:
         """The transfer function or the data changed: every light volume is stale."""
-        self._volumes = {}
+        self._volumes, self.prepared = {}, []
 
     def prepare(self, plan: march.Plan, directional: list, march_toward) -> list:
         """The light volumes of the directional lights, built where missing (outside any
@@ -206,6 +207,7 @@ class SelfShadows:
             if key not in self._volumes:
                 self._volumes[key] = LightVolume(plan.grid, key, toward)
             volumes.append(self._volumes[key])
+        self.prepared = volumes
         return volumes
 
     def shadow(self, plan: march.Plan, directional: list, march_toward) -> Shadow | None:
@@ -213,7 +215,10 @@ class SelfShadows:
         marches a shadow ray with ``plan``."""
         if self.mode == "off":
             return None
-        volumes = self.prepare(plan, directional, march_toward)
+        # a frozen march's recording reads nothing back (the lights' directions): it takes
+        # the volumes the render prepared before it (mi_opacorr.frozen_march walks them)
+        volumes = (self.prepared if dr.flag(dr.JitFlag.FreezingScope) else
+                   self.prepare(plan, directional, march_toward))
         toward = self._toward(plan, march_toward)
 
         def shadow(p, w, dist, light, active=True):

@@ -282,6 +282,7 @@ def test_a_failed_trace_leaves_no_corner_cache(volume, monkeypatch):
     """The loop hands its corner cache to the grid while it traces; a trace that fails
     there leaves none behind, and the next render is the reference image."""
     scene = mi.load_dict(volume_scene(volume, "+x", RESOLUTION, oversampling=2))
+    scene.integrator()._frozen_march.enabled = False  # a failed recording traces once more
     reference = np.asarray(mi.render(scene))
     grid = scene.integrator().grid
     calls = []

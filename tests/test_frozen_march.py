@@ -93,8 +93,11 @@ def test_new_data_through_mi_traverse_is_read(write_grid):
     assert not np.array_equal(before, after)
 
 
-def test_a_moved_light_is_read(volume):
-    scenes = scene_pair(volume, transfer="shaded", oversampling=2)
+@pytest.mark.parametrize("self_shadows", ["off", "light_volume"])
+def test_a_moved_light_is_read(volume, self_shadows):
+    """The light's direction is an input; a light volume (built for the direction before
+    the march) is state: a moved light replays, or records anew with its new volume."""
+    scenes = scene_pair(volume, transfer="shaded", oversampling=2, self_shadows=self_shadows)
     before = assert_frames_equal(scenes)
     for scene in scenes.values():
         params = mi.traverse(scene)
@@ -102,7 +105,8 @@ def test_a_moved_light_is_read(volume):
         params.update()
     after = assert_frames_equal(scenes)
     assert not np.array_equal(before, after)
-    assert scenes[True].integrator()._frozen_march.recordings == 1  # new inputs, no trace
+    recordings = scenes[True].integrator()._frozen_march.recordings
+    assert recordings == (1 if self_shadows == "off" else 2)  # new inputs; a new volume
 
 
 def test_two_film_sizes_each_replay(volume):
@@ -154,6 +158,18 @@ def test_a_march_dr_jit_cannot_record_is_traced_with_one_log_line(capfd):
     assert not frozen.enabled
     out = capfd.readouterr()
     assert (out.out + out.err).count("traced each frame") == 1
+
+
+def test_the_march_s_own_error_is_raised_and_freezing_stays_on():
+    frozen = frozen_march.FrozenMarch(True)
+
+    def march(ray, offset):
+        raise ValueError("opacorr: a user's mistake found at trace time")
+
+    ray = mi.Ray3f(mi.Point3f(dr.arange(mi.Float, 4), 0.0, 0.0), mi.Vector3f(1, 0, 0))
+    with pytest.raises(ValueError, match="user's mistake"):
+        frozen(march, [], ray, None, mi.load_dict({"type": "scene"}))
+    assert frozen.enabled
 
 
 def test_dynamic_tables_are_traced_not_frozen(volume):
