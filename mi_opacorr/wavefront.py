@@ -83,7 +83,7 @@ def developed_each_pixel(film: mi.Film, pixel: mi.UInt32, values: list) -> mi.Te
     values (the march) instead of a develop kernel of its own, which gathers the block
     back (1-2 ms a 512^2 frame on AMD Zen 3, a tenth of a window preset's gray frame)."""
     width, height = (int(c) for c in film.crop_size())
-    weight_channel = 4 if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else 3
+    weight_channel = weight_channel_of(film)
     kept = values[:weight_channel] + values[weight_channel + 1:]
     image = dr.empty(mi.Float, width * height * len(kept))
     dr.scatter(image, mi.ArrayXf(kept), pixel)
@@ -110,7 +110,7 @@ def develop(film: mi.Film, block: mi.ImageBlock) -> mi.TensorXf:
         return film.develop()
     tensor = block.tensor()
     height, width, channels = tensor.shape
-    weight_channel = 4 if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else 3
+    weight_channel = weight_channel_of(film)
     target = channels - 1  # every channel but the weight
     index = dr.arange(mi.UInt32, height * width * target)
     pixel = index // target
@@ -121,6 +121,11 @@ def develop(film: mi.Film, block: mi.ImageBlock) -> mi.TensorXf:
     image = dr.zeros(mi.Float, height * width * target)
     dr.scatter(image, values / dr.select(weight == 0.0, 1.0, weight), index)
     return mi.TensorXf(image, (height, width, target))
+
+
+def weight_channel_of(film: mi.Film) -> int:
+    """The weight's channel in ``R, G, B[, alpha], weight, AOVs`` (:func:`channels`)."""
+    return 4 if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else 3
 
 
 def develops_by_weight(film: mi.Film) -> bool:
