@@ -97,7 +97,14 @@ def single_process(path: Path, size: int, resolution: int, out: Path) -> dict:
     result = subprocess.run([sys.executable, "-c", SINGLE, str(path), str(size),
                              str(resolution), str(out), json.dumps(parameters(size))],
                             capture_output=True, text=True, check=True)
-    return json.loads(result.stdout.strip().splitlines()[-1])
+    # the JSON line; Mitsuba's log lines (they reach the pipe at exit, after Python's, and
+    # a colour code may lead the JSON's line) shown
+    lines = result.stdout.splitlines()
+    for line in lines:
+        if not line.rstrip().endswith("}"):
+            print(f"single process: {line}", file=sys.stderr)
+    last = next(line for line in reversed(lines) if line.rstrip().endswith("}"))
+    return json.loads(last[last.index("{"):])
 
 
 def bricked(path: Path, size: int, k: int, resolution: int, repeats: int) -> dict:
