@@ -10,13 +10,17 @@ state (the plan, the transfer function's values baked into the kernel, the grid'
 read strategy) and its Dr.Jit arrays (the grid's words, tables, empty-space cells).
 :func:`traced_state` walks that state: every plain value, type and identity goes into the
 recording's key (a change records anew), every Dr.Jit array becomes an input of the frozen
-function (new values, same kernels). The scene is an input too (Dr.Jit traverses its lights).
+function (new values, same kernels). The scene's emitters are inputs too (not the scene: its
+film and sampler change every frame).
 
 Dr.Jit 1.5 aborts the process when a recording frees or makes an array wrapping NumPy memory
 ("enqueue_host_func(): this function cannot be recorded"), so the march is frozen only where its
 trace makes no such array: not ``dynamic = true`` (its tables come from NumPy each trace), and
 with Python's cyclic garbage collector paused while recording (a collection could free one).
-A recording that fails otherwise is caught: the march is traced from then on, with one log line.
+Dr.Jit refuses other marches with an error: a read back or an upload inside the trace (the
+sample loop's offsets and the light volumes are therefore made before it), or a replay whose
+sizes it cannot infer (measured on a 2048^3 grid, bench_bricks). Such a march is traced from
+then on, with one log line naming Dr.Jit's reason; the march's own errors are raised as traced.
 """
 
 from __future__ import annotations
