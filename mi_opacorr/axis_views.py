@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import mitsuba as mi
 import numpy as np
 
-from . import plans, read_strategies
+from . import plans, ray_axes, read_strategies
 from .grid import Grid
 from .storage import BRICK, Words, brick_counts
 
@@ -185,7 +185,9 @@ class AxisViews:
         the rays run exactly along (y or z), or from its own grid."""
         view = None
         if applies(integrator):
-            exact, _ = integrator.grid.ray_axes(ray)
+            # the twins' answers with the grid's: one read back for the frame's plan
+            twins = [view.grid for view in self._views.values() if view is not None]
+            exact, _ = ray_axes.axes_of([integrator.grid, *twins], ray)[0]
             if exact in PERMUTATIONS:
                 if exact not in self._views:
                     held = twin_bytes(integrator) * sum(v is not None

@@ -29,6 +29,8 @@ import dataclasses
 import enum
 import gc
 import hashlib
+import itertools
+import operator
 import sys
 import types
 from collections.abc import Callable
@@ -69,6 +71,12 @@ class FrozenMarch:
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
         self._function = dr.freeze(_recorded, limit=RECORDINGS_KEPT, warn_after=RECORDINGS_KEPT)
+        self._state = StateMemo()
+
+    def state_changed(self) -> None:
+        """The integrator's state was replaced (new data or transfer function): the last
+        walk's objects are let go now, not at the next frame's check."""
+        self._state.forget()
 
     @property
     def recordings(self) -> int:
@@ -81,7 +89,7 @@ class FrozenMarch:
         whole scene: its film and sampler change every frame)."""
         if not self.enabled:
             return march(ray, offset)
-        key, arrays = traced_state(state, dr.width(ray))
+        key, arrays = self._state.traced_state(state, dr.width(ray))
         collecting = gc.isenabled()
         gc.disable()
         _PENDING.append(march)
@@ -115,11 +123,27 @@ def traced_state(roots: list, width: int) -> tuple[int, list]:
     """``(key, arrays)`` of what a trace reads in ``roots``: a hash of every plain value,
     type and identity (and the ray count ``width``, which a trace may bake in), and every
     Dr.Jit array, in the order of the walk."""
-    digest = hashlib.blake2b(digest_size=8)
-    arrays: list = []
-    _walk(roots, digest, arrays, {})
-    digest.update(f"width {width} flags {jit_flags()} code {code_identity()}".encode())
-    return int.from_bytes(digest.digest(), "little"), arrays
+    walk = _Walk(roots)
+    return walk.key(width), walk.arrays
+
+
+class StateMemo:
+    """The last walk of one integrator's state, reused while every object it went through
+    holds the same objects (:meth:`_Walk.unchanged`): a frame's walk of ~500 objects costs
+    0.6-1.3 ms, most of a replayed small frame's host time; checking them costs a fraction."""
+
+    def __init__(self) -> None:
+        self._walk: _Walk | None = None
+
+    def traced_state(self, roots: list, width: int) -> tuple[int, list]:
+        """As :func:`traced_state`, from the last walk where nothing in it changed."""
+        if self._walk is None or not self._walk.unchanged(roots):
+            self._walk = _Walk(roots)
+        return self._walk.key(width), self._walk.arrays
+
+    def forget(self) -> None:
+        """Drop the last walk (and what it holds: the arrays of a state replaced)."""
+        self._walk = None
 
 
 def jit_flags() -> int:
@@ -134,11 +158,21 @@ JIT_FLAGS = tuple(flag for flag in dr.JitFlag if int(flag) & (int(flag) - 1) == 
 def code_identity() -> int:
     """A hash of the identities of this package's module globals and class attributes: the
     code and the constants a trace runs (a function or a constant replaced, as a test's
-    monkeypatch does, records anew)."""
-    ids: list[int] = []
-    for namespace in _code_namespaces():
-        ids.extend(map(id, namespace.values()))
-    return hash(tuple(ids))
+    monkeypatch does, records anew). Hashed again only where a value is not the last call's
+    (comparing 2000 values costs a tenth of hashing their identities)."""
+    values = [tuple(namespace.values()) for namespace in _code_namespaces()]
+    try:
+        same = values == _code["values"]  # identical values compare without __eq__
+    except Exception:  # noqa: BLE001 (an array's elementwise ==: a changed global)
+        same = False
+    if not same:
+        _code.update(values=values,
+                     identity=hash(tuple(map(id, itertools.chain.from_iterable(values)))))
+    return _code["identity"]
+
+
+#: The last :func:`code_identity`: the values it hashed and their hash.
+_code: dict = {"values": None, "identity": 0}
 
 
 _namespaces: dict = {}
@@ -158,70 +192,168 @@ def _code_namespaces() -> list:
     return _namespaces["found"]
 
 
-def _walk(obj, digest, arrays: list, seen: dict) -> None:
-    """Feed ``obj`` into ``digest`` and ``arrays`` (:func:`traced_state`)."""
-    if obj is None or isinstance(obj, (bool, int, float, str, bytes, enum.Enum)):
-        digest.update(f"{type(obj).__name__}:{obj!r};".encode())
-        return
-    if id(obj) in seen:  # by its place in the walk: a copy of the state walks alike
-        digest.update(f"seen {seen[id(obj)]};".encode())
-        return
-    seen[id(obj)] = len(seen)
-    if dr.is_array_v(obj) or dr.is_struct_v(obj):
-        digest.update(f"array {type(obj).__name__};".encode())
-        if dr.is_jit_v(obj) or dr.is_struct_v(obj):
-            arrays.append(obj)
-        else:  # a scalar-variant value: a Python value
-            digest.update(repr(obj).encode())
-        return
-    if type(obj).__module__.startswith("drjit") and "Texture" in type(obj).__name__:
-        digest.update(f"texture {type(obj).__name__};".encode())
-        arrays.append(obj)  # Dr.Jit traverses its tensor
-        return
-    if isinstance(obj, np.ndarray):
-        digest.update(f"ndarray {obj.dtype} {obj.shape};".encode())
-        digest.update(obj.tobytes() if obj.nbytes <= HASHED_NUMPY_BYTES else
-                      f"{id(obj)}".encode())
-        return
-    if isinstance(obj, (list, tuple)):
-        digest.update(f"{type(obj).__name__} {len(obj)};".encode())
-        for item in obj:
-            _walk(item, digest, arrays, seen)
-        return
-    if isinstance(obj, dict):
-        _walk_fields(obj.items(), digest, arrays, seen)
-        return
-    _walk_object(obj, digest, arrays, seen)
+#: Python's plain values: they enter the key as themselves (their ``repr`` tells the types
+#: apart: ``1``, ``1.0``, ``True``, ``'1'``); subclasses (enums, NumPy scalars) by isinstance.
+_PLAIN_TYPES = frozenset((type(None), bool, int, float, str, bytes))
+_PLAIN = (bool, int, float, str, bytes, enum.Enum)
 
 
-def _walk_fields(items, digest, arrays: list, seen: dict) -> None:
-    """A mapping's or an object's ``(name, value)`` pairs (walked in place: the identities in
-    ``seen`` must stay those of live objects)."""
-    digest.update(b"fields;")
-    for name, value in items:
-        if not isinstance(value, FrozenMarch):
-            _walk(name, digest, arrays, seen)
-            _walk(value, digest, arrays, seen)
+class _Walk:
+    """One walk of the traced state (:func:`traced_state`): ``tokens``, what goes into the key
+    in the walk's order (gathered and hashed once: hashing each of ~500 objects on its own
+    cost a millisecond), ``contents``, the small NumPy arrays' bytes, ``arrays``, the Dr.Jit
+    arrays and Mitsuba objects found, and ``nodes``, every mutable object walked with what it
+    held (:meth:`unchanged`)."""
+
+    __slots__ = ("tokens", "contents", "arrays", "seen", "again", "nodes", "roots",
+                 "fresh_roots", "_base")
+
+    def __init__(self, roots: list) -> None:
+        self.tokens: list = []
+        self.contents = hashlib.blake2b(digest_size=8)
+        self.arrays: list = []
+        self.seen: dict = {}
+        self.again: set = set()  # the objects met more than once
+        # (object, how its contents are read, the contents then): the walk holds them, so
+        # that no identity in ``seen`` is reused by a new object while the walk is kept
+        self.nodes: list = []
+        self.roots = tuple(roots)
+        self.tokens.append(("list", len(roots)))
+        for root in roots:
+            self.visit(root)
+        # the roots met only as roots (a frame's copy of the plan)
+        self.fresh_roots = [id(root) not in self.again for root in roots]
+        self._base = hashlib.blake2b(repr(self.tokens).encode(), digest_size=8)
+        self._base.update(self.contents.digest())
+
+    def key(self, width: int) -> int:
+        """The recording's key: the walk's, the ray count and what changes every kernel."""
+        digest = self._base.copy()
+        digest.update(f"width {width} flags {jit_flags()} code {code_identity()}".encode())
+        return int.from_bytes(digest.digest(), "little")
+
+    def unchanged(self, roots: list) -> bool:
+        """Whether walking ``roots`` would give this walk's tokens and arrays: every node
+        holds the same objects in the same order (small NumPy arrays the same bytes); a root
+        may be another object of the same type holding the same objects (a frame's copy of
+        the plan) where it was met as a root only and the new one is met nowhere else."""
+        if len(roots) != len(self.roots):
+            return False
+        instead = {}
+        for old, new, fresh in zip(self.roots, roots, self.fresh_roots, strict=True):
+            if old is not new:
+                if not fresh or type(old) is not type(new) or id(new) in self.seen:
+                    return False
+                instead[id(old)] = new
+        for obj, contents, held in self.nodes:
+            now = contents(instead.get(id(obj), obj))
+            if contents is _array_contents:
+                if now != held:
+                    return False
+            elif len(now) != len(held) or not all(map(operator.is_, now, held)):
+                return False
+        return True
+
+    def visit(self, obj) -> None:
+        kind = type(obj)
+        if kind in _PLAIN_TYPES or isinstance(obj, _PLAIN):
+            self.tokens.append(obj)
+            return
+        if id(obj) in self.seen:  # by its place in the walk: a copy of the state walks alike
+            self.tokens.append(("seen", self.seen[id(obj)]))
+            self.again.add(id(obj))
+            return
+        self.seen[id(obj)] = len(self.seen)
+        if isinstance(obj, (list, tuple)):
+            self.tokens.append((kind.__name__, len(obj)))
+            if not isinstance(obj, tuple):  # a tuple holds the same objects for ever
+                self.nodes.append((obj, tuple, tuple(obj)))
+            for item in obj:
+                self.visit(item)
+        elif isinstance(obj, dict):
+            self.fields(self.node(obj, _flat_items))
+        elif isinstance(obj, np.ndarray):
+            self.ndarray(obj)
+        elif dr.is_array_v(obj) or dr.is_struct_v(obj):
+            self.tokens.append(("array", kind.__name__))
+            if dr.is_jit_v(obj) or dr.is_struct_v(obj):
+                self.arrays.append(obj)
+            else:  # a scalar-variant value: a Python value
+                self.tokens.append(repr(obj))
+        elif kind.__module__.startswith("drjit") and "Texture" in kind.__name__:
+            self.tokens.append(("texture", kind.__name__))
+            self.arrays.append(obj)  # Dr.Jit traverses its tensor
+        else:
+            self.other(obj)
+
+    def node(self, obj, contents: Callable) -> tuple:
+        """``contents(obj)``, kept as a node."""
+        held = contents(obj)
+        self.nodes.append((obj, contents, held))
+        return held
+
+    def ndarray(self, obj: np.ndarray) -> None:
+        """Small arrays by content, large ones by identity (:data:`HASHED_NUMPY_BYTES`)."""
+        dtype, shape, content = self.node(obj, _array_contents)
+        self.tokens.append(("ndarray", dtype, shape))
+        if content is None:
+            self.tokens.append(("id", id(obj)))
+        else:
+            self.contents.update(content)
+
+    def fields(self, flat: tuple) -> None:
+        """``(name, value, name, value, ...)`` of a mapping or an object, walked in place
+        (the identities in ``seen`` must stay those of live objects)."""
+        self.tokens.append("fields")
+        for name, value in zip(flat[::2], flat[1::2], strict=True):
+            if not isinstance(value, FrozenMarch):
+                self.visit(name)
+                self.visit(value)
+
+    def other(self, obj) -> None:
+        """Functions by identity and closure, this package's objects by their fields, anything
+        else (Mitsuba's objects, callables of other packages) by identity."""
+        kind = type(obj)
+        self.tokens.append(f"{kind.__module__}.{kind.__qualname__}")
+        if kind is types.FunctionType:  # its code, and what its closure holds
+            code, *cells = self.node(obj, _function_contents)
+            self.tokens.append((code.co_filename, code.co_firstlineno))
+            for cell in cells:
+                self.visit(cell)
+        elif kind is types.MethodType:
+            self.visit(obj.__func__)
+            self.visit(obj.__self__)
+        elif kind.__module__.startswith("mi_opacorr") or dataclasses.is_dataclass(obj):
+            self.fields(self.node(obj, _object_fields))
+        else:
+            self.tokens.append(("id", id(obj)))
+            if isinstance(obj, mi.Object):  # a Mitsuba object: Dr.Jit traverses its arrays
+                self.arrays.append(obj)
 
 
-def _walk_object(obj, digest, arrays: list, seen: dict) -> None:
-    """Functions by identity and closure, this package's objects by their fields, anything
-    else (Mitsuba's objects, callables of other packages) by identity."""
-    kind = type(obj)
-    digest.update(f"{kind.__module__}.{kind.__qualname__};".encode())
-    if isinstance(obj, types.FunctionType):  # its code, and what its closure holds
-        digest.update(f"{obj.__code__.co_filename}:{obj.__code__.co_firstlineno};".encode())
-        for cell in obj.__closure__ or ():
-            _walk(cell.cell_contents, digest, arrays, seen)
-    elif isinstance(obj, types.MethodType):
-        _walk(obj.__func__, digest, arrays, seen)
-        _walk(obj.__self__, digest, arrays, seen)
-    elif kind.__module__.startswith("mi_opacorr") or dataclasses.is_dataclass(obj):
-        fields = getattr(obj, "__dict__", None)
-        _walk_fields(fields.items() if fields is not None else
-                     ((name, getattr(obj, name)) for name in getattr(kind, "__slots__", ())
-                      if hasattr(obj, name)), digest, arrays, seen)
-    else:
-        digest.update(f"id {id(obj)};".encode())
-        if isinstance(obj, mi.Object):  # a Mitsuba object: Dr.Jit traverses its arrays
-            arrays.append(obj)
+def _flat_items(mapping: dict) -> tuple:
+    return tuple(itertools.chain.from_iterable(mapping.items()))
+
+
+def _object_fields(obj) -> tuple:
+    """An object's attributes as ``(name, value, ...)``: its ``__dict__`` or its slots."""
+    fields = getattr(obj, "__dict__", None)
+    if fields is not None:
+        return _flat_items(fields)
+    names = (name for name in getattr(type(obj), "__slots__", ()) if hasattr(obj, name))
+    return tuple(itertools.chain.from_iterable((name, getattr(obj, name)) for name in names))
+
+
+def _function_contents(function: types.FunctionType) -> tuple:
+    """A function's code and what its closure holds (a cell can be rebound)."""
+    return (function.__code__, *(cell.cell_contents for cell in function.__closure__ or ()))
+
+
+def _array_contents(array: np.ndarray) -> tuple:
+    """``(dtype, shape, bytes)``: the bytes of an array up to :data:`HASHED_NUMPY_BYTES` (a
+    digest of them), None for a larger one (it enters the key by identity)."""
+    content = None
+    if array.nbytes <= HASHED_NUMPY_BYTES and not array.dtype.hasobject:
+        flat = np.ascontiguousarray(array).view(np.uint8).reshape(-1)
+        content = hashlib.blake2b(flat, digest_size=16).digest()
+    return array.dtype.str, array.shape, content

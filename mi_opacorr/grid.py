@@ -18,7 +18,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import corner_cache
+from . import corner_cache, ray_axes
 from .lookup import CORNERS, decode_difference
 from .storage import (  # noqa: F401 (MACRO_APRON re-exported)
     MACRO_APRON,
@@ -36,12 +36,6 @@ from .storage import (  # noqa: F401 (MACRO_APRON re-exported)
 TRANSFORM_CHECK_RTOL = 1e-4
 
 INF = float("inf")
-
-#: Rays whose grid-space direction has at least this cosine with one grid axis count as
-#: parallel to it (:meth:`Grid.ray_axes`): within 0.8 degrees, a 512-voxel ray drifts
-#: by at most 7 voxels across the axis, so a packet's lanes still cross most cell faces
-#: together.
-AXIS_PARALLEL_COS = 0.9999
 
 _MATRIX_RE = re.compile(r"to_local\s*=\s*Transform\[\s*matrix=(\[\[.*?\]\])", re.DOTALL)
 
@@ -347,26 +341,9 @@ class Grid:
         return mi.Point3f(*o), mi.Vector3f(*d)
 
     def ray_axes(self, ray: mi.Ray3f) -> tuple[int | None, int | None]:
-        """``(exact, near)``: the grid axis every ray runs exactly along (its other two
-        direction components 0 in grid coordinates: an orthographic camera looking along
-        it), and the one every ray runs within :data:`AXIS_PARALLEL_COS` of (then the lanes
-        of a packet cross the cells' faces together); None where there is none. One
-        kernel and one read back a frame: each ray's failed tests as bits (bit ``a``: a
-        non-zero component ``a``; bit ``3 + a``: not near axis ``a``), OR-reduced."""
-        _, d = self.ray_to_grid(ray)
-        norm = dr.norm(d)
-        failed = mi.UInt32(0)
-        for axis, c in enumerate(d):
-            failed |= dr.select(c == 0.0, 0, 1 << axis)
-            failed |= dr.select(dr.abs(c) >= AXIS_PARALLEL_COS * norm, 0, 8 << axis)
-        bits = int(dr.block_reduce(dr.ReduceOp.Or, failed, dr.width(failed))[0])
-        for axis in range(3):
-            if all(not bits >> other & 1 for other in range(3) if other != axis):
-                return axis, axis
-        for axis in range(3):
-            if not bits >> (3 + axis) & 1:
-                return None, axis
-        return None, None
+        """``(exact, near)``: the grid axis every ray runs exactly along and the one every
+        ray runs near (:func:`mi_opacorr.ray_axes.axes_of`; once a frame)."""
+        return ray_axes.axes_of([self], ray)[0]
 
     def box_interval(self, o: mi.Point3f, d: mi.Vector3f) -> tuple[mi.Float, mi.Float]:
         """Slab test against the grid box ``[-1/2, n - 1/2]^3``: :func:`box_interval`."""

@@ -25,6 +25,7 @@ from . import (
     parameters,
     planner,
     plans,
+    ray_axes,
     read_strategies,
     self_shadows,
     surfaces,
@@ -240,6 +241,7 @@ PARAMETER_TABLE
         plans.install_empty_space(self, self.grid.macro_ranges())
         self._axis_views.transfer_changed(self)
         self._self_shadows.forget()  # the light volumes are stale either way
+        self._frozen_march.state_changed()
 
     def _prepare_light(self, scene: mi.Scene) -> None:
         """``self_shadows = light_volume``: the directional lights' volumes, built before the
@@ -340,6 +342,7 @@ PARAMETER_TABLE
         plans.install_empty_space(self, self.grid.macro_ranges())  # the data or the TF changed
         self._axis_views.transfer_changed(self)
         self._self_shadows.forget()
+        self._frozen_march.state_changed()
 
     def to_string(self) -> str:
         return parameters.describe(self)
@@ -361,7 +364,7 @@ PARAMETER_TABLE
                                                 evaluate)
 
         def march_rays(ray, sampler, offset):
-            with self._axis_views.along(self, ray):
+            with ray_axes.frame(ray), self._axis_views.along(self, ray):
                 plan = plans.render_plan(self, ray)  # reads the rays back: not recorded
 
                 def march(ray, offset):

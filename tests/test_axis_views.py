@@ -190,3 +190,29 @@ def test_ray_axes_holds_for_every_ray(volume, directions, expected):
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     ray = mi.Ray3f(mi.Point3f(0.1, 0.2, 0.3), mi.Vector3f(*(mi.Float(c) for c in d.T)))
     assert grid.ray_axes(ray) == expected
+
+
+def test_a_frame_reads_the_rays_axes_back_once_for_the_grid_and_its_twins(volume):
+    """In a frame (mi_opacorr.ray_axes.frame) the grid's and a twin's answers come from one
+    reduction, later questions from none; each answer is the grid's own (the twin runs
+    along its x); outside a frame nothing is kept."""
+    import drjit as dr
+
+    from mi_opacorr import ray_axes
+
+    scene = mi.load_dict(volume_scene(volume, "-z", RESOLUTION))
+    grid = scene.integrator().grid
+    twin = axis_views.twin_grid(grid, 2)
+    ray = mi.Ray3f(mi.Point3f(0.1, 0.2, 0.3), mi.Vector3f(0.0, 0.0, mi.Float([-1.0] * 5)))
+    alone = [grid.ray_axes(ray), twin.ray_axes(ray)]
+    assert alone == [(2, 2), (0, 0)]
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history()
+        with ray_axes.frame(ray):
+            assert ray_axes.axes_of([grid, twin], ray) == alone
+            first = len(dr.kernel_history())
+            assert [grid.ray_axes(ray), twin.ray_axes(ray)] == alone
+            again = len(dr.kernel_history())
+        assert grid.ray_axes(ray) == alone[0]
+        after = len(dr.kernel_history())
+    assert again == 0 and first == after >= 1  # two grids: as many kernels as one

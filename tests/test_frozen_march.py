@@ -198,3 +198,66 @@ def test_the_key_follows_the_values_not_the_identities():
     changed.table[1] = 7.0
     assert frozen_march.traced_state([changed], 16)[0] != key  # a small NumPy array's values
     assert len(arrays) == 1 and isinstance(arrays[0], mi.Float)
+
+
+class Holder:
+    """A package-like object for the memo's walk: fields, a list, a dict and a closure."""
+
+    def __init__(self) -> None:
+        self.n = 2
+        self.items = [1.0, State(1)]
+        self.table = {"a": np.arange(3.0)}
+        scale = 2.0
+
+        def scaled(x):
+            return scale * x
+
+        self.scaled = scaled
+
+
+Holder.__module__ = "mi_opacorr.tests"  # walked by its fields, as the package's objects
+
+
+def rebind_closure(holder: Holder) -> None:
+    holder.scaled.__closure__[0].cell_contents = 3.0
+
+
+CHANGES = {
+    "a field": lambda h, plan: setattr(h, "n", 3),
+    "a nested field": lambda h, plan: setattr(h.items[1], "n", 5),
+    "a list in place": lambda h, plan: h.items.append(4),
+    "a dict in place": lambda h, plan: h.table.update(b=1),
+    "a small array in place": lambda h, plan: h.table["a"].__setitem__(0, 9.0),
+    "a closure's cell": lambda h, plan: rebind_closure(h),
+    "the plan's field": lambda h, plan: setattr(plan, "n", 7),
+}
+
+
+@pytest.mark.parametrize("change", CHANGES)
+def test_the_memo_keys_as_a_fresh_walk_after_any_change(change):
+    """The memo reuses its walk only where a fresh walk keys alike: a frame's copy of a root
+    (the plan) holding the same objects reuses it; any change in place walks anew."""
+    holder, plan = Holder(), State(2)
+    memo = frozen_march.StateMemo()
+    key = memo.traced_state([holder, plan], 16)[0]
+    walk = memo._walk
+    copied = dataclasses.replace(plan)
+    copied.table, copied.values = plan.table, plan.values  # the same objects: reused
+    assert memo.traced_state([holder, copied], 16)[0] == key and memo._walk is walk
+    assert memo.traced_state([holder, copied], 17)[0] != key  # the ray count, not the walk
+    CHANGES[change](holder, copied)
+    now, arrays = memo.traced_state([holder, copied], 16)
+    assert now == frozen_march.traced_state([holder, copied], 16)[0] != key
+    assert memo._walk is not walk and len(arrays) == 2
+
+
+def test_the_memo_walks_anew_where_a_replaced_root_is_held_inside():
+    """A root met inside another object too walks as "seen" there: its copy would not."""
+    plan = State(2)
+    holder = Holder()
+    holder.plan = plan
+    memo = frozen_march.StateMemo()
+    key = memo.traced_state([holder, plan], 16)[0]
+    copied = dataclasses.replace(plan, table=plan.table, values=plan.values)
+    assert memo.traced_state([holder, copied], 16)[0] == \
+        frozen_march.traced_state([holder, copied], 16)[0] != key
