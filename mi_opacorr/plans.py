@@ -165,8 +165,11 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
         return integrator._plan
     plan = copy.copy(integrator._plan)
     plan.reuse, plan.sample_loop, plan.branch_skips = reuse, sample_loop, branch
-    if sample_loop:
-        plan.sample_offsets = march.sample_offsets(plan)
+    if sample_loop:  # made once (a frame's new array would make the frozen march re-walk)
+        base = integrator._plan
+        if base.sample_offsets is None:
+            base.sample_offsets = march.sample_offsets(base)
+        plan.sample_offsets = base.sample_offsets
     return plan
 
 

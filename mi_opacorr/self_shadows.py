@@ -207,8 +207,9 @@ class SelfShadows:
             if key not in self._volumes:
                 self._volumes[key] = LightVolume(plan.grid, key, toward)
             volumes.append(self._volumes[key])
-        self.prepared = volumes
-        return volumes
+        if not _same_objects(self.prepared, volumes):
+            self.prepared = volumes  # kept while the same: a frozen march's walk reads it
+        return self.prepared
 
     def shadow(self, plan: march.Plan, directional: list, march_toward) -> Shadow | None:
         """The :data:`Shadow` of this trace (None: ``off``). ``march_toward(plan, ray)``
@@ -235,3 +236,7 @@ class SelfShadows:
     def _toward(self, plan: march.Plan, march_toward):
         step = shadow_plan(plan, self.shadow_step)
         return lambda ray, active=True: march_toward(step, ray, active=active)
+
+
+def _same_objects(a: list, b: list) -> bool:
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b, strict=True))

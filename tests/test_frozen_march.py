@@ -261,3 +261,20 @@ def test_the_memo_walks_anew_where_a_replaced_root_is_held_inside():
     copied = dataclasses.replace(plan, table=plan.table, values=plan.values)
     assert memo.traced_state([holder, copied], 16)[0] == \
         frozen_march.traced_state([holder, copied], 16)[0] != key
+
+
+@pytest.mark.parametrize("integrator", [
+    {"transfer": "gray", "oversampling": 2},
+    {"transfer": "shaded", "oversampling": 5},  # obliquely: the sample loop's offsets
+    {"transfer": "shaded", "oversampling": 2, "self_shadows": "light_volume"},
+])
+def test_replayed_frames_walk_the_state_once(volume, integrator):
+    """Nothing a frame makes anew sits in the walked state (a frame's copy of the plan
+    holds the same objects): the memo's walk is kept from the second frame on."""
+    scenes = scene_pair(volume, "30,20", correction="lacroute", **integrator)
+    memo = scenes[True].integrator()._frozen_march._state
+    assert_frames_equal(scenes, seed=0)
+    walk = memo._walk
+    for seed in (1, 2):
+        assert_frames_equal(scenes, seed=seed)
+        assert memo._walk is walk
