@@ -11,7 +11,9 @@ read strategy) and its Dr.Jit arrays (the grid's words, tables, empty-space cell
 :func:`traced_state` walks that state: every plain value, type and identity goes into the
 recording's key (a change records anew), every Dr.Jit array becomes an input of the frozen
 function (new values, same kernels). The scene's emitters are inputs too (not the scene: its
-film and sampler change every frame).
+film and sampler change every frame). The walk is kept between frames (:class:`StateMemo`)
+while every object it went through holds the same objects: a replayed frame checks
+identities instead of walking and hashing again.
 
 Dr.Jit 1.5 aborts the process when a recording frees or makes an array wrapping NumPy memory
 ("enqueue_host_func(): this function cannot be recorded"), so the march is frozen only where its
@@ -19,8 +21,9 @@ trace makes no such array: not ``dynamic = true`` (its tables come from NumPy ea
 with Python's cyclic garbage collector paused while recording (a collection could free one).
 Dr.Jit refuses other marches with an error: a read back or an upload inside the trace (the
 sample loop's offsets and the light volumes are therefore made before it), or a replay whose
-sizes it cannot infer (measured on a 2048^3 grid, bench_bricks). Such a march is traced from
-then on, with one log line naming Dr.Jit's reason; the march's own errors are raised as traced.
+sizes it cannot infer (an input of 2^31 entries: a 2048^3 grid's words, which are therefore
+traced every frame, :data:`MAX_FROZEN_ENTRIES`). Such a march is traced from then on, with
+one log line naming Dr.Jit's reason; the march's own errors are raised as traced.
 """
 
 from __future__ import annotations
@@ -42,6 +45,11 @@ import numpy as np
 #: Recordings kept per integrator (views, film sizes, twins): the least recently used is
 #: dropped beyond it (each holds its kernels and its own temporaries' layout).
 RECORDINGS_KEPT = 16
+
+#: Inputs of this many entries or more are not frozen: Dr.Jit 1.5's replay fails to size
+#: them ("replay(): Error, determining size of variable!"), measured with a 2048^3 8-bit grid
+#: (2^31 words; 2048^2 x 1040, 1.1e9 words, replays).
+MAX_FROZEN_ENTRIES = 2**31
 
 #: NumPy arrays up to this size enter the key by content, larger ones by identity (the march
 #: reads none of them: they are the load's, uploaded before any trace).
@@ -90,6 +98,9 @@ class FrozenMarch:
         if not self.enabled:
             return march(ray, offset)
         key, arrays = self._state.traced_state(state, dr.width(ray))
+        if max((dr.width(a) for a in arrays if dr.is_array_v(a)), default=0) >= \
+                MAX_FROZEN_ENTRIES:
+            return march(ray, offset)  # traced (MAX_FROZEN_ENTRIES)
         collecting = gc.isenabled()
         gc.disable()
         _PENDING.append(march)
@@ -134,10 +145,11 @@ class StateMemo:
 
     def __init__(self) -> None:
         self._walk: _Walk | None = None
+        self.keep = True  # False: walk every frame (benchmarks time the memo so)
 
     def traced_state(self, roots: list, width: int) -> tuple[int, list]:
         """As :func:`traced_state`, from the last walk where nothing in it changed."""
-        if self._walk is None or not self._walk.unchanged(roots):
+        if self._walk is None or not self.keep or not self._walk.unchanged(roots):
             self._walk = _Walk(roots)
         return self._walk.key(width), self._walk.arrays
 

@@ -16,8 +16,10 @@ Side by side with it: the march traced every frame (``traced``: the frozen march
 ``traced_ms``, ``traced_host_ms``, ``traced_over_frozen``), and the image developed from the
 block by a kernel after the march (``after``: ``_develop_in_march`` off,
 :func:`mi_opacorr.wavefront.develop`) against the image scattered by the march's own kernel
-(:func:`mi_opacorr.wavefront.developed_each_pixel`, the default). ``identical``: the three
-images equal bit for bit.
+(:func:`mi_opacorr.wavefront.developed_each_pixel`, the default), and the frozen march
+walking the integrator's state every frame (``walked``: the walk's memo off,
+:class:`mi_opacorr.frozen_march.StateMemo`; ``walked_ms``, ``walked_host_ms``,
+``walked_over_frozen``). ``identical``: the four images equal bit for bit.
 
 Outputs: figures/bench_frame_cost{suffix}.{csv,json}.
 
@@ -40,30 +42,34 @@ NAME = "bench_frame_cost"
 
 
 def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -> dict:
-    def load(develop_in_march: bool, frozen: bool) -> mi.Scene:
+    def load(develop_in_march: bool, frozen: bool, keep_walk: bool = True) -> mi.Scene:
         scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, transfer=transfer,
                                           correction="lacroute", oversampling=n,
                                           transfer_function="window"))
         scene.integrator()._develop_in_march = develop_in_march
         scene.integrator()._frozen_march.enabled = frozen
+        scene.integrator()._frozen_march._state.keep = keep_walk
         return scene
 
     scenes = {"frozen": load(True, True), "after": load(False, True),
-              "traced": load(True, False)}
+              "traced": load(True, False), "walked": load(True, True, keep_walk=False)}
     t = time_interleaved(scenes, repeats)
     own, traced = t["frozen"], t["traced"]
-    wall = 1e3 * own["median"]
+    wall, own_host = 1e3 * own["median"], host_ms(own)
     return {"data": kind, "dims": "x".join(map(str, volume.dims)), "tf": "window",
             "transfer": transfer, "oversampling": n, "view": view,
             "wall_ms": f"{wall:.1f}", "kernel_ms": f"{1e3 * statistics.median(own['kernel']):.1f}",
-            "host_ms": f"{host_ms(own):.1f}", "host_share": f"{host_ms(own) / wall:.3f}",
+            "host_ms": f"{own_host:.1f}", "host_share": f"{own_host / wall:.3f}",
             "traced_ms": f"{1e3 * traced['median']:.1f}",
             "traced_host_ms": f"{host_ms(traced):.1f}",
             "traced_over_frozen": f"{traced['median'] / own['median']:.3f}",
+            "walked_ms": f"{1e3 * t['walked']['median']:.1f}",
+            "walked_host_ms": f"{host_ms(t['walked']):.1f}",
+            "walked_over_frozen": f"{t['walked']['median'] / own['median']:.3f}",
             "after_ms": f"{1e3 * t['after']['median']:.1f}",
             "after_over_in_march": f"{t['after']['median'] / own['median']:.3f}",
             "identical": all(np.array_equal(own["image"], t[k]["image"])
-                             for k in ("after", "traced")),
+                             for k in ("after", "traced", "walked")),
             "recordings": scenes["frozen"].integrator()._frozen_march.recordings,
             "read_strategy": scenes["frozen"].integrator().read_choice["strategy"],
             "repeats": repeats, "cpu": cpu.describe()}
@@ -79,7 +85,7 @@ def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     rows = measure_each(lambda *configuration: measure(*configuration, run.args.repeats))
     run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
-               timing="mi_opacorr.timing, warm, frozen/after/traced round-robin")
+               timing="mi_opacorr.timing, warm, frozen/after/traced/walked round-robin")
 
 
 if __name__ == "__main__":

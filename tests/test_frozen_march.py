@@ -278,3 +278,16 @@ def test_replayed_frames_walk_the_state_once(volume, integrator):
     for seed in (1, 2):
         assert_frames_equal(scenes, seed=seed)
         assert memo._walk is walk
+
+
+def test_inputs_too_large_to_replay_are_traced_without_a_word(volume, monkeypatch, capfd):
+    """A grid whose words Dr.Jit 1.5 cannot size on replay (2^31 entries: 2048^3 at 8 bits)
+    is traced every frame, silently: here the limit lowered to the test grid's size."""
+    monkeypatch.setattr(frozen_march, "MAX_FROZEN_ENTRIES", 16)
+    scenes = scene_pair(volume, "+x", correction="lacroute", oversampling=2)
+    for seed in (0, 1):
+        frozen, traced = (np.asarray(mi.render(scenes[f], seed=seed)) for f in (True, False))
+        np.testing.assert_array_equal(frozen, traced)
+    march = scenes[True].integrator()._frozen_march
+    assert march.enabled and march.recordings == 0
+    assert "traced each frame" not in capfd.readouterr().err
