@@ -98,8 +98,7 @@ class FrozenMarch:
         if not self.enabled:
             return march(ray, offset)
         key, arrays = self._state.traced_state(state, dr.width(ray))
-        if max((dr.width(a) for a in arrays if dr.is_array_v(a)), default=0) >= \
-                MAX_FROZEN_ENTRIES:
+        if self._state.widest >= MAX_FROZEN_ENTRIES:
             return march(ray, offset)  # traced (MAX_FROZEN_ENTRIES)
         collecting = gc.isenabled()
         gc.disable()
@@ -153,6 +152,14 @@ class StateMemo:
             self._walk = _Walk(roots)
         return self._walk.key(width), self._walk.arrays
 
+    @property
+    def widest(self) -> int:
+        """The most entries of one Dr.Jit array in the last walk (found once a walk)."""
+        if self._walk.widest is None:
+            self._walk.widest = max((dr.width(a) for a in self._walk.arrays
+                                     if dr.is_array_v(a)), default=0)
+        return self._walk.widest
+
     def forget(self) -> None:
         """Drop the last walk (and what it holds: the arrays of a state replaced)."""
         self._walk = None
@@ -173,11 +180,10 @@ def code_identity() -> int:
     monkeypatch does, records anew). Hashed again only where a value is not the last call's
     (comparing 2000 values costs a tenth of hashing their identities)."""
     values = [tuple(namespace.values()) for namespace in _code_namespaces()]
-    try:
-        same = values == _code["values"]  # identical values compare without __eq__
-    except Exception:  # noqa: BLE001 (an array's elementwise ==: a changed global)
-        same = False
-    if not same:
+    last = _code["values"]
+    # by identity: a global replaced by an equal value (16 by 16.0) is a change
+    if last is None or len(last) != len(values) or \
+            not all(map(same_objects, values, last)):
         _code.update(values=values,
                      identity=hash(tuple(map(id, itertools.chain.from_iterable(values)))))
     return _code["identity"]
@@ -188,6 +194,12 @@ _code: dict = {"values": None, "identity": 0}
 
 
 _namespaces: dict = {}
+
+
+def same_objects(a, b) -> bool:
+    """Whether the sequences ``a`` and ``b`` hold the same objects in the same order (by
+    identity: no ``__eq__`` runs, an equal copy differs)."""
+    return len(a) == len(b) and all(map(operator.is_, a, b))
 
 
 def _code_namespaces() -> list:
@@ -218,12 +230,13 @@ class _Walk:
     held (:meth:`unchanged`)."""
 
     __slots__ = ("tokens", "contents", "arrays", "seen", "again", "nodes", "roots",
-                 "fresh_roots", "_base")
+                 "fresh_roots", "widest", "_base")
 
     def __init__(self, roots: list) -> None:
         self.tokens: list = []
         self.contents = hashlib.blake2b(digest_size=8)
         self.arrays: list = []
+        self.widest: int | None = None  # StateMemo.widest, found at the first frame
         self.seen: dict = {}
         self.again: set = set()  # the objects met more than once
         # (object, how its contents are read, the contents then): the walk holds them, so
@@ -262,7 +275,7 @@ class _Walk:
             if contents is _array_contents:
                 if now != held:
                     return False
-            elif len(now) != len(held) or not all(map(operator.is_, now, held)):
+            elif not same_objects(now, held):
                 return False
         return True
 

@@ -205,6 +205,7 @@ PARAMETER_TABLE
         self._branch_skips = True  # skipping rays near an axis read a step only if not skipped
         self._lazy_shading = True  # shaded samples lit only where visible (classifier's lazy)
         self._develop_in_march = True  # one sample a pixel: the image scattered by the march
+        self._rays_scattered = True  # the camera rays scattered into the tile order
         # the tiled render's march recorded once a configuration (mi_opacorr.frozen_march)
         self._frozen_march = frozen_march.FrozenMarch(not IS_SCALAR and not self.dynamic)
         self._warned_no_lights = False
@@ -374,7 +375,7 @@ PARAMETER_TABLE
 
         return wavefront.render_in_tiles(march_rays, scene, sensor, seed, spp,
                                          self.aov_names(), self.jitter, develop, evaluate,
-                                         self._develop_in_march)
+                                         self._develop_in_march, self._rays_scattered)
 
     def sample(
         self,

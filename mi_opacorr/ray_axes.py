@@ -67,17 +67,14 @@ def axes_of(grids: list, ray: mi.Ray3f) -> list[tuple[int | None, int | None]]:
     grid axis every ray runs exactly along (its other two direction components 0 in grid
     coordinates: an orthographic camera looking along it) and the one every ray runs near;
     None where there is none. The grids not answered yet in this frame in one reduction."""
-    known = _FRAME["axes"] if _FRAME["ray"] is ray else {}
+    known = _FRAME["axes"] if _FRAME["ray"] is ray else {}  # outside a frame: thrown away
     asked = [grid for key, grid in {id(g): g for g in grids}.items() if key not in known]
+    assert len(asked) * BITS_PER_GRID <= 32, "one UInt32 holds the tests of 5 grids"
     if asked:
         failed = mi.UInt32(0)
         for i, grid in enumerate(asked):
             failed |= failed_tests(grid, ray) << (BITS_PER_GRID * i)
         bits = int(dr.block_reduce(dr.ReduceOp.Or, failed, dr.width(failed))[0])
-        found = {id(grid): axes_of_bits(bits >> (BITS_PER_GRID * i))
-                 for i, grid in enumerate(asked)}
-        if _FRAME["ray"] is ray:
-            known.update(found)
-        else:
-            known = found
+        known.update((id(grid), axes_of_bits(bits >> (BITS_PER_GRID * i)))
+                     for i, grid in enumerate(asked))
     return [known[id(grid)] for grid in grids]

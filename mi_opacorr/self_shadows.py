@@ -28,6 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import march
+from .frozen_march import same_objects
 from .grid import Grid
 from .lookup import written
 
@@ -207,7 +208,7 @@ class SelfShadows:
             if key not in self._volumes:
                 self._volumes[key] = LightVolume(plan.grid, key, toward)
             volumes.append(self._volumes[key])
-        if not _same_objects(self.prepared, volumes):
+        if not same_objects(self.prepared, volumes):
             self.prepared = volumes  # kept while the same: a frozen march's walk reads it
         return self.prepared
 
@@ -236,7 +237,3 @@ class SelfShadows:
     def _toward(self, plan: march.Plan, march_toward):
         step = shadow_plan(plan, self.shadow_step)
         return lambda ray, active=True: march_toward(step, ray, active=active)
-
-
-def _same_objects(a: list, b: list) -> bool:
-    return len(a) == len(b) and all(x is y for x, y in zip(a, b, strict=True))

@@ -199,6 +199,56 @@ def lanes_in_tiles(width: int, height: int, spp: int) -> mi.UInt32:
     return tiled_pixel(pixel, width, height) * spp + (q - pixel * spp)
 
 
+def tile_position(pixel: mi.UInt32, width: int, height: int) -> mi.UInt32:
+    """The position in the tiled order of the pixel of row-major index ``pixel``: the inverse
+    of :func:`tiled_pixel` (the blocks before a pixel's are whole, as there)."""
+    packet, tile = PACKET_PIXELS, TILE_PIXELS
+    y = pixel // width
+    x = pixel - y * width
+    ty, tx = y // tile, x // tile
+    band = dr.minimum(tile, height - ty * tile)
+    tile_width = dr.minimum(tile, width - tx * tile)
+    ly, lx = y - ty * tile, x - tx * tile
+    py, px = ly // packet, lx // packet
+    rows = dr.minimum(packet, band - py * packet)
+    columns = dr.minimum(packet, tile_width - px * packet)
+    return (ty * (tile * width) + tx * tile * band + py * packet * tile_width
+            + px * packet * rows + (ly - py * packet) * columns + (lx - px * packet))
+
+
+def positions_in_tiles(width: int, height: int, spp: int) -> mi.UInt32:
+    """The position in the tiled order of each wavefront lane: the inverse permutation of
+    :func:`lanes_in_tiles`."""
+    lane = dr.arange(mi.UInt32, width * height * spp)
+    if spp == 1:
+        return tile_position(lane, width, height)
+    pixel = lane // spp
+    return tile_position(pixel, width, height) * spp + (lane - pixel * spp)
+
+
+def scattered(position: mi.UInt32, value):
+    """``value`` (a Dr.Jit array or struct, one entry a lane) with lane ``i`` moved to
+    ``position[i]``, by scatters that join the kernel computing ``value``: one kernel fewer
+    than gathering them into place (a kernel of their own, whose outputs Dr.Jit writes with
+    non-temporal stores, :func:`develop`); the frame's time is the same within noise
+    (scripts/bench_frame_cost.py, ``gathered`` columns). A literal stays as it is."""
+    fields = getattr(type(value), "DRJIT_STRUCT", None)
+    if fields is not None:
+        moved = type(value)()
+        for name in fields:
+            setattr(moved, name, scattered(position, getattr(value, name)))
+        return moved
+    if not dr.is_array_v(value):
+        return value  # a Python number
+    if dr.depth_v(value) > 1:
+        return type(value)(*(scattered(position, entry) for entry in value))
+    if value.state == dr.VarState.Literal:
+        return value
+    moved = dr.empty(type(value), dr.width(position))
+    dr.scatter(moved, value, position)
+    return moved
+
+
 def permute(lanes: mi.UInt32, *values) -> tuple:
     """Each value (a Dr.Jit array or struct of one entry a lane) in the order ``lanes``
     (the values evaluated first, in one kernel: gathers read memory)."""
@@ -208,7 +258,8 @@ def permute(lanes: mi.UInt32, *values) -> tuple:
 
 def render_in_tiles(march_rays, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int,
                     aov_names: list[str], jitter: bool, developed: bool = True,
-                    evaluate: bool = True, develop_in_march: bool = True) -> mi.TensorXf:
+                    evaluate: bool = True, develop_in_march: bool = True,
+                    rays_scattered: bool = True) -> mi.TensorXf:
     """A primal render with Mitsuba's camera rays, sampler draws and film, the rays marched
     in the tile order (:func:`lanes_in_tiles`): ``march_rays(ray, sampler, offset) -> (L, T)``
     (``offset``: the jitter draws as ``sample()`` would make them, in Mitsuba's lane order,
@@ -216,17 +267,25 @@ def render_in_tiles(march_rays, scene: mi.Scene, sensor: mi.Sensor, seed: int, s
     keeps the block, an empty tensor is returned; Mitsuba's ``develop``). One sample a
     pixel, the image is scattered beside the block by the march's kernel
     (:func:`developed_each_pixel`; ``develop_in_march`` False: developed from the block
-    after it, as benchmarks compare)."""
+    after it, as benchmarks compare; ``rays_scattered`` False: the rays gathered into the
+    tile order by a kernel of their own, :func:`scattered`)."""
     film = sensor.film()
     with dr.suspend_grad():
         sampler, spp, ray, weight, pos = camera_rays(scene, sensor, seed, spp, aov_names)
         ray = mi.Ray3f(ray.o, ray.d, ray.maxt, ray.time, ray.wavelengths)
         offset = [sampler.next_1d()] if jitter else []
-        lanes = lanes_in_tiles(*film_pixels(film), spp)
-        ray, weight, pos, *offset = permute(lanes, ray, weight, pos, *offset)
+        width, height = film_pixels(film)
+        lanes = lanes_in_tiles(width, height, spp)
+        each_pixel = splats_each_pixel(film, spp)
+        if rays_scattered:  # into the tile order by the camera rays' own kernel
+            position = positions_in_tiles(width, height, spp)
+            ray, weight, *offset = (scattered(position, v) for v in (ray, weight, *offset))
+            if not each_pixel:
+                pos = scattered(position, pos)
+        else:
+            ray, weight, pos, *offset = permute(lanes, ray, weight, pos, *offset)
         L, T = march_rays(ray, sampler, offset[0] if offset else None)
         value, aovs = mi.Spectrum(L) * weight, [1.0 - T]
-        each_pixel = splats_each_pixel(film, spp)
         if each_pixel:
             values = channels(film, value, aovs, ray.wavelengths)
             block = splat_each_pixel(film, lanes, values)

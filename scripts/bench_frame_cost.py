@@ -19,7 +19,10 @@ block by a kernel after the march (``after``: ``_develop_in_march`` off,
 (:func:`mi_opacorr.wavefront.developed_each_pixel`, the default), and the frozen march
 walking the integrator's state every frame (``walked``: the walk's memo off,
 :class:`mi_opacorr.frozen_march.StateMemo`; ``walked_ms``, ``walked_host_ms``,
-``walked_over_frozen``). ``identical``: the four images equal bit for bit.
+``walked_over_frozen``), and the camera rays gathered into the tiled order by a kernel of
+their own (``gathered``: ``_rays_scattered`` off) against their scatter in the camera
+rays' kernel (:func:`mi_opacorr.wavefront.scattered`, the default; ``gathered_ms``,
+``gathered_over_scattered``). ``identical``: the five images equal bit for bit.
 
 Outputs: figures/bench_frame_cost{suffix}.{csv,json}.
 
@@ -42,17 +45,20 @@ NAME = "bench_frame_cost"
 
 
 def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -> dict:
-    def load(develop_in_march: bool, frozen: bool, keep_walk: bool = True) -> mi.Scene:
+    def load(develop_in_march: bool, frozen: bool, keep_walk: bool = True,
+             rays_scattered: bool = True) -> mi.Scene:
         scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, transfer=transfer,
                                           correction="lacroute", oversampling=n,
                                           transfer_function="window"))
         scene.integrator()._develop_in_march = develop_in_march
         scene.integrator()._frozen_march.enabled = frozen
         scene.integrator()._frozen_march._state.keep = keep_walk
+        scene.integrator()._rays_scattered = rays_scattered
         return scene
 
     scenes = {"frozen": load(True, True), "after": load(False, True),
-              "traced": load(True, False), "walked": load(True, True, keep_walk=False)}
+              "traced": load(True, False), "walked": load(True, True, keep_walk=False),
+              "gathered": load(True, True, rays_scattered=False)}
     t = time_interleaved(scenes, repeats)
     own, traced = t["frozen"], t["traced"]
     wall, own_host = 1e3 * own["median"], host_ms(own)
@@ -66,10 +72,12 @@ def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -
             "walked_ms": f"{1e3 * t['walked']['median']:.1f}",
             "walked_host_ms": f"{host_ms(t['walked']):.1f}",
             "walked_over_frozen": f"{t['walked']['median'] / own['median']:.3f}",
+            "gathered_ms": f"{1e3 * t['gathered']['median']:.1f}",
+            "gathered_over_scattered": f"{t['gathered']['median'] / own['median']:.3f}",
             "after_ms": f"{1e3 * t['after']['median']:.1f}",
             "after_over_in_march": f"{t['after']['median'] / own['median']:.3f}",
             "identical": all(np.array_equal(own["image"], t[k]["image"])
-                             for k in ("after", "traced", "walked")),
+                             for k in ("after", "traced", "walked", "gathered")),
             "recordings": scenes["frozen"].integrator()._frozen_march.recordings,
             "read_strategy": scenes["frozen"].integrator().read_choice["strategy"],
             "repeats": repeats, "cpu": cpu.describe()}
@@ -85,7 +93,7 @@ def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     rows = measure_each(lambda *configuration: measure(*configuration, run.args.repeats))
     run.finish(rows, suffix=run.args.suffix, resolution=list(RESOLUTION),
-               timing="mi_opacorr.timing, warm, frozen/after/traced/walked round-robin")
+               timing="mi_opacorr.timing, warm, frozen/after/traced/walked/gathered round-robin")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from helpers import empty_cornered_raw, scene_dict, volume_dict
 
-from mi_opacorr import corner_cache, frozen_march, load_volume
+from mi_opacorr import corner_cache, frozen_march, load_volume, ray_axes
 from mi_opacorr.volume_scenes import volume_scene
 
 pytestmark = pytest.mark.usefixtures("llvm")  # the tiled render is the LLVM variants'
@@ -138,6 +138,17 @@ def test_a_replaced_function_records_anew(volume, monkeypatch):
     monkeypatch.setattr(corner_cache, "shifted_faces", counted)
     assert_frames_equal(scenes)
     assert calls and scenes[True].integrator()._frozen_march.recordings == 2
+
+
+def test_the_code_identity_follows_identities_not_equal_values(monkeypatch):
+    """A constant replaced by an equal value of another type (6 by 6.0) may trace another
+    kernel: the code's identity changes; put back, it is the first one again."""
+    first = frozen_march.code_identity()
+    assert frozen_march.code_identity() == first
+    monkeypatch.setattr(ray_axes, "BITS_PER_GRID", float(ray_axes.BITS_PER_GRID))
+    assert frozen_march.code_identity() != first
+    monkeypatch.undo()
+    assert frozen_march.code_identity() == first
 
 
 def test_a_march_dr_jit_cannot_record_is_traced_with_one_log_line(capfd):

@@ -43,6 +43,25 @@ def test_tile_order_matches_the_loops(width, height):
     assert order.tolist() == tiled_by_loops(width, height)
 
 
+@pytest.mark.parametrize("width, height, spp", [(37, 23, 1), (64, 64, 1), (1, 5, 2),
+                                                 (70, 33, 3), (5, 6, 4)])
+def test_positions_invert_the_lanes(width, height, spp):
+    """The camera rays are scattered to their positions in the tiled order: each lane's
+    position holds the lane the tiled order takes (every partial block included)."""
+    lanes = np.asarray(wavefront.lanes_in_tiles(width, height, spp))
+    positions = np.asarray(wavefront.positions_in_tiles(width, height, spp))
+    assert np.array_equal(positions[lanes], np.arange(width * height * spp))
+
+
+def test_scattered_moves_each_lane_and_keeps_literals():
+    position = mi.UInt32([2, 0, 1])
+    ray = mi.Ray3f(mi.Point3f([1, 2, 3], 0, [4, 5, 6]), mi.Vector3f(0, 0, 1))
+    moved = wavefront.scattered(position, ray)
+    assert np.asarray(moved.o.x).tolist() == [2, 3, 1]
+    assert np.asarray(moved.o.z).tolist() == [5, 6, 4]
+    assert moved.o.y.state == moved.d.z.state == mi.Float(0).state  # literals stay literal
+
+
 def test_a_pixels_samples_stay_consecutive():
     lanes = np.asarray(wavefront.lanes_in_tiles(5, 6, 4))
     assert sorted(lanes.tolist()) == list(range(5 * 6 * 4))
@@ -82,6 +101,19 @@ def test_tiles_give_mitsubas_image_bit_for_bit(volume, name):
     assert tiles.shape == (RESOLUTION[1], RESOLUTION[0], 4)
     assert np.any(tiles[..., 3] > 0.1)  # the volume is in the picture
     np.testing.assert_array_equal(tiles, rows)
+
+
+@pytest.mark.parametrize("spp", [1, 3])
+def test_rays_scattered_or_gathered_into_the_tiles_alike(volume, spp):
+    """The camera rays scattered into the tiled order by their own kernel (the default) or
+    gathered by a kernel after it (the lever benchmarks compare): the same image."""
+    images = []
+    for scattered in (True, False):
+        scene = mi.load_dict(volume_scene(volume, "30,20", RESOLUTION, 40.0, jitter=True,
+                                          correction="exact", oversampling=2))
+        scene.integrator()._rays_scattered = scattered
+        images.append(np.asarray(mi.render(scene, spp=spp, seed=3)))
+    np.testing.assert_array_equal(*images)
 
 
 def test_perspective_and_crop(volume):
