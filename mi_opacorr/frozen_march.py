@@ -36,6 +36,7 @@ import itertools
 import operator
 import sys
 import types
+from collections import deque
 from collections.abc import Callable
 
 import drjit as dr
@@ -45,6 +46,15 @@ import numpy as np
 #: Recordings kept per integrator (views, film sizes, twins): the least recently used is
 #: dropped beyond it (each holds its kernels and its own temporaries' layout).
 RECORDINGS_KEPT = 16
+
+#: A march whose key was new on more than this many frames in a row (an optimization's
+#: transfer function, new every step: fit_transfer) is traced, not recorded, until a key
+#: repeats: a recording that is never replayed costs a trace and more (Dr.Jit warns once
+#: a function was recorded ``warn_after`` times), and would push out the views' recordings.
+NEW_KEYS_RECORDED = 3
+
+#: How many of the last frames' keys tell a repeated key from a new one.
+KEYS_REMEMBERED = RECORDINGS_KEPT
 
 #: Inputs of this many entries or more are not frozen: Dr.Jit 1.5's replay fails to size
 #: them ("replay(): Error, determining size of variable!"), measured with a 2048^3 8-bit grid
@@ -80,6 +90,8 @@ class FrozenMarch:
         self.enabled = enabled
         self._function = dr.freeze(_recorded, limit=RECORDINGS_KEPT, warn_after=RECORDINGS_KEPT)
         self._state = StateMemo()
+        self._recent_keys: deque[int] = deque(maxlen=KEYS_REMEMBERED)
+        self._new_keys_in_a_row = 0
 
     def state_changed(self) -> None:
         """The integrator's state was replaced (new data or transfer function): the last
@@ -100,6 +112,8 @@ class FrozenMarch:
         key, arrays = self._state.traced_state(state, dr.width(ray))
         if self._state.widest >= MAX_FROZEN_ENTRIES:
             return march(ray, offset)  # traced (MAX_FROZEN_ENTRIES)
+        if not self._worth_recording(key):
+            return march(ray, offset)  # a new key every frame: traced (NEW_KEYS_RECORDED)
         collecting = gc.isenabled()
         gc.disable()
         _PENDING.append(march)
@@ -120,6 +134,16 @@ class FrozenMarch:
             _PENDING.pop()
             if collecting:
                 gc.enable()
+
+    def _worth_recording(self, key: int) -> bool:
+        """Whether a frame of ``key`` is frozen: not while the keys were new on more than
+        :data:`NEW_KEYS_RECORDED` frames in a row (a key seen among the last
+        :data:`KEYS_REMEMBERED`, recorded or traced, freezes again)."""
+        repeated = key in self._recent_keys
+        if not repeated:
+            self._recent_keys.append(key)
+        self._new_keys_in_a_row = 0 if repeated else self._new_keys_in_a_row + 1
+        return self._new_keys_in_a_row <= NEW_KEYS_RECORDED
 
 
 def _innermost(error: BaseException) -> str:

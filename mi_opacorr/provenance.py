@@ -13,6 +13,7 @@ to redo before their numbers describe the code.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import subprocess
 import sys
@@ -28,11 +29,18 @@ def file_hash(path: Path) -> str:
 
 def code_hash(path: Path) -> str:
     """A hash of a Python file's code: its syntax tree without line numbers, comments or
-    docstrings (the hash of its bytes where it does not parse)."""
+    docstrings (the hash of its bytes where it does not parse); parsed once per content
+    (docgen compares ~70 records of ~40 files each: 30 s parsed each time)."""
+    return _code_hash(path.read_bytes())
+
+
+@functools.lru_cache(maxsize=1024)
+def _code_hash(source: bytes) -> str:
+    """:func:`code_hash` of a file holding ``source``."""
     try:
-        tree = ast.parse(path.read_bytes())
+        tree = ast.parse(source)
     except (SyntaxError, ValueError):
-        return file_hash(path)
+        return hashlib.sha256(source).hexdigest()[:16]
     for node in ast.walk(tree):
         body = getattr(node, "body", None)
         if (isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)

@@ -74,6 +74,22 @@ def test_a_new_transfer_function_records_anew(volume):
     assert scenes[True].integrator()._frozen_march.recordings == 2
 
 
+def test_a_transfer_function_new_every_frame_is_traced_until_one_repeats(volume):
+    """An optimization's loop: a new transfer function each frame records the first
+    NEW_KEYS_RECORDED frames, then traces (the same images); a repeated one freezes again."""
+    scenes = scene_pair(volume, oversampling=2)
+    frozen = scenes[True].integrator()._frozen_march
+    recorded = frozen_march.NEW_KEYS_RECORDED
+    for step in range(recorded + 3):
+        for scene in scenes.values():
+            scene.integrator().set_transfer(opacity_points=f"0 0 {100 + step} 0 255 0.9")
+        assert_frames_equal(scenes)
+    assert frozen.recordings == recorded
+    for _ in range(2):  # the last function again: recorded once, then replayed
+        assert_frames_equal(scenes)
+    assert frozen.recordings == recorded + 1
+
+
 def test_new_data_through_mi_traverse_is_read(write_grid):
     """A float grid (gridvolume) written through mi.traverse: new values, read by the replay."""
     data = (20.0 + 180.0 * np.random.default_rng(5).random((6, 7, 8))).astype(np.float32)
