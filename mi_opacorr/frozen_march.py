@@ -36,6 +36,7 @@ import itertools
 import operator
 import sys
 import types
+import weakref
 from collections import deque
 from collections.abc import Callable
 
@@ -254,7 +255,7 @@ class _Walk:
     held (:meth:`unchanged`)."""
 
     __slots__ = ("tokens", "contents", "arrays", "seen", "again", "nodes", "roots",
-                 "fresh_roots", "widest", "_base")
+                 "fresh_roots", "widest", "_base", "_root_slots", "_root_kinds")
 
     def __init__(self, roots: list) -> None:
         self.tokens: list = []
@@ -266,7 +267,12 @@ class _Walk:
         # (object, how its contents are read, the contents then): the walk holds them, so
         # that no identity in ``seen`` is reused by a new object while the walk is kept
         self.nodes: list = []
-        self.roots = tuple(roots)
+        # the roots held weakly (the integrator holds this walk: a strong reference would
+        # make a cycle, its grid and tables kept after the scene is dropped until Python's
+        # cyclic collector runs); a node of a root names its place among them
+        self.roots = tuple(map(_weakly, roots))
+        self._root_slots = {id(root): _RootSlot(i) for i, root in enumerate(roots)}
+        self._root_kinds = tuple((id(root), type(root)) for root in roots)
         self.tokens.append(("list", len(roots)))
         for root in roots:
             self.visit(root)
@@ -288,14 +294,17 @@ class _Walk:
         the plan) where it was met as a root only and the new one is met nowhere else."""
         if len(roots) != len(self.roots):
             return False
-        instead = {}
-        for old, new, fresh in zip(self.roots, roots, self.fresh_roots, strict=True):
-            if old is not new:
-                if not fresh or type(old) is not type(new) or id(new) in self.seen:
-                    return False
-                instead[id(old)] = new
+        for held_root, (old_id, kind), new, fresh in zip(
+                self.roots, self._root_kinds, roots, self.fresh_roots, strict=True):
+            if held_root() is new:
+                continue
+            # another object (the old one may be gone, its identity the new one's): only
+            # where the old one was met as a root only and the new one is met nowhere else
+            if not fresh or type(new) is not kind or \
+                    (id(new) in self.seen and id(new) != old_id):
+                return False
         for obj, contents, held in self.nodes:
-            now = contents(instead.get(id(obj), obj))
+            now = contents(roots[obj.index] if type(obj) is _RootSlot else obj)
             if contents is _array_contents:
                 if now != held:
                     return False
@@ -338,7 +347,7 @@ class _Walk:
     def node(self, obj, contents: Callable) -> tuple:
         """``contents(obj)``, kept as a node."""
         held = contents(obj)
-        self.nodes.append((obj, contents, held))
+        self.nodes.append((self._root_slots.get(id(obj), obj), contents, held))
         return held
 
     def ndarray(self, obj: np.ndarray) -> None:
@@ -380,6 +389,22 @@ class _Walk:
                 self.arrays.append(obj)
 
 
+@dataclasses.dataclass(frozen=True, slots=True)
+class _RootSlot:
+    """A walk's node that is one of its roots: the ``index``-th (held weakly)."""
+
+    index: int
+
+
+def _weakly(obj) -> Callable:
+    """A weak reference to ``obj`` where it takes one, else a strong one (a call gives
+    ``obj``)."""
+    try:
+        return weakref.ref(obj)
+    except TypeError:
+        return lambda: obj
+
+
 def _flat_items(mapping: dict) -> tuple:
     return tuple(itertools.chain.from_iterable(mapping.items()))
 
@@ -387,8 +412,9 @@ def _flat_items(mapping: dict) -> tuple:
 def _object_fields(obj) -> tuple:
     """An object's attributes as ``(name, value, ...)``: its ``__dict__`` or its slots."""
     fields = getattr(obj, "__dict__", None)
-    if fields is not None:
-        return _flat_items(fields)
+    if fields is not None:  # not the integrator's FrozenMarch (it holds the walk: a cycle)
+        return tuple(itertools.chain.from_iterable(
+            item for item in fields.items() if not isinstance(item[1], FrozenMarch)))
     names = (name for name in getattr(type(obj), "__slots__", ()) if hasattr(obj, name))
     return tuple(itertools.chain.from_iterable((name, getattr(obj, name)) for name in names))
 

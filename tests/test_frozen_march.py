@@ -6,6 +6,8 @@ replaced function) is seen; a march Dr.Jit cannot record is traced, with one log
 from __future__ import annotations
 
 import dataclasses
+import gc
+import weakref
 
 import drjit as dr
 import mitsuba as mi
@@ -88,6 +90,25 @@ def test_a_transfer_function_new_every_frame_is_traced_until_one_repeats(volume)
     for _ in range(2):  # the last function again: recorded once, then replayed
         assert_frames_equal(scenes)
     assert frozen.recordings == recorded + 1
+
+
+@pytest.mark.parametrize("view", ["+x", "-z"])
+def test_a_dropped_scene_frees_its_integrator_without_the_cyclic_collector(volume, view):
+    """The kept walk holds the integrator weakly: dropping the scene frees the integrator
+    (its grid, tables and twins) at once, not when Python's cyclic collector next runs."""
+    scene = mi.load_dict(volume_scene(volume, view, RESOLUTION, oversampling=2))
+    for _ in range(2):  # recorded, then replayed from the kept walk
+        mi.render(scene)
+    integrator = weakref.ref(scene.integrator())
+    assert scene.integrator()._frozen_march.recordings >= 1
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        del scene
+        assert integrator() is None
+    finally:
+        if collecting:
+            gc.enable()
 
 
 def test_new_data_through_mi_traverse_is_read(write_grid):
