@@ -436,8 +436,11 @@ def test_registered_corrections_apply_through_the_tf(llvm, grid_file):
 
     corrections.register_correction("lacroute_twin_tf", corrections.correct_lacroute)
     _, path = grid_file
-    images = [render(mi.load_dict(scene_dict(volume_dict(path), correction=mode,
-                                             oversampling=3, opacity_points=OPACITY,
-                                             color_points=COLOR)))
-              for mode in ("lacroute", "lacroute_twin_tf")]
+    try:
+        images = [render(mi.load_dict(scene_dict(volume_dict(path), correction=mode,
+                                                 oversampling=3, opacity_points=OPACITY,
+                                                 color_points=COLOR)))
+                  for mode in ("lacroute", "lacroute_twin_tf")]
+    finally:  # the registry is the process's: later tests list the built-in names only
+        corrections.CORRECTION_FUNCTIONS.pop("lacroute_twin_tf")
     np.testing.assert_array_equal(images[0], images[1])
