@@ -7,7 +7,8 @@ degenerate voxels of the per-voxel methods (a_1 = 0 with dense later samples, al
 opaque unit sample, near-one samples), to document their behaviour as a property of the
 method.
 
-Outputs: figures/fig4_example_voxel.{png,csv,json}, figures/degenerate_voxels.csv.
+Outputs: figures/fig4_example_voxel.{png,csv,json}, figures/fig4_example_voxel_degenerate.csv
+(named after the run, so docgen finds its JSON and marks its numbers stale with the run's).
 
 Usage: python scripts/fig4_example_voxel.py
 """
@@ -86,7 +87,7 @@ def main() -> None:
     run = harness.start(NAME, __doc__)
     rows = voxel_rows("example", SAMPLES)
     degenerate = [r for label, v in DEGENERATE.items() for r in voxel_rows(label, v)]
-    write_csv(run.out / "degenerate_voxels.csv", degenerate)
+    write_csv(run.out / f"{NAME}_degenerate.csv", degenerate)
     run.finish(rows, plot=lambda path: plot(rows, path), samples=SAMPLES,
                unit_sample=UNIT_SAMPLE, degenerate=DEGENERATE)
     for r in rows + degenerate:

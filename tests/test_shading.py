@@ -241,8 +241,8 @@ def test_point_light_and_one_sided(llvm, write_grid, rng):
 def test_schemes_agree_on_smooth_data(llvm):
     """The paper finds the two schemes look alike; on the Marschner–Lobb volume (smooth,
     sampled near Nyquist) with a one-voxel step they are the same function inside the volume,
-    so images differ only through the outer voxel layer every ray crosses twice (measured:
-    0.24 % of the image mean)."""
+    so images differ only through the outer voxel layer every ray crosses twice (measured by
+    scripts/method_numbers.py: figures/method_numbers.csv)."""
     from mi_opacorr.scenes import default_scene
 
     images = {}
