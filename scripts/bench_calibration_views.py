@@ -1,0 +1,163 @@
+"""Does the planner's calibration rank the read strategies as the full frames do, view by view?
+
+The planner (mi_opacorr.planner) times each applicable read strategy's march over a few
+thousand calibration rays a view (mi_opacorr.calibration) and keeps the fastest over the three
+views summed. This times, for the scenes of ``bench_planner.py`` (real CTs through
+``load_volume`` and 8-bit noise, 512^2, lacroute, the thin ramp, termination off), every
+strategy forced (``--window``: the CT's window preset instead of the thin ramp), both ways
+and view by view: full frames (warm medians of ``--repeats``,
+interleaved) and the calibration march over that view's calibration rays (the planner's own
+``time_march``: the fastest of its runs, from cold caches where the planner flushes them).
+A row per view says whether the two rank the strategies alike (``agree``) and how much slower
+the calibration's pick of the view runs in frames (``calibration_pick_over_best``); the
+summary row per configuration does the same for the planner's pick over the three views.
+
+Outputs: figures/bench_calibration_views{suffix}.{csv,json} (a row per view) and
+figures/bench_calibration_views{suffix}_summary.csv (a row per configuration).
+
+Usage: python scripts/bench_calibration_views.py [--volumes foot,engine,lobster,random256]
+       [--transfers gray,shaded] [--oversamplings 1,2,5] [--repeats 3] [--window]
+       [--suffix _zen3]
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+from bench_planner import RESOLUTION, VIEWS, frame, volume_of
+from bench_user_path import opacity_scale
+
+from mi_opacorr import axis_views, calibration, cpu, harness, planner, plans, read_strategies
+from mi_opacorr.outputs import write_csv
+from mi_opacorr.volume_scenes import key_light, sensor
+
+NAME = "bench_calibration_views"
+
+
+def scene_for(volume, transfer: str, n: int, strategy: str, window: bool):
+    """bench_planner's scene (the thin ramp, termination off) or, ``window``, the CT's
+    ``window`` preset with early termination (bench_user_path --window)."""
+    tf = ({"transfer_function": "window"} if window else
+          {"termination_threshold": 1.0,
+           "max_value": 255.0 / opacity_scale(max(volume.data.shape))})
+    scene = {"type": "scene", "integrator": {
+        "type": "opacorr", "volume": volume.plugin_dict(), "correction": "lacroute",
+        "oversampling": n, "read_strategy": strategy, "transfer": transfer, **tf},
+        "light": key_light(volume, VIEWS[-1])}
+    for i, view in enumerate(VIEWS):
+        scene[f"view{i}"] = sensor(volume, view, (RESOLUTION, RESOLUTION))
+    return mi.load_dict(scene)
+
+
+def calibration_times(scene) -> list[float]:
+    """The calibration march's time (ms) along each calibration view, the planner's way,
+    with the scene's forced strategy."""
+    integrator = scene.integrator()
+    grid, need = integrator.grid, integrator._need
+    jitter = mi.Float(0.5) if integrator.jitter else None
+
+    def march(ray):
+        with dr.suspend_grad():
+            return integrator._march(plans.render_plan(integrator, ray), scene, None, ray,
+                                     mi.Bool(True), offset=jitter)
+
+    views = calibration.calibration_views(axis_views.applies(integrator))
+    rays = [calibration.calibration_rays(grid.to_grid, grid.resolution, d) for d in views]
+    working_set = planner.data_bytes(grid) + integrator._reads.strategy.table_bytes(grid, need)
+    cold = working_set > (calibration.COLD_WORKING_SET_LLCS
+                          * cpu.cpu_facts()["last_level_cache"])
+    flush = calibration.CacheFlush() if cold else None
+    with calibration.blocks_for(dr.width(rays[0].o)):
+        return [calibration.time_march(march, [ray], flush)[1] for ray in rays]
+
+
+def measure(volume, transfer: str, n: int, repeats: int, window: bool
+            ) -> tuple[dict, dict, dict]:
+    """``(frame medians, calibration times, table bytes)``, each strategy -> a list in VIEWS
+    order (table bytes: a number)."""
+    probe = scene_for(volume, transfer, n, "words", window).integrator()
+    strategies = read_strategies.applicable(probe.grid, probe._need)
+    sizes = {s.name: s.table_bytes(probe.grid, probe._need) for s in strategies}
+    del probe
+    scenes = {s.name: scene_for(volume, transfer, n, s.name, window) for s in strategies}
+    frames = {s: [] for s in scenes}
+    for i in range(len(VIEWS)):
+        for s in scenes:
+            frame(scenes[s], i)  # compile, apart
+        samples = {s: [] for s in scenes}
+        for _ in range(repeats):
+            for s in scenes:
+                samples[s].append(frame(scenes[s], i))
+        for s in scenes:
+            frames[s].append(statistics.median(samples[s]))
+    calibrations = {s: calibration_times(scene) for s, scene in scenes.items()}
+    return frames, calibrations, sizes
+
+
+def rows_of(name: str, volume, transfer: str, n: int, repeats: int, window: bool
+            ) -> tuple[list, dict]:
+    """(a row per view, the configuration's summary row)."""
+    frames, calibrations, sizes = measure(volume, transfer, n, repeats, window)
+    config = {"volume": name, "dims": "x".join(map(str, volume.data.shape[::-1])),
+              "tf": "window" if window else "thin ramp", "transfer": transfer,
+              "oversampling": n}
+    rows = []
+    for i, view in enumerate(VIEWS):
+        frame_ms = {s: v[i] for s, v in frames.items()}
+        calibration_ms = {s: v[i] for s, v in calibrations.items()}
+        best = min(frame_ms, key=frame_ms.get)
+        pick = planner.choose(calibration_ms, sizes)
+        rows.append({**config, "view": view,
+                     **{f"{s}_ms": f"{frame_ms[s]:.1f}" for s in frames},
+                     **{f"{s}_calibration_ms": f"{calibration_ms[s]:.2f}" for s in frames},
+                     "best": best, "calibration_pick": pick,
+                     "agree": sorted(frame_ms, key=frame_ms.get)
+                     == sorted(calibration_ms, key=calibration_ms.get),
+                     "calibration_pick_over_best": f"{frame_ms[pick] / frame_ms[best]:.3f}",
+                     "cpu": cpu.describe()})
+    totals = {s: sum(v) for s, v in frames.items()}
+    best = min(totals, key=totals.get)
+    pick = planner.choose({s: sum(v) for s, v in calibrations.items()}, sizes)
+    summary = {**config, "best": best, "planner_pick": pick,
+               "planner_pick_over_best": f"{totals[pick] / totals[best]:.3f}",
+               "views_agreeing": sum(r["agree"] for r in rows), "cpu": cpu.describe()}
+    print(summary, flush=True)
+    return rows, summary
+
+
+def configure(parser) -> None:
+    parser.add_argument("--volumes", default="foot,engine,lobster,random256")
+    parser.add_argument("--transfers", default="gray,shaded")
+    parser.add_argument("--oversamplings", default="1,2,5")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--window", action="store_true",
+                        help="the window preset, with early termination, for the thin ramp")
+    parser.add_argument("--suffix", default="")
+
+
+def main() -> None:
+    run = harness.start(NAME, __doc__, configure)
+    args = run.args
+    rows, summaries = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        for name in args.volumes.split(","):
+            volume = volume_of(name, Path(folder))
+            for transfer in args.transfers.split(","):
+                for n in map(int, args.oversamplings.split(",")):
+                    view_rows, summary = rows_of(name, volume, transfer, n, args.repeats,
+                                                 args.window)
+                    rows += view_rows
+                    summaries.append(summary)
+    columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies
+    rows = [{k: row.get(k, "") for k in columns} for row in rows]
+    write_csv(run.path(args.suffix + "_summary", "csv"), summaries)
+    run.finish(rows, suffix=args.suffix, views=list(VIEWS),
+               calibration_tiles=calibration.CALIBRATION_TILES)
+
+
+if __name__ == "__main__":
+    main()
