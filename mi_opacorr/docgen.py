@@ -6,7 +6,8 @@ A tag is ``{{FILE : WHAT : FILTERS : FORMAT}}`` (the last two optional):
 
 - ``FILE``: a CSV or JSON file in ``figures/`` (e.g. ``fig7_marschner_lobb.csv``).
 - ``WHAT``: for a CSV a column, quoting the one row the filters select, or ``min(col)``,
-  ``max(col)``, ``mean(col)``, ``median(col)``, ``range(col)`` (``a–b``), ``list(col)``
+  ``max(col)``, ``mean(col)``, ``median(col)``, ``sum(col)``, ``range(col)`` (``a–b``),
+  ``list(col)``
   (distinct values, comma-separated), ``argmin(col, key)`` / ``argmax(col, key)`` (the
   ``key`` of the row with the smallest / largest ``col``: a ranking the text states, computed)
   or ``count`` over the selected rows; for a JSON a
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 import shlex
 import statistics
@@ -49,7 +51,8 @@ SOURCES = ROOT / "docs" / "src"
 OUTPUTS = {"README.md": "README.md"}
 
 TAG = re.compile(r"\{\{(.+?)\}\}", re.DOTALL)
-AGGREGATES = {"min": min, "max": max, "median": statistics.median, "mean": statistics.fmean}
+AGGREGATES = {"min": min, "max": max, "median": statistics.median, "mean": statistics.fmean,
+              "sum": math.fsum}
 
 
 #: The mark after a number whose run's code has changed since the run, and the note that
@@ -177,8 +180,8 @@ def _aggregate(rows: list[dict], what: str, spec: str) -> str:
     if function == "range":
         return f"{_format(min(values), spec)}–{_format(max(values), spec)}"
     if function not in AGGREGATES:
-        raise DocError(f"unknown aggregate {function!r}; use min, max, mean, median, range, "
-                       "count")
+        raise DocError(f"unknown aggregate {function!r}; use min, max, mean, median, sum, "
+                       "range, count")
     return _format(AGGREGATES[function](values), spec)
 
 

@@ -10,13 +10,17 @@ interleaved) and the calibration march over that view's calibration rays (the pl
 ``time_march``: the fastest of its runs, from cold caches where the planner flushes them).
 A row per view says whether the two rank the strategies alike (``agree``) and how much slower
 the calibration's pick of the view runs in frames (``calibration_pick_over_best``); the
-summary row per configuration does the same for the planner's pick over the three views.
+summary row per configuration does the same for the planner's pick over the three views, and
+says in how many of ``--rounds`` calibrations (interleaved) the pick was the fastest, with the
+caches as the planner has them, every strategy warm, and every one from flushed caches
+(``{state}_rounds_fastest``, the worst pick's frame time over the fastest's:
+``{state}_worst_over_best``).
 
 Outputs: figures/bench_calibration_views{suffix}.{csv,json} (a row per view) and
 figures/bench_calibration_views{suffix}_summary.csv (a row per configuration).
 
 Usage: python scripts/bench_calibration_views.py [--volumes foot,engine,lobster,random256]
-       [--transfers gray,shaded] [--oversamplings 1,2,5] [--repeats 3] [--window]
+       [--transfers gray,shaded] [--oversamplings 1,2,5] [--repeats 3] [--rounds 3] [--window]
        [--suffix _zen3]
 """
 
@@ -53,9 +57,15 @@ def scene_for(volume, transfer: str, n: int, strategy: str, window: bool):
     return mi.load_dict(scene)
 
 
-def calibration_times(scene) -> list[float]:
+#: How the caches stand before each timed calibration run: as the planner has them (flushed
+#: only where a strategy's data and tables exceed calibration.COLD_WORKING_SET_LLCS
+#: last-level caches), every strategy warm, or every one from flushed caches.
+CACHE_STATES = ("planner", "warm", "flushed")
+
+
+def calibration_times(scene, state: str = "planner") -> list[float]:
     """The calibration march's time (ms) along each calibration view, the planner's way,
-    with the scene's forced strategy."""
+    with the scene's forced strategy and the caches as ``state`` (CACHE_STATES) says."""
     integrator = scene.integrator()
     grid, need = integrator.grid, integrator._need
     jitter = mi.Float(0.5) if integrator.jitter else None
@@ -68,22 +78,16 @@ def calibration_times(scene) -> list[float]:
     views = calibration.calibration_views(axis_views.applies(integrator))
     rays = [calibration.calibration_rays(grid.to_grid, grid.resolution, d) for d in views]
     working_set = planner.data_bytes(grid) + integrator._reads.strategy.table_bytes(grid, need)
-    cold = working_set > (calibration.COLD_WORKING_SET_LLCS
-                          * cpu.cpu_facts()["last_level_cache"])
+    cold = {"planner": working_set > (calibration.COLD_WORKING_SET_LLCS
+                                      * cpu.cpu_facts()["last_level_cache"]),
+            "warm": False, "flushed": True}[state]
     flush = calibration.CacheFlush() if cold else None
     with calibration.blocks_for(dr.width(rays[0].o)):
         return [calibration.time_march(march, [ray], flush)[1] for ray in rays]
 
 
-def measure(volume, transfer: str, n: int, repeats: int, window: bool
-            ) -> tuple[dict, dict, dict]:
-    """``(frame medians, calibration times, table bytes)``, each strategy -> a list in VIEWS
-    order (table bytes: a number)."""
-    probe = scene_for(volume, transfer, n, "words", window).integrator()
-    strategies = read_strategies.applicable(probe.grid, probe._need)
-    sizes = {s.name: s.table_bytes(probe.grid, probe._need) for s in strategies}
-    del probe
-    scenes = {s.name: scene_for(volume, transfer, n, s.name, window) for s in strategies}
+def frame_times(scenes: dict, repeats: int) -> dict[str, list[float]]:
+    """Each strategy's median frame time (ms) per view, in VIEWS order (interleaved)."""
     frames = {s: [] for s in scenes}
     for i in range(len(VIEWS)):
         for s in scenes:
@@ -94,37 +98,63 @@ def measure(volume, transfer: str, n: int, repeats: int, window: bool
                 samples[s].append(frame(scenes[s], i))
         for s in scenes:
             frames[s].append(statistics.median(samples[s]))
-    calibrations = {s: calibration_times(scene) for s, scene in scenes.items()}
+    return frames
+
+
+def measure(volume, transfer: str, n: int, repeats: int, rounds: int, window: bool
+            ) -> tuple[dict, list, dict]:
+    """``(frame medians, calibration rounds, table bytes)``: each strategy -> a list in
+    VIEWS order; a round: cache state -> strategy -> a list in VIEWS order."""
+    probe = scene_for(volume, transfer, n, "words", window).integrator()
+    strategies = read_strategies.applicable(probe.grid, probe._need)
+    sizes = {s.name: s.table_bytes(probe.grid, probe._need) for s in strategies}
+    del probe
+    scenes = {s.name: scene_for(volume, transfer, n, s.name, window) for s in strategies}
+    frames = frame_times(scenes, repeats)
+    calibrations = [{state: {s: calibration_times(scene, state) for s, scene in scenes.items()}
+                     for state in CACHE_STATES} for _ in range(rounds)]
     return frames, calibrations, sizes
 
 
-def rows_of(name: str, volume, transfer: str, n: int, repeats: int, window: bool
-            ) -> tuple[list, dict]:
-    """(a row per view, the configuration's summary row)."""
-    frames, calibrations, sizes = measure(volume, transfer, n, repeats, window)
+def view_row(config: dict, i: int, frames: dict, calibration_ms: dict, sizes: dict) -> dict:
+    """One view: the frames' and the (first round's, planner's caches) calibration's times,
+    whether they rank the strategies alike, the calibration's pick over the fastest."""
+    frame_ms = {s: v[i] for s, v in frames.items()}
+    view_ms = {s: v[i] for s, v in calibration_ms.items()}
+    best = min(frame_ms, key=frame_ms.get)
+    pick = planner.choose(view_ms, sizes)
+    return {**config, "view": VIEWS[i],
+            **{f"{s}_ms": f"{frame_ms[s]:.1f}" for s in frames},
+            **{f"{s}_calibration_ms": f"{view_ms[s]:.2f}" for s in frames},
+            "best": best, "calibration_pick": pick,
+            "agree": sorted(frame_ms, key=frame_ms.get) == sorted(view_ms, key=view_ms.get),
+            "calibration_pick_over_best": f"{frame_ms[pick] / frame_ms[best]:.3f}",
+            "cpu": cpu.describe()}
+
+
+def rows_of(name: str, volume, transfer: str, n: int, repeats: int, rounds: int,
+            window: bool) -> tuple[list, dict]:
+    """(a row per view, the configuration's summary row: per cache state, in how many
+    rounds the pick over the three views was the fastest and its worst over the fastest)."""
+    frames, calibrations, sizes = measure(volume, transfer, n, repeats, rounds, window)
     config = {"volume": name, "dims": "x".join(map(str, volume.data.shape[::-1])),
               "tf": "window" if window else "thin ramp", "transfer": transfer,
               "oversampling": n}
-    rows = []
-    for i, view in enumerate(VIEWS):
-        frame_ms = {s: v[i] for s, v in frames.items()}
-        calibration_ms = {s: v[i] for s, v in calibrations.items()}
-        best = min(frame_ms, key=frame_ms.get)
-        pick = planner.choose(calibration_ms, sizes)
-        rows.append({**config, "view": view,
-                     **{f"{s}_ms": f"{frame_ms[s]:.1f}" for s in frames},
-                     **{f"{s}_calibration_ms": f"{calibration_ms[s]:.2f}" for s in frames},
-                     "best": best, "calibration_pick": pick,
-                     "agree": sorted(frame_ms, key=frame_ms.get)
-                     == sorted(calibration_ms, key=calibration_ms.get),
-                     "calibration_pick_over_best": f"{frame_ms[pick] / frame_ms[best]:.3f}",
-                     "cpu": cpu.describe()})
+    rows = [view_row(config, i, frames, calibrations[0]["planner"], sizes)
+            for i in range(len(VIEWS))]
     totals = {s: sum(v) for s, v in frames.items()}
     best = min(totals, key=totals.get)
-    pick = planner.choose({s: sum(v) for s, v in calibrations.items()}, sizes)
-    summary = {**config, "best": best, "planner_pick": pick,
-               "planner_pick_over_best": f"{totals[pick] / totals[best]:.3f}",
-               "views_agreeing": sum(r["agree"] for r in rows), "cpu": cpu.describe()}
+    summary = {**config, "best": best}
+    for state in CACHE_STATES:
+        picks = [planner.choose({s: sum(v) for s, v in r[state].items()}, sizes)
+                 for r in calibrations]
+        if state == "planner":
+            summary.update({"planner_pick": picks[0], "planner_pick_over_best":
+                            f"{totals[picks[0]] / totals[best]:.3f}"})
+        summary[f"{state}_rounds_fastest"] = sum(p == best for p in picks)
+        summary[f"{state}_worst_over_best"] = f"{max(totals[p] for p in picks) / totals[best]:.3f}"
+    summary.update({"rounds": rounds, "views_agreeing": sum(r["agree"] for r in rows),
+                    "cpu": cpu.describe()})
     print(summary, flush=True)
     return rows, summary
 
@@ -134,6 +164,8 @@ def configure(parser) -> None:
     parser.add_argument("--transfers", default="gray,shaded")
     parser.add_argument("--oversamplings", default="1,2,5")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="calibrations of each strategy and cache state, interleaved")
     parser.add_argument("--window", action="store_true",
                         help="the window preset, with early termination, for the thin ramp")
     parser.add_argument("--suffix", default="")
@@ -149,7 +181,7 @@ def main() -> None:
             for transfer in args.transfers.split(","):
                 for n in map(int, args.oversamplings.split(",")):
                     view_rows, summary = rows_of(name, volume, transfer, n, args.repeats,
-                                                 args.window)
+                                                 args.rounds, args.window)
                     rows += view_rows
                     summaries.append(summary)
     columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies

@@ -49,6 +49,8 @@ def test_tags_read_the_values_and_aggregates():
     assert docgen.resolve("kernel_sizes.csv : list(mode) : oversampling=1") == \
         ", ".join(dict.fromkeys(r["mode"] for r in rows if r["oversampling"] == "1"))
     assert docgen.resolve("kernel_sizes.csv : count") == str(len(rows))
+    assert docgen.resolve("kernel_sizes.csv : sum(operations) : oversampling=1 : .0f") == \
+        f"{sum(int(r['operations']) for r in rows if r['oversampling'] == '1')}"
     smallest = min(rows, key=lambda r: int(r["operations"]))
     largest = max(rows, key=lambda r: int(r["operations"]))
     assert docgen.resolve("kernel_sizes.csv : argmin(operations, mode)") == smallest["mode"]
