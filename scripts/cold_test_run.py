@@ -3,12 +3,13 @@
 Runs ``python -m pytest`` (the README's test command after set-up) in a fresh process with
 ``DRJIT_CACHE_DIR`` pointed at a new empty folder, so every kernel the suite traces is
 compiled (what a fresh machine, a fresh HOME and CI pay), then, with ``--warm``, once more
-on the cache the first run filled. Records the wall time, the counts, and pytest's slowest
-test phases of each run.
+on the cache the first run filled, and, with ``--serial``, cold once more in one process
+(``-n 0``: no xdist workers, on another empty cache) to weigh what the workers buy. Records
+the wall time, the counts, and pytest's slowest test phases of each run.
 
 Outputs: figures/cold_test_run.{csv,json} (no figure: the CSV is the table of slow tests).
 
-Usage: python scripts/cold_test_run.py [--warm] [--slowest 25]
+Usage: python scripts/cold_test_run.py [--warm] [--serial] [--slowest 25]
 """
 
 from __future__ import annotations
@@ -31,11 +32,13 @@ SUMMARY = re.compile(r"^=*\s*(?P<counts>\d+ \w+.*) in (?P<seconds>[\d.]+)s")
 DURATION = re.compile(r"^(?P<seconds>[\d.]+)s\s+(?P<phase>setup|call|teardown)\s+(?P<test>\S.*)$")
 
 
-def run_suite(cache_dir: str, slowest: int) -> tuple[float, dict, list[dict]]:
-    """One pytest run of the whole suite on ``cache_dir``: (wall s, counts, slowest phases)."""
+def run_suite(cache_dir: str, slowest: int, serial: bool = False
+              ) -> tuple[float, dict, list[dict]]:
+    """One pytest run of the whole suite on ``cache_dir`` (``serial``: in one process, no
+    xdist workers): (wall s, counts, slowest phases)."""
     env = {**os.environ, "DRJIT_CACHE_DIR": cache_dir}
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-               f"--durations={slowest}", "--durations-min=0"]
+               f"--durations={slowest}", "--durations-min=0", *(["-n", "0"] if serial else [])]
     started = time.perf_counter()
     result = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - started
@@ -55,6 +58,8 @@ def run_suite(cache_dir: str, slowest: int) -> tuple[float, dict, list[dict]]:
 def configure(parser) -> None:
     parser.add_argument("--warm", action="store_true",
                         help="rerun on the filled cache (what a second run pays)")
+    parser.add_argument("--serial", action="store_true",
+                        help="a cold run in one process too (-n 0: what the workers buy)")
     parser.add_argument("--slowest", type=int, default=25, help="slowest test phases kept")
 
 
@@ -67,6 +72,12 @@ def main() -> None:
             runs[kind] = {"wall_s": round(wall, 1), **counts}
             print(kind, runs[kind], flush=True)
             rows += [{"cache": kind, **r, "seconds": f"{r['seconds']:.2f}"} for r in slow]
+    if run.args.serial:
+        with tempfile.TemporaryDirectory(prefix="drjit-cache-") as cache:
+            wall, counts, slow = run_suite(cache, run.args.slowest, serial=True)
+        runs["cold_serial"] = {"wall_s": round(wall, 1), **counts}
+        print("cold_serial", runs["cold_serial"], flush=True)
+        rows += [{"cache": "cold_serial", **r, "seconds": f"{r['seconds']:.2f}"} for r in slow]
     run.finish(rows, runs=runs, command="python -m pytest (DRJIT_CACHE_DIR: a new empty folder)")
 
 
