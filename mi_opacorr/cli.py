@@ -1,5 +1,6 @@
 """Command line: ``mi-opacorr render [SCENE.xml | VOLUME] [-D name=value ...] [-o out.exr]
-[--png out.png]``, ``mi-opacorr info VOLUME``, ``mi-opacorr scene VOLUME -o scene.xml`` and
+[--png out.png]``, ``mi-opacorr info VOLUME``, ``mi-opacorr plans [--forget]`` (the read
+planner's measured choices, :mod:`mi_opacorr.planner`), ``mi-opacorr scene VOLUME -o scene.xml`` and
 ``mi-opacorr sweep EXPERIMENT.toml`` (see :mod:`mi_opacorr.sweep`) and ``mi-opacorr view
 VOLUME`` (see :mod:`mi_opacorr.viewer`).
 
@@ -238,6 +239,33 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plans(args: argparse.Namespace) -> int:
+    """The plan cache's entries, one line each (key: CPU, variant, data type, size class,
+    transfer, N, and for skipping the correction and empty share), or (``--forget``) the
+    cache removed, so that the next render with ``read_strategy`` auto measures again (a
+    calibration taken while the machine was busy is otherwise kept; FFTW's
+    ``fftw_forget_wisdom`` is the model)."""
+    cache = planner.PlanCache()
+    entries = cache.load()
+    if args.forget:
+        try:
+            cache.path.unlink(missing_ok=True)
+        except OSError as error:
+            raise UserError(f"could not remove the plan cache {cache.path} ({error}); "
+                            "remove it by hand") from None
+        print(f"forgot {len(entries)} plan{'s' * (len(entries) != 1)} ({cache.path}); the "
+              "next render with read_strategy auto measures again")
+        return 0
+    print(f"{cache.path}: {len(entries)} plan{'s' * (len(entries) != 1)}"
+          + ("" if entries else " (a render with read_strategy auto measures one)"))
+    for key, entry in sorted(entries.items()):
+        timings = ", ".join(f"{name} {ms:.1f} ms" for name, ms in
+                            sorted(entry["timings_ms"].items(), key=lambda kv: kv[1]))
+        print(f"  {key}: {entry.get('chosen', '?')} (measured {entry.get('date', '')}: "
+              f"{timings})")
+    return 0
+
+
 def _triple(values) -> str:
     return ", ".join(f"{float(v):.6g}" for v in values)
 
@@ -360,6 +388,12 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("target", metavar="VOLUME")
     _add_layout(info)
     info.set_defaults(func=cmd_info)
+    plans = sub.add_parser("plans", help="the read planner's measured choices on this "
+                           "machine (--forget: measure again)")
+    plans.add_argument("--forget", action="store_true",
+                       help="remove the plan cache: the next render measures afresh")
+    plans.set_defaults(func=cmd_plans)
+
     scene = sub.add_parser("scene", help="write a scene file that reads a volume file")
     scene.add_argument("target", metavar="VOLUME")
     scene.add_argument("-o", "--output", required=True, help="scene file to write (.xml)")

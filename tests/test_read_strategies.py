@@ -11,7 +11,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_opacorr import calibration, load_volume, parameters, planner, plans, read_strategies
+from mi_opacorr import calibration, cli, load_volume, parameters, planner, plans, read_strategies
 from mi_opacorr.volume_scenes import volume_scene
 
 pytestmark = pytest.mark.usefixtures("llvm")
@@ -190,6 +190,27 @@ def test_the_planner_measures_once_and_caches_its_choice(volumes, planned, monke
     assert again.integrator().read_choice["reason"].startswith("plan cache")
     np.testing.assert_array_equal(np.asarray(mi.render(again)), image)
     assert timed == []
+
+
+def test_the_plans_command_lists_and_forgets_the_cache(volumes, planned, monkeypatch, capsys):
+    """``mi-opacorr plans`` prints each measured plan; ``--forget`` removes the cache, and
+    the next load of a like volume measures again."""
+    folder, _ = planned
+    fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0})
+    parameters = {"correction": "lacroute", "oversampling": 2}
+    mi.render(mi.load_dict(volume_scene(volumes["uint8"], "30,20", RESOLUTION, **parameters)))
+    (key,) = json.loads((folder / planner.CACHE_FILE).read_text())
+    assert cli.main(["plans"]) == 0
+    listed = capsys.readouterr().out
+    assert f"{folder / planner.CACHE_FILE}: 1 plan\n" in listed
+    assert f"  {key}: face_words (measured " in listed
+    assert "face_words 5.0 ms, words 9.0 ms" in listed
+    assert cli.main(["plans", "--forget"]) == 0
+    assert "forgot 1 plan " in capsys.readouterr().out
+    assert not (folder / planner.CACHE_FILE).exists()
+    again = mi.load_dict(volume_scene(volumes["uint8"], "30,20", RESOLUTION, **parameters))
+    assert again.integrator().read_choice["reason"] == ("the built-in order until the first "
+                                                        "render measures")
 
 
 @pytest.mark.parametrize("twins", [True, False])
