@@ -14,7 +14,9 @@ summary row per configuration does the same for the planner's pick over the thre
 says in how many of ``--rounds`` calibrations (interleaved) the pick was the fastest, with the
 caches as the planner has them, every strategy warm, and every one from flushed caches
 (``{state}_rounds_fastest``, the worst pick's frame time over the fastest's:
-``{state}_worst_over_best``).
+``{state}_worst_over_best``), and what the rounds pooled pick (each strategy's fastest
+round a view, as interleaved rounds keeping each candidate's fastest would:
+``{state}_pooled_over_best``, 1 where that is the fastest).
 
 Outputs: figures/bench_calibration_views{suffix}.{csv,json} (a row per view) and
 figures/bench_calibration_views{suffix}_summary.csv (a row per configuration).
@@ -153,6 +155,11 @@ def rows_of(name: str, volume, transfer: str, n: int, repeats: int, rounds: int,
                             f"{totals[picks[0]] / totals[best]:.3f}"})
         summary[f"{state}_rounds_fastest"] = sum(p == best for p in picks)
         summary[f"{state}_worst_over_best"] = f"{max(totals[p] for p in picks) / totals[best]:.3f}"
+        # the rounds pooled: each strategy's fastest round a view, as interleaved rounds
+        # that keep each candidate's fastest would choose
+        pooled = planner.choose({s: sum(min(r[state][s][i] for r in calibrations)
+                                        for i in range(len(VIEWS))) for s in frames}, sizes)
+        summary[f"{state}_pooled_over_best"] = f"{totals[pooled] / totals[best]:.3f}"
     summary.update({"rounds": rounds, "views_agreeing": sum(r["agree"] for r in rows),
                     "cpu": cpu.describe()})
     print(summary, flush=True)
