@@ -232,10 +232,7 @@ def cmd_info(args: argparse.Namespace) -> int:
         print("  reads      no plan measured on this CPU for a grid like this yet (a render "
               "with read_strategy auto measures one)")
     for problem, entry in plans:
-        timings = ", ".join(f"{name} {ms:.1f} ms" for name, ms in
-                            sorted(entry["timings_ms"].items(), key=lambda kv: kv[1]))
-        print(f"  reads      {problem}: {entry['chosen']} (measured {entry.get('date', '')}: "
-              f"{timings})")
+        print(f"  reads      {problem}: {_measured(entry)}")
     return 0
 
 
@@ -247,23 +244,28 @@ def cmd_plans(args: argparse.Namespace) -> int:
     ``fftw_forget_wisdom`` is the model)."""
     cache = planner.PlanCache()
     entries = cache.load()
+    count = f"{len(entries)} plan{'s' * (len(entries) != 1)}"
     if args.forget:
         try:
             cache.path.unlink(missing_ok=True)
         except OSError as error:
             raise UserError(f"could not remove the plan cache {cache.path} ({error}); "
                             "remove it by hand") from None
-        print(f"forgot {len(entries)} plan{'s' * (len(entries) != 1)} ({cache.path}); the "
-              "next render with read_strategy auto measures again")
+        print(f"forgot {count} ({cache.path}); the next render with read_strategy auto "
+              "measures again")
         return 0
-    print(f"{cache.path}: {len(entries)} plan{'s' * (len(entries) != 1)}"
+    print(f"{cache.path}: {count}"
           + ("" if entries else " (a render with read_strategy auto measures one)"))
     for key, entry in sorted(entries.items()):
-        timings = ", ".join(f"{name} {ms:.1f} ms" for name, ms in
-                            sorted(entry["timings_ms"].items(), key=lambda kv: kv[1]))
-        print(f"  {key}: {entry.get('chosen', '?')} (measured {entry.get('date', '')}: "
-              f"{timings})")
+        print(f"  {key}: {_measured(entry)}")
     return 0
+
+
+def _measured(entry: dict) -> str:
+    """A plan cache entry: its choice, when it was measured and its timings, fastest first."""
+    timings = ", ".join(f"{name} {ms:.1f} ms" for name, ms in
+                        sorted(entry["timings_ms"].items(), key=lambda kv: kv[1]))
+    return f"{entry.get('chosen', '?')} (measured {entry.get('date', '')}: {timings})"
 
 
 def _triple(values) -> str:

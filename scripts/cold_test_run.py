@@ -66,18 +66,17 @@ def configure(parser) -> None:
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     rows, runs = [], {}
-    with tempfile.TemporaryDirectory(prefix="drjit-cache-") as cache:
-        for kind in ("cold", "warm") if run.args.warm else ("cold",):
-            wall, counts, slow = run_suite(cache, run.args.slowest)
-            runs[kind] = {"wall_s": round(wall, 1), **counts}
-            print(kind, runs[kind], flush=True)
-            rows += [{"cache": kind, **r, "seconds": f"{r['seconds']:.2f}"} for r in slow]
+    # (name, serial): cold, then warm on the cache cold filled; a serial run on a cache of its own
+    caches = [[("cold", False)] + ([("warm", False)] if run.args.warm else [])]
     if run.args.serial:
+        caches.append([("cold_serial", True)])
+    for runs_on_one_cache in caches:
         with tempfile.TemporaryDirectory(prefix="drjit-cache-") as cache:
-            wall, counts, slow = run_suite(cache, run.args.slowest, serial=True)
-        runs["cold_serial"] = {"wall_s": round(wall, 1), **counts}
-        print("cold_serial", runs["cold_serial"], flush=True)
-        rows += [{"cache": "cold_serial", **r, "seconds": f"{r['seconds']:.2f}"} for r in slow]
+            for kind, serial in runs_on_one_cache:
+                wall, counts, slow = run_suite(cache, run.args.slowest, serial)
+                runs[kind] = {"wall_s": round(wall, 1), **counts}
+                print(kind, runs[kind], flush=True)
+                rows += [{"cache": kind, **r, "seconds": f"{r['seconds']:.2f}"} for r in slow]
     run.finish(rows, runs=runs, command="python -m pytest (DRJIT_CACHE_DIR: a new empty folder)")
 
 

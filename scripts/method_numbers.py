@@ -109,8 +109,8 @@ def main() -> None:
     run = harness.start(NAME, __doc__, lambda p: p.add_argument("--repeats", type=int,
                                                                 default=5))
     rows = table_rows(run.args.repeats) + recompile_rows(run.args.repeats) + [schemes_row()]
-    for row in rows:
-        print(row)
+    for measured in rows:
+        print(measured)
     run.finish(rows, table_resolutions=list(TABLE_RESOLUTIONS),
                recompile_resolution=RECOMPILE_RESOLUTION)
 
