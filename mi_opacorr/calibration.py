@@ -1,13 +1,14 @@
 """The planner's measurement: the render's own march timed over a few thousand rays.
 
 :func:`calibration_rays` makes orthographic rays along each of :data:`CALIBRATION_VIEWS`
-(:data:`TWIN_CALIBRATION_VIEWS` where axis views march twins):
-about :data:`CALIBRATION_TILES` tiles of 8 x 8 rays on a lattice over an image of the volume
-at a pixel a voxel, in the tiled render's 4 x 4 packets. :func:`calibrate` installs each
-strategy and :func:`time_march` runs the march once (compiling, timed apart) and then a few
-times more, the fastest counting; the caches are evicted before each timed run where the
-data and tables exceed the last-level cache many times (:class:`CacheFlush`), and Dr.Jit's
-work blocks are sized so every core shares the rays (:func:`blocks_for`).
+(:data:`TWIN_CALIBRATION_VIEWS` where axis views march twins): about
+:data:`CALIBRATION_TILES` of the tiled render's tiles (32 x 32 rays in its 4 x 4 packets, at
+the pixel spacing of a :data:`FRAME_PIXELS`-wide frame of the volume) on a lattice over the
+image. :func:`calibrate` times each strategy's march (:func:`time_march`: compiling once,
+timed apart, then the fastest of a few runs) in :data:`CALIBRATION_ROUNDS` interleaved
+rounds, keeping each strategy's fastest a view; the caches are evicted before each timed
+run where the data and tables exceed the last-level cache many times (:class:`CacheFlush`),
+and Dr.Jit's work blocks are sized so every core shares the rays (:func:`blocks_for`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cpu
+from . import cpu, wavefront
 from .read_strategies import ReadStrategy
 
 #: Grid-space directions of the calibration rays: along -z (the CLI's default view), along
@@ -45,19 +46,33 @@ def calibration_views(twins: bool) -> tuple:
     march axis-view twins, else :data:`CALIBRATION_VIEWS`."""
     return TWIN_CALIBRATION_VIEWS if twins else CALIBRATION_VIEWS
 
-#: Tiles of 8 x 8 rays a view (8192 rays), spread on a lattice over the whole image: the
-#: image's content is sampled evenly (air and object in their share), and each tile's four
-#: 4 x 4-pixel packets share the bricks under them as the packets of a full frame's tile do.
-CALIBRATION_TILES = 128
-TILE = 8
-PACKET = 4
+#: Tiles a view, each one of the tiled render's (:data:`TILE` x :data:`TILE` rays, in its
+#: :data:`PACKET` x :data:`PACKET` packets: 8192 rays), on a lattice over the image, at a
+#: frame's pixel spacing: a tile's packets share bricks as a frame's do, and the image's
+#: content is sampled over its whole extent. (Measured against full frames, AMD Zen 3, gray
+#: N = 1: 128 tiles of 8 x 8 rays at a pixel a voxel ranked the words 1.02x and 1.04x ahead
+#: of the face words on the lobster and 256^3 noise, whose frames run 1.21x and 1.08x
+#: faster with the face words; 8 tiles of 32 x 32 at the frame spacing ranked the face words
+#: ahead by 1.29x and 1.14x, and kept the other configurations' picks.)
+CALIBRATION_TILES = 8
+TILE = wavefront.TILE_PIXELS
+PACKET = wavefront.PACKET_PIXELS
 
-#: Timed runs a strategy and view after the compiling one, the fastest counting: at least
-#: :data:`MIN_REPEATS`, more (up to :data:`CALIBRATION_REPEATS`) while they add up to less
-#: than :data:`MIN_TIMED_MS` (short runs are the noisiest on a shared machine).
-CALIBRATION_REPEATS = 6
-MIN_REPEATS = 2
-MIN_TIMED_MS = 30.0
+#: The frame whose pixel spacing the calibration rays take: the volume's bounding sphere
+#: over this many pixels, as the CLI's and the benchmarks' 512^2 orthographic frames.
+FRAME_PIXELS = 512
+
+#: Interleaved rounds of the candidates' timings (the second in the reverse order, so its
+#: first candidate needs no new tables): a burst of load on a shared machine then slows one
+#: round of a strategy, not all its runs, and each strategy keeps its fastest round a view.
+CALIBRATION_ROUNDS = 2
+
+#: Timed runs a strategy, view and round after the compiling one, the fastest counting: at
+#: least :data:`MIN_REPEATS`, more (up to :data:`CALIBRATION_REPEATS`) while they add up to
+#: less than :data:`MIN_TIMED_MS` (short runs are the noisiest on a shared machine).
+CALIBRATION_REPEATS = 3
+MIN_REPEATS = 1
+MIN_TIMED_MS = 15.0
 
 #: Working sets (data and tables) above this many last-level caches are timed from cold
 #: caches (:class:`CacheFlush`); smaller ones warm, as a full frame finds much of them cached
@@ -65,11 +80,12 @@ MIN_TIMED_MS = 30.0
 #: strategies as the full frames did, the cold one not always).
 COLD_WORKING_SET_LLCS = 4
 
+
 def calibration_rays(to_grid: np.ndarray, resolution, direction) -> mi.Ray3f:
     """Orthographic rays along the grid-space ``direction``: about :data:`CALIBRATION_TILES`
-    tiles of :data:`TILE`^2 rays on a lattice over an image of the volume at a pixel a voxel
-    (:func:`tile_lattice`), each tile in 4 x 4 packets (the tiled render's lane order), in
-    world space."""
+    tiles of :data:`TILE`^2 rays on a lattice over an image of the volume
+    (:func:`tile_lattice`) at a frame's pixel spacing (:func:`frame_pixel`), each tile in
+    the tiled render's packets and lane order, in world space."""
     d = np.asarray(direction, np.float64)
     d /= np.linalg.norm(d)
     helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -82,7 +98,8 @@ def calibration_rays(to_grid: np.ndarray, resolution, direction) -> mi.Ray3f:
                         for z in (-0.5, n[2] - 0.5)]) - centre
     half_u, half_v = np.abs(corners @ u).max(), np.abs(corners @ v).max()
     back = np.abs(corners @ d).max() + 1.0
-    x, y = _tile_pixels(2.0 * half_u, 2.0 * half_v)
+    pixel = frame_pixel(resolution)
+    x, y = (pixel * c for c in _tile_pixels(2.0 * half_u / pixel, 2.0 * half_v / pixel))
     origins = (centre - back * d)[None, :] + (x - half_u)[:, None] * u + (y - half_v)[:, None] * v
     to_world = np.linalg.inv(to_grid)
     o_world = origins @ to_world[:3, :3].T + to_world[:3, 3]
@@ -92,30 +109,37 @@ def calibration_rays(to_grid: np.ndarray, resolution, direction) -> mi.Ray3f:
     return mi.Ray3f(o, mi.Vector3f(*(float(c) for c in d_world)))
 
 
+def frame_pixel(resolution) -> float:
+    """The pixel spacing (voxels) of a :data:`FRAME_PIXELS`-wide frame of the grid's
+    bounding sphere, as the volume scenes frame it."""
+    return float(np.linalg.norm(np.asarray(resolution, np.float64))) / FRAME_PIXELS
+
+
 def tile_lattice(width: float, height: float) -> tuple[int, int]:
-    """Tiles across and down the image: about :data:`CALIBRATION_TILES` in the image's
-    aspect, at most as many as fit side by side."""
-    spacing = math.sqrt(width * height / CALIBRATION_TILES)
-    across = max(1, min(round(width / spacing), int(width // TILE) or 1))
-    down = max(1, min(round(height / spacing), int(height // TILE) or 1))
-    return across, down
+    """Tiles across and down an image of ``width`` x ``height`` pixels: as near
+    :data:`CALIBRATION_TILES` in all as the tiles that fit side by side allow, then the
+    lattice nearest the image's aspect."""
+    fit_x, fit_y = max(1, int(width // TILE)), max(1, int(height // TILE))
+    aspect = math.log(max(width, 1.0) / max(height, 1.0))
+    lattices = [(x, y) for x in range(1, min(fit_x, CALIBRATION_TILES) + 1)
+                for y in range(1, min(fit_y, CALIBRATION_TILES) + 1)]
+    return min(lattices, key=lambda xy: (abs(xy[0] * xy[1] - CALIBRATION_TILES),
+                                         abs(math.log(xy[0] / xy[1]) - aspect)))
 
 
 def _tile_pixels(width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel centres (a pixel a voxel) of the calibration tiles, in packet order."""
+    """Pixel centres of the calibration tiles (each centred in its lattice cell), in the
+    tiled render's order: packets row by row in a tile, lanes row by row in a packet."""
     across, down = tile_lattice(width, height)
-    xs, ys = [], []
-    for ty in range(down):
-        for tx in range(across):
-            x0 = (tx + 0.5) * width / across - TILE / 2  # the tile's centre in its cell
-            y0 = (ty + 0.5) * height / down - TILE / 2
-            for py in range(0, TILE, PACKET):
-                for px in range(0, TILE, PACKET):
-                    for j in range(PACKET):
-                        for i in range(PACKET):
-                            xs.append(x0 + px + i + 0.5)
-                            ys.append(y0 + py + j + 0.5)
-    return np.array(xs), np.array(ys)
+    lane = np.arange(TILE * TILE)
+    packet, in_packet = lane // PACKET**2, lane % PACKET**2
+    x_in_tile = (packet % (TILE // PACKET)) * PACKET + in_packet % PACKET + 0.5
+    y_in_tile = (packet // (TILE // PACKET)) * PACKET + in_packet // PACKET + 0.5
+    ty, tx = np.divmod(np.arange(across * down), across)
+    x0 = (tx + 0.5) * width / across - TILE / 2
+    y0 = (ty + 0.5) * height / down - TILE / 2
+    return ((x0[:, None] + x_in_tile[None, :]).ravel(),
+            (y0[:, None] + y_in_tile[None, :]).ravel())
 
 
 class CacheFlush:
@@ -131,14 +155,15 @@ class CacheFlush:
         self.buffer += 1
 
 
-def time_march(march: Callable, rays: list, flush: Callable | None = None
-               ) -> tuple[float, float]:
-    """``(compile_ms, ms)``: the first run of ``march`` over each ray set (compiling) and
-    the fastest of the timed runs after it (each after ``flush()``, if given; their number
-    as :data:`CALIBRATION_REPEATS` says), summed over the sets."""
-    compile_ms = total_ms = 0.0
+def time_march(march: Callable, rays: list, flush: Callable | None = None,
+               compile_first: bool = True) -> tuple[float, list[float]]:
+    """``(compile_ms, ms)``: the first run of ``march`` over each ray set (compiling;
+    ``compile_first`` False: none, the kernels are compiled) and the fastest of the timed
+    runs after it (each after ``flush()``, if given; their number as
+    :data:`CALIBRATION_REPEATS` says), a ray set each."""
+    compile_ms, fastest = 0.0, []
     for ray in rays:
-        runs = []
+        runs = [] if compile_first else [0.0]
         while len(runs) < 1 + MIN_REPEATS or (len(runs) < 1 + CALIBRATION_REPEATS
                                                and sum(runs[1:]) < MIN_TIMED_MS):
             if flush is not None and runs:
@@ -148,8 +173,8 @@ def time_march(march: Callable, rays: list, flush: Callable | None = None
             dr.sync_thread()
             runs.append(1e3 * (time.perf_counter() - start))
         compile_ms += runs[0]
-        total_ms += min(runs[1:])
-    return compile_ms, total_ms
+        fastest.append(min(runs[1:]))
+    return compile_ms, fastest
 
 
 #: Dr.Jit core's C entry points for the LLVM backend's work-block size (lanes a thread takes
@@ -190,7 +215,8 @@ def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], 
               march: Callable, grid, working_set: Callable[[ReadStrategy], int],
               views: tuple = CALIBRATION_VIEWS) -> tuple[dict, float]:
     """``(timings_ms, compile_ms)``: each candidate installed and its march over the
-    calibration rays of ``grid`` along ``views`` timed (:func:`time_march`, summed over the
+    calibration rays of ``grid`` along ``views`` timed (:func:`time_march`, in
+    :data:`CALIBRATION_ROUNDS` interleaved rounds, the fastest round a view summed over the
     views), from cold caches where its ``working_set(strategy)`` (the data and its tables,
     bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
     rays = [calibration_rays(grid.to_grid, grid.resolution, d) for d in views]
@@ -199,15 +225,25 @@ def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], 
 
 
 def _calibrate(candidates, install, march, rays: list, working_set) -> tuple[dict, float]:
-    timings, compile_total = {}, 0.0
+    """:data:`CALIBRATION_ROUNDS` rounds over the candidates, every other one in reverse
+    order (the last installed goes first: one table build fewer), each candidate's fastest
+    round a view summed."""
+    fastest, compile_total = {}, 0.0
+    llc = cpu.cpu_facts()["last_level_cache"]
     flush = None
-    for strategy in candidates:
-        install(strategy)
-        cold = working_set(strategy) > COLD_WORKING_SET_LLCS * cpu.cpu_facts()[
-            "last_level_cache"]
-        if cold and flush is None:
-            flush = CacheFlush()
-        compile_ms, ms = time_march(march, rays, flush if cold else None)
-        timings[strategy.name] = round(ms, 3)
-        compile_total += compile_ms
-    return timings, compile_total
+    order, installed = list(candidates), None
+    for round_index in range(CALIBRATION_ROUNDS):
+        for strategy in order:
+            if strategy is not installed:
+                install(strategy)
+                installed = strategy
+            cold = working_set(strategy) > COLD_WORKING_SET_LLCS * llc
+            if cold and flush is None:
+                flush = CacheFlush()
+            compile_ms, ms = time_march(march, rays, flush if cold else None,
+                                        compile_first=round_index == 0)
+            best = fastest.setdefault(strategy.name, ms)
+            fastest[strategy.name] = [min(a, b) for a, b in zip(best, ms, strict=True)]
+            compile_total += compile_ms
+        order.reverse()
+    return {name: round(sum(ms), 3) for name, ms in fastest.items()}, compile_total

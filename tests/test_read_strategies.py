@@ -296,6 +296,72 @@ def test_calibration_rays_cross_the_volume():
         assert hits.mean() >= (1.0 if 0.0 in direction else 0.6), direction
 
 
+def test_calibration_tiles_are_the_renders_tiles_at_a_frames_pixel_spacing():
+    """Each tile: 32 x 32 neighbouring rays a frame's pixel apart, in the tiled render's
+    packets (16 lanes: a 4 x 4 block, rows in order); about CALIBRATION_TILES of them."""
+    resolution = (301, 324, 56)
+    ray = calibration.calibration_rays(np.eye(4), resolution, (0.0, 0.0, -1.0))
+    x, y = (np.asarray(c) for c in ray.o[:2])
+    pixel = calibration.frame_pixel(resolution)
+    assert pixel == pytest.approx(np.linalg.norm(resolution) / 512)
+    tile = calibration.TILE
+    tiles = len(x) // tile**2
+    assert len(x) == tiles * tile**2 and abs(tiles - calibration.CALIBRATION_TILES) <= 1
+    for t in range(tiles):
+        tx, ty = x[t * tile**2:(t + 1) * tile**2], y[t * tile**2:(t + 1) * tile**2]
+        grid_x, grid_y = np.rint((tx - tx.min()) / pixel), np.rint((ty - ty.min()) / pixel)
+        np.testing.assert_allclose(grid_x * pixel + tx.min(), tx, atol=1e-3)
+        assert {(a, b) for a, b in zip(grid_x, grid_y, strict=True)} == {
+            (a, b) for a in range(tile) for b in range(tile)}  # a whole 32 x 32 block
+        # the first packet: 4 rows of 4 from the tile's corner (the image's v may run
+        # along -y of the grid)
+        first = slice(0, calibration.PACKET**2)
+        steps_x = np.abs(grid_x[first] - grid_x[0])
+        steps_y = np.abs(grid_y[first] - grid_y[0])
+        np.testing.assert_array_equal(steps_x, np.tile(np.arange(4), 4))
+        np.testing.assert_array_equal(steps_y, np.repeat(np.arange(4), 4))
+
+
+@pytest.mark.parametrize("size", [(345, 372), (372, 64), (100, 100), (20, 20)])
+def test_the_tile_lattice_fits_the_image(size):
+    across, down = calibration.tile_lattice(*size)
+    assert across * calibration.TILE <= max(size[0], calibration.TILE)
+    assert down * calibration.TILE <= max(size[1], calibration.TILE)
+    fits = (size[0] // calibration.TILE) * (size[1] // calibration.TILE)
+    assert across * down == min(calibration.CALIBRATION_TILES, max(fits, 1)) or (
+        abs(across * down - calibration.CALIBRATION_TILES) == 1)
+
+
+def test_calibration_rounds_interleave_and_keep_each_strategys_fastest(monkeypatch):
+    """Round 1 in the candidates' order, round 2 reversed (its first candidate not built
+    again); a strategy's time is its fastest round a view, summed over the views."""
+
+    class Named:
+        def __init__(self, name):
+            self.name = name
+
+    a, b = Named("a"), Named("b")
+    rounds = {"a": [[5.0, 9.0], [7.0, 4.0]], "b": [[6.0, 6.0], [8.0, 1.0]]}
+    installed, compiled = [], []
+    current = {}
+
+    def install(strategy):
+        installed.append(strategy.name)
+        current["name"] = strategy.name
+
+    def time_march(march, rays, flush=None, compile_first=True):
+        compiled.append(compile_first)
+        return (1.0 if compile_first else 0.0), rounds[current["name"]].pop(0)
+
+    monkeypatch.setattr(calibration, "CALIBRATION_ROUNDS", 2)
+    monkeypatch.setattr(calibration, "time_march", time_march)
+    timings, compile_ms = calibration._calibrate([a, b], install, None, [None, None],
+                                                 lambda s: 0)
+    assert installed == ["a", "b", "a"]
+    assert compiled == [True, True, False, False] and compile_ms == 2.0
+    assert timings == {"a": 5.0 + 4.0, "b": 6.0 + 1.0}
+
+
 @pytest.fixture(scope="module")
 def quarter_air(tmp_path_factory):
     """32^3 8-bit noise with air where x < 12: a quarter of the macro cells empty, a share
