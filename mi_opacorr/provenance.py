@@ -1,13 +1,13 @@
 """Where a figure's numbers come from: the code that produced them, recorded with the run.
 
 Every JSON sidecar (:func:`mi_opacorr.outputs.write_sidecar`) records :func:`record`: the git
-revision of the checkout (and whether it had uncommitted changes) and, for the script and
-every ``mi_opacorr`` module the run had imported, a hash of its bytes and one of its code
-(:func:`code_hash`: the syntax tree without docstrings, so an edited comment or docstring
-changes no number). :func:`changed` compares a record with the files as they are now (by their
-code where the record has it): ``python -m mi_opacorr.docgen --stale`` lists the
-figures whose producing code changed after their run (or that predate the record), the runs
-to redo before their numbers describe the code.
+revision of the checkout (and whether it had uncommitted changes) and, for the script, every
+``mi_opacorr`` module and every sibling script the run had imported, a hash of its bytes
+and one of its code (:func:`code_hash`: the syntax tree without docstrings, so an edited
+comment or docstring changes no number). :func:`changed` compares a record with the files
+as they are now (by their code where the record has it): ``python -m mi_opacorr.docgen
+--stale`` lists the figures whose producing code changed after their run (or that predate
+the record), the runs to redo before their numbers describe the code.
 """
 
 from __future__ import annotations
@@ -21,6 +21,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = Path(__file__).resolve().parent
+#: The benchmark scripts: a script's run hashes the sibling scripts it imports too (the
+#: planner benchmarks build their scenes through bench_planner's and bench_user_path's).
+SCRIPTS = ROOT / "scripts"
 
 
 def file_hash(path: Path) -> str:
@@ -61,16 +64,17 @@ def _git(*args: str) -> str | None:
 
 
 def code_files() -> list[Path]:
-    """The running script (if it is one of the repository's) and the package's loaded
-    modules."""
+    """The running script (if it is one of the repository's), the package's loaded
+    modules and the loaded sibling scripts (:data:`SCRIPTS`)."""
     files = set()
     script = Path(sys.argv[0]).resolve() if sys.argv and sys.argv[0] else None
     if script is not None and script.is_file() and ROOT in script.parents:
         files.add(script)
     for module in list(sys.modules.values()):
         name = getattr(module, "__file__", None)
-        if name and Path(name).resolve().is_relative_to(PACKAGE):
-            files.add(Path(name).resolve())
+        path = Path(name).resolve() if name else None
+        if path is not None and (path.is_relative_to(PACKAGE) or path.is_relative_to(SCRIPTS)):
+            files.add(path)
     return sorted(files)
 
 

@@ -25,6 +25,15 @@ def test_a_record_names_the_package_modules_and_finds_their_changes(tmp_path, mo
     assert provenance.changed(None) == ["(no record)"]
 
 
+def test_a_record_names_the_sibling_scripts_a_run_imported(monkeypatch):
+    """A benchmark that builds its scenes through another script's functions records that
+    script too: a change to the sibling marks the run stale."""
+    monkeypatch.syspath_prepend(str(provenance.SCRIPTS))
+    monkeypatch.delitem(__import__("sys").modules, "bench_planner", raising=False)
+    __import__("bench_planner")
+    assert "scripts/bench_planner.py" in provenance.record()["code"]
+
+
 def test_a_comment_or_docstring_edit_is_no_change_a_code_edit_is(tmp_path, monkeypatch):
     monkeypatch.setattr(provenance, "ROOT", tmp_path)
     (tmp_path / "mi_opacorr").mkdir()
