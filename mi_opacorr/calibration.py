@@ -69,10 +69,11 @@ CALIBRATION_ROUNDS = 2
 
 #: Timed runs a strategy, view and round after the compiling one, the fastest counting: at
 #: least :data:`MIN_REPEATS`, more (up to :data:`CALIBRATION_REPEATS`) while they add up to
-#: less than :data:`MIN_TIMED_MS` (short runs are the noisiest on a shared machine).
-CALIBRATION_REPEATS = 3
-MIN_REPEATS = 1
-MIN_TIMED_MS = 15.0
+#: less than :data:`MIN_TIMED_MS` (short runs are the noisiest on a shared machine; the
+#: first run after a round's new tables is often the slowest, its pages cold).
+CALIBRATION_REPEATS = 4
+MIN_REPEATS = 2
+MIN_TIMED_MS = 20.0
 
 #: Working sets (data and tables) above this many last-level caches are timed from cold
 #: caches (:class:`CacheFlush`); smaller ones warm, as a full frame finds much of them cached

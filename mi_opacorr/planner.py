@@ -43,9 +43,10 @@ TIE_FRACTION = 0.03
 #: The plan cache's file name, and the format version of its entries (2: the calibration
 #: rays of grids whose axis views march twins run along -x, not -z; 3: skips over 4^3
 #: macro cells, whose break-even the earlier entries did not measure; 4: shaded samples
-#: lit only where visible, which the strategies that read gradient words gain from).
+#: lit only where visible, which the strategies that read gradient words gain from; 5: the
+#: calibration rays in a frame's tiles at its pixel spacing, timed in interleaved rounds).
 CACHE_FILE = "read_plans.json"
-CACHE_VERSION = 4
+CACHE_VERSION = 5
 
 
 def cache_dir() -> Path:

@@ -1,22 +1,22 @@
 """Does the planner's calibration rank the read strategies as the full frames do, view by view?
 
 The planner (mi_opacorr.planner) times each applicable read strategy's march over a few
-thousand calibration rays a view (mi_opacorr.calibration) and keeps the fastest over the three
-views summed. This times, for the scenes of ``bench_planner.py`` (real CTs through
-``load_volume`` and 8-bit noise, 512^2, lacroute, the thin ramp, termination off), every
-strategy forced (``--window``: the CT's window preset instead of the thin ramp), both ways
-and view by view: full frames (warm medians of ``--repeats``,
-interleaved) and the calibration march over that view's calibration rays (the planner's own
-``time_march``: the fastest of its runs, from cold caches where the planner flushes them).
-A row per view says whether the two rank the strategies alike (``agree``) and how much slower
-the calibration's pick of the view runs in frames (``calibration_pick_over_best``); the
-summary row per configuration does the same for the planner's pick over the three views, and
-says in how many of ``--rounds`` calibrations (interleaved) the pick was the fastest, with the
-caches as the planner has them, every strategy warm, and every one from flushed caches
+thousand calibration rays a view (mi_opacorr.calibration: interleaved rounds, each
+strategy's fastest round a view) and keeps the fastest over the three views summed. This
+times, for the scenes of ``bench_planner.py`` (real CTs through ``load_volume`` and 8-bit
+noise, 512^2, lacroute, the thin ramp, termination off), every strategy forced
+(``--window``: the CT's window preset instead of the thin ramp), both ways and view by view:
+full frames (warm medians of ``--repeats``, interleaved) and the planner's calibration over
+that view's calibration rays (its rounds and ``time_march``: the fastest of its runs, from
+cold caches where the planner flushes them). A row per view says whether the two rank the
+strategies alike (``agree``) and how much slower the first calibration's pick of the view
+runs in frames (``calibration_pick_over_best``); the summary row per configuration does the
+same for the planner's pick over the three views, and says in how many of ``--rounds``
+calibrations (each one the planner's, interleaved) the pick was the fastest, with the caches
+as the planner has them, every strategy warm, and every one from flushed caches
 (``{state}_rounds_fastest``, the worst pick's frame time over the fastest's:
-``{state}_worst_over_best``), and what the rounds pooled pick (each strategy's fastest
-round a view, as interleaved rounds keeping each candidate's fastest would:
-``{state}_pooled_over_best``, 1 where that is the fastest).
+``{state}_worst_over_best``), and what the calibrations pooled pick (each strategy's
+fastest calibration a view: ``{state}_pooled_over_best``, 1 where that is the fastest).
 
 Outputs: figures/bench_calibration_views{suffix}.{csv,json} (a row per view) and
 figures/bench_calibration_views{suffix}_summary.csv (a row per configuration).
@@ -28,13 +28,19 @@ Usage: python scripts/bench_calibration_views.py [--volumes foot,engine,lobster,
 
 from __future__ import annotations
 
-import statistics
 import tempfile
 from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
-from bench_planner import RESOLUTION, VIEWS, frame, volume_of
+from bench_planner import (
+    RESOLUTION,
+    VIEWS,
+    configurations,
+    even_rows,
+    frame_medians,
+    strategies_for,
+)
 from bench_user_path import opacity_scale
 
 from mi_opacorr import axis_views, calibration, cpu, harness, planner, plans, read_strategies
@@ -85,36 +91,37 @@ def calibration_times(scene, state: str = "planner") -> list[float]:
             "warm": False, "flushed": True}[state]
     flush = calibration.CacheFlush() if cold else None
     with calibration.blocks_for(dr.width(rays[0].o)):
-        return [calibration.time_march(march, [ray], flush)[1] for ray in rays]
+        return calibration.time_march(march, rays, flush)[1]
 
 
-def frame_times(scenes: dict, repeats: int) -> dict[str, list[float]]:
-    """Each strategy's median frame time (ms) per view, in VIEWS order (interleaved)."""
-    frames = {s: [] for s in scenes}
-    for i in range(len(VIEWS)):
-        for s in scenes:
-            frame(scenes[s], i)  # compile, apart
-        samples = {s: [] for s in scenes}
-        for _ in range(repeats):
-            for s in scenes:
-                samples[s].append(frame(scenes[s], i))
-        for s in scenes:
-            frames[s].append(statistics.median(samples[s]))
-    return frames
+def planner_calibration(scenes: dict, state: str) -> dict[str, list[float]]:
+    """One calibration as the planner's (calibration.CALIBRATION_ROUNDS interleaved rounds,
+    every other one reversed, each strategy's fastest round a view): strategy -> ms a view,
+    the caches as ``state`` says (each scene keeps its forced strategy's tables)."""
+    fastest, order = {}, list(scenes)
+    for _ in range(calibration.CALIBRATION_ROUNDS):
+        for s in order:
+            ms = calibration_times(scenes[s], state)
+            fastest[s] = [min(a, b) for a, b in zip(fastest.get(s, ms), ms, strict=True)]
+        order.reverse()
+    return fastest
 
 
 def measure(volume, transfer: str, n: int, repeats: int, rounds: int, window: bool
             ) -> tuple[dict, list, dict]:
     """``(frame medians, calibration rounds, table bytes)``: each strategy -> a list in
     VIEWS order; a round: cache state -> strategy -> a list in VIEWS order."""
-    probe = scene_for(volume, transfer, n, "words", window).integrator()
-    strategies = read_strategies.applicable(probe.grid, probe._need)
-    sizes = {s.name: s.table_bytes(probe.grid, probe._need) for s in strategies}
-    del probe
-    scenes = {s.name: scene_for(volume, transfer, n, s.name, window) for s in strategies}
-    frames = frame_times(scenes, repeats)
-    calibrations = [{state: {s: calibration_times(scene, state) for s, scene in scenes.items()}
-                     for state in CACHE_STATES} for _ in range(rounds)]
+    def make_scene(volume, transfer, n, strategy):
+        return scene_for(volume, transfer, n, strategy, window)
+
+    scenes = {s: make_scene(volume, transfer, n, s)
+              for s in strategies_for(make_scene, volume, transfer, n)}
+    integrator = next(iter(scenes.values())).integrator()
+    sizes = {s: read_strategies.BY_NAME[s].table_bytes(integrator.grid, integrator._need)
+             for s in scenes}
+    frames = frame_medians(scenes, repeats)
+    calibrations = [{state: planner_calibration(scenes, state) for state in CACHE_STATES}
+                    for _ in range(rounds)]
     return frames, calibrations, sizes
 
 
@@ -155,8 +162,8 @@ def rows_of(name: str, volume, transfer: str, n: int, repeats: int, rounds: int,
                             f"{totals[picks[0]] / totals[best]:.3f}"})
         summary[f"{state}_rounds_fastest"] = sum(p == best for p in picks)
         summary[f"{state}_worst_over_best"] = f"{max(totals[p] for p in picks) / totals[best]:.3f}"
-        # the rounds pooled: each strategy's fastest round a view, as interleaved rounds
-        # that keep each candidate's fastest would choose
+        # the calibrations pooled: each strategy's fastest calibration a view, as a
+        # calibration with more rounds would choose
         pooled = planner.choose({s: sum(min(r[state][s][i] for r in calibrations)
                                         for i in range(len(VIEWS))) for s in frames}, sizes)
         summary[f"{state}_pooled_over_best"] = f"{totals[pooled] / totals[best]:.3f}"
@@ -172,7 +179,7 @@ def configure(parser) -> None:
     parser.add_argument("--oversamplings", default="1,2,5")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3,
-                        help="calibrations of each strategy and cache state, interleaved")
+                        help="planner calibrations of each cache state, interleaved")
     parser.add_argument("--window", action="store_true",
                         help="the window preset, with early termination, for the thin ramp")
     parser.add_argument("--suffix", default="")
@@ -183,18 +190,13 @@ def main() -> None:
     args = run.args
     rows, summaries = [], []
     with tempfile.TemporaryDirectory() as folder:
-        for name in args.volumes.split(","):
-            volume = volume_of(name, Path(folder))
-            for transfer in args.transfers.split(","):
-                for n in map(int, args.oversamplings.split(",")):
-                    view_rows, summary = rows_of(name, volume, transfer, n, args.repeats,
-                                                 args.rounds, args.window)
-                    rows += view_rows
-                    summaries.append(summary)
-    columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies
-    rows = [{k: row.get(k, "") for k in columns} for row in rows]
+        for configuration in configurations(args, Path(folder)):
+            view_rows, summary = rows_of(*configuration, args.repeats, args.rounds,
+                                         args.window)
+            rows += view_rows
+            summaries.append(summary)
     write_csv(run.path(args.suffix + "_summary", "csv"), summaries)
-    run.finish(rows, suffix=args.suffix, views=list(VIEWS),
+    run.finish(even_rows(rows), suffix=args.suffix, views=list(VIEWS),
                calibration_tiles=calibration.CALIBRATION_TILES)
 
 

@@ -72,21 +72,58 @@ def frame(scene, i: int) -> float:
     return 1e3 * (time.perf_counter() - start)
 
 
+def strategies_for(make_scene, volume, transfer: str, n: int) -> list[str]:
+    """The read strategies that apply to ``make_scene(volume, transfer, n, strategy)``'s
+    grid, in the built-in order."""
+    probe = make_scene(volume, transfer, n, "words").integrator()
+    return [s.name for s in read_strategies.applicable(probe.grid, probe._need)]
+
+
+def frame_samples(scenes: dict, repeats: int) -> dict[str, list[list[float]]]:
+    """Each scene's frame times (ms) a view, in VIEWS order: ``repeats`` warm frames (the
+    compiling one apart), the scenes interleaved."""
+    samples = {s: [] for s in scenes}
+    for i in range(len(VIEWS)):
+        for s in scenes:
+            frame(scenes[s], i)  # compile, apart
+        view = {s: [] for s in scenes}
+        for _ in range(repeats):
+            for s in scenes:
+                view[s].append(frame(scenes[s], i))
+        for s in scenes:
+            samples[s].append(view[s])
+    return samples
+
+
+def frame_medians(scenes: dict, repeats: int) -> dict[str, list[float]]:
+    """Each scene's median frame time (ms) a view, in VIEWS order (:func:`frame_samples`)."""
+    return {s: [statistics.median(v) for v in views]
+            for s, views in frame_samples(scenes, repeats).items()}
+
+
+def configurations(args, folder: Path):
+    """``(name, volume, transfer, n)`` of every ``--volumes``, ``--transfers`` and
+    ``--oversamplings`` combination (noise volumes written into ``folder``)."""
+    for name in args.volumes.split(","):
+        volume = volume_of(name, folder)
+        for transfer in args.transfers.split(","):
+            for n in map(int, args.oversamplings.split(",")):
+                yield name, volume, transfer, n
+
+
+def even_rows(rows: list[dict]) -> list[dict]:
+    """The rows with every column any of them has (rows differ in their strategies)."""
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    return [{k: row.get(k, "") for k in columns} for row in rows]
+
+
 def measure(name: str, volume, transfer: str, n: int, repeats: int) -> dict:
     """One configuration: every strategy's frame times, then the planner's choice."""
-    probe = scene_for(volume, transfer, n, "words").integrator()
-    strategies = [s.name for s in read_strategies.applicable(probe.grid, probe._need)]
-    del probe
+    strategies = strategies_for(scene_for, volume, transfer, n)
     scenes = {s: scene_for(volume, transfer, n, s) for s in strategies}
-    times = {s: {i: [] for i in range(len(VIEWS))} for s in strategies}
-    for i in range(len(VIEWS)):
-        for s in strategies:
-            frame(scenes[s], i)  # compile, apart
-        for _ in range(repeats):
-            for s in strategies:
-                times[s][i].append(frame(scenes[s], i))
+    times = frame_samples(scenes, repeats)
     del scenes
-    frame_ms = {s: sum(statistics.median(v) for v in times[s].values()) for s in strategies}
+    frame_ms = {s: sum(statistics.median(v) for v in times[s]) for s in strategies}
     with tempfile.TemporaryDirectory() as cache:
         os.environ["MI_OPACORR_CACHE_DIR"] = cache
         scene = scene_for(volume, transfer, n, read_strategies.AUTO)
@@ -96,7 +133,7 @@ def measure(name: str, volume, transfer: str, n: int, repeats: int) -> dict:
     best = min(frame_ms, key=frame_ms.get)
     ranked = sorted(frame_ms.values())
     # the run-to-run spread of the fastest one's frames (max / min of a view's repeats)
-    spread = max(max(v) / min(v) for v in times[best].values())
+    spread = max(max(v) / min(v) for v in times[best])
     row = {"volume": name, "dims": "x".join(map(str, volume.data.shape[::-1])),
            "transfer": transfer, "oversampling": n, "cpu": cpu.describe()}
     row.update({f"{s}_ms": f"{frame_ms[s]:.1f}" for s in strategies})
@@ -124,16 +161,10 @@ def configure(parser) -> None:
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
     args = run.args
-    rows = []
     with tempfile.TemporaryDirectory() as folder:
-        for name in args.volumes.split(","):
-            volume = volume_of(name, Path(folder))
-            for transfer in args.transfers.split(","):
-                for n in map(int, args.oversamplings.split(",")):
-                    rows.append(measure(name, volume, transfer, n, args.repeats))
-    columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies
-    rows = [{k: row.get(k, "") for k in columns} for row in rows]
-    run.finish(rows, suffix=args.suffix, planner_min_voxels=planner.PLANNER_MIN_VOXELS,
+        rows = [measure(*configuration, args.repeats)
+                for configuration in configurations(args, Path(folder))]
+    run.finish(even_rows(rows), suffix=args.suffix, planner_min_voxels=planner.PLANNER_MIN_VOXELS,
                views=list(VIEWS), calibration_tiles=calibration.CALIBRATION_TILES,
                resolution=RESOLUTION)
 

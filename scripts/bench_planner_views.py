@@ -17,13 +17,12 @@ Usage: python scripts/bench_planner_views.py [--volumes foot,engine,lobster,rand
 
 from __future__ import annotations
 
-import statistics
 import tempfile
 from pathlib import Path
 
-from bench_planner import VIEWS, frame, scene_for, volume_of
+from bench_planner import VIEWS, configurations, even_rows, frame_medians, scene_for, strategies_for
 
-from mi_opacorr import cpu, harness, read_strategies
+from mi_opacorr import cpu, harness
 from mi_opacorr.outputs import write_csv
 
 NAME = "bench_planner_views"
@@ -31,21 +30,9 @@ NAME = "bench_planner_views"
 
 def view_times(volume, transfer: str, n: int, repeats: int) -> dict[str, list[float]]:
     """Each applicable strategy's median frame time (ms) per view, in VIEWS order."""
-    probe = scene_for(volume, transfer, n, "words").integrator()
-    strategies = [s.name for s in read_strategies.applicable(probe.grid, probe._need)]
-    del probe
-    scenes = {s: scene_for(volume, transfer, n, s) for s in strategies}
-    medians = {s: [] for s in strategies}
-    for i in range(len(VIEWS)):
-        for s in strategies:
-            frame(scenes[s], i)  # compile, apart
-        samples = {s: [] for s in strategies}
-        for _ in range(repeats):
-            for s in strategies:
-                samples[s].append(frame(scenes[s], i))
-        for s in strategies:
-            medians[s].append(statistics.median(samples[s]))
-    return medians
+    scenes = {s: scene_for(volume, transfer, n, s)
+              for s in strategies_for(scene_for, volume, transfer, n)}
+    return frame_medians(scenes, repeats)
 
 
 def rows_of(name: str, volume, transfer: str, n: int, repeats: int) -> tuple[list, dict]:
@@ -83,17 +70,12 @@ def main() -> None:
     args = run.args
     rows, summaries = [], []
     with tempfile.TemporaryDirectory() as folder:
-        for name in args.volumes.split(","):
-            volume = volume_of(name, Path(folder))
-            for transfer in args.transfers.split(","):
-                for n in map(int, args.oversamplings.split(",")):
-                    view_rows, summary = rows_of(name, volume, transfer, n, args.repeats)
-                    rows += view_rows
-                    summaries.append(summary)
-    columns = list(dict.fromkeys(k for row in rows for k in row))  # rows differ in strategies
-    rows = [{k: row.get(k, "") for k in columns} for row in rows]
+        for configuration in configurations(args, Path(folder)):
+            view_rows, summary = rows_of(*configuration, args.repeats)
+            rows += view_rows
+            summaries.append(summary)
     write_csv(run.path(args.suffix + "_summary", "csv"), summaries)
-    run.finish(rows, suffix=args.suffix, views=list(VIEWS))
+    run.finish(even_rows(rows), suffix=args.suffix, views=list(VIEWS))
 
 
 if __name__ == "__main__":
