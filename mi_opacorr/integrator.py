@@ -193,9 +193,10 @@ PARAMETER_TABLE
         # its corner table, and the grid scheme's [D, gradient] table or differences
         self._need = read_strategies.Need(self._shaded and self.gradient == "grid",
                                           self.lookup_memory)
+        ranges = self.grid.macro_ranges()
         self._reads = planner.Reads(self.grid, self._need, self.read_strategy, not IS_SCALAR,
                                     f"shaded-{self.gradient}" if self._shaded else "gray",
-                                    self.oversampling)
+                                    self.oversampling, plans.empty_share(self, ranges))
         # the tiled render's specializations to its rays (benchmarks time them off)
         self._corner_reuse = True
         self._axis_specialized = True
@@ -222,7 +223,7 @@ PARAMETER_TABLE
                                 self._colored, correct, table, self._shaded)
         if not self._preintegrated:
             self._plan.correct_sample = sample_correction_for(self.correction, self.oversampling)
-        plans.install_empty_space(self, self.grid.macro_ranges())
+        plans.install_empty_space(self, ranges)
         if self.self_shadows != "off" and not self._shaded:
             raise ValueError(f"opacorr: self_shadows '{self.self_shadows}' shades the samples "
                              f"of transfer 'shaded' only; set transfer = shaded or "
@@ -239,10 +240,17 @@ PARAMETER_TABLE
         trace_constants.set_transfer(self, opacity_points, color_points, transfer_function,
                                      window_low, window_high, max_value)
         # its empty cells follow the new function (dynamic: new cells, the same kernel)
-        plans.install_empty_space(self, self.grid.macro_ranges())
-        self._axis_views.transfer_changed(self)
+        self._transfer_changed(self.grid.macro_ranges())
         self._self_shadows.forget()  # the light volumes are stale either way
         self._frozen_march.state_changed()
+
+    def _transfer_changed(self, ranges: tuple) -> None:
+        """The read plan of the new function's share of empty cells (the twins, read the old
+        way, dropped where that changed), then its empty cells."""
+        if self._reads.follow_transfer(plans.empty_share(self, ranges)):
+            self._axis_views.forget()
+        plans.install_empty_space(self, ranges)
+        self._axis_views.transfer_changed(self)
 
     def _prepare_light(self, scene: mi.Scene) -> None:
         """``self_shadows = light_volume``: the directional lights' volumes, built before the
@@ -284,7 +292,10 @@ PARAMETER_TABLE
 
         # where y and z views march twins turned to x, a -z frame's march runs along x
         views = calibration.calibration_views(axis_views.applies(self))
+        before = self._reads.strategy
         self._reads.settle(march, views)
+        if self._reads.strategy is not before:  # twins made before read the old way
+            self._axis_views.forget()
         plans.settle_skipping(self, march, views)
 
     @property
@@ -340,8 +351,7 @@ PARAMETER_TABLE
         self.grid.refresh()
         if self._packed is not None and not self.grid.compact:  # they follow the data
             self._reads.install(self._reads.strategy)  # (packed words are not traversed)
-        plans.install_empty_space(self, self.grid.macro_ranges())  # the data or the TF changed
-        self._axis_views.transfer_changed(self)
+        self._transfer_changed(self.grid.macro_ranges())  # the data or the TF changed
         self._self_shadows.forget()
         self._frozen_march.state_changed()
 

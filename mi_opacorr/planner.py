@@ -58,19 +58,31 @@ def cache_dir() -> Path:
     return Path(base) / "mi-opacorr"
 
 
-def plan_key(bits: int | str, voxels: int, transfer: str, oversampling: int) -> str:
+def plan_key(bits: int | str, voxels: int, transfer: str, oversampling: int,
+             empty_share: float | None = None) -> str:
     """The cache key of a problem on this machine: CPU, variant, data type, size class
-    (``2^round(log2 voxels)``: tables of like size meet the caches alike), transfer, N."""
+    (``2^round(log2 voxels)``: tables of like size meet the caches alike), transfer, N and
+    the share of macro cells the transfer function leaves empty (:func:`share_class`)."""
     facts = cpu.cpu_facts()
     size_class = round(math.log2(max(voxels, 1)))
     return (f"{facts['model']}|{facts['llvm_target']}|{facts['vector_lanes']}|"
-            f"{facts['cores']}|{mi.variant()}|{bits}|2^{size_class}|{transfer}|N{oversampling}")
+            f"{facts['cores']}|{mi.variant()}|{bits}|2^{size_class}|{transfer}|N{oversampling}"
+            f"|{share_class(empty_share)}")
+
+
+def share_class(empty_share: float | None) -> str:
+    """A plan key's empty-cell field: the share to a tenth (``empty0.6``; a window preset
+    leaves more of a CT empty than the thin ramp, and its rays end sooner: the fastest read
+    can differ), ``empty-`` where the march neither clips nor skips by the cells."""
+    if empty_share is None:
+        return "empty-"
+    return f"empty{math.floor(10.0 * empty_share) / 10.0:.1f}"
 
 
 def this_machine_plans(bits: int | str, voxels: int, cache: PlanCache | None = None
                        ) -> list[tuple[str, dict]]:
     """``(problem, entry)`` of the cached plans of this CPU for a grid of ``bits`` and
-    ``voxels`` (``problem``: variant, transfer and N), for ``mi-opacorr info``."""
+    ``voxels`` (``problem``: variant, transfer, N and empty share), for ``mi-opacorr info``."""
     facts = cpu.cpu_facts()
     machine = [facts["model"], facts["llvm_target"], str(facts["vector_lanes"]),
                str(facts["cores"])]
@@ -78,8 +90,9 @@ def this_machine_plans(bits: int | str, voxels: int, cache: PlanCache | None = N
     out = []
     for key, entry in sorted((cache or PlanCache()).load().items()):
         fields = key.split("|")
-        if len(fields) == 9 and fields[:4] == machine and fields[5:7] == [str(bits), size_class]:
-            out.append((f"{fields[4]} {fields[7]} {fields[8]}", entry))
+        if len(fields) == 10 and fields[:4] == machine and fields[5:7] == [str(bits),
+                                                                           size_class]:
+            out.append((" ".join(fields[i] for i in (4, 7, 8, 9)), entry))
     return out
 
 
@@ -257,12 +270,13 @@ class Reads:
     slab, of at least :data:`PLANNER_MIN_VOXELS` with more than one way to read it)."""
 
     def __init__(self, grid, need: Need, read_strategy: str, jit: bool, transfer: str,
-                 oversampling: int) -> None:
+                 oversampling: int, empty_share: float | None = None) -> None:
         self.grid, self.need = grid, need
         self.strategy, self.packed = None, None
         words = grid.data() if grid.compact else None
         bits = f"uint{words.layout.bits}" if words is not None else "float32"
-        self.key = plan_key(bits, grid.voxels, transfer, oversampling)
+        self._problem = (bits, grid.voxels, transfer, oversampling)
+        self.key = plan_key(*self._problem, empty_share)
         self.measures = (read_strategy == read_strategies.AUTO and jit
                          and grid.slab_depth is None and grid.voxels >= PLANNER_MIN_VOXELS
                          and len(read_strategies.applicable(grid, need)) > 1)
@@ -280,6 +294,28 @@ class Reads:
                                 "the built-in order until the first render measures"))
         self.install(strategy)
         self.choice = {"strategy": strategy.name, "reason": reason}
+
+    def follow_transfer(self, empty_share: float | None) -> bool:
+        """A new transfer function: where its share of empty cells moves the plan's key,
+        the cached plan of the new key, else a measurement at the next render (the current
+        strategy reads until then). True where another strategy was installed."""
+        key = plan_key(*self._problem, empty_share)
+        if key == self.key or not self.measures:
+            self.key = key
+            return False
+        self.key = key
+        cache = PlanCache()
+        cached = cached_choice(self.grid, self.need, key, cache)
+        self.settled = cached is not None
+        if cached is None:
+            self.choice = {"strategy": self.strategy.name,
+                           "reason": "as before until the next render measures"}
+            return False
+        changed = cached != self.strategy.name
+        if changed:
+            self.install(read_strategies.BY_NAME[cached])
+        self.choice = {"strategy": cached, "reason": f"plan cache ({cache.path})"}
+        return changed
 
     def install(self, strategy: ReadStrategy) -> None:
         """Read through ``strategy`` from now on (its tables built, the old ones freed

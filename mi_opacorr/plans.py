@@ -14,6 +14,7 @@ import copy
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import corner_cache, march, planner, trace_constants, transfer, wavefront
 from .classification import PreintegrationTable, TransferTable
@@ -193,6 +194,24 @@ def shaded_cells(integrator, ray: mi.Ray3f) -> bool:
         integrator.oversampling >= 2 and integrator.grid.ray_axes(ray)[1] is not None)
 
 
+def uses_empty_space(integrator) -> bool:
+    """Whether the march clips and skips by the empty macro cells: not for preintegrated
+    segments, registered corrections or scalar variants (no gathers of the cell
+    distances), and not where ``empty_space_skipping`` is off."""
+    return (integrator.empty_space_skipping and not integrator._preintegrated
+            and integrator.correction in CORRECTIONS and not integrator.grid.scalar)
+
+
+def empty_share(integrator, ranges: tuple) -> float | None:
+    """The share of macro cells (``ranges``) the transfer function leaves empty, where the
+    march clips and skips by them and the function is a trace constant (``dynamic``: None,
+    the function changes under one kernel): the read planner keys its plans by it."""
+    if not uses_empty_space(integrator) or integrator.dynamic:
+        return None
+    lo, hi = ranges
+    return float(np.mean(transfer.zero_opacity(integrator._tf, integrator.max_value, lo, hi)))
+
+
 def install_empty_space(integrator, ranges: tuple, cell: int = MACRO_CELL) -> None:
     """Empty-space skipping under the current transfer function, where it is lossless
     (not for preintegrated segments, registered corrections or scalar variants, and not
@@ -204,9 +223,7 @@ def install_empty_space(integrator, ranges: tuple, cell: int = MACRO_CELL) -> No
     that a new transfer function is new cells for the same kernel. ``cell``: the cells'
     size, that of ``ranges`` (a benchmark's other than MACRO_CELL)."""
     integrator._plan.skip = integrator._plan.visible = integrator._plan.skip_open = None
-    built_in = integrator.correction in CORRECTIONS
-    if (not integrator.empty_space_skipping or integrator._preintegrated or not built_in
-            or integrator.grid.scalar):  # scalar variants: no gathers of the cell distances
+    if not uses_empty_space(integrator):
         return
     lo, hi = ranges  # per macro cell
     if integrator.dynamic:

@@ -397,6 +397,40 @@ def test_the_planner_measures_whether_skipping_pays(quarter_air, planned, monkey
     assert timed == []
 
 
+def test_read_plans_are_keyed_by_the_share_of_empty_cells(quarter_air, planned,
+                                                          monkeypatch):
+    """A transfer function that leaves another share of the cells empty has a plan of its
+    own: measured at the next render (the twins of the old strategy dropped), and taken
+    from the cache when the first function comes back, the image as before."""
+    folder, _ = planned
+    timings = {"face_words": 5.0, "words": 9.0, "skip": 4.0, "march": 6.0}
+    timed = fixed_timings(monkeypatch, timings)
+    scene = mi.load_dict(volume_scene(quarter_air, "-z", RESOLUTION, **SKIP_PARAMETERS))
+    integrator = scene.integrator()
+    first_key = integrator._reads.key
+    assert first_key.endswith("|empty0.2")  # a quarter of the cells: floored to a tenth
+    image = np.asarray(mi.render(scene))
+    assert integrator.read_choice["strategy"] == "face_words"
+    # the same data, all but its brightest values transparent: more cells empty
+    timings.update({"face_words": 9.0, "words": 5.0})
+    timed.clear()
+    integrator.set_transfer(opacity_points="0 0 250 0 255 1")
+    assert float(integrator._reads.key.rsplit("|empty", 1)[1]) > 0.2
+    assert integrator.read_choice["reason"] == "as before until the next render measures"
+    mi.render(scene)
+    assert timed[:2] == ["face_words", "words"]
+    assert integrator.read_choice["strategy"] == "words" and integrator.grid.corners is None
+    assert len(json.loads((folder / planner.CACHE_FILE).read_text())) >= 2
+    # the first function again: its plan from the cache, nothing measured, the same image
+    timed.clear()
+    integrator.set_transfer()
+    assert integrator._reads.key == first_key
+    assert integrator.read_choice["strategy"] == "face_words"
+    assert integrator.read_choice["reason"].startswith("plan cache")
+    np.testing.assert_array_equal(np.asarray(mi.render(scene)), image)
+    assert timed == []
+
+
 def test_the_plain_march_where_it_is_faster_the_same_image(quarter_air, planned, monkeypatch):
     fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0, "skip": 6.0, "march": 4.0})
     scene = mi.load_dict(volume_scene(quarter_air, "30,20", RESOLUTION, **SKIP_PARAMETERS))
