@@ -78,7 +78,11 @@ MIN_TIMED_MS = 20.0
 #: Working sets (data and tables) above this many last-level caches are timed from cold
 #: caches (:class:`CacheFlush`); smaller ones warm, as a full frame finds much of them cached
 #: (measured on the engine's 42 MiB in a 32 MiB L3: the warm calibration ranked the
-#: strategies as the full frames did, the cold one not always).
+#: strategies as the full frames did, the cold one not always). One state for all the
+#: candidates of a problem, by the largest (the window foot, shaded N = 1, AMD Zen 3: its
+#: face words timed cold and its gradient words warm, the calibration picked the gradient
+#: words in 2 of 3 runs, 1.16x slower in frames; every candidate warm or every one cold, the
+#: face words in 3 of 3).
 COLD_WORKING_SET_LLCS = 4
 
 
@@ -218,8 +222,8 @@ def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], 
     """``(timings_ms, compile_ms)``: each candidate installed and its march over the
     calibration rays of ``grid`` along ``views`` timed (:func:`time_march`, in
     :data:`CALIBRATION_ROUNDS` interleaved rounds, the fastest round a view summed over the
-    views), from cold caches where its ``working_set(strategy)`` (the data and its tables,
-    bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
+    views), every one from cold caches where the largest ``working_set(strategy)`` (the
+    data and its tables, bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
     rays = [calibration_rays(grid.to_grid, grid.resolution, d) for d in views]
     with blocks_for(dr.width(rays[0].o)):
         return _calibrate(candidates, install, march, rays, working_set)
@@ -227,24 +231,36 @@ def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], 
 
 def _calibrate(candidates, install, march, rays: list, working_set) -> tuple[dict, float]:
     """:data:`CALIBRATION_ROUNDS` rounds over the candidates, every other one in reverse
-    order (the last installed goes first: one table build fewer), each candidate's fastest
-    round a view summed."""
-    fastest, compile_total = {}, 0.0
+    order (the last installed goes first: one table build fewer), the rounds after the first
+    over its contenders only (:func:`contenders`), each candidate's fastest round a view
+    summed. Every candidate is timed in one cache state: from cold caches where the largest
+    working set exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
     llc = cpu.cpu_facts()["last_level_cache"]
-    flush = None
+    cold = max(working_set(s) for s in candidates) > COLD_WORKING_SET_LLCS * llc
+    flush = CacheFlush() if cold else None
+    fastest, compile_total = {}, 0.0
     order, installed = list(candidates), None
     for round_index in range(CALIBRATION_ROUNDS):
         for strategy in order:
             if strategy is not installed:
                 install(strategy)
                 installed = strategy
-            cold = working_set(strategy) > COLD_WORKING_SET_LLCS * llc
-            if cold and flush is None:
-                flush = CacheFlush()
-            compile_ms, ms = time_march(march, rays, flush if cold else None,
-                                        compile_first=round_index == 0)
+            compile_ms, ms = time_march(march, rays, flush, compile_first=round_index == 0)
             best = fastest.setdefault(strategy.name, ms)
             fastest[strategy.name] = [min(a, b) for a, b in zip(best, ms, strict=True)]
             compile_total += compile_ms
-        order.reverse()
+        order = contenders(order[::-1], {name: sum(ms) for name, ms in fastest.items()})
+        if len(order) < 2:  # another round cannot change the pick
+            break
     return {name: round(sum(ms), 3) for name, ms in fastest.items()}, compile_total
+
+
+#: Candidates within this fraction of the fastest after a round are timed again; slower ones
+#: are out (the calibration's run-to-run noise on a shared machine, AMD Zen 3: about 0.2).
+CONTENDER_MARGIN = 0.25
+
+
+def contenders(order: list, totals: dict[str, float]) -> list:
+    """The candidates of ``order`` within :data:`CONTENDER_MARGIN` of the fastest total."""
+    fastest = min(totals.values())
+    return [s for s in order if totals[s.name] <= fastest * (1.0 + CONTENDER_MARGIN)]

@@ -360,6 +360,42 @@ def test_calibration_rounds_interleave_and_keep_each_strategys_fastest(monkeypat
     assert installed == ["a", "b", "a"]
     assert compiled == [True, True, False, False] and compile_ms == 2.0
     assert timings == {"a": 5.0 + 4.0, "b": 6.0 + 1.0}
+    # a candidate far slower after the first round is not timed again; with one contender
+    # left there is no second round (it cannot change the pick)
+    c = Named("c")
+    rounds.update({"a": [[5.0, 5.0], [4.0, 4.0]], "b": [[6.0, 5.0], [5.0, 6.0]],
+                   "c": [[20.0, 20.0]]})
+    installed.clear()
+    timings, _ = calibration._calibrate([a, b, c], install, None, [None, None], lambda s: 0)
+    assert installed == ["a", "b", "c", "b", "a"]
+    assert timings == {"a": 8.0, "b": 10.0, "c": 40.0}
+    rounds.update({"a": [[5.0, 5.0]], "c": [[20.0, 20.0]]})
+    installed.clear()
+    timings, _ = calibration._calibrate([a, c], install, None, [None, None], lambda s: 0)
+    assert installed == ["a", "c"] and timings == {"a": 10.0, "c": 40.0}
+
+
+def test_every_candidate_is_timed_in_one_cache_state(monkeypatch):
+    """From flushed caches for all where the largest working set exceeds the threshold."""
+
+    class Named:
+        def __init__(self, name):
+            self.name = name
+
+    flushes = []
+    monkeypatch.setattr(calibration, "CacheFlush", lambda: "flush")
+    monkeypatch.setattr(calibration, "time_march", lambda march, rays, flush=None,
+                        compile_first=True: (flushes.append(flush), (0.0, [1.0]))[1])
+    llc = calibration.cpu.cpu_facts()["last_level_cache"]
+    sizes = {"small": llc, "large": 5 * llc}
+    calibration._calibrate([Named("small"), Named("large")], lambda s: None, None, [None],
+                           lambda s: sizes[s.name])
+    assert flushes and set(flushes) == {"flush"}
+    flushes.clear()
+    sizes["large"] = 2 * llc
+    calibration._calibrate([Named("small"), Named("large")], lambda s: None, None, [None],
+                           lambda s: sizes[s.name])
+    assert flushes and set(flushes) == {None}
 
 
 @pytest.fixture(scope="module")
