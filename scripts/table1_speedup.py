@@ -1,10 +1,13 @@
 """Lee & Newman, Table 1 re-measured: speed of the new correction against Lacroute's.
 
 1. Correction alone: the correction kernels applied to one batch of gathered sample
-   opacities (2^20 voxels of N samples, trilinearly sampled along z from the engine CT at
-   random positions), so interpolation and compositing are factored out. Each mode's kernel
-   reads the N opacity arrays and writes the N corrected ones; ``none`` (a copy) is the
-   memory-traffic floor, and "net" times subtract it. Warm, round-robin, median of repeats.
+   opacities (2^23 voxels of N samples: 2^20 trilinearly sampled along z from the engine CT
+   at random positions, repeated), so interpolation and compositing are factored out. Each
+   mode's kernel reads the N opacity arrays and writes the N corrected ones; ``none`` (a
+   copy) is the memory-traffic floor, and "net" times subtract it. A net time below the
+   spread of the ``none`` kernel's own repeats cannot be told from zero: it is taken at that
+   spread (``net_resolved`` False; the net ratio is then a lower bound). Warm, round-robin,
+   median of repeats.
 2. Overall: full render time at N = 5 (256^2, orthographic view along -z, gray transfer
    function, termination 0.99) on every raw dataset of ../shared/data plus Marschner–Lobb,
    as ratios to lacroute; max / mean / min over the datasets, like the paper's table.
@@ -44,20 +47,26 @@ OVERALL_CONFIGS = {m: {"correction": m} for m in MODES} | {
 }
 CORRECTION_OVERSAMPLINGS = (2, 3, 5, 8, 10, 16)
 OVERALL_N = 5
-BATCH = 1 << 20
+#: Sampled positions, and the voxels a batch holds (the positions repeated): kernels of
+#: 2^20 voxels ran ~1 ms, where the net times (a mode's minus the copy's) were within the
+#: noise and one run's net ratio came out as 1.8e6.
+SAMPLED = 1 << 20
+BATCH = 1 << 23
 RESOLUTION = 256
 PAPER = {"correction_alone": 12.0, "overall": 1.85}
 
 
 def opacity_batch(data: np.ndarray, n: int, rng) -> np.ndarray:
-    """``[n, BATCH]`` opacities: n samples one voxel long along z at random positions."""
+    """``[n, BATCH]`` opacities: n samples one voxel long along z at SAMPLED random
+    positions, repeated to BATCH voxels."""
 
     nz, ny, nx = data.shape
-    start = rng.random((BATCH, 3)) * np.array([nx - 1, ny - 1, nz - 2])
+    start = rng.random((SAMPLED, 3)) * np.array([nx - 1, ny - 1, nz - 2])
     steps = np.arange(n)[:, None, None] * np.array([0.0, 0.0, 1.0 / n])
     grid = Grid(data, np.eye(4))
     local = (start[None] + steps + 0.5) / np.array([nx, ny, nz])
-    return np.clip(grid.trilinear(local) / 255.0, 0.0, 1.0).astype(np.float32)
+    sampled = np.clip(grid.trilinear(local) / 255.0, 0.0, 1.0).astype(np.float32)
+    return np.tile(sampled, (1, BATCH // SAMPLED))
 
 
 def time_corrections(data: np.ndarray, repeats: int, rng) -> list[dict]:
@@ -81,11 +90,14 @@ def time_corrections(data: np.ndarray, repeats: int, rng) -> list[dict]:
                 dr.sync_thread()
                 times[m].append(time.perf_counter() - start)
         median = {m: statistics.median(v[1:]) for m, v in times.items()}
-        net = {m: max(median[m] - median["none"], 1e-9) for m in MODES}
+        noise = max(times["none"][1:]) - min(times["none"][1:])
+        net = {m: max(median[m] - median["none"], noise, 1e-9) for m in MODES}
         for m in MODES:
             rows.append({"table": "correction", "dataset": "engine batch", "oversampling": n,
                          "mode": m, "median_s": f"{median[m]:.5f}",
                          "net_s": f"{net[m]:.5f}" if m != "none" else "",
+                         "net_resolved": (median[m] - median["none"] > noise
+                                          if m != "none" else ""),
                          "ns_per_voxel": f"{1e9 * median[m] / BATCH:.2f}",
                          "lacroute_over_mode": f"{median['lacroute'] / median[m]:.3f}",
                          "lacroute_over_mode_net": (f"{net['lacroute'] / net[m]:.3f}"
