@@ -5,9 +5,9 @@
    at random positions, repeated), so interpolation and compositing are factored out. Each
    mode's kernel reads the N opacity arrays and writes the N corrected ones; ``none`` (a
    copy) is the memory-traffic floor, and "net" times subtract it. A net time below the
-   spread of the ``none`` kernel's own repeats cannot be told from zero: it is taken at that
-   spread (``net_resolved`` False; the net ratio is then a lower bound). Warm, round-robin,
-   median of repeats.
+   spread of the ``none`` kernel's own repeats (3 median absolute deviations) cannot be told
+   from zero: it is taken at that spread (``net_resolved`` False; the net ratio is then a
+   lower bound). Warm, round-robin, median of repeats.
 2. Overall: full render time at N = 5 (256^2, orthographic view along -z, gray transfer
    function, termination 0.99) on every raw dataset of ../shared/data plus Marschner–Lobb,
    as ratios to lacroute; max / mean / min over the datasets, like the paper's table.
@@ -90,7 +90,9 @@ def time_corrections(data: np.ndarray, repeats: int, rng) -> list[dict]:
                 dr.sync_thread()
                 times[m].append(time.perf_counter() - start)
         median = {m: statistics.median(v[1:]) for m, v in times.items()}
-        noise = max(times["none"][1:]) - min(times["none"][1:])
+        # the copy's own spread (3 median absolute deviations: one slow repeat, a first
+        # touch of the outputs' pages, is not the noise)
+        noise = 3.0 * statistics.median(abs(t - median["none"]) for t in times["none"][1:])
         net = {m: max(median[m] - median["none"], noise, 1e-9) for m in MODES}
         for m in MODES:
             rows.append({"table": "correction", "dataset": "engine batch", "oversampling": n,
