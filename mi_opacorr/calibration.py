@@ -49,11 +49,11 @@ def calibration_views(twins: bool) -> tuple:
 #: Tiles a view, each one of the tiled render's (:data:`TILE` x :data:`TILE` rays, in its
 #: :data:`PACKET` x :data:`PACKET` packets: 8192 rays), on a lattice over the image, at a
 #: frame's pixel spacing: a tile's packets share bricks as a frame's do, and the image's
-#: content is sampled over its whole extent. (Measured against full frames, AMD Zen 3, gray
-#: N = 1: 128 tiles of 8 x 8 rays at a pixel a voxel ranked the words 1.02x and 1.04x ahead
-#: of the face words on the lobster and 256^3 noise, whose frames run 1.21x and 1.08x
-#: faster with the face words; 8 tiles of 32 x 32 at the frame spacing ranked the face words
-#: ahead by 1.29x and 1.14x, and kept the other configurations' picks.)
+#: content is sampled over its whole extent. (Against full frames, AMD Zen 3, gray N = 1:
+#: 128 scattered tiles of 8 x 8 rays at a pixel a voxel ranked the words ahead of the face
+#: words on the lobster and 256^3 noise, whose frames run faster with the face words
+#: (figures/bench_calibration_views_zen3*.csv at commit 9b5602b); these tiles rank them as
+#: the frames do or within a few percent (the same figures today).)
 CALIBRATION_TILES = 8
 TILE = wavefront.TILE_PIXELS
 PACKET = wavefront.PACKET_PIXELS
@@ -256,7 +256,7 @@ def _calibrate(candidates, install, march, rays: list, working_set) -> tuple[dic
 
 
 #: Candidates within this fraction of the fastest after a round are timed again; slower ones
-#: are out (the calibration's run-to-run noise on a shared machine, AMD Zen 3: about 0.2).
+#: are out (a margin above the calibration's run-to-run spread on a shared machine).
 CONTENDER_MARGIN = 0.25
 
 
