@@ -204,6 +204,8 @@ PARAMETER_TABLE
         self._axis_twins = True  # renders along y or z march the grid re-stored along them
         self._sample_loop = True  # shaded renders reusing nothing may take samples one by one
         self._branch_skips = True  # skipping rays near an axis read a step only if not skipped
+        self._row_skips = True  # skipping rays exactly along an axis read their row's bits
+        self._gated_skips = True  # skipping rays near an axis look cells up once a cell
         self._lazy_shading = True  # shaded samples lit only where visible (classifier's lazy)
         self._develop_in_march = True  # one sample a pixel: the image scattered by the march
         self._rays_scattered = True  # the camera rays scattered into the tile order

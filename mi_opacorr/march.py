@@ -29,7 +29,8 @@ import mitsuba as mi
 
 from . import corner_cache
 from .classification import PreintegrationTable
-from .grid import Grid, box_interval
+from .empty_space import ROW_WORD_CELLS
+from .grid import INF, Grid, box_interval
 
 
 class Plan:
@@ -77,6 +78,12 @@ class Plan:
         # skip jumps over (branched_voxel_step): set by the render plan where rays run near
         # a grid axis and the primal skips
         self.branch_skips = False
+        # the skips' lookup made only from where the last non-empty cell ends, inside a
+        # branch (skippable_steps): set by the render plan where rays run near a grid axis
+        self.gated_skips = False
+        # the grid axis every ray runs exactly along, where the skips read the rows' bits
+        # (row_skips; None: the cube lookup): set by the render plan
+        self.skip_axis = None
 
     @property
     def preintegrated(self) -> bool:
@@ -289,12 +296,14 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
         s_front = first_front(plan, opacity, seg, active)
 
     cache = corner_cache.empty(plan.reuse)      # reuse: the last cell each lane read
+    skip_state = skip_start(plan, seg)          # what the skips' lookups keep
     while dr.hint(active, label="opacorr"):
         if dr.hint(plan.sample_loop and not hasattr(classify, "voxel"), mode="scalar"):
-            L, T, cache, k = sample_step(plan, classify, seg, k, L, T, cache)
+            L, T, cache, k, skip_state = sample_step(plan, classify, seg, k, L, T, cache,
+                                                   skip_state)
         else:
-            L, T, cache, k, s_front = voxel_step(plan, classify, opacity, seg, k, L, T, cache,
-                                                 s_front)
+            L, T, cache, k, s_front, skip_state = voxel_step(plan, classify, opacity, seg, k, L,
+                                                           T, cache, s_front, skip_state)
         active &= k < seg.n_voxels
         if dr.hint(plan.terminates, mode="scalar"):
             active &= T > 1.0 - plan.termination_threshold
@@ -302,12 +311,14 @@ def primal(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ray3f,
 
 
 def voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T, cache,
-               s_front) -> tuple:
+               s_front, skip_state) -> tuple:
     """The primal's unit step ``k``, its N samples unrolled (:func:`voxel`): ``(L, T, cache,
-    k, s_front)`` after it (``cache``: the lane's last cell, :mod:`.corner_cache`)."""
+    k, s_front, skip_state)`` after it (``cache``: the lane's last cell, :mod:`.corner_cache`;
+    ``skip_state``: :func:`skippable_steps`)."""
     if plan.branch_skips:  # not preintegrated (it never skips): s_front is not carried
-        L, T, cache, k = branched_voxel_step(plan, classify, opacity, seg, k, L, T, cache)
-        return L, T, cache, k, s_front
+        L, T, cache, k, skip_state = branched_voxel_step(plan, classify, opacity, seg, k, L, T,
+                                                       cache, skip_state)
+        return L, T, cache, k, s_front, skip_state
     if cache is not None:
         plan.grid.cache = cache
     parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
@@ -317,7 +328,7 @@ def voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T, 
         # empty-space skipping: where this unit step and the next ones lie in an empty
         # macro cell, every sample has opacity 0 and adds exactly nothing: keep L and T as
         # they are and step over all of them at once
-        steps = skippable_steps(plan, seg, k)
+        steps, skip_state = skippable_steps(plan, seg, k, skip_state)
         keep = steps == 0
         for part in parts:
             L = dr.select(keep, L + contribution(T, part), L)
@@ -328,19 +339,19 @@ def voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T, 
             L = L + contribution(T, part)
             T = T * (1.0 - part[0])
         k = k + 1
-    return L, T, cache, k, s_back if plan.preintegrated else s_front
+    return L, T, cache, k, s_back if plan.preintegrated else s_front, skip_state
 
 
 @dr.syntax
 def branched_voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt32, L, T,
-                        cache) -> tuple:
+                        cache, skip_state) -> tuple:
     """:func:`voxel_step` with its skips decided first: the N samples are read and
     composited inside a symbolic ``if`` on "this step is not skipped", which a packet whose
     lanes all skip jumps over (the unrolled body reads them in every lane and then drops
     them). The same samples where they are taken, so the same floats. Pays where a packet's
     lanes skip together, rays near a grid axis (bench_skip_branch; obliquely, where the
     lanes part, it was measured up to 7 % slower: :func:`mi_opacorr.plans.branches_skips`)."""
-    steps = skippable_steps(plan, seg, k)
+    steps, skip_state = skippable_steps(plan, seg, k, skip_state)
     if steps == 0:
         if dr.hint(cache is not None, mode="scalar"):
             plan.grid.cache = cache
@@ -353,7 +364,7 @@ def branched_voxel_step(plan: Plan, classify, opacity, seg: Segment, k: mi.UInt3
         k = k + 1
     else:
         k = k + steps
-    return L, T, cache, k
+    return L, T, cache, k, skip_state
 
 
 def sample_offsets(plan: Plan) -> mi.Float:
@@ -364,14 +375,15 @@ def sample_offsets(plan: Plan) -> mi.Float:
 
 
 @dr.syntax
-def sample_step(plan: Plan, classify, seg: Segment, k: mi.UInt32, L, T, cache) -> tuple:
+def sample_step(plan: Plan, classify, seg: Segment, k: mi.UInt32, L, T, cache,
+                skip_state) -> tuple:
     """:func:`voxel_step` one sample a loop iteration (a per-sample correction,
     ``plan.correct_sample``): the same positions, classification, corrections, cut, skips
     and compositing order, so the same floats; a loop body of one sample's lookups, not N
     (shaded renders that reuse nothing: :func:`mi_opacorr.plans.takes_sample_loop`)."""
     steps = mi.UInt32(0)
     if dr.hint(plan.skip is not None, mode="scalar"):
-        steps = skippable_steps(plan, seg, k)
+        steps, skip_state = skippable_steps(plan, seg, k, skip_state)
     offsets = plan.sample_offsets if plan.sample_offsets is not None else sample_offsets(plan)
     t_unit = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
     j = dr.select(steps == 0, mi.UInt32(0), mi.UInt32(plan.oversampling))
@@ -386,7 +398,7 @@ def sample_step(plan: Plan, classify, seg: Segment, k: mi.UInt32, L, T, cache) -
         L += contribution(T, part)
         T *= 1.0 - part[0]
         j += 1
-    return L, T, cache, k + dr.select(steps == 0, 1, steps)
+    return L, T, cache, k + dr.select(steps == 0, 1, steps), skip_state
 
 
 #: A shadow ray's march stops where its transmittance falls to this: what it still adds
@@ -408,11 +420,12 @@ def transmittance(plan: Plan, classify, opacity, sampler: mi.Sampler, ray: mi.Ra
     s_front = mi.Float(0.0)
     if dr.hint(plan.preintegrated, mode="scalar"):
         s_front = first_front(plan, opacity, seg, active)
+    skip_state = skip_start(plan, seg)
     while dr.hint(active, label="opacorr_shadow"):
         parts, s_back = voxel(plan, classify, opacity, seg, k, s_front)
         steps = mi.UInt32(0)
         if dr.hint(plan.skip is not None, mode="scalar"):
-            steps = skippable_steps(plan, seg, k)  # empty macro cells: T stays
+            steps, skip_state = skippable_steps(plan, seg, k, skip_state)  # empty cells: T stays
         keep = steps == 0
         for part in parts:
             T = dr.select(keep, T * (1.0 - part[0]), T)
@@ -466,11 +479,69 @@ def front_transmittance(plan: Plan, seg: Segment) -> mi.Float:
     return dr.gather(mi.Float, plan.front, dr.arange(mi.UInt32, dr.width(seg.t_enter)))
 
 
-def skippable_steps(plan: Plan, seg: Segment, k: mi.UInt32) -> mi.UInt32:
-    """Unit steps from ``k`` on whose samples all lie in one empty macro cell (0: none)."""
+def skip_start(plan: Plan, seg: Segment):
+    """The skips' loop state before the first step (:func:`skippable_steps`): None where
+    the plan does not skip or looks the cube up every step; the row's first word index,
+    no word yet, where the rays run exactly along ``plan.skip_axis``; else, with
+    ``plan.gated_skips``, nothing known of the cells ahead (-inf)."""
+    if plan.skip is None:
+        return None
+    if plan.skip_axis is not None:
+        return (plan.skip.row_first_word(plan.skip_axis, seg.o), mi.UInt32(0),
+                mi.UInt32(NO_ROW_WORD), mi.Float(-INF))
+    return mi.Float(-INF) if plan.gated_skips else None
+
+
+#: The row word index of no word (:func:`row_skips` reads the first one it needs).
+NO_ROW_WORD = 0xFFFFFFFF
+#: A cell's row word, relative to its row's first: its index shifted right by this.
+ROW_WORD_SHIFT = ROW_WORD_CELLS.bit_length() - 1
+
+
+@dr.syntax
+def skippable_steps(plan: Plan, seg: Segment, k: mi.UInt32, skip_state) -> tuple:
+    """``(steps, skip_state)``: the unit steps from ``k`` on whose samples all lie in
+    empty macro cells (0: none). Looked up, by ``skip_state`` (:func:`skip_start`): every
+    step in the cube of empty cells around it; in the bits of the row the ray runs exactly
+    along (:func:`row_skips`); or in the cube only where the step starts at or beyond the
+    ray's exit from the last cell found not empty (no step that starts inside it can skip:
+    one lookup a cell, not a step, and a packet whose lanes are all inside jumps over it).
+    Where a rounded exit errs, a step is looked up or marched that need not be: the same
+    samples either way."""
     t_first = seg.t_enter + (mi.Float(k) + seg.offset) * plan.unit_step
-    t_last = t_first + (plan.oversampling - 1) * plan.sub_step
-    return plan.skip.empty_steps(seg.o, seg.d, t_first, t_last, plan.unit_step)
+    if dr.hint(skip_state is None, mode="scalar"):  # every step looked up
+        t_last = t_first + (plan.oversampling - 1) * plan.sub_step
+        steps, _ = plan.skip.empty_steps(seg.o, seg.d, t_first, t_last, plan.unit_step)
+        return steps, None
+    if dr.hint(plan.skip_axis is not None, mode="scalar"):
+        return row_skips(plan, seg, t_first, skip_state)
+    steps = mi.UInt32(0)
+    if t_first >= skip_state:
+        t_last = t_first + (plan.oversampling - 1) * plan.sub_step
+        steps, skip_state = plan.skip.empty_steps(seg.o, seg.d, t_first, t_last,
+                                                  plan.unit_step)
+    return steps, skip_state
+
+
+@dr.syntax
+def row_skips(plan: Plan, seg: Segment, t_first: mi.Float, skip_state: tuple) -> tuple:
+    """:func:`skippable_steps` for rays running exactly along ``plan.skip_axis``: looked up
+    where the step starts at or beyond the exit from the last cell found not empty, in the
+    bits of the ray's row (:meth:`~mi_opacorr.empty_space.MacroGrid.row_words`), its word
+    gathered only where the ray enters the next one (32 cells: once in 128 voxels)."""
+    first, word, at, until = skip_state
+    steps = mi.UInt32(0)
+    if t_first >= until:
+        axis = plan.skip_axis
+        cell = plan.skip.row_cell(axis, seg.o[axis] + t_first * seg.d[axis])
+        index = first + (cell >> ROW_WORD_SHIFT)
+        if index != at:
+            word = dr.gather(mi.UInt32, plan.skip.row_words(axis), index)
+            at = index
+        t_last = t_first + (plan.oversampling - 1) * plan.sub_step
+        steps, until = plan.skip.row_empty_steps(axis, word, cell, seg.o, seg.d, t_last,
+                                                 plan.unit_step)
+    return steps, (first, word, at, until)
 
 
 @dr.syntax

@@ -44,9 +44,11 @@ TIE_FRACTION = 0.03
 #: rays of grids whose axis views march twins run along -x, not -z; 3: skips over 4^3
 #: macro cells, whose break-even the earlier entries did not measure; 4: shaded samples
 #: lit only where visible, which the strategies that read gradient words gain from; 5: the
-#: calibration rays in a frame's tiles at its pixel spacing, timed in interleaved rounds).
+#: calibration rays in a frame's tiles at its pixel spacing, timed in interleaved rounds;
+#: 6: skips along an axis looked up once a cell, in the rows' bits, which moves the
+#: break-even of skipping).
 CACHE_FILE = "read_plans.json"
-CACHE_VERSION = 5
+CACHE_VERSION = 6
 
 
 def cache_dir() -> Path:

@@ -101,10 +101,12 @@ def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
         elif integrator.oversampling >= 2 and near is not None:
             reuse = corner_cache.CELLS
     branch = branches_skips(integrator, near)
-    if along is None and reuse is None and not branch:
+    skip_axis, gated = skip_lookups(integrator, exact, near)
+    if along is None and reuse is None and not branch and not gated and skip_axis is None:
         return integrator._plan
     plan = copy.copy(integrator._plan)
     plan.along, plan.reuse, plan.branch_skips = along, reuse, branch
+    plan.skip_axis, plan.gated_skips = skip_axis, gated
     return plan
 
 
@@ -116,6 +118,24 @@ def branches_skips(integrator, near: int | None) -> bool:
     the unrolled step, median 1.12x; obliquely, ad hoc on the foot and the engine,
     0.93-1.04x). Benchmarks turn it off (``_branch_skips``)."""
     return integrator._branch_skips and integrator._plan.skip is not None and near is not None
+
+
+def skip_lookups(integrator, exact: int | None, near: int | None) -> tuple:
+    """How the primal looks its skips up (march.skippable_steps): ``(skip_axis, gated)``.
+    Rays running exactly along grid axis ``exact`` read the bits of their row of cells
+    (``skip_axis``; the row words made here, before the trace); rays near axis ``near``
+    look the cube up once a cell, inside a branch (``gated``: a packet's lanes leave their
+    cells together); others every unit step. The cube's lookup is a gather (on AVX2 without
+    fast gathers LLVM emits it lane by lane) and at N = 1 can cost more than the skips
+    save; the rows' bits cost no gather a step (bench_skip_lookups compares the three).
+    Benchmarks turn them off (``_row_skips``, ``_gated_skips``)."""
+    base = integrator._plan
+    if base.skip is None:
+        return None, False
+    if integrator._row_skips and exact is not None and not base.skip.slab:
+        base.skip.row_words(exact)
+        return exact, False
+    return None, integrator._gated_skips and near is not None
 
 
 #: The oversampling from which a shaded render that reuses nothing from the last cell takes
@@ -162,10 +182,12 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
             reuse = corner_cache.SHADED_CELLS
     sample_loop = takes_sample_loop(integrator, reuse)
     branch = not sample_loop and branches_skips(integrator, near)  # the loop branches anyway
-    if reuse is None and not sample_loop and not branch:
+    skip_axis, gated = skip_lookups(integrator, exact, near)
+    if reuse is None and not sample_loop and not branch and not gated and skip_axis is None:
         return integrator._plan
     plan = copy.copy(integrator._plan)
     plan.reuse, plan.sample_loop, plan.branch_skips = reuse, sample_loop, branch
+    plan.skip_axis, plan.gated_skips = skip_axis, gated
     if sample_loop:  # made once (a frame's new array would make the frozen march re-walk)
         base = integrator._plan
         if base.sample_offsets is None:

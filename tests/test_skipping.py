@@ -293,3 +293,67 @@ def test_the_branched_step_is_taken_near_an_axis_and_bit_for_bit(llvm, island, m
             assert bool(traced) == (branch and expected), (view, branch)
         assert images[0][..., 3].max() > 0.2
         np.testing.assert_array_equal(images[1], images[0])
+
+
+@pytest.fixture(scope="module")
+def long_rows(tmp_path_factory):
+    """A 8-bit volume 150 voxels long in x (38 cells: rows of two words) and 72 in y, with
+    islands in both words of a row, one on the words' border (cells 31 and 32) and thin
+    walls on cell faces: runs of empty cells that end inside a word, at its end and at
+    the volume's."""
+    rng = np.random.default_rng(3536)
+    data = np.zeros((40, 72, 150), np.uint8)  # [z, y, x]
+    data[8:20, 10:30, 20:40] = (60 + 190 * rng.random((12, 20, 20))).astype(np.uint8)
+    data[5:30, 40:60, 124:131] = (40 + 200 * rng.random((25, 20, 7))).astype(np.uint8)
+    data[10:36, 30:50, 127:129] = 200  # cells 31 and 32 of x
+    data[22:24, 5:70, 60:100] = 90
+    data[2:38, 62, 3:147] = 150
+    path = tmp_path_factory.mktemp("long_rows") / "long_rows.raw"
+    data.tofile(path)
+    return load_volume(path, dims=(150, 72, 40), dtype="uint8")
+
+
+def test_row_words_are_the_cells_not_empty(llvm, rng):
+    from mi_opacorr.empty_space import ROW_WORD_CELLS, MacroGrid
+    empty = rng.random((5, 7, 38)) < 0.6  # [cz, cy, cx]
+    macro = MacroGrid(empty)
+    for axis in range(3):
+        words = np.asarray(macro.row_words(axis)).astype(np.uint32)
+        per_row = macro.words_per_row(axis)
+        bits = np.unpackbits(words.view(np.uint8), bitorder="little")
+        cells = bits.reshape(-1, per_row * ROW_WORD_CELLS)[:, :macro.dims[axis]]
+        occupied = np.moveaxis(~empty, 2 - axis, -1).reshape(cells.shape)
+        np.testing.assert_array_equal(cells, occupied)
+
+
+@pytest.mark.parametrize("view", ["+x", "-x", "+y", "-y", "+z", "-z"])
+@pytest.mark.parametrize(("transfer", "n"), [("gray", 1), ("gray", 3), ("shaded", 2)])
+def test_the_row_and_gated_lookups_are_bit_for_bit(llvm, long_rows, monkeypatch, view,
+                                                   transfer, n):
+    """Rays exactly along an axis, either way, skip by their row's bits (the plan says so:
+    the row lookup is traced), rays near it look the cube up once a cell, the others every
+    step: the same image as the plain march's, bit for bit."""
+    from mi_opacorr import march, plans
+    monkeypatch.setattr(plans, "skipping_pays", lambda integrator, macro: True)
+    traced = []
+    rows = march.row_skips
+    monkeypatch.setattr(march, "row_skips", lambda *args: traced.append(1) or rows(*args))
+    scene = mi.load_dict(volume_scene(long_rows, view, (20, 18), correction="lacroute",
+                                      oversampling=n, transfer=transfer,
+                                      termination_threshold=1.0))
+    integrator = scene.integrator()
+    assert integrator._plan.skip is not None
+    images = {}
+    for name, row, gated, skip in (("rows", True, True, True), ("gated", False, True, True),
+                                   ("every step", False, False, True),
+                                   ("plain", False, False, False)):
+        integrator._row_skips, integrator._gated_skips = row, gated
+        if not skip:
+            integrator._plan.skip = None
+            integrator._axis_views.transfer_changed(integrator)
+        traced.clear()
+        images[name] = np.asarray(mi.render(scene))
+        assert bool(traced) == (name == "rows"), (view, name)
+    assert images["plain"][..., 3].max() > 0.2
+    for name in ("rows", "gated", "every step"):
+        np.testing.assert_array_equal(images[name], images["plain"], err_msg=name)
