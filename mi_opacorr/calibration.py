@@ -219,11 +219,21 @@ def blocks_for(lanes: int):
 def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], None],
               march: Callable, grid, working_set: Callable[[ReadStrategy], int],
               views: tuple = CALIBRATION_VIEWS) -> tuple[dict, float]:
-    """``(timings_ms, compile_ms)``: each candidate installed and its march over the
+    """``(timings_ms, compile_ms)``: :func:`calibrate_views`, each candidate's times summed
+    over the views."""
+    per_view, compile_ms = calibrate_views(candidates, install, march, grid, working_set,
+                                           views)
+    return {name: round(sum(ms), 3) for name, ms in per_view.items()}, compile_ms
+
+
+def calibrate_views(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], None],
+                    march: Callable, grid, working_set: Callable[[ReadStrategy], int],
+                    views: tuple = CALIBRATION_VIEWS) -> tuple[dict, float]:
+    """``({name: [ms a view]}, compile_ms)``: each candidate installed and its march over the
     calibration rays of ``grid`` along ``views`` timed (:func:`time_march`, in
-    :data:`CALIBRATION_ROUNDS` interleaved rounds, the fastest round a view summed over the
-    views), every one from cold caches where the largest ``working_set(strategy)`` (the
-    data and its tables, bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
+    :data:`CALIBRATION_ROUNDS` interleaved rounds, the fastest round a view), every one
+    from cold caches where the largest ``working_set(strategy)`` (the data and its tables,
+    bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
     rays = [calibration_rays(grid.to_grid, grid.resolution, d) for d in views]
     with blocks_for(dr.width(rays[0].o)):
         return _calibrate(candidates, install, march, rays, working_set)
@@ -233,8 +243,8 @@ def _calibrate(candidates, install, march, rays: list, working_set) -> tuple[dic
     """:data:`CALIBRATION_ROUNDS` rounds over the candidates, every other one in reverse
     order (the last installed goes first: one table build fewer), the rounds after the first
     over its contenders only (:func:`contenders`), each candidate's fastest round a view
-    summed. Every candidate is timed in one cache state: from cold caches where the largest
-    working set exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
+    (``{name: [ms a view]}``). Every candidate is timed in one cache state: from cold
+    caches where the largest working set exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
     llc = cpu.cpu_facts()["last_level_cache"]
     cold = max(working_set(s) for s in candidates) > COLD_WORKING_SET_LLCS * llc
     flush = CacheFlush() if cold else None
@@ -252,7 +262,7 @@ def _calibrate(candidates, install, march, rays: list, working_set) -> tuple[dic
         order = contenders(order[::-1], {name: sum(ms) for name, ms in fastest.items()})
         if len(order) < 2:  # another round cannot change the pick
             break
-    return {name: round(sum(ms), 3) for name, ms in fastest.items()}, compile_total
+    return {name: [round(v, 3) for v in ms] for name, ms in fastest.items()}, compile_total
 
 
 #: Candidates within this fraction of the fastest after a round are timed again; slower ones

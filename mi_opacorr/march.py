@@ -81,6 +81,9 @@ class Plan:
         # the skips' lookup made only from where the last non-empty cell ends, inside a
         # branch (skippable_steps): set by the render plan where rays run near a grid axis
         self.gated_skips = False
+        # where the skips apply, {view class: on} (planner.view_class; None: every view):
+        # a render plan along an axis or obliquely drops them where its class is off
+        self.skip_in = None
         # the grid axis every ray runs exactly along, where the skips read the rows' bits
         # (row_skips; None: the cube lookup): set by the render plan
         self.skip_axis = None

@@ -46,7 +46,7 @@ TIE_FRACTION = 0.03
 #: lit only where visible, which the strategies that read gradient words gain from; 5: the
 #: calibration rays in a frame's tiles at its pixel spacing, timed in interleaved rounds;
 #: 6: skips along an axis looked up once a cell, in the rows' bits, which moves the
-#: break-even of skipping).
+#: break-even of skipping, and chosen apart for the axis views and the oblique ones).
 CACHE_FILE = "read_plans.json"
 CACHE_VERSION = 6
 
@@ -237,29 +237,63 @@ def choose_skipping(timings: dict[str, float]) -> bool:
     return timings[SKIP] < timings[MARCH] * (1.0 - SKIP_MARGIN)
 
 
-def cached_skipping(key: str, cache: PlanCache | None = None) -> bool | None:
-    """The cached skipping choice of ``key``, or None."""
+#: The two classes of view whose skipping is chosen apart: rays exactly along a grid axis
+#: (their skips read the rows' bits, march.row_skips) and all others (the cube's lookup a
+#: step): skipping can pay along the axes where it loses obliquely (bench_skip_lookups).
+AXIS, OBLIQUE = "axis", "oblique"
+
+
+def view_class(direction) -> str:
+    """:data:`AXIS` for a direction along a grid axis (two of its components 0), else
+    :data:`OBLIQUE`."""
+    return AXIS if sum(1 for c in direction if c == 0.0) == 2 else OBLIQUE
+
+
+def class_timings(per_view: dict[str, list[float]], views: tuple) -> dict[str, dict]:
+    """``{class: {march: ms}}``: the calibration's times a view summed over the views of
+    each :func:`view_class` among ``views``."""
+    out: dict[str, dict] = {}
+    for i, direction in enumerate(views):
+        timings = out.setdefault(view_class(direction), {})
+        for name, ms in per_view.items():
+            timings[name] = round(timings.get(name, 0.0) + ms[i], 3)
+    return out
+
+
+def skip_choices(classes: dict[str, dict]) -> dict[str, bool]:
+    """``{class: skips}`` of :func:`class_timings`; a class the calibration did not time
+    takes the choice of all its views together."""
+    total = {name: sum(t[name] for t in classes.values()) for name in (SKIP, MARCH)}
+    return {c: choose_skipping(classes.get(c, total)) for c in (AXIS, OBLIQUE)}
+
+
+def cached_skipping(key: str, cache: PlanCache | None = None) -> dict[str, bool] | None:
+    """The cached skipping choices of ``key`` (:func:`skip_choices`), or None."""
     entry = (cache or PlanCache()).get(key)
-    if entry is None or set(entry["timings_ms"]) != {SKIP, MARCH}:
+    if entry is None or set(entry.get("classes_ms", {}).get(AXIS, {})) != {SKIP, MARCH}:
         return None
-    return choose_skipping(entry["timings_ms"])
+    return skip_choices(entry["classes_ms"])
 
 
 def plan_skipping(grid, key: str, toggle: Callable[[bool], None], march: Callable,
                   cache: PlanCache | None = None,
                   views: tuple = calibration.CALIBRATION_VIEWS) -> dict:
     """Time the render's march over the calibration rays (along ``views``) with and
-    without the steps over empty cubes (``toggle(on)``), keep the faster, store it;
-    ``{skipping, timings_ms, calibration_s}`` for the logs."""
+    without the steps over empty cubes (``toggle(on)``), choose for the axis views and the
+    oblique ones apart (:func:`skip_choices`), store it; ``{skipping, timings_ms,
+    classes_ms, calibration_s}`` for the logs (``skipping``: ``{class: on}``)."""
     cache = cache or PlanCache()
     start = time.perf_counter()
-    timings, _ = calibration.calibrate([_Marching(SKIP), _Marching(MARCH)],
-                                       lambda option: toggle(option.name == SKIP), march,
-                                       grid, lambda _: data_bytes(grid), views)
-    on = choose_skipping(timings)
-    toggle(on)
-    cache.put(key, cache_entry(timings, SKIP if on else MARCH))
-    return {"skipping": on, "timings_ms": timings,
+    per_view, _ = calibration.calibrate_views([_Marching(SKIP), _Marching(MARCH)],
+                                              lambda option: toggle(option.name == SKIP),
+                                              march, grid, lambda _: data_bytes(grid), views)
+    classes = class_timings(per_view, views)
+    chosen = skip_choices(classes)
+    timings = {name: round(sum(ms), 3) for name, ms in per_view.items()}
+    entry = cache_entry(timings, " ".join(f"{c}:{SKIP if on else MARCH}"
+                                          for c, on in chosen.items()))
+    cache.put(key, {**entry, "classes_ms": classes})
+    return {"skipping": chosen, "timings_ms": timings, "classes_ms": classes,
             "calibration_s": round(time.perf_counter() - start, 3)}
 
 
@@ -353,8 +387,11 @@ def describe(choice: dict) -> str:
 
 
 def describe_skipping(choice: dict) -> str:
-    """One line: whether the march skips empty space and the timings it was chosen by."""
-    timings = choice["timings_ms"]
-    return (f"empty-space skipping {'on' if choice['skipping'] else 'off'} (measured: "
-            f"{SKIP} {timings[SKIP]:.1f} ms, {MARCH} {timings[MARCH]:.1f} ms; "
+    """One line: where the march skips empty space and the timings it was chosen by."""
+    on = choice["skipping"]
+    where = ", ".join(f"{'along the axes' if c == AXIS else 'obliquely'} "
+                      f"{'on' if on[c] else 'off'}" for c in (AXIS, OBLIQUE))
+    measured = "; ".join(f"{c}: {SKIP} {t[SKIP]:.1f} ms, {MARCH} {t[MARCH]:.1f} ms"
+                         for c, t in choice["classes_ms"].items())
+    return (f"empty-space skipping {where} (measured: {measured}; "
             f"{choice['calibration_s']:.2f} s)")

@@ -47,16 +47,17 @@ def min_empty_fraction(oversampling: int) -> float:
     return max(MIN_EMPTY_FRACTION, SKIP_BREAK_EVEN_AT_UNIT_SAMPLING / oversampling)
 
 
-def skipping_pays(integrator, macro: MacroGrid) -> bool:
-    """Whether the march steps over cubes of empty cells: never below MIN_EMPTY_FRACTION
-    of empty cells, always from SKIP_ALWAYS_FRACTION; between, what the planner measured on
-    this machine (its cache), else the built-in rule until the first render measures
-    (``plan.skip_open``; where the planner applies: a whole grid of at least
-    ``planner.PLANNER_MIN_VOXELS``)."""
+def skipping_pays(integrator, macro: MacroGrid) -> dict[str, bool]:
+    """Where the march steps over empty cells, ``{view class: on}`` (the classes of
+    ``planner.view_class``: rays along a grid axis, the others): never below
+    MIN_EMPTY_FRACTION of empty cells, always from SKIP_ALWAYS_FRACTION; between, what the
+    planner measured on this machine for each class (its cache), else the built-in rule
+    until the first render measures (``plan.skip_open``; where the planner applies: a whole
+    grid of at least ``planner.PLANNER_MIN_VOXELS``)."""
     fraction = macro.fraction
     if fraction < MIN_EMPTY_FRACTION or fraction >= SKIP_ALWAYS_FRACTION:
-        return fraction >= SKIP_ALWAYS_FRACTION
-    rule = fraction >= min_empty_fraction(integrator.oversampling)
+        return every_view(fraction >= SKIP_ALWAYS_FRACTION)
+    rule = every_view(fraction >= min_empty_fraction(integrator.oversampling))
     grid = integrator.grid
     if grid.slab_depth is not None or grid.voxels < planner.PLANNER_MIN_VOXELS:
         return rule
@@ -66,6 +67,19 @@ def skipping_pays(integrator, macro: MacroGrid) -> bool:
         integrator._plan.skip_open = key, macro
         return rule
     return cached
+
+
+def every_view(on: bool) -> dict[str, bool]:
+    """The same skipping choice for every view class."""
+    return {planner.AXIS: on, planner.OBLIQUE: on}
+
+
+def frame_skips(integrator, exact: int | None) -> bool:
+    """Whether a frame whose rays run exactly along grid axis ``exact`` (None: not) skips:
+    the base plan's skips, where its choice for the frame's view class is on."""
+    base = integrator._plan
+    view = planner.AXIS if exact is not None else planner.OBLIQUE
+    return base.skip is not None and (base.skip_in is None or base.skip_in[view])
 
 
 #: The oversampling from which shaded renders without gradient words reuse the last cell's
@@ -100,27 +114,33 @@ def render_plan(integrator, ray: mi.Ray3f) -> march.Plan:
             reuse = corner_cache.WORD_FACES if shares else corner_cache.FACES
         elif integrator.oversampling >= 2 and near is not None:
             reuse = corner_cache.CELLS
-    branch = branches_skips(integrator, near)
-    skip_axis, gated = skip_lookups(integrator, exact, near)
-    if along is None and reuse is None and not branch and not gated and skip_axis is None:
+    skips = frame_skips(integrator, exact)
+    branch = branches_skips(integrator, near, skips)
+    skip_axis, gated = skip_lookups(integrator, exact, near, skips)
+    dropped = integrator._plan.skip is not None and not skips
+    if (along is None and reuse is None and not branch and not gated and skip_axis is None
+            and not dropped):
         return integrator._plan
     plan = copy.copy(integrator._plan)
     plan.along, plan.reuse, plan.branch_skips = along, reuse, branch
     plan.skip_axis, plan.gated_skips = skip_axis, gated
+    if dropped:
+        plan.skip = None
     return plan
 
 
-def branches_skips(integrator, near: int | None) -> bool:
+def branches_skips(integrator, near: int | None, skips: bool) -> bool:
     """Whether the unrolled step reads its samples only where it does not skip
     (march.branched_voxel_step): where the primal skips and the rays run near a grid axis
     ``near``, so that a packet's lanes skip together (bench_skip_branch, AMD Zen 3, the CTs
     under their window presets, 512^2, N = 1, 2, 5: along -z and +x 1.00-1.33x as fast as
     the unrolled step, median 1.12x; obliquely, ad hoc on the foot and the engine,
-    0.93-1.04x). Benchmarks turn it off (``_branch_skips``)."""
-    return integrator._branch_skips and integrator._plan.skip is not None and near is not None
+    0.93-1.04x). ``skips``: the frame skips (:func:`frame_skips`). Benchmarks turn it off
+    (``_branch_skips``)."""
+    return integrator._branch_skips and skips and near is not None
 
 
-def skip_lookups(integrator, exact: int | None, near: int | None) -> tuple:
+def skip_lookups(integrator, exact: int | None, near: int | None, skips: bool) -> tuple:
     """How the primal looks its skips up (march.skippable_steps): ``(skip_axis, gated)``.
     Rays running exactly along grid axis ``exact`` read the bits of their row of cells
     (``skip_axis``; the row words made here, before the trace); rays near axis ``near``
@@ -130,7 +150,7 @@ def skip_lookups(integrator, exact: int | None, near: int | None) -> tuple:
     save; the rows' bits cost no gather a step (bench_skip_lookups compares the three).
     Benchmarks turn them off (``_row_skips``, ``_gated_skips``)."""
     base = integrator._plan
-    if base.skip is None:
+    if not skips:
         return None, False
     if integrator._row_skips and exact is not None and not base.skip.slab:
         base.skip.row_words(exact)
@@ -181,13 +201,18 @@ def shaded_plan(integrator, ray: mi.Ray3f) -> march.Plan:
         elif near is not None and integrator.oversampling >= GRADIENT_WORD_CELLS:
             reuse = corner_cache.SHADED_CELLS
     sample_loop = takes_sample_loop(integrator, reuse)
-    branch = not sample_loop and branches_skips(integrator, near)  # the loop branches anyway
-    skip_axis, gated = skip_lookups(integrator, exact, near)
-    if reuse is None and not sample_loop and not branch and not gated and skip_axis is None:
+    skips = frame_skips(integrator, exact)
+    branch = not sample_loop and branches_skips(integrator, near, skips)  # the loop branches
+    skip_axis, gated = skip_lookups(integrator, exact, near, skips)
+    dropped = integrator._plan.skip is not None and not skips
+    if (reuse is None and not sample_loop and not branch and not gated and skip_axis is None
+            and not dropped):
         return integrator._plan
     plan = copy.copy(integrator._plan)
     plan.reuse, plan.sample_loop, plan.branch_skips = reuse, sample_loop, branch
     plan.skip_axis, plan.gated_skips = skip_axis, gated
+    if dropped:
+        plan.skip = None
     if sample_loop:  # made once (a frame's new array would make the frozen march re-walk)
         base = integrator._plan
         if base.sample_offsets is None:
@@ -245,6 +270,7 @@ def install_empty_space(integrator, ranges: tuple, cell: int = MACRO_CELL) -> No
     that a new transfer function is new cells for the same kernel. ``cell``: the cells'
     size, that of ``ranges`` (a benchmark's other than MACRO_CELL)."""
     integrator._plan.skip = integrator._plan.visible = integrator._plan.skip_open = None
+    integrator._plan.skip_in = None
     if not uses_empty_space(integrator):
         return
     lo, hi = ranges  # per macro cell
@@ -262,7 +288,9 @@ def install_empty_space(integrator, ranges: tuple, cell: int = MACRO_CELL) -> No
         integrator._plan.skip = macro
         return
     integrator._plan.visible = macro.visible
-    if skipping_pays(integrator, macro):
+    skip_in = skipping_pays(integrator, macro)
+    integrator._plan.skip_in = skip_in
+    if any(skip_in.values()):
         integrator._plan.skip = macro
 
 
@@ -279,7 +307,10 @@ def settle_skipping(integrator, march, views: tuple) -> None:
     def toggle(on: bool) -> None:
         integrator._plan.skip = macro if on else None
 
+    integrator._plan.skip_in = None  # the calibration's skips in every view
     choice = planner.plan_skipping(integrator.grid, key, toggle, march, views=views)
+    integrator._plan.skip_in = choice["skipping"]
+    toggle(any(choice["skipping"].values()))
     integrator._reads.choice = {**integrator._reads.choice, "skipping": choice}
     mi.Log(mi.LogLevel.Info, "opacorr: " + planner.describe_skipping(choice))
     integrator._axis_views.transfer_changed(integrator)

@@ -44,9 +44,9 @@ LOOKUPS = {"rows": (True, True, True), "gated": (False, True, True),
            "every_step": (False, False, True), "no_skips": (False, False, False)}
 
 
-def forced_skipping(integrator, macro) -> bool:
+def forced_skipping(integrator, macro) -> dict:
     """:func:`mi_opacorr.plans.skipping_pays` as the scene's column sets it (twins too)."""
-    return getattr(integrator, "_bench_skips", True)
+    return plans.every_view(getattr(integrator, "_bench_skips", True))
 
 
 def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -> dict:

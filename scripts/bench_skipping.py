@@ -56,7 +56,7 @@ def skipping_forced():
     """Within: skipping on wherever a cell is empty (every fraction measured), for the
     scenes loaded and for the axis-view twins their renders make."""
     rule = plans.skipping_pays
-    plans.skipping_pays = lambda integrator, macro: macro.fraction > 0.0
+    plans.skipping_pays = lambda integrator, macro: plans.every_view(macro.fraction > 0.0)
     try:
         yield
     finally:

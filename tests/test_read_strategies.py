@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -155,18 +156,39 @@ def fixed_timings(monkeypatch, timings: dict, views: list | None = None) -> list
     """The calibration march timed as ``timings[strategy]``; returns the strategies timed
     (``views``: gets the calibration's ray directions of each call)."""
     timed = []
-    real = calibration.calibrate
 
     def calibrate(candidates, install, march, grid, working_set,
                   directions=calibration.CALIBRATION_VIEWS):
         timed.extend(s.name for s in candidates)
         if views is not None:
             views.append(directions)
-        real(candidates, install, march, grid, working_set, directions)  # every kernel runs
+        run_each(candidates, install, march, grid, directions)
         return {s.name: timings[s.name] for s in candidates}, 0.0
 
+    def calibrate_views(candidates, install, march, grid, working_set,
+                        directions=calibration.CALIBRATION_VIEWS):
+        timed.extend(s.name for s in candidates)
+        if views is not None:
+            views.append(directions)
+        run_each(candidates, install, march, grid, directions)
+        return {s.name: per_view(timings[s.name], len(directions)) for s in candidates}, 0.0
+
     monkeypatch.setattr(calibration, "calibrate", calibrate)
+    monkeypatch.setattr(calibration, "calibrate_views", calibrate_views)
     return timed
+
+
+def run_each(candidates, install, march, grid, directions) -> None:
+    """Every candidate's kernel run once along each calibration direction (untimed)."""
+    for strategy in candidates:
+        install(strategy)
+        for d in directions:
+            dr.eval(*march(calibration.calibration_rays(grid.to_grid, grid.resolution, d)))
+
+
+def per_view(ms, views: int) -> list:
+    """A fixed timing a view: a list as it is, a number spread evenly over the views."""
+    return list(ms) if isinstance(ms, list) else [ms / views] * views
 
 
 def test_the_planner_measures_once_and_caches_its_choice(volumes, planned, monkeypatch):
@@ -355,8 +377,9 @@ def test_calibration_rounds_interleave_and_keep_each_strategys_fastest(monkeypat
 
     monkeypatch.setattr(calibration, "CALIBRATION_ROUNDS", 2)
     monkeypatch.setattr(calibration, "time_march", time_march)
-    timings, compile_ms = calibration._calibrate([a, b], install, None, [None, None],
-                                                 lambda s: 0)
+    per_view, compile_ms = calibration._calibrate([a, b], install, None, [None, None],
+                                                  lambda s: 0)
+    timings = {name: sum(ms) for name, ms in per_view.items()}
     assert installed == ["a", "b", "a"]
     assert compiled == [True, True, False, False] and compile_ms == 2.0
     assert timings == {"a": 5.0 + 4.0, "b": 6.0 + 1.0}
@@ -366,12 +389,14 @@ def test_calibration_rounds_interleave_and_keep_each_strategys_fastest(monkeypat
     rounds.update({"a": [[5.0, 5.0], [4.0, 4.0]], "b": [[6.0, 5.0], [5.0, 6.0]],
                    "c": [[20.0, 20.0]]})
     installed.clear()
-    timings, _ = calibration._calibrate([a, b, c], install, None, [None, None], lambda s: 0)
+    per_view, _ = calibration._calibrate([a, b, c], install, None, [None, None], lambda s: 0)
+    timings = {name: sum(ms) for name, ms in per_view.items()}
     assert installed == ["a", "b", "c", "b", "a"]
     assert timings == {"a": 8.0, "b": 10.0, "c": 40.0}
     rounds.update({"a": [[5.0, 5.0]], "c": [[20.0, 20.0]]})
     installed.clear()
-    timings, _ = calibration._calibrate([a, c], install, None, [None, None], lambda s: 0)
+    per_view, _ = calibration._calibrate([a, c], install, None, [None, None], lambda s: 0)
+    timings = {name: sum(ms) for name, ms in per_view.items()}
     assert installed == ["a", "c"] and timings == {"a": 10.0, "c": 40.0}
 
 
@@ -421,8 +446,9 @@ def test_the_planner_measures_whether_skipping_pays(quarter_air, planned, monkey
     assert plans.MIN_EMPTY_FRACTION <= macro.fraction < plans.SKIP_ALWAYS_FRACTION
     image = np.asarray(mi.render(scene))
     assert timed[-2:] == ["skip", "march"] and integrator._plan.skip is macro
-    assert integrator.read_choice["skipping"]["skipping"] is True
-    assert "empty-space skipping on (measured: skip 4.0 ms, march 6.0 ms" in \
+    assert integrator.read_choice["skipping"]["skipping"] == {"axis": True, "oblique": True}
+    assert ("empty-space skipping along the axes on, obliquely on (measured: axis: skip "
+            "2.7 ms, march 4.0 ms; oblique: skip 1.3 ms, march 2.0 ms") in \
         planner.describe(integrator.read_choice)
     # the next load takes the cached choice: nothing measured, the same image
     timed.clear()
@@ -431,6 +457,43 @@ def test_the_planner_measures_whether_skipping_pays(quarter_air, planned, monkey
     assert again.integrator()._plan.skip is not None
     np.testing.assert_array_equal(np.asarray(mi.render(again)), image)
     assert timed == []
+
+
+def test_skipping_is_chosen_for_the_axis_views_and_the_oblique_ones_apart(quarter_air,
+                                                                          planned,
+                                                                          monkeypatch):
+    """Per-view calibration times where the skips pay along the axes and lose obliquely:
+    an axis frame's plan skips, an oblique frame's does not (its ray clip stays); cached as
+    measured; the images are the plain march's bit for bit."""
+    fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0,
+                                "skip": [1.0, 1.0, 5.0], "march": [2.0, 2.0, 3.0]})
+    scene = mi.load_dict(volume_scene(quarter_air, "+x", RESOLUTION, **SKIP_PARAMETERS))
+    integrator = scene.integrator()
+    mi.render(scene)
+    assert integrator.read_choice["skipping"]["skipping"] == {"axis": True, "oblique": False}
+    assert "along the axes on, obliquely off" in planner.describe(integrator.read_choice)
+    for view, skips in (("+x", True), ("30,20", False)):
+        scene = mi.load_dict(volume_scene(quarter_air, view, RESOLUTION, **SKIP_PARAMETERS))
+        integrator = scene.integrator()
+        assert integrator._plan.skip_open is None  # from the cache
+        assert integrator._plan.skip_in == {"axis": True, "oblique": False}
+        ray = march_rays(scene)
+        plan = plans.render_plan(integrator, ray)
+        assert (plan.skip is not None) == skips and plan.visible is not None
+        image = np.asarray(mi.render(scene))
+        plain = mi.load_dict(volume_scene(quarter_air, view, RESOLUTION,
+                                          empty_space_skipping=False, **SKIP_PARAMETERS))
+        np.testing.assert_array_equal(np.asarray(mi.render(plain)), image)
+
+
+def march_rays(scene) -> mi.Ray3f:
+    """The scene's camera rays of its first sensor (one a pixel)."""
+    sensor = scene.sensors()[0]
+    size = sensor.film().crop_size()
+    idx = dr.arange(mi.UInt32, size[0] * size[1])
+    pos = mi.Vector2f(mi.Float(idx % size[0]) + 0.5, mi.Float(idx // size[0]) + 0.5)
+    ray, _ = sensor.sample_ray(0.0, 0.0, pos / mi.Vector2f(size), mi.Point2f(0.5))
+    return ray
 
 
 def test_read_plans_are_keyed_by_the_share_of_empty_cells(quarter_air, planned,

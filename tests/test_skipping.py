@@ -260,7 +260,8 @@ def test_the_apron_covers_the_layers_past_a_cells_faces(llvm, walls, monkeypatch
     is not: the skips step over samples whose trilinear corners lie on the next cell's
     first layer)."""
     from mi_opacorr import plans
-    monkeypatch.setattr(plans, "skipping_pays", lambda integrator, macro: True)
+    monkeypatch.setattr(plans, "skipping_pays",
+                        lambda integrator, macro: plans.every_view(True))
     images = []
     for skipping in (False, True):
         scene = mi.load_dict(volume_scene(walls, view, (40, 36), empty_space_skipping=skipping,
@@ -334,7 +335,8 @@ def test_the_row_and_gated_lookups_are_bit_for_bit(llvm, long_rows, monkeypatch,
     the row lookup is traced), rays near it look the cube up once a cell, the others every
     step: the same image as the plain march's, bit for bit."""
     from mi_opacorr import march, plans
-    monkeypatch.setattr(plans, "skipping_pays", lambda integrator, macro: True)
+    monkeypatch.setattr(plans, "skipping_pays",
+                        lambda integrator, macro: plans.every_view(True))
     traced = []
     rows = march.row_skips
     monkeypatch.setattr(march, "row_skips", lambda *args: traced.append(1) or rows(*args))
