@@ -135,8 +135,8 @@ def branches_skips(integrator, near: int | None, skips: bool) -> bool:
     ``near``, so that a packet's lanes skip together (bench_skip_branch, AMD Zen 3, the CTs
     under their window presets, 512^2, N = 1, 2, 5: along -z and +x 0.97-1.17x as fast as
     the unrolled step, median 1.05x, with the skips looked up once a cell; obliquely, ad hoc
-    on the foot and the engine, 0.93-1.04x). ``skips``: the frame skips (:func:`frame_skips`). Benchmarks turn it off
-    (``_branch_skips``)."""
+    on the foot and the engine, 0.93-1.04x). ``skips``: the frame skips (:func:`frame_skips`).
+    Benchmarks turn it off (``_branch_skips``)."""
     return integrator._branch_skips and skips and near is not None
 
 

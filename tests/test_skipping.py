@@ -328,22 +328,27 @@ def test_row_words_are_the_cells_not_empty(llvm, rng):
 
 
 @pytest.mark.parametrize("view", ["+x", "-x", "+y", "-y", "+z", "-z"])
-@pytest.mark.parametrize(("transfer", "n"), [("gray", 1), ("gray", 3), ("shaded", 2)])
+@pytest.mark.parametrize(("transfer", "n", "twins"), [("gray", 1, True), ("gray", 3, True),
+                                                      ("shaded", 2, True),
+                                                      ("gray", 2, False)])
 def test_the_row_and_gated_lookups_are_bit_for_bit(llvm, long_rows, monkeypatch, view,
-                                                   transfer, n):
+                                                   transfer, n, twins):
     """Rays exactly along an axis, either way, skip by their row's bits (the plan says so:
     the row lookup is traced), rays near it look the cube up once a cell, the others every
-    step: the same image as the plain march's, bit for bit."""
+    step: the same image as the plain march's, bit for bit. ``twins`` off: y and z views
+    march the grid as stored, along its y and z rows (as grids too large for twins do)."""
     from mi_opacorr import march, plans
     monkeypatch.setattr(plans, "skipping_pays",
                         lambda integrator, macro: plans.every_view(True))
     traced = []
     rows = march.row_skips
-    monkeypatch.setattr(march, "row_skips", lambda *args: traced.append(1) or rows(*args))
+    monkeypatch.setattr(march, "row_skips",
+                        lambda *args: traced.append(args[0].skip_axis) or rows(*args))
     scene = mi.load_dict(volume_scene(long_rows, view, (20, 18), correction="lacroute",
                                       oversampling=n, transfer=transfer,
                                       termination_threshold=1.0))
     integrator = scene.integrator()
+    integrator._axis_twins = twins
     assert integrator._plan.skip is not None
     images = {}
     for name, row, gated, skip in (("rows", True, True, True), ("gated", False, True, True),
@@ -356,6 +361,8 @@ def test_the_row_and_gated_lookups_are_bit_for_bit(llvm, long_rows, monkeypatch,
         traced.clear()
         images[name] = np.asarray(mi.render(scene))
         assert bool(traced) == (name == "rows"), (view, name)
+        if traced:  # the rows the rays run along: x in a twin, else the view's own axis
+            assert set(traced) == {0 if twins else "xyz".index(view[1])}, (view, traced)
     assert images["plain"][..., 3].max() > 0.2
     for name in ("rows", "gated", "every step"):
         np.testing.assert_array_equal(images[name], images["plain"], err_msg=name)
