@@ -28,16 +28,17 @@ from .lookup import FaceWords
 MIN_EMPTY_FRACTION = 0.05
 
 #: ... and where fewer than this fraction over N are: the lookup is paid once a unit step
-#: and saves its N samples. At N = 1 (bench_skipping.csv, CT data, every fraction measured
-#: with skipping forced on) 29 % empty cells ran at 1.00x, 15-23 % slower; at N = 2, 15 %
-#: about even.
+#: (once a cell along an axis) and saves its N samples. At N = 1 (bench_skipping.csv, AMD
+#: Zen 3, CT data along -z, every fraction measured with skipping forced on) 26 % and 17 %
+#: empty cells ran at 0.97-0.99x, 42 % at 1.43x; at N = 2, 17 % at 0.90x, 26 % at 1.14x.
 SKIP_BREAK_EVEN_AT_UNIT_SAMPLING = 0.30
 
 
 #: From this share of empty macro cells up, skipping pays on every CPU measured
-#: (bench_skipping: each CT under its window preset, 66-83 % empty, 1.38-3.46x faster on AMD
-#: Zen 3); between MIN_EMPTY_FRACTION and it the break-even depends on the CPU (29 % empty at
-#: N = 2: even on the Intel VM, 0.95x on Zen 3), so the planner measures there.
+#: (bench_skipping: each CT under its window preset, 70-90 % empty, 3.06-6.60x faster on AMD
+#: Zen 3); between MIN_EMPTY_FRACTION and it the break-even depends on the CPU, the view and
+#: N (17-42 % empty along -z on Zen 3: 0.90-1.83x; earlier, 29 % at N = 2 even on the Intel
+#: VM), so the planner measures there.
 SKIP_ALWAYS_FRACTION = 0.5
 
 
