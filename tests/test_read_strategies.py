@@ -12,7 +12,16 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_opacorr import calibration, cli, load_volume, parameters, planner, plans, read_strategies
+from mi_opacorr import (
+    calibration,
+    cli,
+    load_volume,
+    parameters,
+    planner,
+    plans,
+    read_strategies,
+    wavefront,
+)
 from mi_opacorr.volume_scenes import volume_scene
 
 pytestmark = pytest.mark.usefixtures("llvm")
@@ -153,17 +162,11 @@ def planned(monkeypatch, tmp_path):
 
 
 def fixed_timings(monkeypatch, timings: dict, views: list | None = None) -> list:
-    """The calibration march timed as ``timings[strategy]``; returns the strategies timed
-    (``views``: gets the calibration's ray directions of each call)."""
+    """The calibration march timed as ``timings[strategy]`` (a number: spread evenly over
+    the views; a list: a time a view), through ``calibration.calibrate_views``, which
+    ``calibrate`` sums; returns the strategies timed (``views``: gets the calibration's ray
+    directions of each call)."""
     timed = []
-
-    def calibrate(candidates, install, march, grid, working_set,
-                  directions=calibration.CALIBRATION_VIEWS):
-        timed.extend(s.name for s in candidates)
-        if views is not None:
-            views.append(directions)
-        run_each(candidates, install, march, grid, directions)
-        return {s.name: timings[s.name] for s in candidates}, 0.0
 
     def calibrate_views(candidates, install, march, grid, working_set,
                         directions=calibration.CALIBRATION_VIEWS):
@@ -173,7 +176,6 @@ def fixed_timings(monkeypatch, timings: dict, views: list | None = None) -> list
         run_each(candidates, install, march, grid, directions)
         return {s.name: per_view(timings[s.name], len(directions)) for s in candidates}, 0.0
 
-    monkeypatch.setattr(calibration, "calibrate", calibrate)
     monkeypatch.setattr(calibration, "calibrate_views", calibrate_views)
     return timed
 
@@ -477,23 +479,13 @@ def test_skipping_is_chosen_for_the_axis_views_and_the_oblique_ones_apart(quarte
         integrator = scene.integrator()
         assert integrator._plan.skip_open is None  # from the cache
         assert integrator._plan.skip_in == {"axis": True, "oblique": False}
-        ray = march_rays(scene)
-        plan = plans.render_plan(integrator, ray)
+        _, _, ray, _, _ = wavefront.camera_rays(scene, scene.sensors()[0], 0, 1, [])
+        plan = plans.render_plan(integrator, mi.Ray3f(ray))
         assert (plan.skip is not None) == skips and plan.visible is not None
         image = np.asarray(mi.render(scene))
         plain = mi.load_dict(volume_scene(quarter_air, view, RESOLUTION,
                                           empty_space_skipping=False, **SKIP_PARAMETERS))
         np.testing.assert_array_equal(np.asarray(mi.render(plain)), image)
-
-
-def march_rays(scene) -> mi.Ray3f:
-    """The scene's camera rays of its first sensor (one a pixel)."""
-    sensor = scene.sensors()[0]
-    size = sensor.film().crop_size()
-    idx = dr.arange(mi.UInt32, size[0] * size[1])
-    pos = mi.Vector2f(mi.Float(idx % size[0]) + 0.5, mi.Float(idx // size[0]) + 0.5)
-    ray, _ = sensor.sample_ray(0.0, 0.0, pos / mi.Vector2f(size), mi.Point2f(0.5))
-    return ray
 
 
 def test_read_plans_are_keyed_by_the_share_of_empty_cells(quarter_air, planned,
