@@ -162,19 +162,29 @@ class CacheFlush:
 
 def time_march(march: Callable, rays: list, flush: Callable | None = None,
                compile_first: bool = True) -> tuple[float, list[float]]:
-    """``(compile_ms, ms)``: the first run of ``march`` over each ray set (compiling;
-    ``compile_first`` False: none, the kernels are compiled) and the fastest of the timed
-    runs after it (each after ``flush()``, if given; their number as
-    :data:`CALIBRATION_REPEATS` says), a ray set each."""
+    """``(compile_ms, ms)``: the first run of ``march`` over each ray set (tracing and
+    compiling; ``compile_first`` False: none, the kernels are compiled) and the fastest of
+    the timed runs after it (each after ``flush()``, if given; their number as
+    :data:`CALIBRATION_REPEATS` says), a ray set each. A timed run is the march's kernels
+    alone, traced before the clock starts: a frame replays its recorded march
+    (:mod:`~mi_opacorr.frozen_march`) and pays no trace, while a calibration's trace takes
+    as long as its kernels and longer the more the march does."""
+    # Measured ad hoc (the foot, lacroute N = 1, 8192 rays, AMD Zen 3): the trace took
+    # 0.8-2.3 ms a view against kernels of 2.4-4.7 ms, 0.5-0.9 ms more with the skips (more
+    # code), so timed with it the skips took 0.98-1.17x the plain march's time where the
+    # kernels alone took 0.74-1.04x and the frames 0.74-0.84x.
     compile_ms, fastest = 0.0, []
     for ray in rays:
         runs = [] if compile_first else [0.0]
         while len(runs) < 1 + MIN_REPEATS or (len(runs) < 1 + CALIBRATION_REPEATS
                                                and sum(runs[1:]) < MIN_TIMED_MS):
-            if flush is not None and runs:
-                flush()
             start = time.perf_counter()
-            dr.eval(*march(ray))
+            out = march(ray)
+            if runs:  # a timed run: its kernels alone, after the flush
+                if flush is not None:
+                    flush()
+                start = time.perf_counter()
+            dr.eval(*out)
             dr.sync_thread()
             runs.append(1e3 * (time.perf_counter() - start))
         compile_ms += runs[0]

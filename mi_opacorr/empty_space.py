@@ -72,7 +72,6 @@ class MacroGrid:
         flat = np.ascontiguousarray(self.distances, np.uint32).ravel()
         self.flags = flat if is_scalar_variant() else mi.UInt32(flat)
         self.slab = slab
-        self._empty = np.asarray(empty, bool)
         self._rows = {}  # axis -> its row words (row_words), made on first use
 
     def empty_steps(self, o: mi.Point3f, d: mi.Vector3f, t_first, t_last, step: float):
@@ -117,7 +116,8 @@ class MacroGrid:
         exactly along ``axis`` steps over empty cells by without a lookup a step. Made once
         an axis (the same kernel input every frame)."""
         if axis not in self._rows:
-            occupied = np.moveaxis(~self._empty, 2 - axis, -1)  # (..., cells along axis)
+            # distance 0: not empty (a slab's too, whose cap is 1)
+            occupied = np.moveaxis(self.distances == 0, 2 - axis, -1)  # (..., cells along it)
             pad = -occupied.shape[-1] % ROW_WORD_CELLS
             bits = np.pad(occupied, [(0, 0), (0, 0), (0, pad)])
             words = np.packbits(bits.reshape(-1, ROW_WORD_CELLS), axis=-1, bitorder="little")

@@ -1,17 +1,21 @@
 """Empty-space skipping: speed-up and image difference on CT data, on and off side by side.
 
 The engine, the foot and the full lobster (their generated float32 volumes, placed with the
-datasets' spacings), viewed along -z at 512^2, with Eq 7 (``M`` = the data maximum) and with
-the ``window`` preset (air transparent below Otsu's threshold), lacroute at N = 1, 2 and 5 and
-newman at N = 5: warm renders with ``empty_space_skipping`` false and true timed round-robin
-(``--repeats``), the fraction of empty macro cells, the speed-up (median plain / median
-skipping) and the largest pixel difference (0 means bit for bit). Skipping is forced on
-wherever a cell is empty, so that every fraction is measured; ``auto`` says what the
-integrator takes by itself after its first render on this machine
+datasets' spacings), viewed along -z, +x and 30,20 at 512^2, with Eq 7 (``M`` = the data
+maximum) and with the ``window`` preset (air transparent below Otsu's threshold), lacroute at
+N = 1, 2 and 5 and newman at N = 5: warm renders timed round-robin (``--repeats``) with
+``empty_space_skipping`` false (``plain``), with the ray clip to the visible cells alone
+(``clip``: what the integrator marches where it chooses not to skip) and with the clip and the
+steps over empty cells (``skipping``); the fraction of empty macro cells, the speed-ups
+(``speedup``: plain over skipping; ``skip_over_clip``: clip over skipping) and the largest pixel
+difference (0 means bit for bit). The skips are forced on wherever a cell is empty (and off
+for ``clip``), so that every fraction is measured; ``auto`` says what the integrator takes by
+itself for the view after its first render on this machine
 (:func:`mi_opacorr.plans.skipping_pays`: off below 5 % empty cells, on from 50 %, measured
-by the planner between, with a plan cache of the run's own), and ``auto_over_best`` the
-median time of that choice over the faster of the two; ``rule`` and ``rule_over_best`` the
-same for the built-in rule alone (:func:`mi_opacorr.plans.min_empty_fraction`).
+by the planner between, for the axis views and the oblique ones apart, with a plan cache of
+the run's own), and ``auto_over_best`` the median time of that choice (skipping, or the
+clip alone) over the faster of the two; ``rule`` and ``rule_over_best`` the same for the
+built-in rule alone (:func:`mi_opacorr.plans.min_empty_fraction`).
 
 Outputs: figures/bench_skipping.{csv,json}.
 
@@ -20,14 +24,13 @@ Usage: python scripts/bench_skipping.py [--repeats 5] [--resolution 512]
 
 from __future__ import annotations
 
-import contextlib
 import os
 import tempfile
 
 import mitsuba as mi
 import numpy as np
 
-from mi_opacorr import datasets, harness, plans
+from mi_opacorr import datasets, harness, planner, plans
 from mi_opacorr.scenes import ensure_generated
 from mi_opacorr.timing import time_interleaved
 from mi_opacorr.volume_io import load_volume
@@ -35,32 +38,74 @@ from mi_opacorr.volume_scenes import volume_scene
 
 NAME = "bench_skipping"
 DATASETS = ("engine", "foot", "lobster")
+VIEWS = ("-z", "+x", "30,20")
 TRANSFER_FUNCTIONS = {"eq7": {}, "window": {"transfer_function": "window"}}
 CONFIGS = (("lacroute", 1), ("lacroute", 2), ("lacroute", 5), ("newman", 5))
 
 
-def load(volume, resolution: int, mode: str, n: int, tf: dict, **extra) -> mi.Scene:
-    return mi.load_dict(volume_scene(volume, "-z", (resolution, resolution), correction=mode,
+def load(volume, resolution: int, view: str, mode: str, n: int, tf: dict, **extra) -> mi.Scene:
+    return mi.load_dict(volume_scene(volume, view, (resolution, resolution), correction=mode,
                                      oversampling=n, **tf, **extra))
 
 
 def automatic_choice(*config) -> bool:
-    """Whether the integrator skips by itself once its first render settled the choice."""
+    """Whether the integrator skips by itself in the config's view once its first render
+    settled the choice (the view's class in the plan)."""
     scene = load(*config)
     mi.render(scene)
-    return scene.integrator()._plan.skip is not None
+    integrator = scene.integrator()
+    view = planner.OBLIQUE if config[2] not in ("-z", "+x") else planner.AXIS
+    plan = integrator._plan
+    return plan.skip is not None and (plan.skip_in is None or plan.skip_in[view])
 
 
-@contextlib.contextmanager
-def skipping_forced():
-    """Within: skipping on wherever a cell is empty (every fraction measured), for the
-    scenes loaded and for the axis-view twins their renders make."""
+def forced_skipping(integrator, macro) -> dict:
+    """:func:`mi_opacorr.plans.skipping_pays` as the scene sets it (twins too): on wherever
+    a cell is empty, unless the scene is the clip alone."""
+    return plans.every_view(getattr(integrator, "_bench_skips", True) and macro.fraction > 0.0)
+
+
+def forced(config, skips: bool) -> mi.Scene:
+    """The config's scene with the ray clip, its skips forced on or off."""
+    scene = load(*config)
+    integrator = scene.integrator()
+    integrator._bench_skips = skips
+    plans.install_empty_space(integrator, integrator.grid.macro_ranges())
+    integrator._axis_views.transfer_changed(integrator)
+    return scene
+
+
+def timed(config, repeats: int) -> tuple[dict, float]:
+    """The three marches' timings (plain, clip, skipping) and the share of empty cells."""
     rule = plans.skipping_pays
-    plans.skipping_pays = lambda integrator, macro: plans.every_view(macro.fraction > 0.0)
+    plans.skipping_pays = forced_skipping
     try:
-        yield
+        scenes = {"plain": load(*config, empty_space_skipping=False),
+                  "clip": forced(config, False), "skipping": forced(config, True)}
+        fraction = scenes["skipping"].integrator()._plan.skip.fraction
+        return time_interleaved(scenes, repeats), fraction
     finally:
         plans.skipping_pays = rule
+
+
+def row(config, labels: dict, repeats: int) -> dict:
+    """One configuration's row (``labels``: its dataset, transfer, mode and N)."""
+    view, n = config[2], config[4]
+    auto = automatic_choice(*config)
+    t, fraction = timed(config, repeats)
+    ms = {key: 1e3 * t[key]["median"] for key in t}
+    choice = {True: ms["skipping"], False: ms["clip"]}  # what the integrator marches
+    best = min(choice.values())
+    rule = fraction >= plans.min_empty_fraction(n)
+    difference = max(np.abs(t[key]["image"] - t["plain"]["image"]).max()
+                     for key in ("clip", "skipping"))
+    return {**labels, "view": view, "empty_cells": f"{fraction:.3f}",
+            "auto": "on" if auto else "off", "auto_over_best": f"{choice[auto] / best:.2f}",
+            "rule": "on" if rule else "off", "rule_over_best": f"{choice[rule] / best:.2f}",
+            **{f"{key}_ms": f"{ms[key]:.2f}" for key in ms},
+            "speedup": f"{ms['plain'] / ms['skipping']:.2f}",
+            "skip_over_clip": f"{ms['clip'] / ms['skipping']:.2f}",
+            "max_abs_difference": f"{difference:.3g}", "repeats": repeats}
 
 
 def rows_for(name: str, resolution: int, repeats: int) -> list[dict]:
@@ -69,28 +114,10 @@ def rows_for(name: str, resolution: int, repeats: int) -> list[dict]:
     rows = []
     for tf_name, tf in TRANSFER_FUNCTIONS.items():
         for mode, n in CONFIGS:
-            config = (volume, resolution, mode, n, tf)
-            auto = automatic_choice(*config)
-            with skipping_forced():
-                scenes = {skip: load(*config, empty_space_skipping=skip)
-                          for skip in (False, True)}
-                t = time_interleaved(scenes, repeats)
-            macro = scenes[True].integrator()._plan.skip
-            best = min(t[False]["median"], t[True]["median"])
-            rule = macro is not None and macro.fraction >= plans.min_empty_fraction(n)
-            rows.append({
-                "dataset": name, "transfer": tf_name, "mode": mode, "oversampling": n,
-                "empty_cells": f"{macro.fraction:.3f}" if macro else "0",
-                "auto": "on" if auto else "off",
-                "auto_over_best": f"{t[auto]['median'] / best:.2f}",
-                "rule": "on" if rule else "off",
-                "rule_over_best": f"{t[rule]['median'] / best:.2f}",
-                "plain_ms": f"{1e3 * t[False]['median']:.2f}",
-                "skipping_ms": f"{1e3 * t[True]['median']:.2f}",
-                "speedup": f"{t[False]['median'] / t[True]['median']:.2f}",
-                "max_abs_difference": f"{np.abs(t[False]['image'] - t[True]['image']).max():.3g}",
-                "repeats": repeats})
-            print(rows[-1], flush=True)
+            labels = {"dataset": name, "transfer": tf_name, "mode": mode, "oversampling": n}
+            for view in VIEWS:
+                rows.append(row((volume, resolution, view, mode, n, tf), labels, repeats))
+                print(rows[-1], flush=True)
     return rows
 
 
@@ -106,7 +133,7 @@ def main() -> None:
         rows = [r for name in DATASETS
                 for r in rows_for(name, run.args.resolution, run.args.repeats)]
     run.finish(rows, resolution=run.args.resolution, repeats=run.args.repeats,
-               timing="mi_opacorr.timing, warm, skipping on/off round-robin")
+               timing="mi_opacorr.timing, warm, plain / clip / skipping round-robin")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ problem, ignores a corrupt cache with a log line, and chooses deterministically.
 from __future__ import annotations
 
 import json
+import time
 
 import drjit as dr
 import mitsuba as mi
@@ -400,6 +401,26 @@ def test_calibration_rounds_interleave_and_keep_each_strategys_fastest(monkeypat
     per_view, _ = calibration._calibrate([a, c], install, None, [None, None], lambda s: 0)
     timings = {name: sum(ms) for name, ms in per_view.items()}
     assert installed == ["a", "c"] and timings == {"a": 10.0, "c": 40.0}
+
+
+def test_a_timed_run_is_the_kernels_alone_after_the_trace_and_the_flush():
+    """The march's trace (here a 30 ms wait) is outside the timed runs, as a frame's replay
+    pays none; the compiling run holds it; each timed run is flushed after its trace."""
+    events = []
+
+    def march(ray):
+        events.append("trace")
+        time.sleep(0.03)
+        return [dr.arange(mi.Float, 16) + ray]
+
+    compile_ms, fastest = calibration.time_march(march, [mi.Float(1.0), mi.Float(2.0)],
+                                                 flush=lambda: events.append("flush"))
+    assert compile_ms >= 2 * 30.0
+    assert len(fastest) == 2 and max(fastest) < 15.0
+    runs = 1 + calibration.CALIBRATION_REPEATS  # each under MIN_TIMED_MS: the most repeats
+    assert events == (["trace"] + ["trace", "flush"] * (runs - 1)) * 2
+    _, fastest = calibration.time_march(march, [mi.Float(1.0)], compile_first=False)
+    assert max(fastest) < 15.0
 
 
 def test_every_candidate_is_timed_in_one_cache_state(monkeypatch):
