@@ -2,10 +2,11 @@
 
 :func:`calibration_rays` makes orthographic rays along each of :data:`CALIBRATION_VIEWS`
 (:data:`TWIN_CALIBRATION_VIEWS` where axis views march twins): about
-:data:`CALIBRATION_TILES` of the tiled render's tiles (32 x 32 rays in its 4 x 4 packets, at
-the pixel spacing of a :data:`FRAME_PIXELS`-wide frame of the volume) on a lattice over the
-image. :func:`calibrate` times each strategy's march (:func:`time_march`: compiling once,
-timed apart, then the fastest of a few runs) in :data:`CALIBRATION_ROUNDS` interleaved
+:data:`CALIBRATION_TILES` (the skipping choice: :data:`SKIP_CALIBRATION_TILES`) of the tiled
+render's tiles (32 x 32 rays in its 4 x 4 packets, at the pixel spacing of a
+:data:`FRAME_PIXELS`-wide frame of the volume) on a lattice over the image. :func:`calibrate`
+times each strategy's march (:func:`time_march`: tracing and compiling once, timed apart,
+then the fastest of a few runs of its kernels) in :data:`CALIBRATION_ROUNDS` interleaved
 rounds, keeping each strategy's fastest a view; the caches are evicted before each timed
 run where the data and tables exceed the last-level cache many times (:class:`CacheFlush`),
 and Dr.Jit's work blocks are sized so every core shares the rays (:func:`blocks_for`).
@@ -55,6 +56,13 @@ def calibration_views(twins: bool) -> tuple:
 #: (figures/bench_calibration_views_zen3*.csv at commit 9b5602b); these tiles rank them as
 #: the frames do or within a few percent (the same figures today).)
 CALIBRATION_TILES = 8
+
+#: Tiles a view in the skipping choice's calibration (:func:`mi_opacorr.planner.plan_skipping`):
+#: what skipping saves depends on the empty space along the rays, which a few tiles sample
+#: poorly (AMD Zen 3, the rays' kernels alone, ad hoc: with 8 tiles the engine at N = 5 timed
+#: the skips 0.87-0.95x the plain march along its axis views, frames 0.85-0.89x; the foot at
+#: N = 1 obliquely 1.0x, frames 0.84x; with 32 tiles 0.82-0.89x and 0.64-0.69x).
+SKIP_CALIBRATION_TILES = 32
 TILE = wavefront.TILE_PIXELS
 PACKET = wavefront.PACKET_PIXELS
 
@@ -86,8 +94,9 @@ MIN_TIMED_MS = 20.0
 COLD_WORKING_SET_LLCS = 4
 
 
-def calibration_rays(to_grid: np.ndarray, resolution, direction) -> mi.Ray3f:
-    """Orthographic rays along the grid-space ``direction``: about :data:`CALIBRATION_TILES`
+def calibration_rays(to_grid: np.ndarray, resolution, direction,
+                     tiles: int = CALIBRATION_TILES) -> mi.Ray3f:
+    """Orthographic rays along the grid-space ``direction``: about ``tiles``
     tiles of :data:`TILE`^2 rays on a lattice over an image of the volume
     (:func:`tile_lattice`) at a frame's pixel spacing (:func:`frame_pixel`), each tile in
     the tiled render's packets and lane order, in world space."""
@@ -104,7 +113,8 @@ def calibration_rays(to_grid: np.ndarray, resolution, direction) -> mi.Ray3f:
     half_u, half_v = np.abs(corners @ u).max(), np.abs(corners @ v).max()
     back = np.abs(corners @ d).max() + 1.0
     pixel = frame_pixel(resolution)
-    x, y = (pixel * c for c in _tile_pixels(2.0 * half_u / pixel, 2.0 * half_v / pixel))
+    x, y = (pixel * c for c in _tile_pixels(2.0 * half_u / pixel, 2.0 * half_v / pixel,
+                                                       tiles))
     origins = (centre - back * d)[None, :] + (x - half_u)[:, None] * u + (y - half_v)[:, None] * v
     to_world = np.linalg.inv(to_grid)
     o_world = origins @ to_world[:3, :3].T + to_world[:3, 3]
@@ -120,22 +130,23 @@ def frame_pixel(resolution) -> float:
     return float(np.linalg.norm(np.asarray(resolution, np.float64))) / FRAME_PIXELS
 
 
-def tile_lattice(width: float, height: float) -> tuple[int, int]:
+def tile_lattice(width: float, height: float, tiles: int = CALIBRATION_TILES
+                 ) -> tuple[int, int]:
     """Tiles across and down an image of ``width`` x ``height`` pixels: as near
-    :data:`CALIBRATION_TILES` in all as the tiles that fit side by side allow, then the
+    ``tiles`` in all as the tiles that fit side by side allow, then the
     lattice nearest the image's aspect."""
     fit_x, fit_y = max(1, int(width // TILE)), max(1, int(height // TILE))
     aspect = math.log(max(width, 1.0) / max(height, 1.0))
-    lattices = [(x, y) for x in range(1, min(fit_x, CALIBRATION_TILES) + 1)
-                for y in range(1, min(fit_y, CALIBRATION_TILES) + 1)]
-    return min(lattices, key=lambda xy: (abs(xy[0] * xy[1] - CALIBRATION_TILES),
+    lattices = [(x, y) for x in range(1, min(fit_x, tiles) + 1)
+                for y in range(1, min(fit_y, tiles) + 1)]
+    return min(lattices, key=lambda xy: (abs(xy[0] * xy[1] - tiles),
                                          abs(math.log(xy[0] / xy[1]) - aspect)))
 
 
-def _tile_pixels(width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+def _tile_pixels(width: float, height: float, tiles: int) -> tuple[np.ndarray, np.ndarray]:
     """Pixel centres of the calibration tiles (each centred in its lattice cell), in the
     tiled render's order: packets row by row in a tile, lanes row by row in a packet."""
-    across, down = tile_lattice(width, height)
+    across, down = tile_lattice(width, height, tiles)
     lane = np.arange(TILE * TILE)
     packet, in_packet = lane // PACKET**2, lane % PACKET**2
     x_in_tile = (packet % (TILE // PACKET)) * PACKET + in_packet % PACKET + 0.5
@@ -238,13 +249,15 @@ def calibrate(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], 
 
 def calibrate_views(candidates: list[ReadStrategy], install: Callable[[ReadStrategy], None],
                     march: Callable, grid, working_set: Callable[[ReadStrategy], int],
-                    views: tuple = CALIBRATION_VIEWS) -> tuple[dict, float]:
+                    views: tuple = CALIBRATION_VIEWS, tiles: int = CALIBRATION_TILES
+                    ) -> tuple[dict, float]:
     """``({name: [ms a view]}, compile_ms)``: each candidate installed and its march over the
-    calibration rays of ``grid`` along ``views`` timed (:func:`time_march`, in
-    :data:`CALIBRATION_ROUNDS` interleaved rounds, the fastest round a view), every one
+    calibration rays of ``grid`` along ``views`` (``tiles`` tiles a view) timed
+    (:func:`time_march`, in :data:`CALIBRATION_ROUNDS` interleaved rounds, the fastest round
+    a view), every one
     from cold caches where the largest ``working_set(strategy)`` (the data and its tables,
     bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
-    rays = [calibration_rays(grid.to_grid, grid.resolution, d) for d in views]
+    rays = [calibration_rays(grid.to_grid, grid.resolution, d, tiles) for d in views]
     with blocks_for(dr.width(rays[0].o)):
         return _calibrate(candidates, install, march, rays, working_set)
 

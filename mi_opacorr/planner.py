@@ -225,10 +225,10 @@ def skip_key(read_key: str, correction: str, fraction: float) -> str:
     return f"{read_key}|skip|{correction}|{math.floor(10.0 * fraction) / 10.0:.1f}"
 
 
-#: How much faster the calibration march must run with the skips to take them: its
-#: orthographic rays, a pixel a voxel, meet empty space more evenly than a perspective
-#: frame's (the foot at N = 1 on AMD Zen 3: the skips 5 % faster in the calibration, frames
-#: 0.72-1.07x along -z, +x and 30,20); below it the plain march, the simpler kernel.
+#: How much faster the calibration march must run with the skips to take them: below it the
+#: plain march, the simpler kernel (within it the frames' gain is a few percent either way,
+#: and the calibration's sample of the rays moves by about as much between runs on a shared
+#: machine: bench_skipping).
 SKIP_MARGIN = 0.10
 
 
@@ -278,7 +278,8 @@ def cached_skipping(key: str, cache: PlanCache | None = None) -> dict[str, bool]
 def plan_skipping(grid, key: str, toggle: Callable[[bool], None], march: Callable,
                   cache: PlanCache | None = None,
                   views: tuple = calibration.CALIBRATION_VIEWS) -> dict:
-    """Time the render's march over the calibration rays (along ``views``) with and
+    """Time the render's march over the calibration rays (along ``views``, in
+    :data:`~mi_opacorr.calibration.SKIP_CALIBRATION_TILES` tiles a view) with and
     without the steps over empty cubes (``toggle(on)``), choose for the axis views and the
     oblique ones apart (:func:`skip_choices`), store it; ``{skipping, timings_ms,
     classes_ms, calibration_s}`` for the logs (``skipping``: ``{class: on}``)."""
@@ -286,7 +287,8 @@ def plan_skipping(grid, key: str, toggle: Callable[[bool], None], march: Callabl
     start = time.perf_counter()
     per_view, _ = calibration.calibrate_views([_Marching(SKIP), _Marching(MARCH)],
                                               lambda option: toggle(option.name == SKIP),
-                                              march, grid, lambda _: data_bytes(grid), views)
+                                              march, grid, lambda _: data_bytes(grid), views,
+                                              calibration.SKIP_CALIBRATION_TILES)
     classes = class_timings(per_view, views)
     chosen = skip_choices(classes)
     timings = {name: round(sum(ms), 3) for name, ms in per_view.items()}

@@ -162,18 +162,22 @@ def planned(monkeypatch, tmp_path):
     return tmp_path, logged
 
 
-def fixed_timings(monkeypatch, timings: dict, views: list | None = None) -> list:
+def fixed_timings(monkeypatch, timings: dict, views: list | None = None,
+                  tiles: list | None = None) -> list:
     """The calibration march timed as ``timings[strategy]`` (a number: spread evenly over
     the views; a list: a time a view), through ``calibration.calibrate_views``, which
-    ``calibrate`` sums; returns the strategies timed (``views``: gets the calibration's ray
-    directions of each call)."""
+    ``calibrate`` sums; returns the strategies timed (``views``, ``tiles``: get the
+    calibration's ray directions and tiles a view of each call)."""
     timed = []
 
     def calibrate_views(candidates, install, march, grid, working_set,
-                        directions=calibration.CALIBRATION_VIEWS):
+                        directions=calibration.CALIBRATION_VIEWS,
+                        tiles_a_view=calibration.CALIBRATION_TILES):
         timed.extend(s.name for s in candidates)
         if views is not None:
             views.append(directions)
+        if tiles is not None:
+            tiles.append(tiles_a_view)
         run_each(candidates, install, march, grid, directions)
         return {s.name: per_view(timings[s.name], len(directions)) for s in candidates}, 0.0
 
@@ -332,6 +336,9 @@ def test_calibration_tiles_are_the_renders_tiles_at_a_frames_pixel_spacing():
     tile = calibration.TILE
     tiles = len(x) // tile**2
     assert len(x) == tiles * tile**2 and abs(tiles - calibration.CALIBRATION_TILES) <= 1
+    more = calibration.calibration_rays(np.eye(4), resolution, (0.0, 0.0, -1.0),
+                                        calibration.SKIP_CALIBRATION_TILES)
+    assert abs(dr.width(more.o) // tile**2 - calibration.SKIP_CALIBRATION_TILES) <= 2
     for t in range(tiles):
         tx, ty = x[t * tile**2:(t + 1) * tile**2], y[t * tile**2:(t + 1) * tile**2]
         grid_x, grid_y = np.rint((tx - tx.min()) / pixel), np.rint((ty - ty.min()) / pixel)
@@ -347,14 +354,16 @@ def test_calibration_tiles_are_the_renders_tiles_at_a_frames_pixel_spacing():
         np.testing.assert_array_equal(steps_y, np.repeat(np.arange(4), 4))
 
 
+@pytest.mark.parametrize("tiles", [calibration.CALIBRATION_TILES,
+                                   calibration.SKIP_CALIBRATION_TILES])
 @pytest.mark.parametrize("size", [(345, 372), (372, 64), (100, 100), (20, 20)])
-def test_the_tile_lattice_fits_the_image(size):
-    across, down = calibration.tile_lattice(*size)
+def test_the_tile_lattice_fits_the_image(size, tiles):
+    across, down = calibration.tile_lattice(*size, tiles)
     assert across * calibration.TILE <= max(size[0], calibration.TILE)
     assert down * calibration.TILE <= max(size[1], calibration.TILE)
     fits = (size[0] // calibration.TILE) * (size[1] // calibration.TILE)
-    assert across * down == min(calibration.CALIBRATION_TILES, max(fits, 1)) or (
-        abs(across * down - calibration.CALIBRATION_TILES) == 1)
+    assert across * down == min(tiles, max(fits, 1)) or (
+        fits >= tiles and abs(across * down - tiles) <= 2)
 
 
 def test_calibration_rounds_interleave_and_keep_each_strategys_fastest(monkeypatch):
@@ -461,14 +470,17 @@ SKIP_PARAMETERS = {"oversampling": 2, "termination_threshold": 1.0}
 
 
 def test_the_planner_measures_whether_skipping_pays(quarter_air, planned, monkeypatch):
+    tiles = []
     timed = fixed_timings(monkeypatch, {"face_words": 5.0, "words": 9.0, "skip": 4.0,
-                                        "march": 6.0})
+                                        "march": 6.0}, tiles=tiles)
     scene = mi.load_dict(volume_scene(quarter_air, "30,20", RESOLUTION, **SKIP_PARAMETERS))
     integrator = scene.integrator()
     key, macro = integrator._plan.skip_open
     assert plans.MIN_EMPTY_FRACTION <= macro.fraction < plans.SKIP_ALWAYS_FRACTION
     image = np.asarray(mi.render(scene))
     assert timed[-2:] == ["skip", "march"] and integrator._plan.skip is macro
+    # the read strategies over the calibration's tiles, the skips over more of the image
+    assert tiles == [calibration.CALIBRATION_TILES, calibration.SKIP_CALIBRATION_TILES]
     assert integrator.read_choice["skipping"]["skipping"] == {"axis": True, "oblique": True}
     assert ("empty-space skipping along the axes on, obliquely on (measured: axis: skip "
             "2.7 ms, march 4.0 ms; oblique: skip 1.3 ms, march 2.0 ms") in \
