@@ -14,8 +14,10 @@ itself for the view after its first render on this machine
 (:func:`mi_opacorr.plans.skipping_pays`: off below 5 % empty cells, on from 50 %, measured
 by the planner between, for the axis views and the oblique ones apart, with a plan cache of
 the run's own), and ``auto_over_best`` the median time of that choice (skipping, or the
-clip alone) over the faster of the two; ``rule`` and ``rule_over_best`` the same for the
-built-in rule alone (:func:`mi_opacorr.plans.min_empty_fraction`).
+clip alone) over the faster of the two, ``calibration_skip_over_march`` the planner's
+calibration time with the skips over that without for the view's class (where it measured);
+``rule`` and ``rule_over_best`` the same for the built-in rule alone
+(:func:`mi_opacorr.plans.min_empty_fraction`).
 
 Outputs: figures/bench_skipping.{csv,json}.
 
@@ -48,15 +50,21 @@ def load(volume, resolution: int, view: str, mode: str, n: int, tf: dict, **extr
                                      oversampling=n, **tf, **extra))
 
 
-def automatic_choice(*config) -> bool:
+def automatic_choice(*config) -> tuple[bool, str]:
     """Whether the integrator skips by itself in the config's view once its first render
-    settled the choice (the view's class in the plan)."""
+    settled the choice (the view's class in the plan), and the planner's calibration time
+    with the skips over that without for the view's class, from the run's plan cache (""
+    where the planner did not measure: the rule decided)."""
     scene = load(*config)
     mi.render(scene)
     integrator = scene.integrator()
     view = planner.OBLIQUE if config[2] not in ("-z", "+x") else planner.AXIS
     plan = integrator._plan
-    return plan.skip is not None and (plan.skip_in is None or plan.skip_in[view])
+    fraction = plans.empty_share(integrator, integrator.grid.macro_ranges())
+    key = planner.skip_key(integrator._reads.key, integrator.correction, fraction)
+    measured = (planner.PlanCache().get(key) or {}).get("classes_ms", {}).get(view)
+    ratio = f"{measured[planner.SKIP] / measured[planner.MARCH]:.3f}" if measured else ""
+    return plan.skip is not None and (plan.skip_in is None or plan.skip_in[view]), ratio
 
 
 def forced_skipping(integrator, macro) -> dict:
@@ -91,7 +99,7 @@ def timed(config, repeats: int) -> tuple[dict, float]:
 def row(config, labels: dict, repeats: int) -> dict:
     """One configuration's row (``labels``: its dataset, transfer, mode and N)."""
     view, n = config[2], config[4]
-    auto = automatic_choice(*config)
+    auto, calibration_ratio = automatic_choice(*config)
     t, fraction = timed(config, repeats)
     ms = {key: 1e3 * t[key]["median"] for key in t}
     choice = {True: ms["skipping"], False: ms["clip"]}  # what the integrator marches
@@ -101,6 +109,7 @@ def row(config, labels: dict, repeats: int) -> dict:
                      for key in ("clip", "skipping"))
     return {**labels, "view": view, "empty_cells": f"{fraction:.3f}",
             "auto": "on" if auto else "off", "auto_over_best": f"{choice[auto] / best:.2f}",
+            "calibration_skip_over_march": calibration_ratio,
             "rule": "on" if rule else "off", "rule_over_best": f"{choice[rule] / best:.2f}",
             **{f"{key}_ms": f"{ms[key]:.2f}" for key in ms},
             "speedup": f"{ms['plain'] / ms['skipping']:.2f}",
