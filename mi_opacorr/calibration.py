@@ -254,9 +254,8 @@ def calibrate_views(candidates: list[ReadStrategy], install: Callable[[ReadStrat
     """``({name: [ms a view]}, compile_ms)``: each candidate installed and its march over the
     calibration rays of ``grid`` along ``views`` (``tiles`` tiles a view) timed
     (:func:`time_march`, in :data:`CALIBRATION_ROUNDS` interleaved rounds, the fastest round
-    a view), every one
-    from cold caches where the largest ``working_set(strategy)`` (the data and its tables,
-    bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
+    a view), every one from cold caches where the largest ``working_set(strategy)`` (the
+    data and its tables, bytes) exceeds :data:`COLD_WORKING_SET_LLCS` last-level caches."""
     rays = [calibration_rays(grid.to_grid, grid.resolution, d, tiles) for d in views]
     with blocks_for(dr.width(rays[0].o)):
         return _calibrate(candidates, install, march, rays, working_set)
