@@ -288,8 +288,12 @@ def _calibrate(candidates, install, march, rays: list, working_set) -> tuple[dic
 
 
 #: Candidates within this fraction of the fastest after a round are timed again; slower ones
-#: are out (a margin above the calibration's run-to-run spread on a shared machine).
-CONTENDER_MARGIN = 0.25
+#: are out. Wide, since one burst of load on a shared machine can double a strategy's first
+#: round: the engine's shaded N = 5 window calibration (bench_user_path_zen3_window, AMD
+#: Zen 3) timed the face words at four times their own N = 2 time where other problems took
+#: twice, a quarter slower than the gradient words, and a 25 % margin left them out of the
+#: round that would have found them 1.5x faster (bench_calibration_views' frames).
+CONTENDER_MARGIN = 1.0
 
 
 def contenders(order: list, totals: dict[str, float]) -> list:

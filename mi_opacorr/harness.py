@@ -3,7 +3,9 @@
 Every figure or table script does the same around its own computation: parse its flags plus
 ``--variant`` (default ``llvm_ad_rgb``) and ``--out`` (default ``figures/``), set the variant,
 time the run, and write ``<name>.csv`` (the data), ``<name>.json`` (machine facts, variant,
-wall time, the flags and what the script adds) and usually ``<name>.png``. A parameter grid of
+wall time, the flags, the plan cache and what the script adds) and usually ``<name>.png``.
+Its renders plan from a cache folder of the run's own (:func:`own_plan_cache`), never from
+plans an earlier run or older code left in the user's cache. A parameter grid of
 a scene file goes through :func:`sweep_rows` (one :func:`mi_opacorr.sweep.run`), timed by the
 rule of :mod:`mi_opacorr.timing`::
 
@@ -15,12 +17,17 @@ rule of :mod:`mi_opacorr.timing`::
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
+import os
+import shutil
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from .outputs import FIGURES, write_csv, write_sidecar
+from .planner import CACHE_DIR_VARIABLE
 from .registration import set_variant
 from .sweep import read_metrics
 from .sweep import run as run_sweep
@@ -36,6 +43,7 @@ class Run:
         self.args = args
         self.out = Path(args.out)
         self.started = time.perf_counter()
+        self.plan_cache = own_plan_cache()
 
     def path(self, suffix: str = "", ext: str = "csv") -> Path:
         """``<out>/<name><suffix>.<ext>``."""
@@ -50,7 +58,36 @@ class Run:
             plot(self.path(suffix, "png"))
         flags = {k: v for k, v in vars(self.args).items() if k not in ("out",)}
         write_sidecar(self.path(suffix, "json"), time.perf_counter() - self.started,
-                      flags=flags, **info)
+                      flags=flags, plan_cache=self.plan_cache, **info)
+
+
+def own_plan_cache() -> str:
+    """What the run's renders plan from: the folder ``$MI_OPACORR_CACHE_DIR`` names where it
+    is set (runs that share plans on purpose, e.g. the user's second load), else a new empty
+    folder for this run alone, removed when it ends: an earlier run's plans (or those an
+    older planner measured) in the user's cache would otherwise be what a figure times."""
+    if os.environ.get(CACHE_DIR_VARIABLE):
+        return os.environ[CACHE_DIR_VARIABLE]
+    folder = tempfile.mkdtemp(prefix="mi-opacorr-plans-")
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    os.environ[CACHE_DIR_VARIABLE] = folder
+    return "fresh (this run's own)"
+
+
+@contextlib.contextmanager
+def plan_cache_folder() -> Iterator[str]:
+    """A new empty plan cache for the block (a planner measured from scratch inside it), the
+    run's own restored after it."""
+    before = os.environ.get(CACHE_DIR_VARIABLE)
+    with tempfile.TemporaryDirectory(prefix="mi-opacorr-plans-") as folder:
+        os.environ[CACHE_DIR_VARIABLE] = folder
+        try:
+            yield folder
+        finally:
+            if before is None:
+                del os.environ[CACHE_DIR_VARIABLE]
+            else:
+                os.environ[CACHE_DIR_VARIABLE] = before
 
 
 def start(name: str, doc: str | None, configure: Callable | None = None,

@@ -46,14 +46,18 @@ TIE_FRACTION = 0.03
 #: lit only where visible, which the strategies that read gradient words gain from; 5: the
 #: calibration rays in a frame's tiles at its pixel spacing, timed in interleaved rounds;
 #: 6: skips along an axis looked up once a cell, in the rows' bits, which moves the
-#: break-even of skipping, and chosen apart for the axis views and the oblique ones).
+#: break-even of skipping, and chosen apart for the axis views and the oblique ones; 7: the
+#: timed runs the kernels alone, without the march's trace, the skips over 32 tiles a view,
+#: and the second round over every candidate within twice the fastest).
 CACHE_FILE = "read_plans.json"
-CACHE_VERSION = 6
+CACHE_VERSION = 7
+#: The environment variable that moves the plan cache's folder.
+CACHE_DIR_VARIABLE = "MI_OPACORR_CACHE_DIR"
 
 
 def cache_dir() -> Path:
     """``$MI_OPACORR_CACHE_DIR``, else ``$XDG_CACHE_HOME/mi-opacorr`` (``~/.cache``)."""
-    explicit = os.environ.get("MI_OPACORR_CACHE_DIR")
+    explicit = os.environ.get(CACHE_DIR_VARIABLE)
     if explicit:
         return Path(explicit)
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
@@ -228,8 +232,10 @@ def skip_key(read_key: str, correction: str, fraction: float) -> str:
 #: How much faster the calibration march must run with the skips to take them: below it the
 #: plain march, the simpler kernel (within it the frames' gain is a few percent either way,
 #: and the calibration's sample of the rays moves by about as much between runs on a shared
-#: machine: bench_skipping).
-SKIP_MARGIN = 0.10
+#: machine). bench_skipping's margins summary replays the choice for other margins: in two
+#: runs on AMD Zen 3 (36 configurations each) 5 % picked the faster march in 32 and 31, 10 %
+#: in 28 and 30, 0 in 28 and 30.
+SKIP_MARGIN = 0.05
 
 
 def choose_skipping(timings: dict[str, float]) -> bool:

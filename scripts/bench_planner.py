@@ -16,7 +16,6 @@ Usage: python scripts/bench_planner.py [--volumes foot,engine,random256,random51
 
 from __future__ import annotations
 
-import os
 import statistics
 import tempfile
 import time
@@ -124,12 +123,10 @@ def measure(name: str, volume, transfer: str, n: int, repeats: int) -> dict:
     times = frame_samples(scenes, repeats)
     del scenes
     frame_ms = {s: sum(statistics.median(v) for v in times[s]) for s in strategies}
-    with tempfile.TemporaryDirectory() as cache:
-        os.environ["MI_OPACORR_CACHE_DIR"] = cache
+    with harness.plan_cache_folder():  # the planner measures this configuration afresh
         scene = scene_for(volume, transfer, n, read_strategies.AUTO)
         dr.eval(mi.render(scene, sensor=0))
         choice = scene.integrator().read_choice
-        del os.environ["MI_OPACORR_CACHE_DIR"]
     best = min(frame_ms, key=frame_ms.get)
     ranked = sorted(frame_ms.values())
     # the run-to-run spread of the fastest one's frames (max / min of a view's repeats)

@@ -31,6 +31,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 from bench_skip_branch import OVERSAMPLINGS, RESOLUTION, TRANSFERS, VIEWS, configure
+from bench_skipping import force_skips, forced_skipping
 from bench_user_path import opacity_scale, user_volume
 
 from mi_opacorr import cpu, harness, plans
@@ -44,11 +45,6 @@ LOOKUPS = {"rows": (True, True, True), "gated": (False, True, True),
            "every_step": (False, False, True), "no_skips": (False, False, False)}
 
 
-def forced_skipping(integrator, macro) -> dict:
-    """:func:`mi_opacorr.plans.skipping_pays` as the scene's column sets it (twins too)."""
-    return plans.every_view(getattr(integrator, "_bench_skips", True))
-
-
 def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -> dict:
     scale = opacity_scale(max(volume.dims))
 
@@ -58,10 +54,7 @@ def measure(kind: str, volume, transfer: str, n: int, view: str, repeats: int) -
                                           termination_threshold=1.0, max_value=255 / scale))
         integrator = scene.integrator()
         integrator._row_skips, integrator._gated_skips = rows, gated
-        integrator._bench_skips = skips
-        plans.install_empty_space(integrator, integrator.grid.macro_ranges())
-        integrator._axis_views.transfer_changed(integrator)
-        return scene
+        return force_skips(scene, skips)
 
     scenes = {name: load(*setting) for name, setting in LOOKUPS.items()}
     t = time_interleaved(scenes, repeats)

@@ -17,26 +17,27 @@ the run's own), and ``auto_over_best`` the median time of that choice (skipping,
 clip alone) over the faster of the two, ``calibration_skip_over_march`` the planner's
 calibration time with the skips over that without for the view's class (where it measured);
 ``rule`` and ``rule_over_best`` the same for the built-in rule alone
-(:func:`mi_opacorr.plans.min_empty_fraction`).
+(:func:`mi_opacorr.plans.min_empty_fraction`). The margins summary replays the planner's
+choice from the recorded calibration ratios for other skipping margins
+(:data:`mi_opacorr.planner.SKIP_MARGIN`: skip where the calibration ran faster by more): per
+margin, the configurations where the choice would be the faster march, and the worst.
 
-Outputs: figures/bench_skipping.{csv,json}.
+Outputs: figures/bench_skipping.{csv,json}, figures/bench_skipping_margins.csv.
 
 Usage: python scripts/bench_skipping.py [--repeats 5] [--resolution 512]
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
-
 import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import datasets, harness, planner, plans
+from mi_opacorr.outputs import write_csv
 from mi_opacorr.scenes import ensure_generated
 from mi_opacorr.timing import time_interleaved
 from mi_opacorr.volume_io import load_volume
-from mi_opacorr.volume_scenes import volume_scene
+from mi_opacorr.volume_scenes import parse_view, volume_scene
 
 NAME = "bench_skipping"
 DATASETS = ("engine", "foot", "lobster")
@@ -58,7 +59,7 @@ def automatic_choice(*config) -> tuple[bool, str]:
     scene = load(*config)
     mi.render(scene)
     integrator = scene.integrator()
-    view = planner.OBLIQUE if config[2] not in ("-z", "+x") else planner.AXIS
+    view = planner.view_class(parse_view(config[2]))
     plan = integrator._plan
     fraction = plans.empty_share(integrator, integrator.grid.macro_ranges())
     key = planner.skip_key(integrator._reads.key, integrator.correction, fraction)
@@ -68,14 +69,14 @@ def automatic_choice(*config) -> tuple[bool, str]:
 
 
 def forced_skipping(integrator, macro) -> dict:
-    """:func:`mi_opacorr.plans.skipping_pays` as the scene sets it (twins too): on wherever
-    a cell is empty, unless the scene is the clip alone."""
+    """:func:`mi_opacorr.plans.skipping_pays` as :func:`force_skips` set it for the scene
+    (twins too): on wherever a cell is empty, unless forced off (the clip alone)."""
     return plans.every_view(getattr(integrator, "_bench_skips", True) and macro.fraction > 0.0)
 
 
-def forced(config, skips: bool) -> mi.Scene:
-    """The config's scene with the ray clip, its skips forced on or off."""
-    scene = load(*config)
+def force_skips(scene: mi.Scene, skips: bool) -> mi.Scene:
+    """``scene`` with its skips forced on or off whatever the planner would choose (while
+    :func:`forced_skipping` stands in for the rule), its empty space installed again."""
     integrator = scene.integrator()
     integrator._bench_skips = skips
     plans.install_empty_space(integrator, integrator.grid.macro_ranges())
@@ -89,7 +90,8 @@ def timed(config, repeats: int) -> tuple[dict, float]:
     plans.skipping_pays = forced_skipping
     try:
         scenes = {"plain": load(*config, empty_space_skipping=False),
-                  "clip": forced(config, False), "skipping": forced(config, True)}
+                  "clip": force_skips(load(*config), False),
+                  "skipping": force_skips(load(*config), True)}
         fraction = scenes["skipping"].integrator()._plan.skip.fraction
         return time_interleaved(scenes, repeats), fraction
     finally:
@@ -117,6 +119,29 @@ def row(config, labels: dict, repeats: int) -> dict:
             "max_abs_difference": f"{difference:.3g}", "repeats": repeats}
 
 
+#: The skipping margins the summary replays the choice for (the planner's own among them).
+MARGINS = (0.0, 0.05, 0.10, 0.15, 0.20)
+
+
+def margin_rows(rows: list[dict]) -> list[dict]:
+    """Per margin, over the rows the planner measured: how many the choice it would make
+    from their calibration ratio marches the faster way (skipping, or the clip alone), and
+    the worst ratio of the chosen march's time to the faster one's."""
+    measured = [r for r in rows if r["calibration_skip_over_march"]]
+    out = []
+    for margin in sorted({*MARGINS, planner.SKIP_MARGIN}):
+        over = []
+        for r in measured:
+            skips = float(r["calibration_skip_over_march"]) < 1.0 - margin
+            clip, skipping = float(r["clip_ms"]), float(r["skipping_ms"])
+            over.append((skipping if skips else clip) / min(clip, skipping))
+        out.append({"margin": margin, "planner": margin == planner.SKIP_MARGIN,
+                    "configurations": len(over),
+                    "fastest": sum(1 for v in over if v <= 1.0),
+                    "worst_over_best": f"{max(over, default=1.0):.2f}"})
+    return out
+
+
 def rows_for(name: str, resolution: int, repeats: int) -> list[dict]:
     """One dataset's rows."""
     volume = load_volume(ensure_generated(name), spacing=datasets.DATASETS[name].spacing)
@@ -137,10 +162,9 @@ def configure(parser) -> None:
 
 def main() -> None:
     run = harness.start(NAME, __doc__, configure)
-    with tempfile.TemporaryDirectory(prefix="plans-") as cache:  # this run's own plans
-        os.environ["MI_OPACORR_CACHE_DIR"] = cache
-        rows = [r for name in DATASETS
-                for r in rows_for(name, run.args.resolution, run.args.repeats)]
+    rows = [r for name in DATASETS  # planned in the run's own cache (harness)
+            for r in rows_for(name, run.args.resolution, run.args.repeats)]
+    write_csv(run.path("_margins"), margin_rows(rows))
     run.finish(rows, resolution=run.args.resolution, repeats=run.args.repeats,
                timing="mi_opacorr.timing, warm, plain / clip / skipping round-robin")
 

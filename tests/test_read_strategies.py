@@ -410,6 +410,13 @@ def test_calibration_rounds_interleave_and_keep_each_strategys_fastest(monkeypat
     per_view, _ = calibration._calibrate([a, c], install, None, [None, None], lambda s: 0)
     timings = {name: sum(ms) for name, ms in per_view.items()}
     assert installed == ["a", "c"] and timings == {"a": 10.0, "c": 40.0}
+    # a burst that nearly doubles a candidate's first round keeps it in the second, where
+    # it runs fastest
+    rounds.update({"a": [[5.0, 5.0], [5.0, 5.0]], "b": [[9.0, 9.0], [3.0, 3.0]]})
+    installed.clear()
+    per_view, _ = calibration._calibrate([a, b], install, None, [None, None], lambda s: 0)
+    timings = {name: sum(ms) for name, ms in per_view.items()}
+    assert installed == ["a", "b", "a"] and timings == {"a": 10.0, "b": 6.0}
 
 
 def test_a_timed_run_is_the_kernels_alone_after_the_trace_and_the_flush():
@@ -453,6 +460,14 @@ def test_every_candidate_is_timed_in_one_cache_state(monkeypatch):
     calibration._calibrate([Named("small"), Named("large")], lambda s: None, None, [None],
                            lambda s: sizes[s.name])
     assert flushes and set(flushes) == {None}
+
+
+def test_skipping_is_taken_only_where_faster_by_more_than_the_margin():
+    march = 10.0
+    edge = march * (1.0 - planner.SKIP_MARGIN)
+    assert planner.choose_skipping({planner.SKIP: 0.999 * edge, planner.MARCH: march})
+    assert not planner.choose_skipping({planner.SKIP: 1.001 * edge, planner.MARCH: march})
+    assert not planner.choose_skipping({planner.SKIP: march, planner.MARCH: march})
 
 
 @pytest.fixture(scope="module")
