@@ -232,9 +232,9 @@ def skip_key(read_key: str, correction: str, fraction: float) -> str:
 #: How much faster the calibration march must run with the skips to take them: below it the
 #: plain march, the simpler kernel (within it the frames' gain is a few percent either way,
 #: and the calibration's sample of the rays moves by about as much between runs on a shared
-#: machine). bench_skipping's margins summary replays the choice for other margins: in two
-#: runs on AMD Zen 3 (36 configurations each) 5 % picked the faster march in 32 and 31, 10 %
-#: in 28 and 30, 0 in 28 and 30.
+#: machine). bench_skipping's margins summary replays the choice for other margins: in three
+#: runs on AMD Zen 3 (36 configurations each) 5 % picked the faster march in 32, 31 and 31,
+#: 10 % in 28, 30 and 31, no margin in 28, 30 and 27.
 SKIP_MARGIN = 0.05
 
 
