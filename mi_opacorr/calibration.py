@@ -292,7 +292,8 @@ def _calibrate(candidates, install, march, rays: list, working_set) -> tuple[dic
 #: round: the engine's shaded N = 5 window calibration (bench_user_path_zen3_window, AMD
 #: Zen 3) timed the face words at four times their own N = 2 time where other problems took
 #: twice, a quarter slower than the gradient words, and a 25 % margin left them out of the
-#: round that would have found them 1.5x faster (bench_calibration_views' frames).
+#: round that would have found them 1.5x faster (bench_calibration_views_zen3_window's frames
+#: as committed at 934c59e).
 CONTENDER_MARGIN = 1.0
 
 
