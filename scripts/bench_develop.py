@@ -1,11 +1,12 @@
 """What a frame pays around the march, and why: Dr.Jit kernels that gather and write their
 output with its non-temporal stores, against the same kernels writing by a scatter.
 
-Dr.Jit's LLVM backend writes every evaluated output with ``!nontemporal`` stores. On this
-machine a loop that gathers and then streams its result runs about 10x slower than one that
-gathers and scatters (or streams without gathering): Mitsuba's ``hdrfilm`` develop (two
-gathers an output value) and ``ImageBlock.put`` (scatter-adds, atomics) cost several
-milliseconds a 512^2 frame whatever the volume. This script times, warm, medians of
+Dr.Jit's LLVM backend writes every evaluated output with ``!nontemporal`` stores. On the
+Intel Xeon VM this was first measured on, a loop that gathers and then streams its result ran
+about 10x slower than one that gathers and scatters (or streams without gathering); on AMD
+Zen 3 and Zen 5 the streamed store is the faster (figures/bench_develop.csv). Mitsuba's
+``hdrfilm`` develop (two gathers an output value) and ``ImageBlock.put`` (scatter-adds,
+atomics) cost milliseconds a 512^2 frame whatever the volume. This script times, warm, medians of
 ``--repeats`` (kernel execution times from Dr.Jit's kernel history):
 
 - ``kernel``: one float a lane over ``--lanes`` lanes: a load times 2 (no gather), one
