@@ -42,6 +42,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_opacorr import calibration, cpu, harness
+from mi_opacorr.grid import box_interval
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
@@ -115,10 +116,9 @@ def march(variant: str, t: dict, size: int, ray: mi.Ray3f, n: int) -> mi.UInt32:
     """Every sample of each ray (1/n voxel apart from the box entry) reads its cell's words."""
     strides = (size, size * size)
     o, d = ray.o, ray.d
-    lo, hi = mi.Point3f(-0.5), mi.Point3f(size - 0.5)
-    near, far = dr.minimum((lo - o) / d, (hi - o) / d), dr.maximum((lo - o) / d, (hi - o) / d)
-    t_enter = dr.maximum(dr.max(near), 0.0)
-    count = mi.UInt32(dr.maximum(dr.floor((dr.min(far) - t_enter) * n), 0.0))
+    t_enter, t_exit = box_interval(o, d, [-0.5] * 3, [size - 0.5] * 3)
+    t_enter = dr.maximum(t_enter, 0.0)
+    count = mi.UInt32(dr.maximum(dr.floor((t_exit - t_enter) * n), 0.0))
     k, total = mi.UInt32(0), mi.UInt32(0)
     key, held = mi.UInt32(0xFFFFFFFF), mi.UInt32(0)
     while k < count:
